@@ -1,0 +1,39 @@
+# Two commands for a newcomer: `make demo` and `make test`. Both create .venv (Python 3.12) when missing.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export HF_HUB_DISABLE_TELEMETRY := 1
+PYTEST_ARGS ?=
+
+.PHONY: venv demo test test-slow bench lint clean
+
+$(PY):
+	@PY312=$$(tools/find-python3.12) && echo "creating $(VENV) with $$PY312" && "$$PY312" -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip setuptools wheel
+
+$(STAMP): $(PY) pyproject.toml
+	$(PY) -m pip install -e '.[dev]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/lerobot-normals demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+test-slow: $(STAMP)
+	RUN_SLOW=1 $(PY) -m pytest -q $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check lerobot_normals lerobot_policy_normals tests benchmarks examples
+
+clean:
+	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -1,0 +1,202 @@
+"""Surface normals from depth, in the project's canonical frame.
+
+Canonical frame: OpenCV camera axes (x right, y down, z forward); unit normals face the camera
+(n . ray < 0). Invalid pixels are (0, 0, 0) and come with a boolean mask.
+
+Why inverse depth: for a plane n . P = d seen through a pinhole, 1/Z is an *affine* function of
+the pixel coordinates, 1/Z = (n_x (u-c_x)/f_x + n_y (v-c_y)/f_y + n_z) / d. Finite differences of
+1/Z are therefore exact on planes even when they are one-sided, which lets every pixel take the
+derivative from the side that stays on its own surface (the smaller jump). That removes the smeared
+normals that central differences (or Sobel, as in kornia) produce along depth discontinuities,
+at the cost of no extra passes. Solving the plane equation for n gives, up to scale,
+
+    n ~ -(f_x w_u, f_y w_v, w - (u-c_x) w_u - (v-c_y) w_v),   w = 1/Z,
+
+which satisfies n . ray = -w < 0 by construction: always camera-facing, no sign fix-up needed.
+A pixel is invalid when its depth is invalid, or when both neighbours along an axis are missing or
+jump away (a one-pixel sliver, or a surface seen at a grazing angle beyond ``max_grazing_angle_deg``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = [
+    "depth_to_normals",
+    "intrinsics_from_fovy",
+    "intrinsics_from_assumed_fov",
+    "DEFAULT_ASSUMED_FOV_DEG",
+]
+
+DEFAULT_ASSUMED_FOV_DEG = 60.0
+_BIG = 1e30  # one-sided difference that never wins the "smaller jump" choice
+
+
+def intrinsics_from_fovy(
+    height: int, width: int, fovy_deg: float, *, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """3x3 pixel intrinsics of a pinhole camera given its *vertical* field of view (MuJoCo's ``fovy``).
+
+    Square pixels; principal point at the image centre in 0-based pixel-centre coordinates,
+    ((W-1)/2, (H-1)/2), which is where MuJoCo puts it.
+    """
+    _check_image_size(height, width)
+    if not (0.0 < float(fovy_deg) < 180.0) or not math.isfinite(float(fovy_deg)):
+        raise ValueError(f"fovy_deg must be in (0, 180) degrees, got {fovy_deg!r}")
+    focal = 0.5 * height / math.tan(math.radians(fovy_deg) / 2.0)
+    return _pinhole(focal, focal, (width - 1) / 2.0, (height - 1) / 2.0, dtype)
+
+
+def intrinsics_from_assumed_fov(
+    height: int,
+    width: int,
+    fov_deg: float = DEFAULT_ASSUMED_FOV_DEG,
+    *,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Fallback intrinsics when the camera is unknown: ``fov_deg`` across the *longer* image side.
+
+    This is the assumption DSINE makes for uncalibrated images (60 degrees by default).
+    """
+    _check_image_size(height, width)
+    if not (0.0 < float(fov_deg) < 180.0) or not math.isfinite(float(fov_deg)):
+        raise ValueError(f"fov_deg must be in (0, 180) degrees, got {fov_deg!r}")
+    focal = 0.5 * max(height, width) / math.tan(math.radians(fov_deg) / 2.0)
+    return _pinhole(focal, focal, (width - 1) / 2.0, (height - 1) / 2.0, dtype)
+
+
+def depth_to_normals(
+    depth: torch.Tensor,
+    intrinsics: torch.Tensor,
+    *,
+    min_depth: float = 1e-6,
+    max_depth: float | None = None,
+    max_grazing_angle_deg: float = 87.0,
+    depth_is_range: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unit surface normals from metric depth.
+
+    Args:
+        depth: (B, 1, H, W) floating tensor of z-depth in metres (distance along the optical axis).
+            Zero, negative, NaN, inf, below ``min_depth`` or at/after ``max_depth`` mark invalid pixels.
+        intrinsics: (B, 3, 3) or (3, 3) pixel intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]],
+            principal point in 0-based pixel centres.
+        min_depth: smallest valid depth.
+        max_depth: depths >= this are invalid (e.g. a renderer's far plane or a sensor's range).
+        max_grazing_angle_deg: pixels whose surface is seen at a larger angle from the viewing ray
+            (measured from both sides) are marked invalid; they carry no reliable orientation.
+        depth_is_range: set when ``depth`` holds Euclidean distance to the camera centre instead of z.
+
+    Returns:
+        ``(normals, valid)``: normals (B, 3, H, W) float32, unit length where valid and exactly 0
+        elsewhere, in the canonical frame; valid (B, 1, H, W) bool.
+    """
+    _check_depth(depth)
+    batch, _, height, width = depth.shape
+    K = _check_intrinsics(intrinsics, batch)
+    if not 0.0 < max_grazing_angle_deg < 90.0:
+        raise ValueError(f"max_grazing_angle_deg must be in (0, 90), got {max_grazing_angle_deg!r}")
+    if height < 2 or width < 2:
+        raise ValueError(f"depth: need at least 2x2 pixels, got (H, W) = ({height}, {width})")
+
+    device = depth.device
+    z = depth.to(torch.float32)
+    K = K.to(device=device, dtype=torch.float32)
+    fx = K[:, 0, 0].view(batch, 1, 1, 1)
+    fy = K[:, 1, 1].view(batch, 1, 1, 1)
+    u = torch.arange(width, device=device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(
+        batch, 1, 1, 1
+    )
+    v = torch.arange(height, device=device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(
+        batch, 1, 1, 1
+    )
+
+    if depth_is_range:
+        # range r -> z = r / |((u-cx)/fx, (v-cy)/fy, 1)|
+        z = z * torch.rsqrt((u / fx) ** 2 + (v / fy) ** 2 + 1.0)
+
+    valid = z > min_depth  # False for NaN
+    if max_depth is not None:
+        valid &= z < max_depth
+    else:
+        valid &= z < math.inf
+    # Inverse depth; invalid pixels become 0 ("at infinity"), so a step to them is a full jump.
+    w = torch.where(valid, z, 1.0).reciprocal_().mul_(valid)
+
+    w_u, jump_u = _one_sided_derivative(w, dim=3)
+    w_v, jump_v = _one_sided_derivative(w, dim=2)
+
+    # n ~ -(fx w_u, fy w_v, w - u w_u - v w_v); keep the minus sign by negating the derivatives.
+    normals = torch.empty((batch, 3, height, width), device=device, dtype=torch.float32)
+    nx, ny, nz = normals[:, 0:1], normals[:, 1:2], normals[:, 2:3]
+    torch.mul(w_u, fx, out=nx).neg_()
+    torch.mul(w_v, fy, out=ny).neg_()
+    torch.addcmul(w, u, w_u, value=-1.0, out=nz).addcmul_(v, w_v, value=-1.0).neg_()
+
+    # Grazing test: tan(angle between normal and ray) ~ |f w_grad| / w. Using the smaller one-sided
+    # jump on each axis, both sides disagree when this exceeds tan(max angle); slivers land here too.
+    tan_max = math.tan(math.radians(max_grazing_angle_deg))
+    valid &= torch.maximum(jump_u * fx, jump_v * fy) <= tan_max * w
+    norm = torch.linalg.vector_norm(normals, dim=1, keepdim=True)
+    normals.div_(norm.clamp_min_(1e-30)).mul_(valid)
+    return normals, valid
+
+
+def _one_sided_derivative(w: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pixel, the forward or backward difference of ``w`` along ``dim``, whichever is smaller.
+
+    Returns the signed derivative and its absolute value. Image borders use the only side there is.
+    """
+    diff = torch.diff(w, dim=dim)
+    pad_shape = list(w.shape)
+    pad_shape[dim] = 1
+    big = torch.full(pad_shape, _BIG, dtype=w.dtype, device=w.device)
+    backward = torch.cat([big, diff], dim=dim)  # w[i] - w[i-1]
+    forward = torch.cat([diff, big], dim=dim)  # w[i+1] - w[i]
+    abs_b, abs_f = backward.abs(), forward.abs()
+    take_backward = abs_b < abs_f
+    return torch.where(take_backward, backward, forward), torch.minimum(abs_b, abs_f)
+
+
+def _pinhole(fx: float, fy: float, cx: float, cy: float, dtype: torch.dtype) -> torch.Tensor:
+    return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=dtype)
+
+
+def _check_image_size(height: int, width: int) -> None:
+    if int(height) <= 0 or int(width) <= 0:
+        raise ValueError(f"image size must be positive, got (height, width) = ({height}, {width})")
+
+
+def _check_depth(depth: torch.Tensor) -> None:
+    if not isinstance(depth, torch.Tensor):
+        raise ValueError(f"depth: expected a torch.Tensor of shape (B, 1, H, W), got {type(depth).__name__}")
+    if depth.ndim != 4 or depth.shape[1] != 1:
+        raise ValueError(f"depth: expected shape (B, 1, H, W), got {tuple(depth.shape)}")
+    if not depth.is_floating_point():
+        raise ValueError(
+            f"depth: expected a floating dtype holding metres, got {depth.dtype}"
+            " (convert integer millimetres with depth.float() / 1000)"
+        )
+
+
+def _check_intrinsics(intrinsics: torch.Tensor, batch: int) -> torch.Tensor:
+    if not isinstance(intrinsics, torch.Tensor):
+        raise ValueError(
+            f"intrinsics: expected a torch.Tensor of shape (B, 3, 3) or (3, 3), got {type(intrinsics).__name__}"
+        )
+    if intrinsics.ndim == 2:
+        intrinsics = intrinsics.unsqueeze(0)
+    if intrinsics.ndim != 3 or intrinsics.shape[1:] != (3, 3):
+        raise ValueError(f"intrinsics: expected shape (B, 3, 3) or (3, 3), got {tuple(intrinsics.shape)}")
+    if intrinsics.shape[0] not in (1, batch):
+        raise ValueError(
+            f"intrinsics: batch size {intrinsics.shape[0]} does not match depth batch size {batch}"
+            " (expected 1 or the same)"
+        )
+    if not torch.isfinite(intrinsics).all():
+        raise ValueError("intrinsics: contains NaN or inf")
+    if (intrinsics[:, 0, 0] <= 0).any() or (intrinsics[:, 1, 1] <= 0).any():
+        raise ValueError("intrinsics: focal lengths fx = K[0,0] and fy = K[1,1] must be positive")
+    return intrinsics.expand(batch, 3, 3)

@@ -1,0 +1,43 @@
+"""The ``lerobot-normals`` command: one entry point, one module per subcommand.
+
+Each subcommand module exposes ``main(argv: list[str] | None) -> int | None`` and parses its own
+draccus config, so flags look like LeRobot's (``--dataset.root=...``). Modules are imported lazily
+so ``lerobot-normals --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "annotate": ("lerobot_normals.scripts.annotate", "add observation.normal to a LeRobotDataset (writes a new one)"),
+    "generate": ("lerobot_normals.scripts.generate", "record scripted-expert demos of the sim insertion suite"),
+    "augment": ("lerobot_normals.scripts.augment", "write a green-screen-augmented copy of a dataset"),
+    "study": ("lerobot_normals.scripts.study", "run the paper's comparison grid in simulation"),
+    "demo": ("lerobot_normals.scripts.demo", "the main job on the embedded default (what `make demo` runs)"),
+}
+
+
+def _usage() -> str:
+    width = max(map(len, SUBCOMMANDS))
+    rows = "\n".join(f"  {name:<{width}}  {help_}" for name, (_, help_) in SUBCOMMANDS.items())
+    return f"usage: lerobot-normals <command> [--flags]\n\ncommands:\n{rows}\n\n`lerobot-normals <command> --help` lists a command's flags."
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in SUBCOMMANDS:
+        print(f"lerobot-normals: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    result = module.main(rest)
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
