@@ -19,6 +19,7 @@ from lerobot_normals.normals.geometry import (
     intrinsics_from_fovy,
 )
 from lerobot_normals.normals.metrics import THRESHOLDS_DEG, angular_error_deg, normal_error_stats
+from lerobot_normals.normals.estimators import make_estimator  # noqa: E402  (estimator registry)
 
 __all__ = [
     "CANONICAL_CONVENTION",

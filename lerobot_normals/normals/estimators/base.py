@@ -1,0 +1,164 @@
+"""The estimator interface and its registry.
+
+An estimator maps a batch of RGB frames (B, 3, H, W) float in [0, 1] -- plus depth (B, 1, H, W) in
+metres and intrinsics (B, 3, 3) where it needs them -- to ``(normals, valid)``: normals (B, 3, H, W)
+in the canonical frame (OpenCV axes, camera-facing, invalid = 0) and valid (B, 1, H, W) bool.
+Every backend converts its own convention on output, so callers never see it.
+
+Backends register by name (diffusers/timm style) so configs can name them as a string.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import ClassVar
+
+import torch
+
+from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov
+
+__all__ = [
+    "NormalEstimator",
+    "register_estimator",
+    "make_estimator",
+    "available_estimators",
+    "ESTIMATOR_REGISTRY",
+]
+
+logger = logging.getLogger(__name__)
+
+ESTIMATOR_REGISTRY: dict[str, type[NormalEstimator]] = {}
+
+
+def register_estimator(name: str) -> Callable[[type[NormalEstimator]], type[NormalEstimator]]:
+    """Class decorator: make a backend constructible with ``make_estimator(name, ...)``."""
+
+    def decorator(cls: type[NormalEstimator]) -> type[NormalEstimator]:
+        if name in ESTIMATOR_REGISTRY and ESTIMATOR_REGISTRY[name] is not cls:
+            raise ValueError(f"normal estimator {name!r} is already registered by {ESTIMATOR_REGISTRY[name]}")
+        cls.name = name
+        ESTIMATOR_REGISTRY[name] = cls
+        return cls
+
+    return decorator
+
+
+def available_estimators() -> list[str]:
+    """Names accepted by :func:`make_estimator`."""
+    return sorted(ESTIMATOR_REGISTRY)
+
+
+def make_estimator(name: str, **options: object) -> NormalEstimator:
+    """Build the estimator registered as ``name`` with backend-specific ``options``.
+
+    Learned backends load their weights lazily, on the first call, so building one is cheap and
+    never touches the network.
+    """
+    if name not in ESTIMATOR_REGISTRY:
+        raise ValueError(f"unknown normal estimator {name!r}; available: {available_estimators()}")
+    cls = ESTIMATOR_REGISTRY[name]
+    try:
+        return cls(**options)
+    except TypeError as err:
+        raise ValueError(f"estimator {name!r}: bad options {sorted(options)}: {err}") from err
+
+
+class NormalEstimator:
+    """Base class: input checks, intrinsics fallback, canonical output. Subclasses implement ``_estimate``."""
+
+    name: ClassVar[str] = ""
+    #: whether ``depth`` must be given
+    requires_depth: ClassVar[bool] = False
+
+    def __call__(
+        self,
+        rgb: torch.Tensor | None,
+        depth: torch.Tensor | None = None,
+        intrinsics: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Estimate normals for a batch; see the module docstring for shapes and conventions."""
+        ref = self._check_inputs(rgb, depth)
+        batch, _, height, width = ref.shape
+        intrinsics = self._resolve_intrinsics(intrinsics, batch, height, width)
+        if batch == 0:
+            empty = torch.zeros((0, 3, height, width), dtype=torch.float32)
+            return empty, torch.zeros((0, 1, height, width), dtype=torch.bool)
+        normals, valid = self._estimate(rgb, depth, intrinsics)
+        return normals, valid
+
+    def _estimate(
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def _check_inputs(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
+        if rgb is not None:
+            if not isinstance(rgb, torch.Tensor) or rgb.ndim != 4 or rgb.shape[1] != 3:
+                shape = tuple(rgb.shape) if isinstance(rgb, torch.Tensor) else type(rgb).__name__
+                raise ValueError(f"{self.name}: rgb must be a (B, 3, H, W) tensor in [0, 1], got {shape}")
+            if not rgb.is_floating_point():
+                raise ValueError(f"{self.name}: rgb must be float in [0, 1], got {rgb.dtype} (divide uint8 by 255)")
+        if depth is not None:
+            if not isinstance(depth, torch.Tensor) or depth.ndim != 4 or depth.shape[1] != 1:
+                shape = tuple(depth.shape) if isinstance(depth, torch.Tensor) else type(depth).__name__
+                raise ValueError(f"{self.name}: depth must be a (B, 1, H, W) tensor in metres, got {shape}")
+        if self.requires_depth and depth is None:
+            raise ValueError(f"estimator {self.name!r} needs a depth image (B, 1, H, W) in metres; none was given")
+        if not self.requires_depth and rgb is None:
+            raise ValueError(f"estimator {self.name!r} needs an rgb image (B, 3, H, W); none was given")
+        if rgb is not None and depth is not None and (
+            rgb.shape[0] != depth.shape[0] or rgb.shape[-2:] != depth.shape[-2:]
+        ):
+            raise ValueError(
+                f"{self.name}: rgb {tuple(rgb.shape)} and depth {tuple(depth.shape)} must share batch size and (H, W)"
+            )
+        return depth if self.requires_depth else rgb
+
+    def _resolve_intrinsics(
+        self, intrinsics: torch.Tensor | None, batch: int, height: int, width: int
+    ) -> torch.Tensor:
+        if intrinsics is None:
+            if not getattr(self, "_warned_fov", False):
+                logger.warning(
+                    "%s: no intrinsics given; assuming a 60 degree field of view across the longer side", self.name
+                )
+                self._warned_fov = True
+            return intrinsics_from_assumed_fov(height, width).expand(batch, 3, 3).clone()
+        intrinsics = torch.as_tensor(intrinsics, dtype=torch.float32)
+        if intrinsics.ndim == 2:
+            intrinsics = intrinsics.unsqueeze(0)
+        if intrinsics.ndim != 3 or intrinsics.shape[1:] != (3, 3) or intrinsics.shape[0] not in (1, batch):
+            raise ValueError(
+                f"{self.name}: intrinsics must be (3, 3) or ({batch}, 3, 3), got {tuple(intrinsics.shape)}"
+            )
+        return intrinsics.expand(batch, 3, 3).clone()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+def chunks(batch: int, size: int) -> list[slice]:
+    """Slices covering ``range(batch)`` in pieces of at most ``size`` (bounded memory for learned models)."""
+    size = max(1, int(size))
+    return [slice(i, min(i + size, batch)) for i in range(0, batch, size)]
+
+
+def resolve_device(device: str | None) -> torch.device:
+    """``None``/"auto" -> CUDA when available, else CPU."""
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def finalize_output(normals: torch.Tensor, extra_valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Renormalise a predicted map, mark non-finite or degenerate pixels invalid and zero them."""
+    normals = normals.float()
+    finite = torch.isfinite(normals).all(dim=1, keepdim=True)
+    normals = torch.where(finite, normals, torch.zeros_like(normals))
+    norm = torch.linalg.vector_norm(normals, dim=1, keepdim=True)
+    valid = finite & (norm > 1e-6)
+    if extra_valid is not None:
+        valid &= extra_valid
+    normals = normals / norm.clamp_min(1e-12) * valid
+    return normals, valid
