@@ -1,0 +1,95 @@
+"""The live normal-estimation ProcessorStep (record, rollout, eval, and training pipelines).
+
+Registered as ``normal_estimation``, so a ``PolicyProcessorPipeline`` that contains it saves and
+reloads with ``save_pretrained``/``from_pretrained`` (its JSON holds only the dataclass fields; the
+estimator is rebuilt lazily and never serialized).
+
+Observation layouts accepted per camera ``<cam>``:
+
+* RGB ``observation.images.<cam>``: (B, 3, H, W) float in [0, 1] (the policy layout), or unbatched
+  (3, H, W) / (H, W, 3); uint8 is divided by 255.
+* depth ``observation.images.<cam>_depth``: (B, 1, H, W), or unbatched (1, H, W) / (H, W, 1) / (H, W);
+  float in ``depth_unit`` (metres by default; set "mm" for LeRobot datasets read with their default
+  ``depth_output_unit``), integer dtypes are millimetres.
+
+Output: ``observation.normal`` (one camera) or ``observation.normal.<cam>`` (several), float32
+(B, 3, H, W) in [-1, 1] for batched input, (3, H, W) for unbatched input; invalid pixels are 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
+from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
+
+from lerobot_normals.transforms import IMAGE_PREFIX, NormalAnnotator, camera_names, image_key
+
+__all__ = ["NormalEstimationProcessorStep"]
+
+
+@ProcessorStepRegistry.register("normal_estimation")
+@dataclass
+class NormalEstimationProcessorStep(ObservationProcessorStep):
+    """Adds surface normals estimated from each configured camera to the observation.
+
+    Fields: ``estimator`` (registered name: depth | dsine | marigold), ``estimator_options`` (its
+    keyword options), ``cameras`` (None = every ``observation.images.<cam>`` that is not a depth key),
+    ``intrinsics`` (3x3 at the image resolution), ``fovy_deg`` (vertical FOV used when
+    ``intrinsics`` is None; if both are None a 60 degree FOV across the longer side is assumed),
+    ``overwrite`` (recompute an existing normal key), ``depth_unit`` ("m" | "mm", for float depth).
+    """
+
+    estimator: str = "depth"
+    estimator_options: dict = field(default_factory=dict)
+    cameras: list[str] | None = None
+    intrinsics: list[list[float]] | None = None
+    fovy_deg: float | None = None
+    overwrite: bool = False
+    depth_unit: str = "m"
+
+    def __post_init__(self) -> None:
+        # Validates every field now, so a bad config fails at construction, not at the first frame.
+        self._annotator = NormalAnnotator(
+            estimator=self.estimator,
+            estimator_options=self.estimator_options,
+            cameras=self.cameras,
+            intrinsics=self.intrinsics,
+            fovy_deg=self.fovy_deg,
+            overwrite=self.overwrite,
+            depth_unit=self.depth_unit,
+        )
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        return self._annotator.add_normals(observation)
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "estimator": self.estimator,
+            "estimator_options": dict(self.estimator_options),
+            "cameras": None if self.cameras is None else list(self.cameras),
+            "intrinsics": None if self.intrinsics is None else [list(map(float, r)) for r in self.intrinsics],
+            "fovy_deg": self.fovy_deg,
+            "overwrite": self.overwrite,
+            "depth_unit": self.depth_unit,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        """Declare ``observation.normal[.<cam>]`` as VISUAL (3, H, W), H and W taken from the camera."""
+        obs = dict(features.get(PipelineFeatureType.OBSERVATION, {}))
+        cameras = self.cameras if self.cameras is not None else camera_names(list(obs))
+        if not cameras:
+            return features
+        for cam, key in self._annotator.output_keys(cameras).items():
+            source = obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
+            if source is None:
+                cams = sorted(k for k in obs if k.startswith(IMAGE_PREFIX))
+                raise ValueError(f"normal_estimation: camera {cam!r} has no feature {image_key(cam)!r}; "
+                                 f"camera features are {cams}")
+            shape = tuple(source.shape)
+            height, width = (shape[1], shape[2]) if len(shape) == 3 and shape[0] in (1, 3) else shape[:2]
+            obs[key] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, int(height), int(width)))
+        return {**features, PipelineFeatureType.OBSERVATION: obs}
