@@ -1,0 +1,264 @@
+"""Configuration of the visuo-normal policy (``--policy.type=visuo_normal``).
+
+ResNet-18 encoders over RGB and/or surface normals (fusion ``rgb`` | ``normal`` | ``early`` | ``late``),
+features fed to a BAKU-style causal transformer that predicts action chunks, trained with MSE.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
+from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+
+FUSION_MODES = ("rgb", "normal", "early", "late")
+ENCODER_INITS = ("random", "imagenet", "path")
+
+OBS_IMAGE = "observation.image"
+OBS_IMAGES_PREFIX = "observation.images."
+OBS_NORMAL = "observation.normal"
+DEPTH_SUFFIX = "_depth"
+
+
+def is_normal_key(key: str) -> bool:
+    """``observation.normal`` or ``observation.normal.<camera>``."""
+    return key == OBS_NORMAL or key.startswith(OBS_NORMAL + ".")
+
+
+def is_depth_key(key: str) -> bool:
+    """LeRobot 0.6 depth cameras: ``observation.images.<camera>_depth``."""
+    return key.startswith(OBS_IMAGES_PREFIX) and key.endswith(DEPTH_SUFFIX)
+
+
+def rgb_camera_keys(features: dict[str, PolicyFeature]) -> list[str]:
+    """VISUAL features that are RGB cameras: not depth maps and not normal maps."""
+    return [
+        key
+        for key, ft in features.items()
+        if ft.type is FeatureType.VISUAL
+        and (key == OBS_IMAGE or key.startswith(OBS_IMAGES_PREFIX))
+        and not is_depth_key(key)
+    ]
+
+
+@PreTrainedConfig.register_subclass("visuo_normal")
+@dataclass
+class VisuoNormalConfig(PreTrainedConfig):
+    """Options of the visuo-normal policy.
+
+    Args:
+        fusion: ``rgb`` (RGB only), ``normal`` (normals only), ``early`` (RGB and normals stacked into 6
+            channels, one ResNet-18 whose first conv takes 6 channels) or ``late`` (one ResNet-18 per
+            modality, the two 512-d features joined by a 2-layer MLP).
+        camera: suffix of ``observation.images.<camera>``. If that key is absent and the dataset has exactly
+            one RGB camera, that one is used. Normals are read from ``observation.normal.<camera>`` or,
+            for a single camera, ``observation.normal``.
+        encoder_init: ``random`` (the paper's real-world setting), ``imagenet`` (torchvision weights; needs
+            them in the torch hub cache when offline) or ``path`` (``rgb_encoder_path`` /
+            ``normal_encoder_path``; for ``early`` the fused encoder is read from ``rgb_encoder_path``).
+        freeze_encoder: keep encoders frozen and in eval mode (BatchNorm statistics frozen too).
+        normal_estimator: estimator run live when a frame arrives without normals (e.g. ``"depth"``, which
+            needs ``observation.images.<camera>_depth``); None turns live estimation off.
+        feature_cache: cache frozen-encoder features by dataset frame ``index`` during training.
+        random_shift_pad: DrQ/BAKU-style random shift (pixels of replicate padding) applied identically to
+            RGB and normals during training; 0 = off. Turns the feature cache off.
+    """
+
+    # Input / output structure.
+    n_obs_steps: int = 1
+    chunk_size: int = 10
+    n_action_steps: int = 10
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            # Images reach the encoders as float [0, 1]; normals are never normalised (see processor).
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    # Perception.
+    fusion: str = "late"
+    camera: str = "wrist"
+    encoder_init: str = "random"
+    rgb_encoder_path: str | None = None
+    normal_encoder_path: str | None = None
+    freeze_encoder: bool = True
+    late_fusion_hidden_dim: int = 512
+    use_state: bool = True
+    channels_last: bool = True
+
+    # Live normal estimation (processor step inserted when set).
+    normal_estimator: str | None = None
+    normal_estimator_options: dict[str, Any] = field(default_factory=dict)
+
+    # Augmentation (spatial only; applied to RGB and normals alike).
+    random_shift_pad: int = 0
+
+    # Frozen-encoder feature cache.
+    feature_cache: bool = True
+    feature_cache_verify_every: int = 200
+
+    # Transformer head (BAKU-style causal transformer over [obs, state, action] tokens per step).
+    dim_model: int = 256
+    n_heads: int = 4
+    n_layers: int = 4
+    dim_feedforward: int = 1024
+    dropout: float = 0.1
+    action_head_hidden_dim: int = 256
+
+    # Inference.
+    temporal_ensemble_coeff: float | None = None
+
+    # Training presets.
+    optimizer_lr: float = 1e-4
+    optimizer_lr_encoder: float = 1e-5
+    optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 0
+    scheduler_decay_steps: int = 100_000
+    scheduler_decay_lr: float = 1e-6
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.fusion not in FUSION_MODES:
+            raise ValueError(f"fusion: expected one of {FUSION_MODES}, got {self.fusion!r}")
+        if self.encoder_init not in ENCODER_INITS:
+            raise ValueError(f"encoder_init: expected one of {ENCODER_INITS}, got {self.encoder_init!r}")
+        if self.encoder_init == "path":
+            needed = []
+            if self.fusion in ("rgb", "early", "late") and not self.rgb_encoder_path:
+                needed.append("rgb_encoder_path")
+            if self.fusion in ("normal", "late") and not self.normal_encoder_path:
+                needed.append("normal_encoder_path")
+            if needed:
+                raise ValueError(f"encoder_init='path' with fusion={self.fusion!r} needs {needed} to be set")
+        if self.n_obs_steps < 1:
+            raise ValueError(f"n_obs_steps: expected >= 1, got {self.n_obs_steps}")
+        if not 1 <= self.n_action_steps <= self.chunk_size:
+            raise ValueError(
+                f"n_action_steps must be in [1, chunk_size={self.chunk_size}], got {self.n_action_steps}"
+            )
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError(
+                "temporal_ensemble_coeff needs n_action_steps=1 (the policy is queried every step); "
+                f"got n_action_steps={self.n_action_steps}"
+            )
+        if self.dim_model % self.n_heads:
+            raise ValueError(f"dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}")
+        if self.random_shift_pad < 0:
+            raise ValueError(f"random_shift_pad: expected >= 0, got {self.random_shift_pad}")
+        visual = self.normalization_mapping.get("VISUAL", NormalizationMode.IDENTITY)
+        if visual not in (NormalizationMode.IDENTITY, NormalizationMode.MEAN_STD):
+            raise ValueError(
+                f"normalization_mapping['VISUAL'] must be IDENTITY or MEAN_STD (RGB only), got {visual}"
+            )
+
+    # ---- feature keys -------------------------------------------------------------------------------
+
+    @property
+    def uses_rgb(self) -> bool:
+        return self.fusion in ("rgb", "early", "late")
+
+    @property
+    def uses_normals(self) -> bool:
+        return self.fusion in ("normal", "early", "late")
+
+    @property
+    def rgb_key(self) -> str | None:
+        """The RGB camera key: ``observation.images.<camera>``, else the only RGB camera there is."""
+        cams = rgb_camera_keys(self.input_features)
+        wanted = OBS_IMAGES_PREFIX + self.camera
+        if wanted in cams:
+            return wanted
+        if len(cams) == 1:
+            return cams[0]
+        return None
+
+    @property
+    def camera_name(self) -> str | None:
+        key = self.rgb_key
+        if key is None:
+            return self.camera
+        return key[len(OBS_IMAGES_PREFIX) :] if key.startswith(OBS_IMAGES_PREFIX) else None
+
+    @property
+    def depth_key(self) -> str | None:
+        cam = self.camera_name
+        return None if cam is None else OBS_IMAGES_PREFIX + cam + DEPTH_SUFFIX
+
+    @property
+    def normal_key(self) -> str:
+        """``observation.normal.<camera>`` if declared, else ``observation.normal``."""
+        cam = self.camera_name
+        if cam is not None and f"{OBS_NORMAL}.{cam}" in self.input_features:
+            return f"{OBS_NORMAL}.{cam}"
+        return OBS_NORMAL
+
+    @property
+    def has_state(self) -> bool:
+        return self.use_state and self.robot_state_feature is not None
+
+    def validate_features(self) -> None:
+        """Raise a ValueError naming the keys the chosen fusion needs and what the inputs have."""
+        have = sorted(self.input_features)
+        if self.uses_rgb and self.rgb_key is None:
+            cams = rgb_camera_keys(self.input_features)
+            raise ValueError(
+                f"visuo_normal fusion={self.fusion!r} needs the RGB camera '{OBS_IMAGES_PREFIX}{self.camera}' "
+                f"(set --policy.camera=<name>); RGB cameras found: {cams}; input features: {have}"
+            )
+        if self.uses_normals and self.normal_key not in self.input_features:
+            if self.normal_estimator is None:
+                raise ValueError(
+                    f"visuo_normal fusion={self.fusion!r} needs normals '{self.normal_key}' "
+                    f"(or '{OBS_NORMAL}.<camera>'), which the inputs lack; annotate the dataset with "
+                    "`lerobot-normals annotate` or set --policy.normal_estimator=depth. "
+                    f"Input features: {have}"
+                )
+            if self.normal_estimator == "depth" and self.depth_key not in self.input_features:
+                raise ValueError(
+                    f"normal_estimator='depth' needs the depth camera '{self.depth_key}' to estimate "
+                    f"'{self.normal_key}'; input features: {have}"
+                )
+        if self.action_feature is None:
+            raise ValueError(f"visuo_normal needs an 'action' output feature; outputs: {sorted(self.output_features)}")
+        for key in ([self.rgb_key] if self.uses_rgb else []) + (
+            [self.normal_key] if self.uses_normals and self.normal_key in self.input_features else []
+        ):
+            shape = tuple(self.input_features[key].shape)
+            if len(shape) != 3 or shape[0] != 3:
+                raise ValueError(f"{key}: expected a (3, H, W) visual feature, got shape {shape}")
+
+    # ---- presets -------------------------------------------------------------------------------------
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig | None:
+        if self.scheduler_warmup_steps <= 0:
+            return None
+        return CosineDecayWithWarmupSchedulerConfig(
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+        )
+
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        return None if self.n_obs_steps == 1 else list(range(1 - self.n_obs_steps, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
