@@ -1,0 +1,1 @@
+"""LeRobot robots of lerobot-normals (``--robot.type=xarm``)."""

@@ -1,0 +1,303 @@
+"""Real-arm backend: xarm-python-sdk, servo mode 1, host-side streaming servo thread.
+
+Why a thread: the policy runs at 6 Hz, but ``set_servo_cartesian`` executes only the latest target
+and must be streamed densely (UFACTORY: user-side interpolation). Each policy step sets a segment
+from the pose currently commanded to the new goal (reference pose composed with the EE-frame delta);
+the thread streams poses interpolated along that segment at ``servo_hz`` (linear position, slerp
+rotation), so the arm moves smoothly and arrives at the goal at the end of the control period.
+
+Units: the SDK is created with ``is_radian=True``, so positions are mm and angles radians; this module
+converts to metres at its boundary and nowhere else.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from .backend import EEState
+from .config_xarm import (
+    SDK_DEFAULT_MAX_ROTATION,
+    SDK_DEFAULT_MAX_TRANSLATION,
+    SDK_DEFAULT_WORKSPACE_MAX,
+    SDK_DEFAULT_WORKSPACE_MIN,
+    XArmConfig,
+)
+from .errors import XArmError, XArmSDKError, XArmSDKNotInstalledError, split_return
+from .transforms import compose_ee_delta, interpolate_pose, matrix_to_rpy, rpy_to_matrix
+
+logger = logging.getLogger(__name__)
+
+MODE_POSITION = 0
+MODE_SERVO = 1
+STATE_MOTION = 0
+STATE_STOP = 4
+
+
+def import_xarm_api() -> type:
+    """Import ``XArmAPI`` lazily, so the plugin (and the sim backend) works without the SDK."""
+    try:
+        from xarm.wrapper import XArmAPI
+    except ImportError as err:
+        raise XArmSDKNotInstalledError(
+            "robot.backend=sdk needs xarm-python-sdk, which is not installed: "
+            "pip install 'lerobot_policy_normals[xarm]' (or pip install xarm-python-sdk). "
+            "For the simulator use --robot.backend=sim."
+        ) from err
+    return XArmAPI
+
+
+class SDKBackend:
+    """xArm 7 + xArm Gripper through ``XArmAPI``; see the module docstring for the control scheme."""
+
+    def __init__(self, config: XArmConfig, api_factory: Any = None):
+        self.config = config
+        self._api_factory = api_factory
+        self.api: Any = None
+        self.max_translation = config.max_translation or SDK_DEFAULT_MAX_TRANSLATION
+        self.max_rotation = config.max_rotation or SDK_DEFAULT_MAX_ROTATION
+        lo = config.workspace_min if config.workspace_min is not None else SDK_DEFAULT_WORKSPACE_MIN
+        hi = config.workspace_max if config.workspace_max is not None else SDK_DEFAULT_WORKSPACE_MAX
+        self.workspace = (np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+
+        self._api_lock = threading.RLock()  # the SDK socket is shared by the servo thread and the caller
+        self._seg_lock = threading.Lock()
+        self._segment: tuple | None = None  # (p0, R0, p1, R1, t0, duration)
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._fault: BaseException | None = None
+        self._measured: EEState | None = None
+        self._measured_t = 0.0
+        self._gripper_cmd: float | None = None
+        self.servo_ticks = 0  # number of servo targets streamed (diagnostics, tests)
+
+    # ------------------------------------------------------------------ SDK call helpers
+    def _call(self, name: str, *args, **kwargs) -> Any:
+        """Call ``XArmAPI.<name>`` and raise :class:`XArmSDKError` on a non-zero code."""
+        with self._api_lock:
+            ret = getattr(self.api, name)(*args, **kwargs)
+        code, value = split_return(ret)
+        if code != 0:
+            err, warn = self._controller_err_warn()
+            raise XArmSDKError(name, code, err, warn)
+        return value
+
+    def _controller_err_warn(self) -> tuple[int, int]:
+        try:
+            with self._api_lock:
+                code, value = split_return(self.api.get_err_warn_code())
+            if code == 0 and value:
+                return int(value[0]), int(value[1])
+        except Exception:  # diagnostics only: never hide the original error
+            logger.debug("get_err_warn_code failed", exc_info=True)
+        return 0, 0
+
+    def _settle(self) -> None:
+        if self.config.mode_change_wait_s > 0:
+            time.sleep(self.config.mode_change_wait_s)
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def is_connected(self) -> bool:
+        return self.api is not None and bool(getattr(self.api, "connected", True))
+
+    def connect(self) -> None:
+        factory = self._api_factory or import_xarm_api()
+        self.api = factory(self.config.ip, is_radian=True, do_not_open=True)
+        try:
+            with self._api_lock:
+                self.api.connect()
+            if not getattr(self.api, "connected", False):
+                raise XArmError(f"could not connect to the xArm controller at {self.config.ip}")
+            self._prepare_arm()
+            self._enter_servo_mode()
+            self._start_servo_thread()
+        except BaseException:
+            try:  # leave the arm stopped; the original error is the one to report
+                self.disconnect()
+            except BaseException:
+                logger.exception("xArm cleanup after a failed connect also failed")
+            raise
+
+    def _prepare_arm(self) -> None:
+        """Clear stale errors, enable motors, write safety limits and set up the gripper (mode 0)."""
+        cfg = self.config
+        self._call("clean_warn")
+        self._call("clean_error")
+        self._call("motion_enable", enable=True)
+        self._call("set_mode", MODE_POSITION)
+        self._call("set_state", STATE_MOTION)
+        self._settle()
+        self._call("set_collision_sensitivity", int(cfg.collision_sensitivity))
+        self._call("set_reduced_max_tcp_speed", float(cfg.max_tcp_speed_mm_s))
+        if cfg.fence:
+            self._call("set_reduced_tcp_boundary", self.fence_boundary_mm())
+            self._call("set_fence_mode", True)
+        self._call("set_reduced_mode", True)
+        self._call("set_gripper_mode", 0)
+        self._call("set_gripper_enable", True)
+        self._call("set_gripper_speed", float(cfg.gripper_speed))
+
+    def fence_boundary_mm(self) -> list[int]:
+        """Controller fence ``[x_max, x_min, y_max, y_min, z_max, z_min]`` in integer mm."""
+        m = self.config.fence_margin
+        lo, hi = self.workspace[0] - m, self.workspace[1] + m
+        out: list[int] = []
+        for axis in range(3):
+            out += [int(round(hi[axis] * 1000.0)), int(round(lo[axis] * 1000.0))]
+        return out
+
+    def _enter_servo_mode(self) -> None:
+        self._call("set_mode", MODE_SERVO)
+        self._call("set_state", STATE_MOTION)
+        self._settle()
+        state = self._read_measured()
+        with self._seg_lock:
+            self._segment = (state.position, state.rotation, state.position, state.rotation, time.monotonic(), 0.0)
+        lo, hi = self.workspace
+        if np.any(state.position < lo) or np.any(state.position > hi):
+            logger.warning(
+                "xArm TCP %s m is outside the workspace box %s..%s: steps will move it back inside",
+                np.round(state.position, 3).tolist(),
+                lo.tolist(),
+                hi.tolist(),
+            )
+
+    def _start_servo_thread(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._servo_loop, name="xarm-servo", daemon=True)
+        self._thread.start()
+
+    def _stop_servo_thread(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._thread = None
+
+    def disconnect(self) -> None:
+        """Stop streaming, put the arm in the stop state, close the socket; runs to the end on errors."""
+        self._stop_servo_thread()
+        if self.api is None:
+            return
+        errors: list[BaseException] = []
+        try:
+            self._call("set_state", STATE_STOP)
+        except BaseException as err:  # keep going: the socket must be closed regardless
+            errors.append(err)
+        try:
+            with self._api_lock:
+                self.api.disconnect()
+        except BaseException as err:
+            errors.append(err)
+        self.api = None
+        self._segment = None
+        self._gripper_cmd = None
+        if errors:
+            raise XArmError(f"xArm disconnect did not complete cleanly: {errors[0]}") from errors[0]
+
+    def recover(self) -> None:
+        """Clear controller errors and warnings, re-enable motion and re-enter servo mode in place."""
+        self._stop_servo_thread()
+        self._call("clean_error")
+        self._call("clean_warn")
+        self._call("motion_enable", enable=True)
+        self._fault = None
+        self._enter_servo_mode()
+        self._gripper_cmd = None
+        self._start_servo_thread()
+        logger.info("xArm recovered: errors cleared, servo mode re-entered at the measured pose")
+
+    def _check_fault(self) -> None:
+        if self._fault is None:
+            return
+        if self.config.auto_recover:
+            logger.warning("xArm servo loop failed (%s); auto_recover is on, recovering", self._fault)
+            self.recover()
+            return
+        raise self._fault
+
+    # ------------------------------------------------------------------ servo loop
+    def _servo_target(self, now: float) -> tuple[np.ndarray, np.ndarray]:
+        with self._seg_lock:
+            p0, R0, p1, R1, t0, duration = self._segment
+        alpha = 1.0 if duration <= 0 else (now - t0) / duration
+        return interpolate_pose(p0, R0, p1, R1, alpha)
+
+    def _servo_loop(self) -> None:
+        period = 1.0 / self.config.servo_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            p, R = self._servo_target(time.monotonic())
+            pose = [*(p * 1000.0).tolist(), *matrix_to_rpy(R).tolist()]
+            try:
+                self._call("set_servo_cartesian", pose, is_radian=True)
+            except BaseException as err:
+                self._fault = err
+                logger.error("xArm servo loop stopped: %s", err)
+                return
+            self.servo_ticks += 1
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+
+    # ------------------------------------------------------------------ backend interface
+    def _read_measured(self) -> EEState:
+        pose = self._call("get_position", is_radian=True)
+        if pose is None or len(pose) < 6:
+            raise XArmError(f"get_position returned {pose!r}, expected [x, y, z, roll, pitch, yaw]")
+        pulses = self._call("get_gripper_position")
+        cfg = self.config
+        gripper = 0.0 if pulses is None else (float(pulses) - cfg.gripper_open_pulse) / (
+            cfg.gripper_closed_pulse - cfg.gripper_open_pulse
+        )
+        state = EEState(
+            position=np.asarray(pose[:3], dtype=float) / 1000.0,
+            rotation=rpy_to_matrix(pose[3:6]),
+            gripper=float(np.clip(gripper, 0.0, 1.0)),
+        )
+        self._measured = state
+        self._measured_t = time.monotonic()
+        return state
+
+    def read_state(self) -> EEState:
+        self._check_fault()
+        return self._read_measured()
+
+    def read_images(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def reference_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        with self._seg_lock:
+            _, _, p_goal, R_goal, t0, duration = self._segment
+        m = self._measured
+        # Re-base on the measurement only if it was taken after the segment should have arrived and
+        # the arm is still far from it (blocked, or pushed away): otherwise targets would wind up.
+        if (
+            m is not None
+            and self._measured_t >= t0 + duration
+            and np.linalg.norm(m.position - p_goal) > self.config.max_tracking_error
+        ):
+            return m.position, m.rotation
+        return p_goal, R_goal
+
+    def send_ee_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
+        self._check_fault()
+        base_p, base_R = self.reference_pose()
+        goal_p, goal_R = compose_ee_delta(base_p, base_R, dp, dR)
+        now = time.monotonic()
+        start_p, start_R = self._servo_target(now)
+        with self._seg_lock:
+            self._segment = (start_p, start_R, goal_p, goal_R, now, 1.0 / self.config.fps)
+        cfg = self.config
+        if self._gripper_cmd is None or abs(gripper - self._gripper_cmd) > cfg.gripper_deadband:
+            pulses = cfg.gripper_open_pulse + gripper * (cfg.gripper_closed_pulse - cfg.gripper_open_pulse)
+            self._call("set_gripper_position", float(pulses), wait=False, speed=float(cfg.gripper_speed))
+            self._gripper_cmd = gripper
+        return dp, dR, gripper
