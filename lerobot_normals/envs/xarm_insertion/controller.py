@@ -1,0 +1,71 @@
+"""Differential inverse kinematics for the xArm 7: damped least squares on MuJoCo's site Jacobian.
+
+Why this and not a mocap weld: the real xArm is driven by streaming Cartesian servo targets that its
+controller turns into joint targets; here a DLS step (``dq = J^T (J J^T + lambda^2 I)^-1 e``, plus a
+null-space pull towards a comfortable posture for the redundant 7th DoF) runs at 120 Hz on the
+*commanded* joint vector and feeds the joint position servos. Joint limits and dynamics stay real.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from lerobot_normals.envs.xarm_insertion.kinematics import HOME_QPOS, JOINT_LIMITS, rotation_log
+
+__all__ = ["DLSInverseKinematics"]
+
+
+class DLSInverseKinematics:
+    """IK on a private kinematics-only ``MjData`` so the simulated state is never touched."""
+
+    def __init__(self, model: mujoco.MjModel, site: str = "tcp", damping: float = 0.02, posture_gain: float = 0.05):
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
+        jids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}") for i in range(1, 8)]
+        self.qadr = np.array([model.jnt_qposadr[j] for j in jids])
+        self.dofadr = np.array([model.jnt_dofadr[j] for j in jids])
+        self.lower = np.array([lo for lo, _ in JOINT_LIMITS])
+        self.upper = np.array([hi for _, hi in JOINT_LIMITS])
+        self.damping = damping
+        self.posture_gain = posture_gain
+        self.posture = np.array(HOME_QPOS)
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position and rotation matrix (base frame) at joint vector ``q``."""
+        self.data.qpos[self.qadr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.site_xpos[self.site_id].copy(), self.data.site_xmat[self.site_id].reshape(3, 3).copy()
+
+    def step(self, q: np.ndarray, pos: np.ndarray, rot: np.ndarray, max_dq: float = 0.2) -> np.ndarray:
+        """One DLS iteration from ``q`` towards the TCP pose (pos, rot); returns the new joint vector."""
+        cur_p, cur_r = self.forward(q)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
+        jac = np.vstack([self._jacp[:, self.dofadr], self._jacr[:, self.dofadr]])
+        err = np.concatenate([pos - cur_p, rotation_log(rot @ cur_r.T)])
+        jjt = jac @ jac.T + (self.damping**2) * np.eye(6)
+        dq = jac.T @ np.linalg.solve(jjt, err)
+        # null-space posture term keeps the elbow (redundant DoF) near the home configuration
+        pinv = jac.T @ np.linalg.inv(jjt)
+        dq += (np.eye(7) - pinv @ jac) @ (self.posture_gain * (self.posture - q))
+        norm = np.abs(dq).max()
+        if norm > max_dq:
+            dq *= max_dq / norm
+        return np.clip(q + dq, self.lower, self.upper)
+
+    def solve(
+        self, q0: np.ndarray, pos: np.ndarray, rot: np.ndarray, iters: int = 200, tol: float = 1e-6
+    ) -> tuple[np.ndarray, float]:
+        """Iterate :meth:`step` to convergence; returns (q, final position error in metres)."""
+        q = np.array(q0, dtype=np.float64)
+        for _ in range(iters):
+            q = self.step(q, pos, rot)
+            p, r = self.forward(q)
+            if np.linalg.norm(p - pos) < tol and np.linalg.norm(rotation_log(rot @ r.T)) < 1e-5:
+                break
+        p, _ = self.forward(q)
+        return q, float(np.linalg.norm(p - pos))

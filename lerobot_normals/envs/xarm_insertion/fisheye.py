@@ -1,0 +1,100 @@
+"""Emulated equidistant fisheye: render a wide pinhole view, then resample it with ``cv2.remap``.
+
+MuJoCo only renders pinhole cameras. The wrist camera of the real xArm setup is a fisheye, so we
+render one wide pinhole image (about twice the output resolution) and remap it to the equidistant
+model r = f * theta (OpenCV's ``cv2.fisheye`` model with k1..k4 = 0). RGB is resampled bilinearly;
+depth, normals and masks with nearest neighbour, so no value is ever blended across a depth edge.
+
+Depth stays z-depth (distance along the optical axis) of the surface point seen by each fisheye pixel.
+Normals are *not* recomputed from the fisheye depth (``depth_to_normals`` assumes a pinhole): they are
+computed on the pinhole render with its intrinsics and remapped with the same map. The pinhole and
+fisheye share the optical centre and axes, so normal vectors need no rotation. To back-project a
+fisheye pixel (u, v) with depth z: theta = |(u-cx, v-cy)| / f, direction
+d = (sin(theta) cos(phi), sin(theta) sin(phi), cos(theta)), point = z / cos(theta) * d.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+__all__ = ["EquidistantFisheye", "MIN_IMAGE_SIZE", "MAX_IMAGE_SIZE"]
+
+MIN_IMAGE_SIZE = 32
+MAX_IMAGE_SIZE = 512  # the pinhole render (2x) must fit the model's 1024 px offscreen buffer
+
+
+@dataclass
+class EquidistantFisheye:
+    """Square equidistant fisheye of ``size`` pixels with ``fov_deg`` across the image (edge to edge)."""
+
+    size: int
+    fov_deg: float = 100.0
+    render_scale: float = 2.0
+    pinhole_size: int = field(init=False)
+    pinhole_fovy_deg: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.size, int | np.integer) or not MIN_IMAGE_SIZE <= int(self.size) <= MAX_IMAGE_SIZE:
+            raise ValueError(
+                f"image_size must be an integer in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}] for the emulated fisheye "
+                f"(it renders a {self.render_scale:g}x pinhole view into a 1024 px buffer); got {self.size!r}"
+            )
+        corner_theta = math.radians(self.fov_deg / 2) * math.sqrt(2.0)
+        if not 0 < self.fov_deg < 180 or corner_theta >= math.radians(80):
+            raise ValueError(
+                f"fov_deg={self.fov_deg!r}: the image corners would be {math.degrees(corner_theta):.1f} deg off-axis; "
+                "a single pinhole render covers at most 80 deg, so fov_deg must be in (0, 113)"
+            )
+        self.size = int(self.size)
+        n = self.size
+        self.focal = (n / 2) / math.radians(self.fov_deg / 2)  # pixels per radian at the image edge
+        self.center = (n - 1) / 2
+        u, v = np.meshgrid(np.arange(n, dtype=np.float64), np.arange(n, dtype=np.float64))
+        du, dv = u - self.center, v - self.center
+        r = np.hypot(du, dv)
+        theta = r / self.focal
+        scale = np.where(r > 1e-9, np.tan(theta) / np.maximum(r, 1e-9), 1.0 / self.focal)
+        x, y = du * scale, dv * scale  # normalised pinhole coordinates
+        self._theta = theta.astype(np.float32)
+        half_extent = float(np.abs(np.concatenate([x.ravel(), y.ravel()])).max())
+        self.pinhole_size = int(round(n * self.render_scale))
+        # one extra pixel of margin so bilinear taps stay inside the render
+        m = self.pinhole_size
+        f_p = (m / 2 - 1.0) / half_extent
+        self.pinhole_fovy_deg = math.degrees(2 * math.atan((m / 2) / f_p))
+        c_p = (m - 1) / 2
+        self.map_x = (x * f_p + c_p).astype(np.float32)
+        self.map_y = (y * f_p + c_p).astype(np.float32)
+        self.pinhole_focal = f_p
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """3x3 fisheye intrinsics (fx = fy = pixels per radian); use with ``distortion`` in ``cv2.fisheye``."""
+        return np.array([[self.focal, 0.0, self.center], [0.0, self.focal, self.center], [0.0, 0.0, 1.0]])
+
+    @property
+    def distortion(self) -> np.ndarray:
+        """OpenCV fisheye k1..k4: all zero for the exact equidistant model."""
+        return np.zeros(4)
+
+    @property
+    def pinhole_intrinsics(self) -> np.ndarray:
+        m = self.pinhole_size
+        c = (m - 1) / 2
+        return np.array([[self.pinhole_focal, 0.0, c], [0.0, self.pinhole_focal, c], [0.0, 0.0, 1.0]])
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Off-axis angle [rad] of every fisheye pixel."""
+        return self._theta
+
+    def remap_rgb(self, image: np.ndarray) -> np.ndarray:
+        return cv2.remap(image, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def remap_nearest(self, image: np.ndarray) -> np.ndarray:
+        """Depth, normals (H, W, 3 float), masks and ids: nearest neighbour, never blended."""
+        return cv2.remap(image, self.map_x, self.map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
