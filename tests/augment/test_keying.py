@@ -1,0 +1,113 @@
+"""Chroma keyer: mask quality on sim green-screen renders, spill, numpy/torch agreement, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_normals.augment.backgrounds import BackgroundSource
+from lerobot_normals.augment.compose import GreenScreenAugmenter
+from lerobot_normals.augment.keying import ChromaKeyConfig, ChromaKeyer
+
+from gs_helpers import boundary_band, green_excess, iou, to_batch
+
+
+class _Grey(BackgroundSource):
+    """Neutral backdrop: any green left in the fringe band then comes from spill, not the background."""
+
+    def sample(self, n, height, width, generator):
+        return torch.full((n, 3, height, width), 0.5)
+
+
+@pytest.mark.parametrize("key_rgb", [(0, 177, 64), None], ids=["fixed_key", "auto_key"])
+def test_keyer_iou_on_sim_renders(sim_views, key_rgb):
+    keyer = ChromaKeyer(ChromaKeyConfig(key_rgb=key_rgb))
+    for view in sim_views:
+        alpha, found = keyer.matte_np(view.rgb)
+        assert found
+        assert 0.5 < view.background.mean() < 0.97  # the scene really has both fore- and background
+        assert iou(alpha > 0.5, view.background) >= 0.95
+
+
+def test_numpy_and_torch_mattes_agree(sim_views):
+    keyer = ChromaKeyer()
+    batch = torch.cat([to_batch(v.rgb) for v in sim_views[:3]])
+    alpha_t, found_t = keyer.matte(batch)
+    for i, view in enumerate(sim_views[:3]):
+        alpha_np, found_np = keyer.matte_np(view.rgb)
+        assert found_np and bool(found_t[i])
+        np.testing.assert_allclose(alpha_t[i, 0].numpy(), alpha_np, atol=1e-4)
+
+
+def test_spill_suppression_removes_green_fringe(sim_views):
+    before, after, source = [], [], []
+    for view in sim_views:
+        band = boundary_band(view.background)
+        source.append(green_excess(view.rgb)[band].mean())
+        for spill, out in ((False, before), (True, after)):
+            aug = GreenScreenAugmenter(1.0, backgrounds=_Grey(), key_config=ChromaKeyConfig(spill=spill))
+            comp = aug.apply_np(view.rgb, generator=torch.Generator().manual_seed(0))
+            out.append(green_excess(comp)[band].mean())
+    # The renders do carry spill (MSAA edges + green bounce light), and the clamp removes it.
+    assert np.mean(source) > 1.5
+    assert np.mean(before) > 1.0
+    assert np.mean(after) < 0.25 * np.mean(before)
+    assert np.mean(after) < 0.5  # well under one grey level: no visible fringe
+
+
+def test_pure_key_colour_and_no_key_colour():
+    keyer = ChromaKeyer()
+    green = np.zeros((16, 16, 3), np.uint8)
+    green[:] = (0, 177, 64)
+    alpha, found = keyer.matte_np(green)
+    assert found and np.allclose(alpha, 1.0)
+    grey = np.full((16, 16, 3), 120, np.uint8)
+    alpha, found = keyer.matte_np(grey)
+    assert not found and np.allclose(alpha, 0.0)
+    # auto key: nothing green -> not found, rather than keying an arbitrary colour
+    alpha, found = ChromaKeyer(ChromaKeyConfig(key_rgb=None)).matte_np(grey)
+    assert not found and np.allclose(alpha, 0.0)
+
+
+def test_soft_alpha_is_monotone_between_tolerances():
+    cfg = ChromaKeyConfig(morph_radius=0, feather_sigma=0.0)
+    keyer = ChromaKeyer(cfg)
+    # Walk from the key colour towards grey: the CbCr distance grows, alpha must fall from 1 to 0.
+    t = np.linspace(0, 1, 64)[:, None]
+    row = (np.array([0, 177, 64]) * (1 - t) + np.array([128, 128, 128]) * t).round().astype(np.uint8)
+    alpha, _ = keyer.matte_np(row[None].repeat(4, 0))
+    a = alpha[0]
+    assert a[0] == 1.0 and a[-1] == 0.0
+    assert np.all(np.diff(a) <= 1e-6)
+    assert ((a > 0.05) & (a < 0.95)).sum() >= 3  # a real soft ramp, not a step
+
+
+def test_morphology_removes_speckle():
+    frame = np.zeros((32, 32, 3), np.uint8)
+    frame[:] = (0, 177, 64)
+    frame[10, 10] = (200, 40, 40)  # one-pixel noise in the screen
+    frame[20:26, 20:26] = (200, 40, 40)  # a real object
+    alpha, _ = ChromaKeyer(ChromaKeyConfig(feather_sigma=0.0)).matte_np(frame)
+    assert alpha[10, 10] == 1.0
+    assert alpha[22, 22] == 0.0
+    alpha_raw, _ = ChromaKeyer(ChromaKeyConfig(feather_sigma=0.0, morph_radius=0)).matte_np(frame)
+    assert alpha_raw[10, 10] == 0.0
+
+
+def test_bad_input_raises_clear_errors():
+    keyer = ChromaKeyer()
+    with pytest.raises(TypeError, match="uint8"):
+        keyer.matte_np(np.zeros((8, 8, 3), np.float32))
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        keyer.matte_np(np.zeros((8, 8), np.uint8))
+    with pytest.raises(TypeError, match="float"):
+        keyer.matte(torch.zeros(1, 3, 8, 8, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="0-255"):
+        keyer.matte(torch.full((1, 3, 8, 8), 200.0))
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+        keyer.matte(torch.zeros(3, 8, 8))
+    with pytest.raises(ValueError, match="tol_inner"):
+        ChromaKeyConfig(tol_inner=50, tol_outer=40)
+    with pytest.raises(ValueError, match="key_rgb"):
+        ChromaKeyConfig(key_rgb=(0, 300, 0))
