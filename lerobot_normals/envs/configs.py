@@ -1,0 +1,123 @@
+"""LeRobot ``EnvConfig`` for the sim insertion suite: ``lerobot-eval --env.type=xarm_insertion``.
+
+Importing this module registers the gym ids (``lerobot_normals/XArm*-v0``) and the config. The
+``package_name`` override points LeRobot at this module instead of a ``gym_xarm_insertion`` package.
+The env preprocessor moves the float depth from ``observation.wrist_depth`` (B,H,W,1) to
+``observation.images.wrist_depth`` (B,1,H,W) metres, the key the generated datasets use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.processor import ObservationProcessorStep, PolicyProcessorPipeline, ProcessorStepRegistry
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
+
+from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
+from lerobot_normals.envs.xarm_insertion.fisheye import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
+from lerobot_normals.envs.xarm_insertion.gym_env import DEFAULT_EPISODE_STEPS, GYM_IDS, register_gym_envs
+
+__all__ = ["XArmInsertionEnvConfig", "WristDepthToImageStep"]
+
+register_gym_envs()
+
+_RAW_DEPTH = f"{OBS_STR}.wrist_depth"
+_DEPTH = f"{OBS_IMAGES}.wrist_depth"
+
+
+@dataclass
+@ProcessorStepRegistry.register(name="xarm_insertion_wrist_depth")
+class WristDepthToImageStep(ObservationProcessorStep):
+    """``observation.wrist_depth`` (B,H,W,1) metres -> ``observation.images.wrist_depth`` (B,1,H,W)."""
+
+    def observation(self, observation: dict) -> dict:
+        if _RAW_DEPTH not in observation:
+            return observation
+        out = dict(observation)
+        depth = torch.as_tensor(out.pop(_RAW_DEPTH)).float()
+        if depth.ndim == 3:  # unbatched (H, W, 1)
+            depth = depth.unsqueeze(0)
+        out[_DEPTH] = depth.permute(0, 3, 1, 2).contiguous()
+        return out
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        obs = features.get(PipelineFeatureType.OBSERVATION, {})
+        if _RAW_DEPTH in obs:
+            ft = obs.pop(_RAW_DEPTH)
+            h, w = ft.shape[:2]
+            obs[_DEPTH] = PolicyFeature(type=FeatureType.VISUAL, shape=(1, h, w))
+        return features
+
+
+@EnvConfig.register_subclass("xarm_insertion")
+@dataclass
+class XArmInsertionEnvConfig(EnvConfig):
+    """Simulated xArm 7 wrist-camera insertion (tasks: plug_in_socket, usb_insertion, card_swipe)."""
+
+    task: str | None = "plug_in_socket"
+    fps: int = 6
+    appearance: str = "train"
+    image_size: int = 128
+    render_profile: str = "fast"
+    geometry_shift: bool = False
+    distractors: bool = False
+    episode_length: int = DEFAULT_EPISODE_STEPS
+    render_mode: str = "rgb_array"
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(
+        default_factory=lambda: {
+            ACTION: ACTION,
+            "agent_pos": OBS_STATE,
+            "wrist": f"{OBS_IMAGES}.wrist",
+            "wrist_depth": _DEPTH,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        if self.task not in TASK_NAMES:
+            raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
+        if self.appearance not in APPEARANCE_NAMES:
+            raise ValueError(f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}")
+        if not MIN_IMAGE_SIZE <= int(self.image_size) <= MAX_IMAGE_SIZE:
+            raise ValueError(f"image_size must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {self.image_size}")
+        if self.render_profile not in ("fast", "default"):
+            raise ValueError(f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']")
+        if self.fps != 6:
+            raise ValueError(f"the suite runs at 6 Hz (the real robot's policy rate); fps must be 6, got {self.fps}")
+        n = int(self.image_size)
+        if not self.features:
+            self.features = {
+                ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,)),
+                "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(7,)),
+                "wrist": PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 3)),
+                "wrist_depth": PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 1)),
+            }
+
+    @property
+    def package_name(self) -> str:
+        return "lerobot_normals.envs.configs"
+
+    @property
+    def gym_id(self) -> str:
+        return GYM_IDS[self.task]
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "task": self.task,
+            "appearance": self.appearance,
+            "image_size": int(self.image_size),
+            "render_profile": self.render_profile,
+            "geometry_shift": self.geometry_shift,
+            "distractors": self.distractors,
+            "render_mode": self.render_mode,
+            "max_episode_steps": self.episode_length,
+        }
+
+    def get_env_processors(self):
+        return PolicyProcessorPipeline(steps=[WristDepthToImageStep()]), PolicyProcessorPipeline(steps=[])
