@@ -161,10 +161,9 @@ def test_clipping_step_limits_workspace_and_gripper(fake_sdk, tmp_path):
     robot.connect()
     try:
         robot.get_observation()
-        sent = robot.send_action(action(delta_x=0.3, delta_y=0.4, gripper=3.0))
-        d = np.array([sent["delta_x.pos"], sent["delta_y.pos"], sent["delta_z.pos"]])
-        assert np.linalg.norm(d) == pytest.approx(0.02)
-        assert d[0] / d[1] == pytest.approx(0.3 / 0.4)  # direction kept
+        sent = robot.send_action(action(delta_x=0.3, delta_y=-0.4, delta_z=0.005, gripper=3.0))
+        d = [sent["delta_x.pos"], sent["delta_y.pos"], sent["delta_z.pos"]]
+        assert d == pytest.approx([0.02, -0.02, 0.005])  # per axis, like the simulator
         assert sent["gripper.pos"] == 1.0
         sent = robot.send_action(action(gripper=-0.5))
         assert sent["gripper.pos"] == 0.0

@@ -2,7 +2,7 @@
 
 One config for both backends: ``backend=sdk`` drives the real arm through xarm-python-sdk,
 ``backend=sim`` drives the MuJoCo insertion suite. Fields left at ``None`` take a per-backend default
-(see :meth:`XArmConfig.resolved`), so ``--robot.type=xarm --robot.backend=sim`` alone is a working robot.
+(resolved by the backend), so ``--robot.type=xarm --robot.backend=sim`` alone is a working robot.
 """
 
 from __future__ import annotations
@@ -67,8 +67,9 @@ class XArmConfig(RobotConfig):
     # conservative default box, sim leaves bounds to the simulator.
     workspace_min: tuple[float, float, float] | None = None
     workspace_max: tuple[float, float, float] | None = None
-    # Largest translation (m, Euclidean norm) and rotation (rad, angle) per control step.
-    # None: the simulator's own limits in sim, 0.02 m / 0.1 rad on the real arm.
+    # Largest translation (m) and rotation (rad) per control step, per axis / per roll-pitch-yaw
+    # component, as the simulator clips. None: the simulator's limits (0.02 m, 0.15 rad) in sim,
+    # 0.02 m / 0.1 rad on the real arm.
     max_translation: float | None = None
     max_rotation: float | None = None
 

@@ -34,14 +34,7 @@ from .config_xarm import (
     WRIST_KEY,
     XArmConfig,
 )
-from .transforms import (
-    clip_norm,
-    matrix_to_rotvec,
-    matrix_to_rpy,
-    relative_ee_delta,
-    rotvec_to_matrix,
-    rpy_to_matrix,
-)
+from .transforms import matrix_to_rpy, relative_ee_delta, rpy_to_matrix
 
 logger = logging.getLogger(__name__)
 
@@ -158,6 +151,11 @@ class XArm(Robot):
         self._disconnect_all()
         logger.info("%s disconnected", self)
 
+    @check_if_not_connected
+    def reference_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Base-frame pose (position, rotation) that the next action's EE-frame delta is applied to."""
+        return self.backend.reference_pose()
+
     def recover(self) -> None:
         """Clear arm errors and continue (e.g. after a collision stop that a person has checked)."""
         self.backend.recover()
@@ -223,15 +221,16 @@ class XArm(Robot):
         )
 
     def clip_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
-        """Apply the per-step limits, the workspace box and the gripper range."""
+        """Apply the per-step limits (per axis), the workspace box and the gripper range."""
         b = self.backend
-        dp = clip_norm(np.asarray(dp, dtype=float), b.max_translation)
-        rv = clip_norm(matrix_to_rotvec(dR), b.max_rotation)
+        # Per axis, like the simulator (so sim and real data share one action semantics).
+        dp = np.clip(np.asarray(dp, dtype=float), -b.max_translation, b.max_translation)
+        rpy = np.clip(matrix_to_rpy(dR), -b.max_rotation, b.max_rotation)
         if b.workspace is not None:
             p, R = b.reference_pose()
             target = np.clip(p + R @ dp, b.workspace[0], b.workspace[1])
             dp = R.T @ (target - p)
-        return dp, rotvec_to_matrix(rv), float(np.clip(gripper, 0.0, 1.0))
+        return dp, rpy_to_matrix(rpy), float(np.clip(gripper, 0.0, 1.0))
 
     @check_if_not_connected
     def send_action(self, action: dict[str, Any]) -> dict[str, float]:

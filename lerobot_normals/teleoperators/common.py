@@ -1,0 +1,26 @@
+"""Helpers the xArm teleoperators share: action keys, the robot lookup, delta <-> dict."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lerobot_normals.robots.xarm import registry
+from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS
+from lerobot_normals.robots.xarm.transforms import matrix_to_rpy
+
+__all__ = ["ACTION_KEYS", "delta_to_action", "zero_action", "lookup_robot"]
+
+
+def delta_to_action(dp, dR, gripper: float) -> dict[str, float]:
+    """(tool-frame translation, rotation matrix, gripper) -> the robot's action dict."""
+    values = [*np.asarray(dp, dtype=float), *matrix_to_rpy(dR), float(gripper)]
+    return {k: float(v) for k, v in zip(ACTION_KEYS, values, strict=True)}
+
+
+def zero_action(gripper: float) -> dict[str, float]:
+    return delta_to_action(np.zeros(3), np.eye(3), gripper)
+
+
+def lookup_robot(robot_id: str | None):
+    """The connected ``XArm`` with this id (or the only one); None when there is none in this process."""
+    return registry.lookup(robot_id)
