@@ -1,0 +1,247 @@
+"""`lerobot-normals annotate` end to end on small LeRobot v3 datasets rendered from the reference scene."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from lerobot_normals.normals import decode_normals, intrinsics_from_fovy
+from lerobot_normals.normals.metrics import angular_error_deg
+from lerobot_normals.normals.reference_scene import ReferenceScene
+from lerobot_normals.scripts import annotate as annotate_mod
+
+H, W, FOVY = 48, 64, 60.0  # non-square on purpose: catches H/W swaps
+PNG_BOUND_DEG = 0.4  # worst case of 8-bit storage after renormalising (research note, codec docstring)
+
+
+def render_views(n: int) -> list:
+    """n views of the reference scene from a slowly moving 'front' camera (fovy 60)."""
+    scene = ReferenceScene(H, W)
+    cid = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA, "front")
+    base = scene.model.cam_pos[cid].copy()
+    views = []
+    for i in range(n):
+        scene.model.cam_pos[cid] = base + np.array([0.04 * i, 0.0, 0.015 * i])
+        mujoco.mj_forward(scene.model, scene.data)
+        views.append(scene.render("front"))
+    scene.close()
+    return views
+
+
+def build_dataset(root: Path, views: list, episodes: int, *, rgb_video: bool = False, depth: bool = True,
+                  depth_hw: tuple[int, int] | None = None, one_file_per_episode: bool = False) -> Path:
+    from lerobot.datasets import LeRobotDataset
+
+    img = {"dtype": "video" if rgb_video else "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
+    features = {
+        "observation.images.front": img,
+        "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
+        "action": {"dtype": "float32", "shape": (2,), "names": None},
+    }
+    dh, dw = depth_hw or (H, W)
+    if depth:
+        features["observation.images.front_depth"] = {
+            "dtype": "image", "shape": (dh, dw, 1), "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True},
+        }
+    kwargs = {"data_files_size_in_mb": 1e-6} if one_file_per_episode else {}
+    ds = LeRobotDataset.create("test/normals_src", fps=10, features=features, root=root, use_videos=rgb_video, **kwargs)
+    per_ep = len(views) // episodes
+    for ep in range(episodes):
+        for i, v in enumerate(views[ep * per_ep : (ep + 1) * per_ep]):
+            frame = {
+                "observation.images.front": v.rgb,
+                "observation.state": np.array([ep, i], np.float32),
+                "action": np.array([i, -ep], np.float32),
+                "task": "look at the scene",
+            }
+            if depth:
+                d = v.depth if depth_hw is None else v.depth[:dh, :dw]
+                frame["observation.images.front_depth"] = d[..., None].astype(np.float32)
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def tree_hashes(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+def interior_mask(view) -> np.ndarray:
+    """Valid pixels at least 2 px away from any geometry, crease (box edges) or validity edge."""
+    ids = np.where(view.valid, view.geom_ids, -2)
+    n = view.normals
+    keep = view.valid.copy()
+    for dy in range(-2, 3):
+        for dx in range(-2, 3):
+            keep &= np.roll(np.roll(ids, dy, 0), dx, 1) == ids
+            keep &= (np.roll(np.roll(n, dy, 1), dx, 2) * n).sum(0) > np.cos(np.radians(25.0))
+    keep[:2] = keep[-2:] = False
+    keep[:, :2] = keep[:, -2:] = False
+    return keep
+
+
+def args(src: Path, out: Path, *extra: str) -> list[str]:
+    return [f"--root={src}", "--repo_id=test/normals_src", f"--output_root={out}", "--estimator=depth",
+            "--camera=front", f"--fovy_deg={FOVY}", "--batch_size=3", *extra]
+
+
+@pytest.fixture(scope="module")
+def views() -> list:
+    return render_views(8)
+
+
+@pytest.fixture(scope="module")
+def video_source(tmp_path_factory, views) -> Path:
+    return build_dataset(tmp_path_factory.mktemp("src") / "ds", views, episodes=2, rgb_video=True)
+
+
+def test_annotate_writes_exact_normals_and_keeps_source(video_source: Path, views, tmp_path: Path) -> None:
+    from lerobot.datasets import LeRobotDataset
+
+    before = tree_hashes(video_source)
+    out = tmp_path / "out"
+    assert annotate_mod.main(args(video_source, out)) == 0
+    assert tree_hashes(video_source) == before, "the source dataset must stay byte-identical"
+    assert not (out / annotate_mod.PROGRESS_DIR).exists()
+
+    src = LeRobotDataset("test/normals_src", root=video_source, video_backend="pyav")
+    ds = LeRobotDataset("test/normals_src_normals", root=out, video_backend="pyav")
+    assert len(ds) == len(src) == 8
+    assert ds.meta.features["observation.normal"]["dtype"] == "image"
+    assert tuple(ds.meta.features["observation.normal"]["shape"]) == (H, W, 3)
+    # stats exist (lerobot-train needs them) with LeRobot's image layout
+    assert np.asarray(ds.meta.stats["observation.normal"]["mean"]).shape == (3, 1, 1)
+    # videos are copied byte for byte
+    vids = [p for p in before if p.startswith("videos/")]
+    assert vids and all(tree_hashes(out)[p] == before[p] for p in vids)
+
+    K = intrinsics_from_fovy(H, W, FOVY)
+    assert torch.allclose(K.double(), torch.from_numpy(views[0].intrinsics))
+    for idx in range(len(ds)):
+        item, ref = ds[idx], src[idx]
+        assert item["observation.normal"].shape == (3, H, W) and item["observation.normal"].dtype == torch.float32
+        for key in ("observation.state", "action", "observation.images.front_depth", "observation.images.front"):
+            assert torch.equal(item[key], ref[key]), key
+        normals, valid = decode_normals(item["observation.normal"])
+        view = views[idx]
+        mask = interior_mask(view)
+        assert mask.sum() > 0.5 * H * W
+        err = angular_error_deg(normals, torch.from_numpy(view.normals))
+        assert valid[0][torch.from_numpy(mask)].all()
+        assert err[torch.from_numpy(mask)].max() < PNG_BOUND_DEG
+        # background (no depth) stays invalid (0, 0, 0)
+        bg = torch.from_numpy(view.depth == 0)
+        assert not valid[0][bg].any()
+
+
+def test_rerun_on_finished_output_is_refused(video_source: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "something.txt").write_text("x")
+    with pytest.raises(ValueError, match="already exists and is not an unfinished annotation"):
+        annotate_mod.annotate(annotate_mod.AnnotateConfig(root=str(video_source), output_root=str(out), camera="front"))
+    assert annotate_mod.main(args(video_source, out)) == 2
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--camera=wrist"], r"no feature 'observation.images.wrist'.*\['front'\]"),
+        (["--estimator=nope"], r"unknown normal estimator 'nope'"),
+        (["--intrinsics=[[50,0,400],[0,50,20],[0,0,1]]"], r"principal point .* outside"),
+    ],
+)
+def test_bad_input_fails_before_any_work(video_source: Path, tmp_path: Path, extra, message) -> None:
+    out = tmp_path / "out"
+    cfg = annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(video_source, out, *extra))
+    with pytest.raises(ValueError, match=message):
+        annotate_mod.annotate(cfg)
+    assert not out.exists(), "nothing may be written before the inputs are checked"
+
+
+def test_missing_depth_and_resolution_mismatch(tmp_path: Path, views) -> None:
+    no_depth = build_dataset(tmp_path / "nodepth", views[:2], episodes=1, depth=False)
+    cfg = annotate_mod.AnnotateConfig(root=str(no_depth), output_root=str(tmp_path / "o1"), camera="front")
+    with pytest.raises(ValueError, match=r"needs the depth feature 'observation.images.front_depth'.*observation.images.front"):
+        annotate_mod.annotate(cfg)
+    mismatch = build_dataset(tmp_path / "mismatch", views[:2], episodes=1, depth_hw=(24, 32))
+    cfg = annotate_mod.AnnotateConfig(root=str(mismatch), output_root=str(tmp_path / "o2"), camera="front")
+    with pytest.raises(ValueError, match=r"resolution mismatch.*\(48, 64\).*\(24, 32\)"):
+        annotate_mod.annotate(cfg)
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
+
+
+def test_kill_and_resume_equals_uninterrupted(tmp_path: Path, views) -> None:
+    src = build_dataset(tmp_path / "src", views, episodes=4, one_file_per_episode=True)
+    assert len(list((src / "data").glob("*/*.parquet"))) == 4
+    before = tree_hashes(src)
+
+    clean = tmp_path / "clean"
+    assert annotate_mod.main(args(src, clean)) == 0
+
+    killed = tmp_path / "killed"
+    env = {**os.environ, annotate_mod.FILE_DELAY_ENV: "2.0"}
+    cmd = [sys.executable, "-m", "lerobot_normals.scripts.annotate", *args(src, killed)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not list((killed / "data").glob("*/*.parquet")):
+            assert proc.poll() is None, "annotate exited before it could be killed"
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    assert (killed / annotate_mod.PROGRESS_DIR / annotate_mod.PROGRESS_FILE).is_file()
+    assert len(list((killed / "data").glob("*/*.parquet"))) < 4
+
+    # a different setting must not silently continue someone else's run
+    with pytest.raises(ValueError, match="different source or with different settings"):
+        annotate_mod.annotate(annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, killed, "--fovy_deg=50")))
+
+    assert annotate_mod.main(args(src, killed)) == 0
+    assert tree_hashes(killed) == tree_hashes(clean)
+    assert tree_hashes(src) == before
+
+
+def test_validation_catches_corrupt_normals(tmp_path: Path, views) -> None:
+    src = build_dataset(tmp_path / "src", views[:2], episodes=1)
+    out = tmp_path / "out"
+    assert annotate_mod.main(args(src, out)) == 0
+    plan = annotate_mod.plan_annotation(annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, tmp_path / "x")))
+    plan.out_root = out
+    annotate_mod.validate_output(plan)  # the real output passes
+    # overwrite one stored normal with a non-unit colour and check the validator objects
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = out / plan.data_files[0]
+    table = pq.read_table(path)
+    cells = table.column("observation.normal").to_pylist()
+    cells[1] = {"bytes": annotate_mod._encode_png(np.full((H, W, 3), 128, np.uint8), 1), "path": cells[1]["path"]}
+    i = table.schema.get_field_index("observation.normal")
+    table = table.set_column(i, table.schema.field(i), pa.array(cells, type=table.schema.field(i).type))
+    pq.write_table(table, path)
+    with pytest.raises(RuntimeError, match=r"row 1 key observation.normal: \d+ pixels decode to non-unit"):
+        annotate_mod.validate_output(plan)
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["features"]["observation.normal"]["info"]["estimator"] == "depth"
