@@ -6,7 +6,16 @@ Convention (fixed for the whole project): normals are unit vectors in the OpenCV
 
 from __future__ import annotations
 
+import os
+import sys
+
 __version__ = "0.1.0"
+
+# Headless MuJoCo rendering by default on Linux machines without a display (servers, CI).
+# Must happen before anything imports mujoco; an explicit MUJOCO_GL always wins.
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 
 def register_all() -> None:
@@ -36,3 +45,12 @@ _REGISTERING_MODULES: list[str] = [
     "lerobot_normals.robots.xarm",  # --robot.type=xarm
     "lerobot_normals.teleoperators",  # --teleop.type=vr / xarm_keyboard / xarm_expert
 ]
+
+
+def __getattr__(name: str) -> object:
+    """Lazy top-level exports, so ``import lerobot_normals`` stays light (no torch/lerobot import)."""
+    if name == "NormalEstimationTransform":
+        from lerobot_normals.transforms import NormalEstimationTransform
+
+        return NormalEstimationTransform
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

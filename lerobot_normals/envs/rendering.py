@@ -7,19 +7,13 @@ depth and normals are identical between the two. Train and evaluate with the sam
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
+import mujoco  # headless (EGL) default is set in lerobot_normals/__init__.py
 import numpy as np
+import torch
 
-# Headless by default; a user with a display can still export MUJOCO_GL=glfw before importing.
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-
-import mujoco  # noqa: E402
-import torch  # noqa: E402
-
-from lerobot_normals.normals.geometry import intrinsics_from_fovy  # noqa: E402
+from lerobot_normals.normals.geometry import intrinsics_from_fovy
 
 __all__ = ["RENDER_PROFILES", "RenderProfile", "CameraRenderer", "RenderedFrame", "camera_to_world_opencv"]
 

@@ -31,7 +31,6 @@ __all__ = [
 ]
 
 DEFAULT_ASSUMED_FOV_DEG = 60.0
-_BIG = 1e30  # one-sided difference that never wins the "smaller jump" choice
 
 
 def intrinsics_from_fovy(
@@ -101,63 +100,55 @@ def depth_to_normals(
     if height < 2 or width < 2:
         raise ValueError(f"depth: need at least 2x2 pixels, got (H, W) = ({height}, {width})")
 
-    device = depth.device
     z = depth.to(torch.float32)
-    K = K.to(device=device, dtype=torch.float32)
-    fx = K[:, 0, 0].view(batch, 1, 1, 1)
-    fy = K[:, 1, 1].view(batch, 1, 1, 1)
-    u = torch.arange(width, device=device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(
-        batch, 1, 1, 1
-    )
-    v = torch.arange(height, device=device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(
-        batch, 1, 1, 1
-    )
-
-    if depth_is_range:
-        # range r -> z = r / |((u-cx)/fx, (v-cy)/fy, 1)|
+    K = K.to(device=depth.device, dtype=torch.float32)
+    fx, fy = K[:, 0, 0].view(batch, 1, 1, 1), K[:, 1, 1].view(batch, 1, 1, 1)
+    u = torch.arange(width, device=z.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(-1, 1, 1, 1)
+    v = torch.arange(height, device=z.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(-1, 1, 1, 1)
+    if depth_is_range:  # range r -> z = r / |((u-cx)/fx, (v-cy)/fy, 1)|
         z = z * torch.rsqrt((u / fx) ** 2 + (v / fy) ** 2 + 1.0)
 
+    # This function is memory-bound on CPUs, so it is written as few passes as possible, in place.
     valid = z > min_depth  # False for NaN
-    if max_depth is not None:
-        valid &= z < max_depth
-    else:
-        valid &= z < math.inf
+    valid &= z < (math.inf if max_depth is None else max_depth)
     # Inverse depth; invalid pixels become 0 ("at infinity"), so a step to them is a full jump.
-    w = torch.where(valid, z, 1.0).reciprocal_().mul_(valid)
-
+    w = torch.reciprocal(z).masked_fill_(~valid, 0.0)
     w_u, jump_u = _one_sided_derivative(w, dim=3)
     w_v, jump_v = _one_sided_derivative(w, dim=2)
 
-    # n ~ -(fx w_u, fy w_v, w - u w_u - v w_v); keep the minus sign by negating the derivatives.
-    normals = torch.empty((batch, 3, height, width), device=device, dtype=torch.float32)
+    normals = torch.empty((batch, 3, height, width), device=z.device, dtype=torch.float32)
     nx, ny, nz = normals[:, 0:1], normals[:, 1:2], normals[:, 2:3]
-    torch.mul(w_u, fx, out=nx).neg_()
-    torch.mul(w_v, fy, out=ny).neg_()
-    torch.addcmul(w, u, w_u, value=-1.0, out=nz).addcmul_(v, w_v, value=-1.0).neg_()
+    torch.mul(w_u, -fx, out=nx)
+    torch.mul(w_v, -fy, out=ny)
+    torch.mul(w_u, u, out=nz).addcmul_(w_v, v).sub_(w)
 
-    # Grazing test: tan(angle between normal and ray) ~ |f w_grad| / w. Using the smaller one-sided
-    # jump on each axis, both sides disagree when this exceeds tan(max angle); slivers land here too.
+    # Grazing test: tan(angle between normal and ray) ~ f |w'| / w. Using the smaller one-sided jump
+    # per axis, a pixel fails only when both sides disagree with it (slivers land here too).
     tan_max = math.tan(math.radians(max_grazing_angle_deg))
-    valid &= torch.maximum(jump_u * fx, jump_v * fy) <= tan_max * w
-    norm = torch.linalg.vector_norm(normals, dim=1, keepdim=True)
-    normals.div_(norm.clamp_min_(1e-30)).mul_(valid)
+    valid &= torch.maximum(jump_u.mul_(fx), jump_v.mul_(fy)) <= w.mul_(tan_max)
+    scale = nx * nx
+    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)
+    normals.mul_(scale)
     return normals, valid
 
 
 def _one_sided_derivative(w: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per pixel, the forward or backward difference of ``w`` along ``dim``, whichever is smaller.
+    """Per pixel, the backward or forward difference of ``w`` along ``dim``, whichever is smaller.
 
-    Returns the signed derivative and its absolute value. Image borders use the only side there is.
+    Returns the signed derivative and its absolute value. Border pixels use the only side they have.
     """
-    diff = torch.diff(w, dim=dim)
-    pad_shape = list(w.shape)
-    pad_shape[dim] = 1
-    big = torch.full(pad_shape, _BIG, dtype=w.dtype, device=w.device)
-    backward = torch.cat([big, diff], dim=dim)  # w[i] - w[i-1]
-    forward = torch.cat([diff, big], dim=dim)  # w[i+1] - w[i]
-    abs_b, abs_f = backward.abs(), forward.abs()
-    take_backward = abs_b < abs_f
-    return torch.where(take_backward, backward, forward), torch.minimum(abs_b, abs_f)
+    n = w.shape[dim]
+    diff = w.narrow(dim, 1, n - 1) - w.narrow(dim, 0, n - 1)
+    mag = diff.abs()
+    deriv, jump = torch.empty_like(w), torch.empty_like(w)
+    backward, forward = diff.narrow(dim, 0, n - 2), diff.narrow(dim, 1, n - 2)
+    mag_b, mag_f = mag.narrow(dim, 0, n - 2), mag.narrow(dim, 1, n - 2)
+    torch.where(mag_b < mag_f, backward, forward, out=deriv.narrow(dim, 1, n - 2))
+    torch.minimum(mag_b, mag_f, out=jump.narrow(dim, 1, n - 2))
+    for src, dst in ((0, 0), (n - 2, n - 1)):
+        deriv.narrow(dim, dst, 1).copy_(diff.narrow(dim, src, 1))
+        jump.narrow(dim, dst, 1).copy_(mag.narrow(dim, src, 1))
+    return deriv, jump
 
 
 def _pinhole(fx: float, fy: float, cx: float, cy: float, dtype: torch.dtype) -> torch.Tensor:
@@ -186,10 +177,10 @@ def _check_intrinsics(intrinsics: torch.Tensor, batch: int) -> torch.Tensor:
         raise ValueError(
             f"intrinsics: expected a torch.Tensor of shape (B, 3, 3) or (3, 3), got {type(intrinsics).__name__}"
         )
+    if intrinsics.shape[-2:] != (3, 3) or intrinsics.ndim not in (2, 3):
+        raise ValueError(f"intrinsics: expected shape (B, 3, 3) or (3, 3), got {tuple(intrinsics.shape)}")
     if intrinsics.ndim == 2:
         intrinsics = intrinsics.unsqueeze(0)
-    if intrinsics.ndim != 3 or intrinsics.shape[1:] != (3, 3):
-        raise ValueError(f"intrinsics: expected shape (B, 3, 3) or (3, 3), got {tuple(intrinsics.shape)}")
     if intrinsics.shape[0] not in (1, batch):
         raise ValueError(
             f"intrinsics: batch size {intrinsics.shape[0]} does not match depth batch size {batch}"

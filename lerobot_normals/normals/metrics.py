@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 __all__ = ["angular_error_deg", "normal_error_stats", "THRESHOLDS_DEG"]
@@ -56,7 +57,7 @@ def normal_error_stats(
         raise ValueError("normal_error_stats: no valid pixel to evaluate")
     stats = {
         "mean": e.mean().item(),
-        "median": e.median().item(),
+        "median": float(np.median(e.cpu().numpy())),  # the midpoint average, as numpy/DSINE define it
         "rmse": math.sqrt((e**2).mean().item()),
         "n_valid": int(e.numel()),
     }

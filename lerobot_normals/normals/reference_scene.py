@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -51,6 +52,26 @@ class ReferenceView:
     normals: np.ndarray  # (3, H, W) float32 exact normals, canonical frame, 0 where invalid
     valid: np.ndarray  # (H, W) bool
     geom_ids: np.ndarray  # (H, W) int32, -1 = background
+
+    def edge_mask(self, radius: int = 2, crease_deg: float = 20.0) -> np.ndarray:
+        """Pixels within ``radius`` of a silhouette (geom change) or a crease (true normals differ).
+
+        Normals are ill-defined exactly there, so accuracy is reported separately for these pixels.
+        """
+        seg, n = self.geom_ids, self.normals
+        cos_crease = np.cos(np.radians(crease_deg))
+        edge = np.zeros(seg.shape, bool)
+        for axis in (0, 1):
+            a = [slice(None)] * 2
+            b = [slice(None)] * 2
+            a[axis], b[axis] = slice(1, None), slice(None, -1)
+            differs = (seg[tuple(a)] != seg[tuple(b)]) | (
+                (n[(slice(None), *a)] * n[(slice(None), *b)]).sum(0) < cos_crease
+            )
+            edge[tuple(a)] |= differs
+            edge[tuple(b)] |= differs
+        size = 2 * radius + 1
+        return cv2.dilate(edge.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
 
 
 class ReferenceScene:

@@ -1,0 +1,75 @@
+"""Speed and accuracy of depth_to_normals beside kornia.geometry.depth_to_normals, in the same run.
+
+    .venv/bin/python benchmarks/bench_depth_to_normals.py [--seconds 2]
+
+Prints frames/s for both at 128x128 and 224x224, batch 1 and 64, on the CPU, the ratio, and the
+accuracy of both on the rendered reference scene (interior pixels and pixels near depth edges).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import kornia
+import torch
+
+from lerobot_normals.normals import depth_to_normals, intrinsics_from_fovy, normal_error_stats
+from lerobot_normals.normals.reference_scene import ReferenceScene
+
+
+def frames_per_second(fn, batch: int, seconds: float) -> float:
+    fn()
+    best = 0.0
+    for _ in range(3):  # best of three windows: the machine is shared and noisy
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds / 3:
+            fn()
+            n += 1
+        best = max(best, n * batch / (time.perf_counter() - start))
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seconds", type=float, default=2.0)
+    args = parser.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}, torch {torch.__version__}")
+
+    scene = ReferenceScene(128, 128)
+    print("\nspeed (frames/s, CPU)")
+    print(f"{'size':>6}{'batch':>7}{'ours':>10}{'kornia':>10}{'ratio':>8}")
+    for size in (128, 224):
+        if size != 128:
+            scene.close()
+            scene = ReferenceScene(size, size)
+        view = scene.render("front")
+        for batch in (1, 64):
+            depth = torch.from_numpy(view.depth)[None, None].repeat(batch, 1, 1, 1)
+            K = intrinsics_from_fovy(size, size, 60.0).expand(batch, 3, 3)
+            ours = frames_per_second(lambda: depth_to_normals(depth, K), batch, args.seconds)
+            theirs = frames_per_second(lambda: kornia.geometry.depth.depth_to_normals(depth, K), batch, args.seconds)
+            print(f"{size:>6}{batch:>7}{ours:>10.0f}{theirs:>10.0f}{ours / theirs:>7.1f}x")
+
+    print("\naccuracy on the reference scene, 224x224 (degrees; edges = within 2 px of a silhouette or crease)")
+    print(f"{'camera':<9}{'ours interior':>14}{'kornia interior':>16}{'ours edges':>12}{'kornia edges':>14}{'ratio':>7}")
+    for camera in scene.cameras:
+        view = scene.render(camera)
+        depth = torch.from_numpy(view.depth)[None, None]
+        K = torch.from_numpy(view.intrinsics).float()[None]
+        gt = torch.from_numpy(view.normals)[None]
+        truth, edges = torch.from_numpy(view.valid), torch.from_numpy(view.edge_mask())
+        ours, valid = depth_to_normals(depth, K)
+        theirs = -kornia.geometry.depth.depth_to_normals(depth, K)  # kornia's normals face away
+        keep = valid[0, 0]
+        oi = normal_error_stats(ours, gt, (truth & ~edges & keep)[None])["mean"]
+        ki = normal_error_stats(theirs, gt, (truth & ~edges)[None])["mean"]
+        oe = normal_error_stats(ours, gt, (truth & edges & keep)[None])["mean"]
+        ke = normal_error_stats(theirs, gt, (truth & edges)[None])["mean"]
+        print(f"{camera:<9}{oi:>14.3f}{ki:>16.3f}{oe:>12.2f}{ke:>14.2f}{ke / oe:>6.1f}x")
+    scene.close()
+
+
+if __name__ == "__main__":
+    main()
