@@ -102,17 +102,11 @@ class DSINEEstimator(NormalEstimator):
                     **kwargs,
                 )
         except offline_errors() as err:
-            hub_dir = torch.hub.get_dir()
-            raise download_error(
-                f"DSINE from torch.hub repo {self.repo!r}",
-                "DSINE is fetched at run time (non-commercial licence, never bundled). While online, run once:\n"
-                f"  python -c \"import torch; torch.hub.load('{DSINE_HUB_REPO}', 'DSINE', trust_repo=True)\"\n"
-                f"which puts the code under {hub_dir}/ and the weights ({DSINE_WEIGHTS_URL}) under "
-                f"{hub_dir}/checkpoints/dsine.pt. DSINE's encoder also downloads ImageNet EfficientNet-B5 weights "
-                f"(geffnet) into {hub_dir}/checkpoints/. Or pass estimator_options checkpoint=/path/to/dsine.pt "
-                "and source='local' with repo=/path/to/a/DSINE-hub checkout.",
-                err,
-            ) from err
+            raise self._offline_error(err) from err
+        except RuntimeError as err:  # torch.hub's own "no internet connection and not in the cache"
+            if "internet" in str(err).lower():
+                raise self._offline_error(err) from err
+            raise
         model = getattr(loaded, "model", loaded)
         if not isinstance(model, torch.nn.Module):
             raise RuntimeError(f"dsine: torch.hub entry point {self.entrypoint!r} returned {type(loaded).__name__}, "
@@ -121,6 +115,19 @@ class DSINEEstimator(NormalEstimator):
         if isinstance(getattr(model, "pixel_coords", None), torch.Tensor):
             model.pixel_coords = model.pixel_coords.to(self.device)
         return model
+
+    def _offline_error(self, err: BaseException) -> RuntimeError:
+        hub_dir = torch.hub.get_dir()
+        return download_error(
+            f"DSINE from torch.hub repo {self.repo!r}",
+            "DSINE is fetched at run time (non-commercial licence, never bundled). While online, run once:\n"
+            f"  python -c \"import torch; torch.hub.load('{DSINE_HUB_REPO}', 'DSINE', trust_repo=True)\"\n"
+            f"which puts the code under {hub_dir}/ and the weights ({DSINE_WEIGHTS_URL}) under "
+            f"{hub_dir}/checkpoints/dsine.pt. DSINE's encoder also downloads ImageNet EfficientNet-B5 weights "
+            f"(geffnet) into {hub_dir}/checkpoints/. Or pass estimator_options checkpoint=/path/to/dsine.pt "
+            "and source='local' with repo=/path/to/a/DSINE-hub checkout.",
+            err,
+        )
 
     def preprocess(self, rgb: torch.Tensor, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple]:
         """Pad to multiples of 32, ImageNet-normalise, shift a *copy* of the intrinsics by the padding."""
