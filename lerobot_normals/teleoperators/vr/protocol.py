@@ -122,8 +122,9 @@ class _Receiver:
         self._latest_recv_t = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.n_received = 0
-        self.n_rejected = 0
+        self.n_received = 0  # accepted (newest) messages
+        self.n_rejected = 0  # malformed packets
+        self.n_dropped = 0  # valid but older than the newest (reordered datagrams)
 
     def _accept(self, data: bytes) -> None:
         try:
@@ -140,6 +141,7 @@ class _Receiver:
             old = self._latest
             # Newest wins: drop reordered datagrams, but accept a restarted sender (seq back to 0).
             if old is not None and msg.seq <= old.seq and now - self._latest_recv_t < self.restart_after_s:
+                self.n_dropped += 1
                 return
             self._latest = msg
             self._latest_recv_t = now
