@@ -19,7 +19,7 @@ from lerobot_normals.envs.xarm_insertion.kinematics import matrix_to_rpy, pose_m
 if TYPE_CHECKING:
     from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
 
-__all__ = ["expert_action", "add_action_noise"]
+__all__ = ["expert_action", "add_action_noise", "noise_weight"]
 
 _HOVER = 0.012  # tip height above the opening while aligning [m]
 _FAR_SPEED = 0.007  # m per step far from the fixture
@@ -109,6 +109,19 @@ def add_action_noise(action: np.ndarray, rng: np.random.Generator, scale: float 
     noisy[:3] += rng.normal(0.0, 0.002 * scale, size=3)
     noisy[3:6] += rng.normal(0.0, 0.015 * scale, size=3)
     return noisy
+
+
+def noise_weight(sim: XArmInsertionSim) -> float:
+    """How much injected noise the current phase tolerates: full while approaching, 5% at the opening.
+
+    Millimetre-clearance insertion cannot be finished under 2 mm/step noise; demos still get diverse,
+    recoverable approaches, and small perturbations (which the expert corrects) during the insertion.
+    """
+    p, _ = sim.tip_in_fixture()
+    if sim.task.kind == "swipe":
+        return 0.05 if abs(p[1]) < 0.004 and p[2] < 0.03 else 1.0
+    near = float(np.hypot(p[0], p[1])) < 0.008 and p[2] < 0.025
+    return 0.05 if near else 1.0
 
 
 def _exp(v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,215 @@
+"""``lerobot-normals generate``: record scripted-expert demos of the sim insertion suite as a LeRobotDataset v3.
+
+Why it looks like this:
+- Demos are DART-style: the expert's action is perturbed (Gaussian noise plus rare bursts) before it is
+  executed, while the *clean* expert action is recorded as the label, so the data shows recoveries
+  from off-nominal states with correct actions (``--record_executed_action=true`` stores the executed
+  one instead).
+- Depth is LeRobot 0.6's native depth feature, ``observation.images.wrist_depth`` (H,W,1) float32 metres,
+  an ``image`` feature (lossless float TIFF) with ``info.is_depth_map`` and ``depth_unit`` = "m"; normals
+  are ``depth_to_normals`` of the rendered depth, ``encode_normals``-ed and stored as PNG
+  (``observation.normal``), never video.
+- Crash safety: the dataset is written to ``<root>.partial`` and renamed to ``root`` only after
+  ``finalize()``; an existing ``root`` is never touched, and a leftover ``.partial`` (a killed run) is an
+  error unless ``--overwrite_partial=true``.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+import numpy as np
+
+__all__ = ["GenerateConfig", "generate", "main", "dataset_features"]
+
+
+@dataclass
+class GenerateConfig:
+    task: str = "plug_in_socket"
+    episodes: int = 50
+    appearance: str = "train"
+    # output directory of the new dataset; must not exist
+    root: str | None = None
+    repo_id: str | None = None  # default: local/xarm_<task>_<appearance>
+    seed: int = 0
+    image_size: int = 128
+    render_profile: str = "fast"
+    geometry_shift: bool = False
+    distractors: bool = False
+    # action noise scale for DART-style demos (0 = clean expert)
+    noise_scale: float = 1.0
+    record_executed_action: bool = False
+    # store the RGB stream as video (AV1 via LeRobot) instead of PNG images
+    video: bool = True
+    # episode length bounds in frames at 6 Hz (5-10 s)
+    min_frames: int = 30
+    max_frames: int = 60
+    # frames recorded after success (the expert holds the seated pose)
+    hold_frames: int = 6
+    # episodes whose expert run fails are discarded; stop after this many failures
+    max_failures: int = 20
+    overwrite_partial: bool = False
+
+    def __post_init__(self) -> None:
+        from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
+
+        if self.task not in TASK_NAMES:
+            raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
+        if self.appearance not in APPEARANCE_NAMES:
+            raise ValueError(f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}")
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if not 1 <= self.min_frames <= self.max_frames:
+            raise ValueError(f"need 1 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
+
+
+def dataset_features(image_size: int, video: bool) -> dict:
+    from lerobot_normals.envs.xarm_insertion.sim import ACTION_NAMES, STATE_NAMES
+
+    n = int(image_size)
+    return {
+        "observation.images.wrist": {
+            "dtype": "video" if video else "image",
+            "shape": (n, n, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.images.wrist_depth": {
+            "dtype": "image",
+            "shape": (n, n, 1),
+            "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True},
+        },
+        "observation.normal": {"dtype": "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (7,), "names": list(STATE_NAMES)},
+        "action": {"dtype": "float32", "shape": (7,), "names": list(ACTION_NAMES)},
+    }
+
+
+def _encoded_normals(sim) -> np.ndarray:
+    import torch
+
+    from lerobot_normals.normals import encode_normals
+
+    n, valid = sim.normals()
+    return encode_normals(torch.from_numpy(n), torch.from_numpy(valid)[..., None], channel_dim=-1).numpy()
+
+
+def _run_episode(sim, cfg: GenerateConfig, seed: int) -> list[dict] | None:
+    """One expert episode; returns its frames, or None if the expert did not succeed."""
+    from lerobot_normals.envs.xarm_insertion.experts import add_action_noise, noise_weight
+
+    obs = sim.reset(seed=seed)
+    obs["normal"] = _encoded_normals(sim)
+    rng = np.random.default_rng([seed, 7])
+    frames: list[dict] = []
+    success_at: int | None = None
+    burst = 0
+    while len(frames) < cfg.max_frames:
+        clean = sim.expert_action()
+        weight = noise_weight(sim)
+        scale = cfg.noise_scale * weight
+        if burst > 0 and weight == 1.0:
+            burst -= 1
+            scale *= 4.0
+        elif cfg.noise_scale > 0 and weight == 1.0 and rng.random() < 0.05:
+            burst = 2
+        executed = add_action_noise(clean, rng, scale) if scale > 0 and success_at is None else clean
+        applied = sim.apply_action(executed)
+        label = applied if cfg.record_executed_action else sim.clip_action(clean).astype(np.float32)
+        frames.append(
+            {
+                "observation.images.wrist": obs["wrist"],
+                "observation.images.wrist_depth": obs["wrist_depth"],
+                "observation.normal": obs["normal"],
+                "observation.state": obs["state"],
+                "action": label,
+            }
+        )
+        obs = sim.observation()
+        obs["normal"] = _encoded_normals(sim)
+        if success_at is None and sim.is_success():
+            success_at = len(frames)
+        if success_at is not None and len(frames) >= max(cfg.min_frames, success_at + cfg.hold_frames):
+            return frames
+    return None
+
+
+def generate(cfg: GenerateConfig) -> Path:
+    """Write the dataset and return its root."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+
+    if cfg.root is None:
+        raise ValueError("--root is required (the new dataset's directory; it must not exist)")
+    root = Path(cfg.root).expanduser().resolve()
+    partial = root.with_name(root.name + ".partial")
+    if root.exists():
+        raise FileExistsError(f"{root} already exists; refusing to overwrite it (pick a new --root)")
+    if partial.exists():
+        if not cfg.overwrite_partial:
+            raise FileExistsError(
+                f"{partial} is left over from an interrupted run (its dataset is incomplete); "
+                "delete it or pass --overwrite_partial=true to start over"
+            )
+        shutil.rmtree(partial)
+    partial.parent.mkdir(parents=True, exist_ok=True)
+    repo_id = cfg.repo_id or f"local/xarm_{cfg.task}_{cfg.appearance}"
+    sim = XArmInsertionSim(
+        cfg.task,
+        appearance=cfg.appearance,
+        image_size=cfg.image_size,
+        render_profile=cfg.render_profile,
+        geometry_shift=cfg.geometry_shift,
+        distractors=cfg.distractors,
+    )
+    ds = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=sim.control_hz,
+        features=dataset_features(sim.image_size, cfg.video),
+        root=partial,
+        robot_type="xarm7_sim",
+        use_videos=cfg.video,
+    )
+    t0 = time.time()
+    failures, seed, saved = 0, cfg.seed, 0
+    try:
+        while saved < cfg.episodes:
+            frames = _run_episode(sim, cfg, seed)
+            seed += 1
+            if frames is None:
+                failures += 1
+                logging.warning("expert failed on seed %d (%d failures so far)", seed - 1, failures)
+                if failures > cfg.max_failures:
+                    raise RuntimeError(f"the expert failed {failures} times; aborting (dataset left at {partial})")
+                continue
+            for frame in frames:
+                ds.add_frame({**frame, "task": sim.task_description})
+            ds.save_episode()
+            saved += 1
+            logging.info("episode %d/%d: %d frames (seed %d)", saved, cfg.episodes, len(frames), seed - 1)
+    finally:
+        ds.finalize()
+        sim.close()
+    partial.rename(root)
+    print(
+        f"wrote {saved} episodes ({failures} expert failures skipped) of {cfg.task}/{cfg.appearance} "
+        f"to {root} in {time.time() - t0:.0f} s"
+    )
+    return root
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    cfg = draccus.parse(config_class=GenerateConfig, args=argv)
+    generate(cfg)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
