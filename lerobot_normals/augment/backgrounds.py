@@ -67,7 +67,9 @@ def _colours(generator: torch.Generator, n: int) -> torch.Tensor:
 def _coords(n: int, height: int, width: int, generator: torch.Generator) -> torch.Tensor:
     """Per-image rotated pixel coordinates (n, H, W), in pixels along a random direction."""
     theta = _rand(generator, n, 1, 1) * math.pi
-    yy, xx = torch.meshgrid(torch.arange(height, dtype=torch.float32), torch.arange(width, dtype=torch.float32), indexing="ij")
+    yy, xx = torch.meshgrid(
+        torch.arange(height, dtype=torch.float32), torch.arange(width, dtype=torch.float32), indexing="ij"
+    )
     return xx * torch.cos(theta) + yy * torch.sin(theta), -xx * torch.sin(theta) + yy * torch.cos(theta)
 
 
@@ -99,7 +101,9 @@ class ColourField(BackgroundSource):
 class FractalNoise(BackgroundSource):
     """Multi-octave value noise tinted between two random colours (Perlin-like clutter)."""
 
-    def __init__(self, octaves: int = 4, base_cells: tuple[int, int] = (2, 8), persistence: float = 0.55) -> None:
+    def __init__(
+        self, octaves: int = 4, base_cells: tuple[int, int] = (2, 8), persistence: float = 0.55
+    ) -> None:
         self.octaves, self.base_cells, self.persistence = int(octaves), tuple(base_cells), float(persistence)
 
     def sample(self, n: int, height: int, width: int, generator: torch.Generator) -> torch.Tensor:
@@ -177,7 +181,9 @@ class Procedural(BackgroundSource):
     def __init__(self, families: tuple[str, ...] | list[str] = PROCEDURAL_FAMILIES) -> None:
         unknown = [f for f in families if f not in PROCEDURAL_FAMILIES]
         if unknown or not families:
-            raise ValueError(f"families must be a non-empty subset of {PROCEDURAL_FAMILIES}, got {families!r}")
+            raise ValueError(
+                f"families must be a non-empty subset of {PROCEDURAL_FAMILIES}, got {families!r}"
+            )
         self.sources = [BACKGROUND_SOURCES[f]() for f in families]
 
     def sample(self, n: int, height: int, width: int, generator: torch.Generator) -> torch.Tensor:
@@ -192,7 +198,9 @@ _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".webp"}
 class ImageFolder(BackgroundSource):
     """Random crops of the images in a folder, at a random scale of the image, resized to the frame."""
 
-    def __init__(self, path: str | Path, min_scale: float = 0.3, max_scale: float = 1.0, cache_size: int = 256) -> None:
+    def __init__(
+        self, path: str | Path, min_scale: float = 0.3, max_scale: float = 1.0, cache_size: int = 256
+    ) -> None:
         self.path = Path(path)
         if not self.path.is_dir():
             raise FileNotFoundError(f"background folder {str(self.path)!r} does not exist")

@@ -58,7 +58,9 @@ def make_mask_source(name: str, **kwargs) -> MaskSource:
     return MASK_SOURCES[name](**kwargs)
 
 
-def as_background_mask(mask: torch.Tensor | np.ndarray, images: torch.Tensor, *, foreground: bool = False) -> torch.Tensor:
+def as_background_mask(
+    mask: torch.Tensor | np.ndarray, images: torch.Tensor, *, foreground: bool = False
+) -> torch.Tensor:
     """Normalise a user mask to float (B, 1, H, W) in [0, 1], 1 = background, checking its size.
 
     Accepts bool, integer (0/1 or 0/255) or float masks shaped (B, H, W), (B, 1, H, W) or (B, C, H, W)
@@ -71,7 +73,9 @@ def as_background_mask(mask: torch.Tensor | np.ndarray, images: torch.Tensor, *,
     if m.ndim != 4:
         raise ValueError(f"mask: expected (B, H, W) or (B, C, H, W), got {tuple(m.shape)}")
     if m.shape[0] != b or tuple(m.shape[-2:]) != (h, w):
-        raise ValueError(f"mask shape {tuple(m.shape)} does not match images {tuple(images.shape)} (B, H, W must agree)")
+        raise ValueError(
+            f"mask shape {tuple(m.shape)} does not match images {tuple(images.shape)} (B, H, W must agree)"
+        )
     m = m[:, :1]
     if m.dtype == torch.bool:
         m = m.float()
@@ -85,7 +89,9 @@ class MaskSource(ABC):
     name: str = ""
 
     @abstractmethod
-    def __call__(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, images: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Background alpha (B, 1, H, W) in [0, 1] and found (B,) bool for float images (B, 3, H, W)."""
 
 
@@ -96,7 +102,9 @@ class ChromaMask(MaskSource):
     def __init__(self, keyer: ChromaKeyer | None = None) -> None:
         self.keyer = keyer or ChromaKeyer()
 
-    def __call__(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, images: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         return self.keyer.matte(images)
 
 
@@ -107,7 +115,9 @@ class GivenMask(MaskSource):
     def __init__(self, foreground: bool = False, min_fraction: float = 0.002) -> None:
         self.foreground, self.min_fraction = bool(foreground), float(min_fraction)
 
-    def __call__(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, images: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         if mask is None:
             raise ValueError("mask source 'given' needs a mask for every frame (set mask_keys / pass masks=)")
         alpha = as_background_mask(mask, images, foreground=self.foreground)
@@ -145,7 +155,9 @@ class GreenScreenAugmenter:
         if isinstance(mask_source, str):
             mask_source = ChromaMask(self.keyer) if mask_source == "chroma" else make_mask_source(mask_source)
         self.mask_source = mask_source
-        self.backgrounds = make_background_source(backgrounds) if isinstance(backgrounds, str) else backgrounds
+        self.backgrounds = (
+            make_background_source(backgrounds) if isinstance(backgrounds, str) else backgrounds
+        )
         # Spill clamping is part of keying; with a given mask it is still useful on green-screen renders.
         self.spill = self.keyer.config.spill if spill is None else bool(spill)
         self.frames_seen = 0
@@ -170,7 +182,11 @@ class GreenScreenAugmenter:
         return self._run(images, masks, generator, group=1)
 
     def _run(
-        self, images: torch.Tensor, masks: torch.Tensor | np.ndarray | None, generator: torch.Generator | None, group: int
+        self,
+        images: torch.Tensor,
+        masks: torch.Tensor | np.ndarray | None,
+        generator: torch.Generator | None,
+        group: int,
     ) -> AugmentResult:
         check_image_batch(images)
         n = images.shape[0]

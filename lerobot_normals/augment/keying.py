@@ -71,17 +71,26 @@ def check_image_batch(images: torch.Tensor, name: str = "images") -> None:
     if not isinstance(images, torch.Tensor):
         raise TypeError(f"{name}: expected a torch.Tensor, got {type(images).__name__}")
     if not images.is_floating_point():
-        raise TypeError(f"{name}: expected a float tensor in [0, 1], got {images.dtype} (divide uint8 by 255)")
+        raise TypeError(
+            f"{name}: expected a float tensor in [0, 1], got {images.dtype} (divide uint8 by 255)"
+        )
     if images.ndim != 4 or images.shape[1] != 3:
         raise ValueError(f"{name}: expected shape (B, 3, H, W), got {tuple(images.shape)}")
     if images.numel() and float(images.amax()) > 1.0 + 1e-3:
-        raise ValueError(f"{name}: values exceed 1 (max {float(images.amax()):.1f}); expected [0, 1], not 0-255")
+        raise ValueError(
+            f"{name}: values exceed 1 (max {float(images.amax()):.1f}); expected [0, 1], not 0-255"
+        )
 
 
 class ChromaKeyer:
     """Soft chroma-key matte plus spill suppression, for numpy frames and torch batches."""
 
-    def __init__(self, config: ChromaKeyConfig | None = None) -> None:
+    def __init__(self, config: ChromaKeyConfig | None = None, *, backend: str = "auto") -> None:
+        """``backend``: ``auto`` uses OpenCV for CPU tensors and torch/kornia on accelerators;
+        ``torch`` forces the torch path (same maths; tests compare the two)."""
+        if backend not in ("auto", "torch"):
+            raise ValueError(f"backend must be 'auto' or 'torch', got {backend!r}")
+        self.backend = backend
         self.config = config or ChromaKeyConfig()
         c = self.config
         self._key_cbcr = None if c.key_rgb is None else rgb_to_cbcr_np(np.array(c.key_rgb, np.float32))
@@ -90,20 +99,27 @@ class ChromaKeyer:
     def matte_np(self, frame: np.ndarray) -> tuple[np.ndarray, bool]:
         """Background alpha (H, W) float32 in [0, 1] of a uint8 RGB frame, and whether the key was found."""
         check_frame_np(frame)
+        return self._matte_cv2(frame.astype(np.float32) * (1.0 / 255.0))
+
+    def _matte_cv2(self, rgb: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The matte of one float32 (H, W, 3) frame in [0, 1], with OpenCV (fast on CPU)."""
         c = self.config
-        ycrcb = cv2.cvtColor(frame.astype(np.float32) / 255.0, cv2.COLOR_RGB2YCrCb)  # chroma offset 0.5
+        ycrcb = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)  # float input: chroma offset 0.5
         cbcr = (np.stack([ycrcb[..., 2], ycrcb[..., 1]], -1) - 0.5) * 255.0
-        key = self._key_cbcr if self._key_cbcr is not None else self._estimate_key_np(frame, cbcr)
+        key = self._key_cbcr if self._key_cbcr is not None else self._estimate_key_np(rgb * 255.0, cbcr)
         if key is None:
-            return np.zeros(frame.shape[:2], np.float32), False
-        dist = np.linalg.norm(cbcr - key, axis=-1)
-        alpha = np.clip((c.tol_outer - dist) / (c.tol_outer - c.tol_inner), 0.0, 1.0).astype(np.float32)
+            return np.zeros(rgb.shape[:2], np.float32), False
+        dist = cv2.magnitude(cbcr[..., 0] - key[0], cbcr[..., 1] - key[1])
+        alpha = np.clip((c.tol_outer - dist) * (1.0 / (c.tol_outer - c.tol_inner)), 0.0, 1.0).astype(
+            np.float32
+        )
         if c.morph_radius > 0:
             kernel = np.ones((2 * c.morph_radius + 1,) * 2, np.uint8)
             alpha = cv2.morphologyEx(alpha, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_REPLICATE)
             alpha = cv2.morphologyEx(alpha, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REPLICATE)
         if c.feather_sigma > 0:
-            alpha = cv2.GaussianBlur(alpha, (0, 0), c.feather_sigma, borderType=cv2.BORDER_REPLICATE)
+            k = 2 * int(np.ceil(3 * c.feather_sigma)) + 1
+            alpha = cv2.GaussianBlur(alpha, (k, k), c.feather_sigma, borderType=cv2.BORDER_REPLICATE)
         found = float((alpha > 0.5).mean()) >= c.min_key_fraction
         return alpha, found
 
@@ -119,6 +135,15 @@ class ChromaKeyer:
         f[..., 1] -= weight * excess
         return np.clip(np.rint(f), 0, 255).astype(np.uint8)
 
+    def _despill_cv2(self, rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """Float (H, W, 3) in [0, 1] twin of :meth:`despill_np`, used for CPU tensors."""
+        kernel = np.ones((2 * self.config.spill_band + 1,) * 2, np.uint8)
+        weight = cv2.dilate(alpha, kernel, borderType=cv2.BORDER_REPLICATE)
+        out = rgb.copy()
+        excess = np.maximum(rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]), 0.0)
+        out[..., 1] -= weight * excess
+        return out
+
     def _estimate_key_np(self, frame: np.ndarray, cbcr: np.ndarray) -> np.ndarray | None:
         f = frame.astype(np.float32)
         screen = f[..., 1] > 1.15 * np.maximum(f[..., 0], f[..., 2]) + 10.0
@@ -130,6 +155,13 @@ class ChromaKeyer:
     def matte(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Background alpha (B, 1, H, W) in [0, 1] of float RGB (B, 3, H, W), and found (B,) bool."""
         check_image_batch(images)
+        if (
+            self.backend == "auto" and images.device.type == "cpu"
+        ):  # OpenCV is ~10x faster than torch for these small filters on CPU
+            hwc = images.detach().float().permute(0, 2, 3, 1).contiguous().numpy()
+            res = [self._matte_cv2(f) for f in hwc]
+            alpha = torch.from_numpy(np.stack([a for a, _ in res]))[:, None]
+            return alpha, torch.tensor([f for _, f in res], dtype=torch.bool)
         c = self.config
         ycbcr = kornia.color.rgb_to_ycbcr(images.float())
         cbcr = (ycbcr[:, 1:3] - 0.5) * 255.0  # (B, 2, H, W), centred
@@ -156,6 +188,11 @@ class ChromaKeyer:
         c = self.config
         if not c.spill or c.spill_band == 0:
             return images
+        if self.backend == "auto" and images.device.type == "cpu":
+            hwc = images.detach().float().permute(0, 2, 3, 1).contiguous().numpy()
+            a = alpha.detach().float()[:, 0].contiguous().numpy()
+            out = np.stack([self._despill_cv2(f, m) for f, m in zip(hwc, a, strict=True)])
+            return torch.from_numpy(out).permute(0, 3, 1, 2)
         weight = _dilate(alpha, c.spill_band)
         r, g, b = images.unbind(1)
         excess = (g - torch.maximum(r, b)).clamp_min(0.0)

@@ -31,8 +31,8 @@ from typing import Any
 
 import torch
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
-from lerobot.processor.pipeline import ObservationProcessorStep, ProcessorStepRegistry
 from lerobot.processor import TransitionKey
+from lerobot.processor.pipeline import ObservationProcessorStep, ProcessorStepRegistry
 from torchvision.transforms.v2 import Transform
 
 from lerobot_normals.augment.compose import GreenScreenAugmenter
@@ -119,12 +119,17 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
     training_only: bool = True
 
     def __post_init__(self) -> None:
-        self.camera_keys = [k if k.startswith("observation.") else f"observation.images.{k}" for k in self.camera_keys]
+        self.camera_keys = [
+            k if k.startswith("observation.") else f"observation.images.{k}" for k in self.camera_keys
+        ]
         bad = [k for k in self.camera_keys if is_protected_key(k)]
         if bad:
-            raise ValueError(f"greenscreen_augment: {bad} are normal/depth keys; only RGB cameras can be augmented")
+            raise ValueError(
+                f"greenscreen_augment: {bad} are normal/depth keys; only RGB cameras can be augmented"
+            )
         self.mask_keys = {
-            (k if k.startswith("observation.") else f"observation.images.{k}"): v for k, v in self.mask_keys.items()
+            (k if k.startswith("observation.") else f"observation.images.{k}"): v
+            for k, v in self.mask_keys.items()
         }
         if self.mask_source == "given" and self.camera_keys:
             missing = [k for k in self.camera_keys if k not in self.mask_keys]
@@ -158,7 +163,9 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
         if self.camera_keys:
             missing = [k for k in self.camera_keys if k not in observation]
             if missing:
-                raise KeyError(f"greenscreen_augment: camera keys {missing} not in the batch; it has {sorted(observation)}")
+                raise KeyError(
+                    f"greenscreen_augment: camera keys {missing} not in the batch; it has {sorted(observation)}"
+                )
             return self.camera_keys
         mask_values = set(self.mask_keys.values())
         keys = []
@@ -181,7 +188,9 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
             masks = None
             if self.mask_source == "given":
                 if self.mask_keys[key] not in observation:
-                    raise KeyError(f"greenscreen_augment: mask key {self.mask_keys[key]!r} for {key!r} not in the batch")
+                    raise KeyError(
+                        f"greenscreen_augment: mask key {self.mask_keys[key]!r} for {key!r} not in the batch"
+                    )
                 masks = observation[self.mask_keys[key]]
                 masks = masks.unsqueeze(0) if squeeze else masks
             with torch.no_grad():
@@ -277,7 +286,9 @@ def _register_image_transform() -> None:
     if isinstance(registry, dict):
         registry.setdefault("GreenScreen", GreenScreenTransform)
     else:  # pragma: no cover
-        logger.warning("lerobot.transforms has no _CUSTOM_TRANSFORMS dict; the GreenScreen image transform is unavailable")
+        logger.warning(
+            "lerobot.transforms has no _CUSTOM_TRANSFORMS dict; the GreenScreen image transform is unavailable"
+        )
 
 
 _register_image_transform()

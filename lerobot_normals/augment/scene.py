@@ -82,7 +82,9 @@ class GreenScreenScene:
         self.model = mujoco.MjModel.from_xml_string(GREENSCREEN_SCENE_XML)
         self.data = mujoco.MjData(self.model)
         self.height, self.width, self.profile = height, width, profile
-        self._bg_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in _BACKGROUND_GEOMS])
+        self._bg_ids = np.array(
+            [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in _BACKGROUND_GEOMS]
+        )
         self._qpos0 = self.model.qpos0.copy()
         self._renderers: dict[str, CameraRenderer] = {}
 
@@ -104,7 +106,9 @@ class GreenScreenScene:
     def render(self, camera: str = "front", *, seed: int | None = None) -> GreenScreenView:
         self.set_pose(seed)
         if camera not in self._renderers:
-            self._renderers[camera] = CameraRenderer(self.model, camera, self.height, self.width, profile=self.profile)
+            self._renderers[camera] = CameraRenderer(
+                self.model, camera, self.height, self.width, profile=self.profile
+            )
         frame = self._renderers[camera].render(self.data, segmentation=True)
         seg = frame.segmentation
         background = (seg < 0) | np.isin(seg, self._bg_ids)

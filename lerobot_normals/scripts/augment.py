@@ -45,13 +45,19 @@ _MANIFEST = "meta/greenscreen_augment.json"  # lives in the finished output
 @dataclass
 class AugmentConfig:
     root: str = ""  # source dataset folder (read only)
-    output_root: str = ""  # where the augmented copy goes; must not exist (or be a finished copy with the same flags)
+    output_root: str = (
+        ""  # where the augmented copy goes; must not exist (or be a finished copy with the same flags)
+    )
     repo_id: str | None = None  # repo id of the copy (for --push_to_hub); default "<source repo>_greenscreen"
-    camera: str | None = None  # camera name(s), comma separated ("wrist" or "observation.images.wrist"); default all RGB
+    camera: str | None = (
+        None  # camera name(s), comma separated ("wrist" or "observation.images.wrist"); default all RGB
+    )
     backgrounds: str = "procedural"
     background_dir: str | None = None  # for --backgrounds=folder
     mask_source: str = "chroma"  # "chroma" or "given" (needs --mask_key)
-    mask_key: str | None = None  # dataset key holding the background mask (image feature), for --mask_source=given
+    mask_key: str | None = (
+        None  # dataset key holding the background mask (image feature), for --mask_source=given
+    )
     mask_is_foreground: bool = False
     p: float = 1.0  # probability per frame
     seed: int = 0
@@ -88,7 +94,11 @@ def _write_json_atomic(path: Path, data: dict) -> None:
 
 def _resolve_cameras(cfg: AugmentConfig, features: dict) -> list[str]:
     visual = [k for k, ft in features.items() if ft.get("dtype") in ("image", "video")]
-    rgb = [k for k in visual if not is_protected_key(k) and not (features[k].get("info") or {}).get("is_depth_map")]
+    rgb = [
+        k
+        for k in visual
+        if not is_protected_key(k) and not (features[k].get("info") or {}).get("is_depth_map")
+    ]
     rgb = [k for k in rgb if k != cfg.mask_key and "mask" not in k.rsplit(".", 1)[-1]]
     if cfg.camera is None:
         if not rgb:
@@ -123,14 +133,18 @@ def _unit_generator(seed: int, key: str, rel: str) -> torch.Generator:
     return torch.Generator().manual_seed(zlib.crc32(f"{seed}:{key}:{rel}".encode()) + (seed << 32))
 
 
-def _augment_frames(aug, frames: np.ndarray, masks: np.ndarray | None, gen: torch.Generator, batch_size: int) -> np.ndarray:
+def _augment_frames(
+    aug, frames: np.ndarray, masks: np.ndarray | None, gen: torch.Generator, batch_size: int
+) -> np.ndarray:
     """uint8 (N, H, W, 3) -> uint8 (N, H, W, 3)."""
     out = np.empty_like(frames)
     for s in range(0, len(frames), batch_size):
         x = torch.from_numpy(frames[s : s + batch_size]).permute(0, 3, 1, 2).float() / 255.0
         m = None if masks is None else torch.from_numpy(masks[s : s + batch_size])
         y = aug(x, m, generator=gen).images
-        out[s : s + batch_size] = (y.permute(0, 2, 3, 1) * 255.0).round().clamp(0, 255).to(torch.uint8).numpy()
+        out[s : s + batch_size] = (
+            (y.permute(0, 2, 3, 1) * 255.0).round().clamp(0, 255).to(torch.uint8).numpy()
+        )
     return out
 
 
@@ -169,7 +183,9 @@ def _process_parquet(path: Path, key: str, cfg: AugmentConfig, aug, gen: torch.G
             raise ValueError(f"mask key {cfg.mask_key!r} is not stored as an image column next to {key}")
         masks = _decode_png_column(table.column(cfg.mask_key).to_pylist(), cv2.IMREAD_GRAYSCALE)
         if masks.shape[1:3] != frames.shape[1:3]:
-            raise ValueError(f"mask {cfg.mask_key} is {masks.shape[1:3]}, camera {key} is {frames.shape[1:3]}")
+            raise ValueError(
+                f"mask {cfg.mask_key} is {masks.shape[1:3]}, camera {key} is {frames.shape[1:3]}"
+            )
     out = _augment_frames(aug, frames, masks, gen, cfg.batch_size)
     encoded = []
     for v, img in zip(values, out, strict=True):
@@ -236,7 +252,9 @@ def augment_dataset(cfg: AugmentConfig) -> Path:
         if manifest.is_file() and _read_json(manifest).get("config") == fingerprint:
             logger.info("%s is already a finished copy with these flags; nothing to do", out)
             return out
-        raise FileExistsError(f"{out} already exists and is not a finished copy made with these flags; choose another --output_root or remove it")
+        raise FileExistsError(
+            f"{out} already exists and is not a finished copy made with these flags; choose another --output_root or remove it"
+        )
 
     partial = out.with_name(out.name + ".partial")
     marker = partial / _MARKER
@@ -249,7 +267,9 @@ def augment_dataset(cfg: AugmentConfig) -> Path:
     if state is None or not state.get("copied"):
         if partial.exists():
             if state is None and any(partial.iterdir()):
-                raise FileExistsError(f"{partial} exists but was not made by `lerobot-normals augment`; remove it")
+                raise FileExistsError(
+                    f"{partial} exists but was not made by `lerobot-normals augment`; remove it"
+                )
             shutil.rmtree(partial)  # our own interrupted copy: start the copy again
         partial.mkdir(parents=True)
         state = {"config": fingerprint, "copied": False, "done": {}}
@@ -284,13 +304,22 @@ def _finish(partial: Path, out: Path, state: dict, keys: list[str], aug) -> None
     stats_path = partial / "meta" / "stats.json"
     stats = _read_json(stats_path) if stats_path.is_file() else {}
     for key in keys:
-        per_unit = [{key: {k: np.asarray(v) for k, v in s.items()}} for uid, s in state["done"].items() if uid.startswith(key + "::")]
+        per_unit = [
+            {key: {k: np.asarray(v) for k, v in s.items()}}
+            for uid, s in state["done"].items()
+            if uid.startswith(key + "::")
+        ]
         agg = aggregate_stats(per_unit)[key]
         stats[key] = {k: np.asarray(v).tolist() for k, v in agg.items()}
     _write_json_atomic(stats_path, stats)
     _write_json_atomic(
         partial / _MANIFEST,
-        {"config": state["config"], "augmented_keys": keys, "files": sorted(state["done"]), "augmenter": aug.stats()},
+        {
+            "config": state["config"],
+            "augmented_keys": keys,
+            "files": sorted(state["done"]),
+            "augmenter": aug.stats(),
+        },
     )
     (partial / _MARKER).unlink()
     os.replace(partial, out)
@@ -308,6 +337,8 @@ def main(argv: list[str] | None = None) -> int:
 
         src_repo = _read_json(Path(cfg.root) / "meta" / "info.json").get("repo_id")
         repo_id = cfg.repo_id or f"{src_repo or Path(cfg.root).name}_greenscreen"
-        LeRobotDataset(repo_id, root=out).push_to_hub(private=cfg.private, tags=["lerobot-normals", "greenscreen"])
+        LeRobotDataset(repo_id, root=out).push_to_hub(
+            private=cfg.private, tags=["lerobot-normals", "greenscreen"]
+        )
         print(f"pushed to https://huggingface.co/datasets/{repo_id}")
     return 0

@@ -13,7 +13,11 @@ from lerobot_normals.scripts.augment import main
 
 
 def _tree_digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def _make_dataset(root: Path, views, *, video: bool) -> None:
@@ -25,7 +29,11 @@ def _make_dataset(root: Path, views, *, video: bool) -> None:
         "observation.images.front": img,
         "observation.images.wrist": dict(img),
         "observation.normal": {"dtype": "image", "shape": shape, "names": ["height", "width", "channels"]},
-        "observation.mask.front": {"dtype": "image", "shape": shape, "names": ["height", "width", "channels"]},
+        "observation.mask.front": {
+            "dtype": "image",
+            "shape": shape,
+            "names": ["height", "width", "channels"],
+        },
         "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
         "action": {"dtype": "float32", "shape": (2,), "names": None},
     }
@@ -39,7 +47,9 @@ def _make_dataset(root: Path, views, *, video: bool) -> None:
                     "observation.images.front": v.rgb,
                     "observation.images.wrist": v.rgb[::-1].copy(),
                     "observation.normal": rng.integers(0, 256, shape, dtype=np.uint8),
-                    "observation.mask.front": np.repeat(v.background[..., None] * 255, 3, -1).astype(np.uint8),
+                    "observation.mask.front": np.repeat(v.background[..., None] * 255, 3, -1).astype(
+                        np.uint8
+                    ),
                     "observation.state": rng.normal(size=2).astype(np.float32),
                     "action": rng.normal(size=2).astype(np.float32),
                     "task": "insert",
@@ -56,7 +66,9 @@ def small_views(sim_views):
     class V:  # 64x64 copies keep the dataset tests fast
         def __init__(self, v):
             self.rgb = cv2.resize(v.rgb, (64, 64), interpolation=cv2.INTER_AREA)
-            self.background = cv2.resize(v.background.astype(np.uint8), (64, 64), interpolation=cv2.INTER_NEAREST) > 0
+            self.background = (
+                cv2.resize(v.background.astype(np.uint8), (64, 64), interpolation=cv2.INTER_NEAREST) > 0
+            )
 
     return [V(v) for v in sim_views]
 
@@ -85,7 +97,13 @@ def test_copy_augments_camera_and_keeps_everything_else(image_dataset, tmp_path)
     changed = 0
     for i in range(len(src)):
         a, b = src[i], dst[i]
-        for key in ("observation.normal", "observation.images.wrist", "observation.mask.front", "observation.state", "action"):
+        for key in (
+            "observation.normal",
+            "observation.images.wrist",
+            "observation.mask.front",
+            "observation.state",
+            "action",
+        ):
             assert (a[key] == b[key]).all(), key
         changed += int(not (a["observation.images.front"] == b["observation.images.front"]).all())
     assert changed == 6  # p=1: every frame got a new background

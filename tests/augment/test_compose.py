@@ -7,18 +7,19 @@ import logging
 import numpy as np
 import pytest
 import torch
+from gs_helpers import iou, to_batch
 
 from lerobot_normals.augment.compose import GreenScreenAugmenter, as_background_mask
 from lerobot_normals.augment.keying import ChromaKeyConfig
-
-from gs_helpers import iou, to_batch
 
 
 def _green_frames(n: int, size: int = 32) -> torch.Tensor:
     """Key-green frames with a red square in the middle."""
     x = torch.zeros(n, 3, size, size)
     x[:, 1], x[:, 2] = 177 / 255, 64 / 255
-    x[:, :, size // 4 : 3 * size // 4, size // 4 : 3 * size // 4] = torch.tensor([0.8, 0.1, 0.1]).view(3, 1, 1)
+    x[:, :, size // 4 : 3 * size // 4, size // 4 : 3 * size // 4] = torch.tensor([0.8, 0.1, 0.1]).view(
+        3, 1, 1
+    )
     return x
 
 
@@ -30,7 +31,11 @@ def test_probability_p_is_respected():
     assert abs(rate - 0.3) < 4 * np.sqrt(0.3 * 0.7 / n)  # 4 sigma
     changed = (res.images != _green_frames(n, 8)).flatten(1).any(1)
     assert torch.equal(changed, res.applied)
-    assert aug.stats() == {"frames_seen": n, "frames_augmented": int(res.applied.sum()), "frames_without_key": 0}
+    assert aug.stats() == {
+        "frames_seen": n,
+        "frames_augmented": int(res.applied.sum()),
+        "frames_without_key": 0,
+    }
 
 
 def test_p_zero_and_one():
@@ -49,7 +54,9 @@ def test_p_zero_and_one():
 
 def test_deterministic_given_seed(sim_views):
     x = torch.cat([to_batch(v.rgb) for v in sim_views])
-    runs = [GreenScreenAugmenter(0.7)(x, generator=torch.Generator().manual_seed(s)).images for s in (3, 3, 4)]
+    runs = [
+        GreenScreenAugmenter(0.7)(x, generator=torch.Generator().manual_seed(s)).images for s in (3, 3, 4)
+    ]
     assert torch.equal(runs[0], runs[1])
     assert not torch.equal(runs[0], runs[2])
 
@@ -70,7 +77,11 @@ def test_given_mask_composite_is_exact(sim_views):
 
 def test_mask_formats_and_size_mismatch():
     x = torch.zeros(2, 3, 8, 8)
-    for m in (torch.ones(2, 8, 8, dtype=torch.bool), torch.full((2, 1, 8, 8), 255, dtype=torch.uint8), torch.ones(2, 3, 8, 8)):
+    for m in (
+        torch.ones(2, 8, 8, dtype=torch.bool),
+        torch.full((2, 1, 8, 8), 255, dtype=torch.uint8),
+        torch.ones(2, 3, 8, 8),
+    ):
         assert torch.equal(as_background_mask(m, x), torch.ones(2, 1, 8, 8))
     assert torch.equal(as_background_mask(torch.ones(2, 8, 8), x, foreground=True), torch.zeros(2, 1, 8, 8))
     with pytest.raises(ValueError, match="does not match"):
@@ -118,7 +129,9 @@ def test_time_stacked_batch_shares_decision_and_background():
 
 def test_apply_np_round_trip(sim_views):
     view = sim_views[0]
-    out = GreenScreenAugmenter(1.0, key_config=ChromaKeyConfig()).apply_np(view.rgb, generator=torch.Generator().manual_seed(0))
+    out = GreenScreenAugmenter(1.0, key_config=ChromaKeyConfig()).apply_np(
+        view.rgb, generator=torch.Generator().manual_seed(0)
+    )
     assert out.dtype == np.uint8 and out.shape == view.rgb.shape
     fg = ~view.background
     inner = fg & np.roll(fg, 3, 0) & np.roll(fg, -3, 0) & np.roll(fg, 3, 1) & np.roll(fg, -3, 1)

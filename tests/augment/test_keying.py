@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from gs_helpers import boundary_band, green_excess, iou, to_batch
 
 from lerobot_normals.augment.backgrounds import BackgroundSource
 from lerobot_normals.augment.compose import GreenScreenAugmenter
 from lerobot_normals.augment.keying import ChromaKeyConfig, ChromaKeyer
-
-from gs_helpers import boundary_band, green_excess, iou, to_batch
 
 
 class _Grey(BackgroundSource):
@@ -30,14 +29,21 @@ def test_keyer_iou_on_sim_renders(sim_views, key_rgb):
         assert iou(alpha > 0.5, view.background) >= 0.95
 
 
-def test_numpy_and_torch_mattes_agree(sim_views):
-    keyer = ChromaKeyer()
+@pytest.mark.parametrize("key_rgb", [(0, 177, 64), None], ids=["fixed_key", "auto_key"])
+def test_opencv_and_torch_paths_agree(sim_views, key_rgb):
+    cfg = ChromaKeyConfig(key_rgb=key_rgb)
+    cv_keyer, torch_keyer = ChromaKeyer(cfg), ChromaKeyer(cfg, backend="torch")
     batch = torch.cat([to_batch(v.rgb) for v in sim_views[:3]])
-    alpha_t, found_t = keyer.matte(batch)
+    alpha_t, found_t = torch_keyer.matte(batch)
+    alpha_cpu, found_cpu = cv_keyer.matte(batch)
+    assert found_t.all() and found_cpu.all()
     for i, view in enumerate(sim_views[:3]):
-        alpha_np, found_np = keyer.matte_np(view.rgb)
-        assert found_np and bool(found_t[i])
-        np.testing.assert_allclose(alpha_t[i, 0].numpy(), alpha_np, atol=1e-4)
+        alpha_np, _ = cv_keyer.matte_np(view.rgb)
+        np.testing.assert_allclose(alpha_t[i, 0].numpy(), alpha_np, atol=2e-3)
+        np.testing.assert_allclose(alpha_cpu[i, 0].numpy(), alpha_np, atol=1e-6)
+    d_t, d_cv = torch_keyer.despill(batch, alpha_t), cv_keyer.despill(batch, alpha_cpu)
+    assert torch.allclose(d_t, d_cv, atol=2e-3)
+    assert not torch.equal(d_cv, batch)  # spill was there to clamp
 
 
 def test_spill_suppression_removes_green_fringe(sim_views):

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from gs_helpers import to_batch
 
 from lerobot_normals.augment.processor import GreenScreenAugmentStep, GreenScreenTransform, is_protected_key
-
-from gs_helpers import to_batch
 
 
 @pytest.fixture()
@@ -35,7 +34,12 @@ def test_rgb_replaced_normals_and_depth_bit_identical(batch):
     ref = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
     step = GreenScreenAugmentStep(p=1.0, seed=0)
     out = _pipeline(step)(batch)
-    for key in ("observation.images.front_depth", "observation.normal.front", "observation.images.front_normal", "observation.state"):
+    for key in (
+        "observation.images.front_depth",
+        "observation.normal.front",
+        "observation.images.front_normal",
+        "observation.state",
+    ):
         assert torch.equal(out[key], ref[key]), key
     for key in ("observation.images.front", "observation.images.wrist"):
         assert not torch.equal(out[key], ref[key]), key
@@ -73,11 +77,20 @@ def test_seeded_step_is_deterministic_and_camera_selection(batch):
 def test_given_mask_key(batch, sim_views):
     masks = torch.stack([torch.from_numpy(v.background) for v in sim_views[:4]]).float()[:, None]
     batch["observation.mask.front"] = masks.clone()
-    step = GreenScreenAugmentStep(camera_keys=["front"], mask_source="given", mask_keys={"front": "observation.mask.front"}, p=1.0, seed=0, spill=False)
+    step = GreenScreenAugmentStep(
+        camera_keys=["front"],
+        mask_source="given",
+        mask_keys={"front": "observation.mask.front"},
+        p=1.0,
+        seed=0,
+        spill=False,
+    )
     ref = batch["observation.images.front"].clone()
     out = _pipeline(step)(batch)
     fg = masks[:, 0] < 0.5
-    assert torch.equal(out["observation.images.front"].permute(1, 0, 2, 3)[:, fg], ref.permute(1, 0, 2, 3)[:, fg])
+    assert torch.equal(
+        out["observation.images.front"].permute(1, 0, 2, 3)[:, fg], ref.permute(1, 0, 2, 3)[:, fg]
+    )
     assert torch.equal(out["observation.mask.front"], masks)
     with pytest.raises(ValueError, match="needs mask_keys"):
         GreenScreenAugmentStep(camera_keys=["front"], mask_source="given")
@@ -104,7 +117,9 @@ def test_config_errors_and_protected_keys(batch):
 def test_save_and_reload_round_trip(tmp_path, batch):
     from lerobot.processor import PolicyProcessorPipeline
 
-    step = GreenScreenAugmentStep(camera_keys=["front"], p=0.25, backgrounds="stripes", seed=3, key_rgb=[10, 200, 60])
+    step = GreenScreenAugmentStep(
+        camera_keys=["front"], p=0.25, backgrounds="stripes", seed=3, key_rgb=[10, 200, 60]
+    )
     _pipeline(step).save_pretrained(tmp_path)
     loaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
     (step2,) = loaded.steps
@@ -112,7 +127,9 @@ def test_save_and_reload_round_trip(tmp_path, batch):
     assert step2.get_config() == step.get_config()
     # overrides the CLIs use work on this step's registry name
     off = PolicyProcessorPipeline.from_pretrained(
-        tmp_path, config_filename="policy_preprocessor.json", overrides={"greenscreen_augment": {"enabled": False}}
+        tmp_path,
+        config_filename="policy_preprocessor.json",
+        overrides={"greenscreen_augment": {"enabled": False}},
     )
     assert off.steps[0].enabled is False
 
@@ -123,7 +140,9 @@ def test_image_transform_via_lerobot_config(sim_views):
     cfg = ImageTransformsConfig(
         enable=True,
         max_num_transforms=1,
-        tfs={"greenscreen": ImageTransformConfig(weight=1.0, type="GreenScreen", kwargs={"p": 1.0, "seed": 0})},
+        tfs={
+            "greenscreen": ImageTransformConfig(weight=1.0, type="GreenScreen", kwargs={"p": 1.0, "seed": 0})
+        },
     )
     tf = ImageTransforms(cfg)
     frame_u8 = torch.from_numpy(sim_views[0].rgb).permute(2, 0, 1).contiguous()
