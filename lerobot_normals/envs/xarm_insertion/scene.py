@@ -61,7 +61,7 @@ def _arm_xml(task: TaskSpec) -> str:
         n = i + 1
         lines.append(f'<body name="link{n}" pos="{_f(pos)}" quat="{_quat_rot_x(rx)}" gravcomp="1">')
         lines.append(
-            f'<joint name="joint{n}" type="hinge" axis="0 0 1" range="{lo:.6g} {hi:.6g}" armature="0.1" damping="2" frictionloss="0.5"/>'
+            f'<joint name="joint{n}" type="hinge" axis="0 0 1" range="{lo:.10g} {hi:.10g}" armature="0.1" damping="2" frictionloss="0.5"/>'
         )
         lines.append('<inertial pos="0 0 0" mass="1.5" diaginertia="0.006 0.006 0.003"/>')
         r = _LINK_RADIUS[i]
@@ -128,7 +128,7 @@ def build_scene_xml(task: TaskSpec) -> str:
             f'material="mat_distractor" contype="0" conaffinity="0"/></body>'
         )
     actuators = [
-        f'<position name="act{n}" joint="joint{n}" kp="{_KP[n - 1]:g}" dampratio="1" forcerange="{-JOINT_TORQUE_LIMITS[n - 1]:g} {JOINT_TORQUE_LIMITS[n - 1]:g}" ctrlrange="{JOINT_LIMITS[n - 1][0]:.6g} {JOINT_LIMITS[n - 1][1]:.6g}"/>'
+        f'<position name="act{n}" joint="joint{n}" kp="{_KP[n - 1]:g}" dampratio="1" forcerange="{-JOINT_TORQUE_LIMITS[n - 1]:g} {JOINT_TORQUE_LIMITS[n - 1]:g}" ctrlrange="{JOINT_LIMITS[n - 1][0]:.10g} {JOINT_LIMITS[n - 1][1]:.10g}"/>'
         for n in range(1, 8)
     ]
     for side in ("left", "right"):

@@ -194,8 +194,8 @@ class XArmInsertionSim:
         eq[6:10] = quat_from_matrix(flange_T_obj[:3, :3])
         eq[10] = 1.0  # torquescale
         d.eq_active[self._weld] = 1
+        self._appearance.apply(app_rng)  # before mj_forward: light positions enter data.light_xpos there
         mujoco.mj_forward(m, d)
-        self._appearance.apply(app_rng)
         self._q_cmd = q.copy()
         self._gripper_cmd = 1.0
         self._steps = 0
@@ -233,7 +233,8 @@ class XArmInsertionSim:
         d.ctrl[self._finger_act] = hw + (_FINGER_OPEN - hw) * (1.0 - self._gripper_cmd) if self.grasped else _FINGER_OPEN * (1.0 - self._gripper_cmd)
         per_tick = N_SUBSTEPS // _IK_TICKS
         for k in range(1, _IK_TICKS + 1):
-            s = k / _IK_TICKS
+            # the target reaches the goal at 70% of the period; the servos settle in the remainder
+            s = min(1.0, k / (0.7 * _IK_TICKS))
             pos = start_pos + s * (goal_pos - start_pos)
             rot = _exp_so3(s * rot_step) @ start_rot
             self._q_cmd = self.ik.step(self._q_cmd, pos, rot)

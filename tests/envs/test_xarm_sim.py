@@ -1,0 +1,184 @@
+"""Behaviour of XArmInsertionSim: experts, success detection, appearance sets, camera, config errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lerobot_normals.envs.xarm_insertion.appearance import KEY_GREEN
+from lerobot_normals.envs.xarm_insertion.kinematics import matrix_to_rpy, pose_matrix, rot_z, rotation_log
+from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+
+TASKS = ("plug_in_socket", "usb_insertion", "card_swipe")
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def sim(request) -> XArmInsertionSim:
+    s = XArmInsertionSim(request.param)
+    yield s
+    s.close()
+
+
+def _run_expert(sim: XArmInsertionSim, seed: int, steps: int = 60) -> int | None:
+    sim.reset(seed=seed)
+    for k in range(steps):
+        sim.apply_action(sim.expert_action())
+        if sim.is_success():
+            return k + 1
+    return None
+
+
+def _drive_tip(sim: XArmInsertionSim, target: np.ndarray, steps: int, speed: float = 0.004) -> None:
+    """Move the object tip towards ``target`` (fixture frame, yaw 0) with tool-frame deltas."""
+    for _ in range(steps):
+        tool, obj = sim.tcp_pose, sim.object_pose
+        goal = sim.fixture_pose @ pose_matrix(rot_z(0.0), target) @ np.linalg.inv(np.linalg.inv(tool) @ obj)
+        delta = np.linalg.inv(tool) @ goal
+        d = delta[:3, 3]
+        if np.linalg.norm(d) > speed:
+            d = d * speed / np.linalg.norm(d)
+        sim.apply_action(np.concatenate([d, matrix_to_rpy(delta[:3, :3]), [1.0]]))
+
+
+def test_expert_succeeds_on_seeded_resets(sim: XArmInsertionSim) -> None:
+    for seed in (11, 12):
+        steps = _run_expert(sim, seed)
+        assert steps is not None, f"{sim.task.name}: expert failed on seed {seed}"
+        assert 15 <= steps <= 55  # a 3-9 s demo at 6 Hz
+
+
+def test_no_success_when_stalled_or_misaligned(sim: XArmInsertionSim) -> None:
+    sim.reset(seed=3)
+    for _ in range(4):  # zero action: the arm holds still, nothing is inserted
+        sim.apply_action(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+    assert not sim.is_success()
+    if sim.task.kind == "swipe":
+        # card lowered to slot depth but beside the reader, then pushed along: never inside the slot
+        x_front = -0.12
+        _drive_tip(sim, np.array([x_front, 0.03, 0.01]), 20, speed=0.008)
+        _drive_tip(sim, np.array([x_front, 0.03, -0.015]), 12)
+        _drive_tip(sim, np.array([0.1, 0.03, -0.015]), 25, speed=0.012)
+        p, _ = sim.tip_in_fixture()
+        assert p[0] > 0.05  # it did travel past the reader
+        assert not sim.is_success()
+        return
+    # aligned but hovering 5 mm above the opening: not seated
+    _drive_tip(sim, np.array([0.0, 0.0, 0.005]), 30)
+    assert np.linalg.norm(sim.tip_in_fixture()[0] - [0, 0, 0.005]) < 0.002
+    assert not sim.is_success()
+    # pressed down 4 mm beside the opening (across its narrow side): it jams on the rim and must not count
+    _drive_tip(sim, np.array([0.0, 0.004, 0.005]), 10)
+    _drive_tip(sim, np.array([0.0, 0.004, -sim.task.seat_depth]), 12)
+    p, _ = sim.tip_in_fixture()
+    assert p[2] > -0.003, f"the misaligned object went in ({p})"
+    assert not sim.is_success()
+
+
+def test_heldout_changes_pixels_not_geometry() -> None:
+    train = XArmInsertionSim("plug_in_socket", appearance="train", distractors=True)
+    held = XArmInsertionSim("plug_in_socket", appearance="heldout", distractors=True)
+    green = XArmInsertionSim("plug_in_socket", appearance="greenscreen", distractors=True)
+    try:
+        for seed in (0, 5):
+            obs = [s.reset(seed=seed) for s in (train, held, green)]
+            for s in (train, held, green):  # same state after the same actions
+                for _ in range(3):
+                    s.apply_action(np.array([0.004, -0.003, -0.01, 0.0, 0.02, 0.05, 1.0]))
+            obs = [s.observation() for s in (train, held, green)]
+            assert np.abs(obs[0]["wrist"].astype(int) - obs[1]["wrist"].astype(int)).mean() > 10
+            for o in obs[1:]:
+                np.testing.assert_array_equal(o["wrist_depth"], obs[0]["wrist_depth"])
+                np.testing.assert_array_equal(o["state"], obs[0]["state"])
+            n0, v0 = train.normals()
+            for s in (held, green):
+                n, v = s.normals()
+                np.testing.assert_array_equal(n, n0)
+                np.testing.assert_array_equal(v, v0)
+        # greenscreen: background pixels are exactly key green, foreground is not
+        mask = obs[2]["wrist_background_mask"]
+        assert 0.2 < mask.mean() < 0.95
+        assert np.all(obs[2]["wrist"][mask] == KEY_GREEN)
+        assert not np.all(obs[2]["wrist"][~mask] == KEY_GREEN, axis=-1).any()
+        np.testing.assert_array_equal(train.background_mask(), mask)
+    finally:
+        for s in (train, held, green):
+            s.close()
+
+
+def test_observation_layout_and_normals_are_consistent(sim: XArmInsertionSim) -> None:
+    obs = sim.reset(seed=1)
+    n = sim.image_size
+    assert obs["wrist"].shape == (n, n, 3) and obs["wrist"].dtype == np.uint8
+    assert obs["wrist_depth"].shape == (n, n, 1) and obs["wrist_depth"].dtype == np.float32
+    assert obs["state"].shape == (7,) and obs["state"].dtype == np.float32
+    np.testing.assert_allclose(obs["state"][:3], sim.tcp_pose[:3, 3], atol=1e-6)
+    assert abs(abs(obs["state"][3]) - math.pi) < 0.2  # tool pointing down: roll ~ 180 deg
+    k = sim.intrinsics
+    assert k.shape == (3, 3) and k[0, 2] == pytest.approx((n - 1) / 2)
+    normals, valid = sim.normals()
+    assert valid.mean() > 0.8
+    assert np.allclose(np.linalg.norm(normals[valid], axis=-1), 1.0, atol=1e-4)
+    # table/panel pixels: the normal is the world +z axis expressed in the camera frame
+    depth = obs["wrist_depth"][..., 0]
+    cam = sim.data.cam_xmat[sim._cam_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])  # OpenCV axes
+    up_cam = cam.T @ np.array([0.0, 0.0, 1.0])
+    flat = valid & (np.einsum("hwc,c->hw", normals, up_cam) > 0.999)
+    assert flat.mean() > 0.2
+    # fisheye geometry: back-project flat pixels with the equidistant model; they lie on horizontal planes
+    theta = sim.fisheye.theta
+    v, u = np.nonzero(flat)
+    du, dv = u - k[0, 2], v - k[1, 2]
+    r = np.hypot(du, dv) + 1e-12
+    ray = np.stack([np.sin(theta[v, u]) * du / r, np.sin(theta[v, u]) * dv / r, np.cos(theta[v, u])], -1)
+    pts = ray * (depth[v, u] / np.cos(theta[v, u]))[:, None]
+    world_z = (pts @ cam.T)[:, 2] + sim.data.cam_xpos[sim._cam_id][2]
+    heights = np.round(world_z, 3)
+    top = np.unique(heights, return_counts=True)
+    assert top[1].max() / len(heights) > 0.3  # one dominant plane (panel or table), not a smear
+
+
+def test_action_clipping_and_tool_frame(sim: XArmInsertionSim) -> None:
+    sim.reset(seed=2)
+    before = sim.tcp_pose
+    applied = sim.apply_action(np.array([0.0, 0.0, 0.5, 0.0, 0.0, 1.0, 3.0]))
+    np.testing.assert_allclose(applied, [0, 0, sim.max_translation, 0, 0, sim.max_rotation, 1.0], atol=1e-7)
+    after = sim.tcp_pose
+    moved = np.linalg.inv(before) @ after  # tool frame: +z is along the tool (downwards here)
+    np.testing.assert_allclose(moved[:3, 3], [0, 0, sim.max_translation], atol=1.5e-3)
+    assert after[2, 3] < before[2, 3] - 0.015
+    assert abs(np.linalg.norm(rotation_log(moved[:3, :3])) - sim.max_rotation) < 0.01
+    with pytest.raises(ValueError, match="shape"):
+        sim.apply_action(np.zeros(6))
+
+
+def test_reset_is_deterministic(sim: XArmInsertionSim) -> None:
+    a = sim.reset(seed=9)
+    b = sim.reset(seed=9)
+    np.testing.assert_array_equal(a["wrist"], b["wrist"])
+    np.testing.assert_array_equal(a["state"], b["state"])
+    c = sim.reset(seed=10)
+    assert not np.array_equal(a["state"], c["state"])
+
+
+def test_bad_configuration_lists_choices() -> None:
+    with pytest.raises(ValueError, match="plug_in_socket"):
+        XArmInsertionSim("peg_in_hole")
+    with pytest.raises(ValueError, match="heldout"):
+        XArmInsertionSim("plug_in_socket", appearance="night")
+    with pytest.raises(ValueError, match=r"\[32, 512\]"):
+        XArmInsertionSim("plug_in_socket", image_size=8)
+    with pytest.raises(ValueError, match="fast"):
+        XArmInsertionSim("plug_in_socket", render_profile="ultra")
+
+
+def test_geometry_shift_moves_fixture_and_expert_copes() -> None:
+    s = XArmInsertionSim("plug_in_socket", geometry_shift=True)
+    try:
+        s.reset(seed=4)
+        fix = s.fixture_pose
+        assert np.linalg.norm(fix[:2, 3] - [0.45, 0.0]) > 1e-3 or fix[2, 2] < 0.9999
+        assert _run_expert(s, 4) is not None
+    finally:
+        s.close()
