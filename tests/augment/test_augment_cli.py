@@ -182,3 +182,22 @@ def test_video_dataset(tmp_path, small_views):
     diff = float((a[4]["observation.images.wrist"] - b[4]["observation.images.wrist"]).abs().mean())
     assert diff > 0.05
     assert (a[4]["observation.images.front"] == b[4]["observation.images.front"]).all()
+
+
+def test_interrupted_copy_restarts_and_foreign_partial_is_refused(image_dataset, tmp_path):
+    import json
+
+    out = tmp_path / "aug"
+    partial = tmp_path / "aug.partial"
+    (partial / "data").mkdir(parents=True)
+    (partial / "data" / "half-copied.parquet").write_bytes(b"junk")
+    with pytest.raises(FileExistsError, match="not made by"):
+        main([f"--root={image_dataset}", f"--output_root={out}", "--camera=front"])
+    # the same folder, marked as ours with the copy unfinished (killed during the copy): start over
+    cfg = augment_cli.AugmentConfig(root=str(image_dataset), output_root=str(out), camera="front")
+    (partial / augment_cli._MARKER).write_text(
+        json.dumps({"config": cfg.fingerprint(), "copied": False, "done": {}})
+    )
+    main([f"--root={image_dataset}", f"--output_root={out}", "--camera=front"])
+    assert not partial.exists() and not (out / "data" / "half-copied.parquet").exists()
+    assert len(_load(out)) == 6
