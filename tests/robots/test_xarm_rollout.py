@@ -16,8 +16,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-import lerobot_policy_normals  # noqa: E402,F401  (registers visuo_normal, xarm, teleops)
 from sim_policy_helpers import make_policy_dir, record_sim_dataset  # noqa: E402
+
+import lerobot_policy_normals  # noqa: E402,F401  (registers visuo_normal, xarm, teleops)
 
 VENV_BIN = Path(sys.executable).parent
 

@@ -6,13 +6,11 @@ import math
 import sys
 import time
 
-import numpy as np
 import pytest
-
-from lerobot_normals.robots.xarm import ACTION_KEYS, XArm, XArmConfig
-from lerobot_normals.robots.xarm import sdk_backend
-from lerobot_normals.robots.xarm.errors import XArmError, XArmSDKError, XArmSDKNotInstalledError
 from fake_xarm_api import FakeXArmAPI
+
+from lerobot_normals.robots.xarm import ACTION_KEYS, XArm, XArmConfig, sdk_backend
+from lerobot_normals.robots.xarm.errors import XArmError, XArmSDKError, XArmSDKNotInstalledError
 
 ZERO = dict.fromkeys(ACTION_KEYS, 0.0)
 
