@@ -8,6 +8,7 @@ at another rate would silently change the meaning of an action.
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 
@@ -46,6 +47,8 @@ class SimBackend:
         self.episode = 0
         self._obs: dict | None = None
         self._success_steps = 0
+        self._last_send_t: float | None = None
+        self._fast_sends = 0
 
     @property
     def is_connected(self) -> bool:
@@ -97,7 +100,22 @@ class SimBackend:
         T = np.asarray(self.sim.tcp_pose)
         return T[:3, 3].copy(), T[:3, :3].copy()
 
+    def _check_call_rate(self) -> None:
+        """Warn once when the caller loops much faster than the sim's rate (e.g. teleoperate's 60 Hz)."""
+        now = time.monotonic()
+        if self._last_send_t is not None and now - self._last_send_t < 0.5 / self.sim.control_hz:
+            self._fast_sends += 1
+            if self._fast_sends == 5:
+                logger.warning(
+                    "send_action is called faster than the simulator's %d Hz: each call advances 1/%d s of "
+                    "sim time, so the sim runs faster than real time. Pass --fps=%d (teleoperate/rollout) or "
+                    "--dataset.fps=%d (record).",
+                    self.sim.control_hz, self.sim.control_hz, self.sim.control_hz, self.sim.control_hz,
+                )
+        self._last_send_t = now
+
     def send_ee_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
+        self._check_call_rate()
         action = np.concatenate([np.asarray(dp, float), matrix_to_rpy(dR), [gripper]])
         applied = np.asarray(self.sim.apply_action(action), dtype=float)
         self._obs = None
