@@ -353,12 +353,31 @@ def _encode_png(q: np.ndarray, level: int) -> bytes:
 
 
 def _episode_image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """LeRobot's per-episode image stats (same sampling, downsampling and /255) for (N, 3, H, W) uint8."""
-    from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
+    """Per-episode image stats in LeRobot's layout ((3, 1, 1) in [0, 1], count (1,)) for (N, 3, H, W) uint8.
 
-    sampled = np.stack([auto_downsample_height_width(frames[i]) for i in sample_indices(len(frames))])
-    stats = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
-    return {k: v if k == "count" else np.squeeze(v / 255.0, axis=0) for k, v in stats.items()}
+    Exact, from a 256-bin histogram per channel over every pixel of every frame (LeRobot samples
+    frames and approximates quantiles with a running histogram; on uint8 data this is both exact
+    and ~100x cheaper). Quantiles use the inverted-CDF rule on the discrete values.
+    """
+    channels = frames.shape[1]
+    hist = np.stack([np.bincount(frames[:, c].reshape(-1), minlength=256) for c in range(channels)]).astype(np.float64)
+    values = np.arange(256, dtype=np.float64)
+    total = hist.sum(axis=1)
+    mean = (hist * values).sum(axis=1) / total
+    var = (hist * (values - mean[:, None]) ** 2).sum(axis=1) / total
+    cdf = np.cumsum(hist, axis=1) / total[:, None]
+    present = hist > 0
+    stats = {
+        "min": values[present.argmax(axis=1)],
+        "max": values[255 - present[:, ::-1].argmax(axis=1)],
+        "mean": mean,
+        "std": np.sqrt(var),
+    }
+    for name, q in (("q01", 0.01), ("q10", 0.10), ("q50", 0.50), ("q90", 0.90), ("q99", 0.99)):
+        stats[name] = values[(cdf < q).sum(axis=1).clip(max=255)]
+    out = {k: (v / 255.0).reshape(channels, 1, 1) for k, v in stats.items()}
+    out["count"] = np.array([frames.shape[0]])
+    return out
 
 
 def _sidecar_path(plan: _Plan, rel: Path) -> Path:

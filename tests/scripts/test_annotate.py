@@ -245,3 +245,17 @@ def test_validation_catches_corrupt_normals(tmp_path: Path, views) -> None:
         annotate_mod.validate_output(plan)
     info = json.loads((out / "meta/info.json").read_text())
     assert info["features"]["observation.normal"]["info"]["estimator"] == "depth"
+
+
+def test_episode_stats_are_exact() -> None:
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (7, 3, 9, 11), dtype=np.uint8)
+    stats = annotate_mod._episode_image_stats(frames)
+    x = frames.transpose(1, 0, 2, 3).reshape(3, -1) / 255.0
+    np.testing.assert_allclose(stats["mean"].ravel(), x.mean(1))
+    np.testing.assert_allclose(stats["std"].ravel(), x.std(1))
+    np.testing.assert_allclose(stats["min"].ravel(), x.min(1))
+    np.testing.assert_allclose(stats["max"].ravel(), x.max(1))
+    for name, q in (("q01", 0.01), ("q50", 0.5), ("q99", 0.99)):
+        np.testing.assert_allclose(stats[name].ravel(), np.quantile(x, q, axis=1, method="inverted_cdf"))
+    assert stats["mean"].shape == (3, 1, 1) and stats["count"].tolist() == [7]

@@ -156,7 +156,8 @@ def finalize_output(normals: torch.Tensor, extra_valid: torch.Tensor | None = No
     normals = normals.float()
     finite = torch.isfinite(normals).all(dim=1, keepdim=True)
     normals = torch.where(finite, normals, torch.zeros_like(normals))
-    norm = torch.linalg.vector_norm(normals, dim=1, keepdim=True)
+    # (explicit sum of squares: torch.linalg.vector_norm over a strided channel dim is ~30x slower on CPU)
+    norm = (normals * normals).sum(dim=1, keepdim=True).sqrt()
     valid = finite & (norm > 1e-6)
     if extra_valid is not None:
         valid &= extra_valid
