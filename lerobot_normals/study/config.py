@@ -1,0 +1,110 @@
+"""``lerobot-normals study`` configuration: a draccus dataclass with named presets.
+
+Preset-able fields default to None and take the preset's value unless given on the command line, so
+``--preset=quick --train.steps=100`` means "the quick preset, but 100 steps".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS
+
+__all__ = ["PRESETS", "StudyConfig", "DataOptions", "TrainOptions", "EvalOptions"]
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    # The full study: the paper's grid and more (late and normal-only fusion, three conditions, 3 seeds).
+    "full": {
+        "grid": {"tasks": list(TASKS), "fusions": list(FUSIONS), "augs": [False, True], "seeds": [0, 1, 2]},
+        "data": {"episodes": 50, "image_size": 128},
+        "train": {"steps": 20_000, "batch_size": 32, "log_freq": 200},
+        "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 1},
+    },
+    # CI smoke test of the whole pipeline (data, aug, train, eval, report); its numbers mean nothing.
+    "quick": {
+        "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
+        "data": {"episodes": 2, "image_size": 64},
+        "train": {"steps": 20, "batch_size": 4, "log_freq": 10},
+        "eval": {"n_episodes": 2, "conditions": ["heldout"], "batch_size": 1},
+    },
+    # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~15 min.
+    "demo": {
+        "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
+        "data": {"episodes": 20, "image_size": 64},
+        "train": {"steps": 400, "batch_size": 16, "log_freq": 50},
+        "eval": {"n_episodes": 20, "conditions": ["heldout"], "batch_size": 10},
+    },
+}
+
+
+@dataclass
+class GridOptions:
+    tasks: list[str] | None = None
+    fusions: list[str] | None = None
+    # False = no augmentation, True = green-screen data + background augmentation
+    augs: list[bool] | None = None
+    seeds: list[int] | None = None
+
+
+@dataclass
+class DataOptions:
+    episodes: int | None = None
+    image_size: int | None = None
+
+
+@dataclass
+class TrainOptions:
+    steps: int | None = None
+    batch_size: int | None = None
+    log_freq: int | None = None
+    chunk_size: int = 10
+    lr: float = 1e-4
+    greenscreen_p: float = 0.5
+
+
+@dataclass
+class EvalOptions:
+    n_episodes: int | None = None
+    conditions: list[str] | None = None
+    batch_size: int | None = None
+    episode_length: int | None = None  # None: the env's default (60 steps = 10 s)
+
+
+@dataclass
+class StudyConfig:
+    preset: str = "full"
+    # results/<name>/ gets the report; defaults to the preset's name
+    name: str | None = None
+    results_root: str = "results"
+    # big artefacts (datasets, checkpoints, eval logs); default outputs/study/<name>
+    work_dir: str | None = None
+    # normal estimator for train and eval normals: "depth" (the wrist camera's rendered depth)
+    estimator: str = "depth"
+    grid: GridOptions = field(default_factory=GridOptions)
+    data: DataOptions = field(default_factory=DataOptions)
+    train: TrainOptions = field(default_factory=TrainOptions)
+    eval: EvalOptions = field(default_factory=EvalOptions)
+    # stop at the first failing cell (default: log it, go on, and report the cells that finished)
+    fail_fast: bool = False
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; valid presets are {list(PRESETS)}")
+        for section, values in PRESETS[self.preset].items():
+            opts = getattr(self, section)
+            for f in fields(opts):
+                if getattr(opts, f.name) is None and f.name in values:
+                    setattr(opts, f.name, values[f.name])
+        if self.name is None:
+            self.name = self.preset
+        if self.work_dir is None:
+            self.work_dir = f"outputs/study/{self.name}"
+        if self.estimator != "depth":
+            raise ValueError(
+                f"estimator={self.estimator!r}: the sim study supports 'depth' only so far (the env gives RGB + "
+                "depth; a learned estimator needs its weights available offline)"
+            )
+        bad = [c for c in self.eval.conditions if c not in CONDITIONS]
+        if bad:
+            raise ValueError(f"unknown eval condition(s) {bad}; valid: {list(CONDITIONS)}")

@@ -1,0 +1,51 @@
+"""Data step: scripted-expert demos of one task and appearance, via ``lerobot-normals generate``.
+
+RGB is stored as PNG images rather than AV1 video (``--video=false``): lossless, so the policy trains
+on exactly the pixels the env renders at eval time, and much faster to read on CPU than seeking video.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+
+from lerobot_normals.study.grid import dataset_dir
+from lerobot_normals.study.markers import is_done, read_marker, write_marker
+from lerobot_normals.study.subproc import python_module_cmd, run_logged
+
+__all__ = ["ensure_dataset"]
+
+logger = logging.getLogger(__name__)
+
+
+def ensure_dataset(
+    work_dir: str | Path, task: str, appearance: str, episodes: int, image_size: int, seed: int = 0
+) -> Path:
+    """Return the dataset root for (task, appearance), generating it unless its marker exists."""
+    base = dataset_dir(work_dir, task, appearance, episodes, image_size)
+    root = base / "dataset"
+    if is_done(base):
+        logger.info("data %s: done, reused", base.name)
+        return Path(read_marker(base)["root"])
+    # Unfinished: remove whatever a killed run left (generate refuses an existing root).
+    for leftover in (root, root.with_name(root.name + ".partial")):
+        if leftover.exists():
+            shutil.rmtree(leftover)
+    cmd = python_module_cmd(
+        "lerobot_normals.scripts.cli",
+        "generate",
+        f"--task={task}",
+        f"--episodes={episodes}",
+        f"--appearance={appearance}",
+        f"--root={root}",
+        f"--repo_id=local/study_{task}_{appearance}",
+        f"--image_size={image_size}",
+        f"--seed={seed}",
+        "--video=false",
+    )
+    wall = run_logged(cmd, base / "generate.log", what=f"generate {task}/{appearance}")
+    write_marker(base, {"root": str(root), "task": task, "appearance": appearance, "episodes": episodes,
+                        "image_size": image_size, "seed": seed, "wall_s": wall})
+    logger.info("data %s: generated in %.0f s", base.name, wall)
+    return root

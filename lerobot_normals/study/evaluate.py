@@ -1,0 +1,72 @@
+"""Evaluation step: a cell's policy on each condition (train scene, held-out appearance, geometry shift).
+
+All pending conditions of a cell run in one subprocess (:mod:`.worker`), through LeRobot's eval loop.
+Episode seeds depend only on (condition, training seed), never on the fusion or augmentation, so
+every row of a table is scored on the same initial states (paired comparison).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from lerobot_normals.study.grid import CONDITIONS, Cell, condition_env_kwargs
+from lerobot_normals.study.markers import is_done, write_marker
+from lerobot_normals.study.subproc import python_module_cmd, run_logged
+
+__all__ = ["eval_seed", "ensure_evaluated", "load_eval"]
+
+logger = logging.getLogger(__name__)
+
+EVAL_SEED_BASE = 100_000  # far above the demo seeds (0, 1, ...), so no eval episode is a training demo
+
+
+def eval_seed(condition: str, seed: int) -> int:
+    return EVAL_SEED_BASE + 10_000 * list(CONDITIONS).index(condition) + 1_000 * int(seed)
+
+
+def load_eval(cell: Cell, work_dir: str | Path, condition: str) -> dict | None:
+    """The finished result of (cell, condition), or None."""
+    d = cell.eval_dir(work_dir, condition)
+    return json.loads((d / "result.json").read_text()) if is_done(d) else None
+
+
+def ensure_evaluated(
+    cell: Cell,
+    work_dir: str | Path,
+    policy_dir: str | Path,
+    conditions: list[str],
+    n_episodes: int,
+    image_size: int,
+    batch_size: int = 1,
+    episode_length: int | None = None,
+) -> dict[str, dict]:
+    """Return {condition: result}, evaluating the conditions whose marker is missing."""
+    todo = [c for c in conditions if not is_done(cell.eval_dir(work_dir, c))]
+    jobs = []
+    for cond in todo:
+        env = {"task": cell.task, "image_size": int(image_size), **condition_env_kwargs(cond)}
+        if episode_length is not None:
+            env["episode_length"] = int(episode_length)
+        out = cell.eval_dir(work_dir, cond)
+        out.mkdir(parents=True, exist_ok=True)
+        jobs.append({"env": env, "n_episodes": int(n_episodes), "seed": eval_seed(cond, cell.seed),
+                     "batch_size": int(batch_size), "output": str(out / "result.json")})
+    if jobs:
+        spec_dir = cell.eval_dir(work_dir, "_spec")
+        spec_dir.mkdir(parents=True, exist_ok=True)
+        spec_path = spec_dir / "eval_spec.json"
+        spec_path.write_text(json.dumps({"policy_dir": str(policy_dir), "jobs": jobs}, indent=2))
+        wall = run_logged(python_module_cmd("lerobot_normals.study.worker", "eval", str(spec_path)),
+                          spec_dir / "eval.log", what=f"eval {cell.id} on {todo}")
+        for cond, job in zip(todo, jobs, strict=True):
+            result = json.loads(Path(job["output"]).read_text())
+            if len(result["successes"]) != n_episodes:
+                raise RuntimeError(f"eval {cell.id}/{cond}: expected {n_episodes} episodes, got {len(result['successes'])}")
+            write_marker(cell.eval_dir(work_dir, cond), {"cell": cell.id, "condition": cond,
+                                                         "n_episodes": n_episodes})
+        logger.info("eval %s on %s: %.0f s", cell.id, todo, wall)
+    else:
+        logger.info("eval %s: done, reused", cell.id)
+    return {c: load_eval(cell, work_dir, c) for c in conditions}

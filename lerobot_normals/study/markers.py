@@ -1,0 +1,36 @@
+"""Completion markers: each step writes ``DONE.json`` into its artefact directory as its very last act.
+
+A directory without the marker is treated as unfinished (a killed run) and redone, so a rerun never
+trusts half-written data, checkpoints or eval results.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["MARKER", "is_done", "read_marker", "write_marker"]
+
+MARKER = "DONE.json"
+
+
+def is_done(directory: str | Path) -> bool:
+    return (Path(directory) / MARKER).is_file()
+
+
+def read_marker(directory: str | Path) -> dict[str, Any]:
+    return json.loads((Path(directory) / MARKER).read_text())
+
+
+def write_marker(directory: str | Path, payload: dict[str, Any]) -> Path:
+    """Atomically write the marker (tmp file + rename), with a timestamp added."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / MARKER
+    tmp = directory / (MARKER + ".tmp")
+    tmp.write_text(json.dumps({**payload, "finished_at": time.time()}, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+    return path

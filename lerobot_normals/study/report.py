@@ -1,0 +1,226 @@
+"""Report: ``study.md`` (the paper's tables with our numbers beside theirs), ``study.json``, ``study.png``.
+
+The paper's tables are real-robot results, 10 trials per cell. Ours pool every evaluation episode of a
+cell over its training seeds and give a 95% Wilson interval, so a row's uncertainty is visible.
+Paper table 1 (background changed at test time) maps to our ``heldout`` condition and table 2 (the
+standard scene) to ``train``; "Visuo-Normal" rows are early fusion, as in the paper.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS
+from lerobot_normals.study.stats import Rate, rate
+
+__all__ = ["PAPER", "EvalRecord", "StudyResults", "pool", "write_report", "render_markdown", "plot_png"]
+
+TASK_TITLES = {"plug_in_socket": "Plug in socket", "usb_insertion": "USB insertion", "card_swipe": "Card swiping"}
+CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift"}
+FUSION_TITLES = {"rgb": "Visual BC (rgb)", "early": "Visuo-Normal BC (early)", "late": "Visuo-Normal BC (late)",
+                 "normal": "Normal-only BC (normal)"}
+
+#: The paper's real-robot successes out of 10: table -> row -> task -> k.
+PAPER: dict[str, dict[tuple[str, bool], dict[str, int]]] = {
+    "table1": {
+        ("rgb", False): {"plug_in_socket": 0, "usb_insertion": 0, "card_swipe": 0},
+        ("early", False): {"plug_in_socket": 3, "usb_insertion": 1, "card_swipe": 2},
+        ("rgb", True): {"plug_in_socket": 5, "usb_insertion": 2, "card_swipe": 1},
+        ("early", True): {"plug_in_socket": 5, "usb_insertion": 2, "card_swipe": 4},
+    },
+    "table2": {
+        ("rgb", False): {"plug_in_socket": 4, "usb_insertion": 4, "card_swipe": 1},
+        ("early", False): {"plug_in_socket": 5, "usb_insertion": 4, "card_swipe": 3},
+    },
+}
+PAPER_TRIALS = 10
+TABLE_CONDITION = {"table1": "heldout", "table2": "train"}
+ROW_TITLES = {("rgb", False): "Visual BC", ("early", False): "Visuo-Normal BC", ("rgb", True): "Visual BC + Aug",
+              ("early", True): "Visuo-Normal BC + Aug"}
+
+
+@dataclass(frozen=True)
+class EvalRecord:
+    """Episode outcomes of one trained policy (cell and seed) on one condition."""
+
+    task: str
+    fusion: str
+    aug: bool
+    seed: int
+    condition: str
+    successes: tuple[bool, ...]
+
+
+@dataclass
+class StudyResults:
+    name: str
+    records: list[EvalRecord]
+    settings: dict[str, Any] = field(default_factory=dict)
+
+
+def pool(records: list[EvalRecord]) -> dict[tuple[str, str, bool, str], Rate]:
+    """(task, fusion, aug, condition) -> outcomes pooled over seeds."""
+    acc: dict[tuple[str, str, bool, str], list[bool]] = defaultdict(list)
+    for r in records:
+        acc[(r.task, r.fusion, r.aug, r.condition)].extend(r.successes)
+    return {k: rate(v) for k, v in acc.items()}
+
+
+def _tasks(records: list[EvalRecord]) -> list[str]:
+    have = {r.task for r in records}
+    return [t for t in TASKS if t in have]
+
+
+def _paper_table(table: str, pooled: dict, tasks: list[str]) -> list[str]:
+    cond = TABLE_CONDITION[table]
+    head = "| Method | " + " | ".join(f"{TASK_TITLES[t]}: ours | paper" for t in tasks) + " |"
+    sep = "|---|" + "---|---|" * len(tasks)
+    lines = [head, sep]
+    for row, paper_row in PAPER[table].items():
+        cells = []
+        for t in tasks:
+            ours = pooled.get((t, row[0], row[1], cond))
+            cells.append(ours.fmt() if ours else "not run")
+            cells.append(f"{paper_row[t]}/{PAPER_TRIALS}")
+        lines.append(f"| {ROW_TITLES[row]} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _full_table(pooled: dict, tasks: list[str], conditions: list[str]) -> list[str]:
+    lines = ["| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+             "|---|---|---|" + "---|" * len(conditions)]
+    keys = sorted({(t, f, a) for (t, f, a, _c) in pooled},
+                  key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
+    for t, f, a in keys:
+        vals = [pooled[(t, f, a, c)].fmt() if (t, f, a, c) in pooled else "not run" for c in conditions]
+        lines.append(f"| {TASK_TITLES[t]} | {f} | {'yes' if a else 'no'} | " + " | ".join(vals) + " |")
+    return lines
+
+
+def render_markdown(results: StudyResults) -> str:
+    pooled = pool(results.records)
+    tasks = _tasks(results.records)
+    conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]
+    s = results.settings
+    out = [f"# Robustness study `{results.name}` (simulation)", ""]
+    if s.get("preset") != "full":
+        out += [f"**Preset `{s.get('preset')}`: a reduced run, not the full-size study.** "
+                "Its numbers check the pipeline and show a trend at best; do not compare them with the "
+                "paper's as if they were a reproduction.", ""]
+    out += [
+        "## Setting",
+        "",
+        f"- Sim: MuJoCo xArm 7, wrist fisheye camera, {s.get('image_size')} px, 6 Hz, scripted-expert demos "
+        f"({s.get('episodes')} per task and appearance).",
+        f"- Policy: `visuo_normal`, frozen randomly initialised ResNet-18, transformer action-chunking head "
+        f"(chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
+        f"trained with LeRobot's `lerobot-train`.",
+        f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '')}",
+        f"- Augmented rows train on demos rendered with a green screen, whose background is keyed out and "
+        f"replaced by procedural textures with probability {s.get('greenscreen_p')} per frame.",
+        f"- Evaluation: LeRobot's eval loop, {s.get('n_episodes')} episodes per condition and seed, seeds "
+        f"{s.get('seeds')}; rates pool the seeds; brackets are 95% Wilson intervals; (k/n) are raw counts.",
+        "- Paper: real robot, 10 trials per cell.",
+        "",
+        "## Table 1: background changed at test time (ours: held-out appearance)",
+        "",
+        *_paper_table("table1", pooled, tasks),
+        "",
+        "## Table 2: standard scene (ours: training scene)",
+        "",
+        *_paper_table("table2", pooled, tasks),
+        "",
+        "## Every cell and condition",
+        "",
+        *_full_table(pooled, tasks, conditions),
+        "",
+        "![success rates](study.png)",
+        "",
+    ]
+    if s.get("wall_s") is not None:
+        out += [f"Wall time of this run: {s['wall_s'] / 60:.1f} min ({s.get('machine', '')}).", ""]
+    return "\n".join(out)
+
+
+def results_json(results: StudyResults) -> dict[str, Any]:
+    pooled = pool(results.records)
+    return {
+        "name": results.name,
+        "settings": results.settings,
+        "records": [{**r.__dict__, "successes": list(r.successes)} for r in results.records],
+        "pooled": [{"task": t, "fusion": f, "aug": a, "condition": c, **v.to_dict()}
+                   for (t, f, a, c), v in sorted(pooled.items())],
+        "paper": {table: [{"fusion": f, "aug": a, "condition": TABLE_CONDITION[table], "trials": PAPER_TRIALS,
+                           "successes": row} for (f, a), row in rows.items()] for table, rows in PAPER.items()},
+    }
+
+
+_COLOURS = {("rgb", False): (120, 120, 120), ("rgb", True): (60, 60, 60), ("early", False): (86, 180, 233),
+            ("early", True): (0, 114, 178), ("late", False): (230, 159, 0), ("late", True): (213, 94, 0),
+            ("normal", False): (0, 158, 115), ("normal", True): (0, 100, 70)}
+
+
+def plot_png(results: StudyResults, path: str | Path) -> Path:
+    """Grouped bars (one group per task and condition) with 95% Wilson whiskers, drawn with PIL.
+
+    PIL rather than matplotlib because matplotlib is not a dependency of this project yet.
+    """
+    from PIL import Image, ImageDraw
+
+    pooled = pool(results.records)
+    tasks = _tasks(results.records)
+    conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]
+    series = sorted({(f, a) for (_t, f, a, _c) in pooled}, key=lambda k: (k[1], FUSIONS.index(k[0])))
+    groups = [(t, c) for t in tasks for c in conditions]
+    bar_w, gap, left, top, bottom, plot_h = 14, 18, 50, 30, 70, 260
+    width = left + 20 + len(groups) * (len(series) * bar_w + gap) + 170
+    height = top + plot_h + bottom
+    img = Image.new("RGB", (max(width, 420), height), "white")
+    d = ImageDraw.Draw(img)
+    y0 = top + plot_h
+    for pct in range(0, 101, 25):
+        y = y0 - plot_h * pct / 100
+        d.line([(left, y), (width - 170, y)], fill=(225, 225, 225))
+        d.text((left - 32, y - 6), f"{pct}%", fill="black")
+    d.text((left, 8), f"success rate, 95% Wilson CI ({results.name})", fill="black")
+    x = left + 10
+    for t, c in groups:
+        gx = x
+        for f, a in series:
+            r = pooled.get((t, f, a, c))
+            if r is not None and r.n:
+                y = y0 - plot_h * r.rate
+                d.rectangle([x, min(y, y0 - 1), x + bar_w - 2, y0], fill=_COLOURS[(f, a)])
+                lo, hi = r.ci
+                cx = x + bar_w / 2 - 1
+                d.line([(cx, y0 - plot_h * lo), (cx, y0 - plot_h * hi)], fill="black", width=1)
+                for v in (lo, hi):
+                    d.line([(cx - 3, y0 - plot_h * v), (cx + 3, y0 - plot_h * v)], fill="black")
+            x += bar_w
+        d.text((gx, y0 + 6), TASK_TITLES[t].split()[0][:8], fill="black")
+        d.text((gx, y0 + 20), c[:8], fill="black")
+        x += gap
+    lx = width - 160
+    for i, (f, a) in enumerate(series):
+        d.rectangle([lx, top + 16 * i, lx + 10, top + 16 * i + 10], fill=_COLOURS[(f, a)])
+        d.text((lx + 15, top + 16 * i - 1), f"{f}{' + aug' if a else ''}", fill="black")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+    return path
+
+
+def write_report(results: StudyResults, out_dir: str | Path) -> dict[str, Path]:
+    """Write study.md, study.json and study.png into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = out_dir / "study.md"
+    md.write_text(render_markdown(results))
+    js = out_dir / "study.json"
+    js.write_text(json.dumps(results_json(results), indent=2, sort_keys=True))
+    png = plot_png(results, out_dir / "study.png")
+    return {"markdown": md, "json": js, "plot": png}

@@ -1,0 +1,120 @@
+"""The study driver: data -> train -> eval for every cell, then the report; and ``run_demo_study``.
+
+Every step is skipped when its marker exists, so rerunning the same command after a crash (or after
+adding seeds or conditions) only does what is missing. A failing cell is logged and the report is
+written from the cells that finished, unless ``fail_fast``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+from lerobot_normals.study.config import StudyConfig
+from lerobot_normals.study.data import ensure_dataset
+from lerobot_normals.study.evaluate import ensure_evaluated
+from lerobot_normals.study.grid import Cell, expand_grid
+from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
+from lerobot_normals.study.subproc import StepFailed
+from lerobot_normals.study.train import TrainSettings, ensure_trained
+
+__all__ = ["run_study", "run_demo_study", "ESTIMATOR_NOTES"]
+
+logger = logging.getLogger(__name__)
+
+ESTIMATOR_NOTES = {
+    "depth": "normals from the rendered wrist z-depth, as an RGB-D wrist camera would give (`depth_to_normals` "
+    "with the fisheye's 3x3 intrinsics, pinhole back-projection), computed live by the policy's "
+    "`normal_estimation` step at training and at evaluation alike",
+}
+
+
+def _machine() -> str:
+    try:
+        load = "load average %.1f/%.1f/%.1f" % os.getloadavg()
+    except OSError:
+        load = "load unknown"
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores, {load} at the end"
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def _settings(cfg: StudyConfig) -> dict[str, Any]:
+    return {
+        "preset": cfg.preset,
+        "tasks": list(cfg.grid.tasks),
+        "fusions": list(cfg.grid.fusions),
+        "augs": list(cfg.grid.augs),
+        "seeds": list(cfg.grid.seeds),
+        "episodes": cfg.data.episodes,
+        "image_size": cfg.data.image_size,
+        "steps": cfg.train.steps,
+        "batch_size": cfg.train.batch_size,
+        "chunk_size": cfg.train.chunk_size,
+        "lr": cfg.train.lr,
+        "greenscreen_p": cfg.train.greenscreen_p,
+        "n_episodes": cfg.eval.n_episodes,
+        "conditions": list(cfg.eval.conditions),
+        "estimator": cfg.estimator,
+        "estimator_note": ESTIMATOR_NOTES[cfg.estimator],
+        "git_commit": _git_commit(),
+    }
+
+
+def run_study(cfg: StudyConfig) -> dict[str, Path]:
+    """Run (or resume) the study of ``cfg``; write and return the report files."""
+    t0 = time.time()
+    work = Path(cfg.work_dir)
+    cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds)
+    settings = TrainSettings(steps=cfg.train.steps, batch_size=cfg.train.batch_size, chunk_size=cfg.train.chunk_size,
+                             log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
+                             estimator=cfg.estimator, image_size=cfg.data.image_size)
+    records: list[EvalRecord] = []
+    failed: list[str] = []
+    for i, cell in enumerate(cells, 1):
+        logger.info("[%d/%d] %s", i, len(cells), cell.id)
+        try:
+            records += _run_cell(cfg, work, cell, settings)
+        except StepFailed as err:
+            if cfg.fail_fast:
+                raise
+            logger.error("%s", err)
+            failed.append(cell.id)
+    info = _settings(cfg)
+    info.update({"failed_cells": failed, "wall_s": time.time() - t0, "machine": _machine()})
+    out = write_report(StudyResults(name=cfg.name, records=records, settings=info),
+                       Path(cfg.results_root) / cfg.name)
+    logger.info("report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"])
+    return out
+
+
+def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:
+    root = ensure_dataset(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size)
+    policy_dir = ensure_trained(cell, work, root, settings)
+    results = ensure_evaluated(cell, work, policy_dir, list(cfg.eval.conditions), cfg.eval.n_episodes,
+                               cfg.data.image_size, batch_size=cfg.eval.batch_size,
+                               episode_length=cfg.eval.episode_length)
+    return [EvalRecord(task=cell.task, fusion=cell.fusion, aug=cell.aug, seed=cell.seed, condition=c,
+                       successes=tuple(r["successes"])) for c, r in results.items()]
+
+
+def run_demo_study(results_root: str = "results", work_dir: str | None = None, **overrides: Any) -> dict[str, Path]:
+    """The real `make demo`: rgb vs late fusion, green-screen aug, held-out appearance; prints the table.
+
+    ``overrides`` are StudyConfig fields (e.g. ``name="demo2"``).
+    """
+    cfg = StudyConfig(preset="demo", results_root=results_root, work_dir=work_dir, **overrides)
+    out = run_study(cfg)
+    print(out["markdown"].read_text())
+    return out

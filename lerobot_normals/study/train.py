@@ -1,0 +1,118 @@
+"""Training step: one ``visuo_normal`` policy per cell, through LeRobot's ``lerobot-train``.
+
+Each cell trains in its own subprocess (:mod:`.worker`), so memory is released between cells and a
+killed run resumes from its last LeRobot checkpoint (``--resume=true``) instead of starting over.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from lerobot_normals.study.grid import Cell
+from lerobot_normals.study.markers import is_done, read_marker, write_marker
+from lerobot_normals.study.subproc import python_module_cmd, run_logged
+
+__all__ = ["TrainSettings", "train_argv", "ensure_trained", "fisheye_intrinsics"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainSettings:
+    steps: int
+    batch_size: int
+    chunk_size: int = 10
+    log_freq: int = 50
+    lr: float = 1e-4
+    # probability that a training frame's green background is replaced (augmented rows only)
+    greenscreen_p: float = 0.5
+    # normal estimator used for train and eval normals ("depth": from the wrist camera's depth)
+    estimator: str = "depth"
+    image_size: int = 128
+
+
+def fisheye_intrinsics(image_size: int) -> list[list[float]]:
+    """The sim wrist camera's 3x3 (equidistant fisheye) intrinsics, given to the depth estimator."""
+    from lerobot_normals.envs.xarm_insertion.fisheye import EquidistantFisheye
+
+    return [[round(float(v), 6) for v in row] for row in EquidistantFisheye(int(image_size)).intrinsics]
+
+
+def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings) -> list[str]:
+    """The ``lerobot-train`` flags of one cell (CPU, offline, no Hub push)."""
+    uses_normals = cell.fusion != "rgb"
+    argv = [
+        "--policy.type=visuo_normal",
+        f"--policy.fusion={cell.fusion}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.encoder_init=random",
+        "--policy.freeze_encoder=true",
+        f"--policy.chunk_size={s.chunk_size}",
+        f"--policy.n_action_steps={s.chunk_size}",
+        f"--policy.optimizer_lr={s.lr}",
+        # augmented batches differ every epoch, so cached frozen features would be stale
+        f"--policy.feature_cache={'false' if cell.aug else 'true'}",
+        "--dataset.repo_id=local/study",
+        f"--dataset.root={Path(dataset_root).resolve()}",
+        "--dataset.use_imagenet_stats=false",
+        "--dataset.video_backend=pyav",
+        f"--steps={s.steps}",
+        f"--batch_size={s.batch_size}",
+        "--num_workers=0",
+        f"--save_freq={max(1, min(s.steps, 5000))}",
+        f"--log_freq={s.log_freq}",
+        f"--seed={1000 + cell.seed}",
+        f"--output_dir={Path(out_dir).resolve()}",
+        "--wandb.enable=false",
+    ]
+    if uses_normals:
+        argv += [
+            f"--policy.normal_estimator={s.estimator}",
+            "--policy.normal_estimator_depth_unit=mm",  # LeRobot datasets read depth in mm
+            f"--policy.normal_estimator_intrinsics={json.dumps(fisheye_intrinsics(s.image_size))}",
+        ]
+    return argv
+
+
+def _greenscreen_step_kwargs(cell: Cell, p: float) -> dict:
+    return {"camera_keys": ["wrist"], "p": float(p), "backgrounds": "procedural", "mask_source": "chroma",
+            "seed": 7 + cell.seed}
+
+
+def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s: TrainSettings) -> Path:
+    """Return the cell's final ``pretrained_model`` directory, training it unless its marker exists."""
+    cell_dir = cell.train_dir(work_dir)
+    if is_done(cell_dir):
+        logger.info("train %s: done, reused", cell.id)
+        return Path(read_marker(cell_dir)["policy_dir"])
+    run_dir = cell_dir / "run"
+    last_cfg = run_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    if last_cfg.is_file():
+        argv = [f"--config_path={last_cfg}", "--resume=true", f"--steps={s.steps}"]
+        logger.info("train %s: resuming from %s", cell.id, last_cfg.parent)
+    else:
+        if run_dir.exists():
+            shutil.rmtree(run_dir)
+        argv = train_argv(cell, dataset_root, run_dir, s)
+    spec = {
+        "argv": argv,
+        "greenscreen": _greenscreen_step_kwargs(cell, s.greenscreen_p) if cell.aug else None,
+        "normals_from_depth": cell.fusion != "rgb",
+    }
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    spec_path = cell_dir / "train_spec.json"
+    spec_path.write_text(json.dumps(spec, indent=2))
+    wall = run_logged(python_module_cmd("lerobot_normals.study.worker", "train", str(spec_path)),
+                      cell_dir / "train.log", what=f"train {cell.id}")
+    policy_dir = (run_dir / "checkpoints" / "last" / "pretrained_model").resolve()
+    if not (policy_dir / "model.safetensors").is_file():
+        raise RuntimeError(f"train {cell.id}: no checkpoint at {policy_dir}; see {cell_dir / 'train.log'}")
+    write_marker(cell_dir, {"policy_dir": str(policy_dir), "steps": s.steps, "wall_s": wall,
+                            "cell": cell.id})
+    logger.info("train %s: %d steps in %.0f s", cell.id, s.steps, wall)
+    return policy_dir

@@ -1,0 +1,154 @@
+"""Subprocess entry points of the study: ``python -m lerobot_normals.study.worker {train,eval} SPEC.json``.
+
+Why a subprocess per step: each training or evaluation gets a fresh interpreter (no leaked EGL
+renderers, dataloaders or memory between cells), a crash fails one cell with its log kept, and the
+parent stays a light orchestrator.
+
+Training runs LeRobot's own ``lerobot_train.main()`` on a ``lerobot-train`` argv, with two study
+hooks wrapped around its processor factory (``make_pre_post_processors``), neither of which a CLI
+flag of the ``visuo_normal`` policy offers yet:
+
+- ``greenscreen``: insert the ``greenscreen_augment`` step (training batches only) before the
+  normalizer, so the augmented rows see replaced backgrounds;
+- ``normals_from_depth``: make the live ``normal_estimation`` step *recompute* the normals from the
+  wrist depth (``overwrite=True``) during training too, so train and eval normals come from the same
+  estimator on the same (fisheye) depth. The env gives only RGB + depth, so at eval the normals are
+  necessarily estimated live; the normals stored by ``generate`` come from the pinhole render and
+  differ from those by ~10 deg on average.
+
+Evaluation uses LeRobot's eval loop (``lerobot_eval.eval_policy_all``) on the ``xarm_insertion``
+env with the checkpoint's saved processors; only the depth unit of the live estimator is switched to
+metres (the env's unit; LeRobot datasets read depth in millimetres).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "run_train", "run_eval"]
+
+
+def _patch_processor_factory(module: Any, greenscreen: dict | None, normals_from_depth: bool) -> None:
+    original = module.make_pre_post_processors
+
+    def make_pre_post_processors(*args: Any, **kwargs: Any):
+        pre, post = original(*args, **kwargs)
+        from lerobot_normals.augment.processor import GreenScreenAugmentStep
+        from lerobot_normals.processor import NormalEstimationProcessorStep
+
+        if normals_from_depth:
+            for step in pre.steps:
+                if isinstance(step, NormalEstimationProcessorStep) and not step.overwrite:
+                    step.overwrite = True
+                    step.__post_init__()  # rebuild the annotator with the new flag
+        if greenscreen is not None and not any(isinstance(s, GreenScreenAugmentStep) for s in pre.steps):
+            names = [type(s).__name__ for s in pre.steps]
+            at = names.index("NormalizerProcessorStep") if "NormalizerProcessorStep" in names else len(names)
+            pre.steps.insert(at, GreenScreenAugmentStep(**greenscreen))
+        return pre, post
+
+    module.make_pre_post_processors = make_pre_post_processors
+
+
+def run_train(spec: dict[str, Any]) -> None:
+    """Run ``lerobot-train`` with ``spec["argv"]`` and the study hooks of ``spec``."""
+    import lerobot_normals
+
+    lerobot_normals.register_all()
+    from lerobot.scripts import lerobot_train
+
+    _patch_processor_factory(lerobot_train, spec.get("greenscreen"), bool(spec.get("normals_from_depth")))
+    sys.argv = ["lerobot-train", *spec["argv"]]
+    lerobot_train.main()
+
+
+def _set_depth_unit(pipeline: Any, unit: str) -> None:
+    from lerobot_normals.processor import NormalEstimationProcessorStep
+
+    for step in pipeline.steps:
+        if isinstance(step, NormalEstimationProcessorStep) and step.depth_unit != unit:
+            step.depth_unit = unit
+            step.__post_init__()
+
+
+def run_eval(spec: dict[str, Any]) -> list[dict[str, Any]]:
+    """Run every job of ``spec["jobs"]`` (one env condition each) on ``spec["policy_dir"]``."""
+    import lerobot_normals
+
+    lerobot_normals.register_all()
+    return [_eval_one(str(spec["policy_dir"]), job) for job in spec["jobs"]]
+
+
+def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate ``policy_dir`` on ``spec["env"]``; write ``spec["output"]`` and return per-episode successes."""
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.envs.factory import make_env, make_env_pre_post_processors
+    from lerobot.policies import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy_all
+    from lerobot.utils.random_utils import set_seed
+
+    from lerobot_normals.envs.configs import XArmInsertionEnvConfig
+
+    env_cfg = XArmInsertionEnvConfig(**spec["env"])
+    policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
+    policy_cfg.pretrained_path = policy_dir
+    policy_cfg.device = "cpu"
+    set_seed(int(spec["seed"]))
+    envs = make_env(env_cfg, n_envs=int(spec.get("batch_size", 1)), use_async_envs=False)
+    policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
+    policy.eval()
+    pre, post = make_pre_post_processors(
+        policy_cfg=policy_cfg,
+        pretrained_path=policy_dir,
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+        },
+    )
+    _set_depth_unit(pre, "m")
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
+    with torch.no_grad():
+        info = eval_policy_all(
+            envs=envs,
+            policy=policy,
+            env_preprocessor=env_pre,
+            env_postprocessor=env_post,
+            preprocessor=pre,
+            postprocessor=post,
+            n_episodes=int(spec["n_episodes"]),
+            max_episodes_rendered=0,
+            videos_dir=None,
+            return_episode_data=False,
+            start_seed=int(spec["seed"]),
+        )
+    successes = [bool(s) for t in info["per_task"] for s in t["metrics"]["successes"]]
+    result = {
+        "successes": successes[: int(spec["n_episodes"])],
+        "start_seed": int(spec["seed"]),
+        "eval_s": float(info["overall"].get("eval_s", float("nan"))),
+        "env": spec["env"],
+        "policy_dir": policy_dir,
+    }
+    Path(spec["output"]).write_text(json.dumps(result, indent=2))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) != 2 or argv[0] not in ("train", "eval"):
+        print("usage: python -m lerobot_normals.study.worker {train,eval} SPEC.json", file=sys.stderr)
+        return 2
+    spec = json.loads(Path(argv[1]).read_text())
+    if argv[0] == "train":
+        run_train(spec)
+    else:
+        run_eval(spec)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
