@@ -12,6 +12,7 @@ from lerobot_normals.normals.conventions import (
     from_canonical,
     to_canonical,
 )
+from lerobot_normals.normals.estimators import make_estimator  # noqa: E402  (estimator registry)
 from lerobot_normals.normals.geometry import (
     DEFAULT_ASSUMED_FOV_DEG,
     depth_to_normals,
@@ -19,7 +20,6 @@ from lerobot_normals.normals.geometry import (
     intrinsics_from_fovy,
 )
 from lerobot_normals.normals.metrics import THRESHOLDS_DEG, angular_error_deg, normal_error_stats
-from lerobot_normals.normals.estimators import make_estimator  # noqa: E402  (estimator registry)
 
 __all__ = [
     "CANONICAL_CONVENTION",
@@ -34,6 +34,7 @@ __all__ = [
     "from_canonical",
     "intrinsics_from_assumed_fov",
     "intrinsics_from_fovy",
+    "make_estimator",
     "normal_error_stats",
     "to_canonical",
 ]

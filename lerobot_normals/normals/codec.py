@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import torch
 
+from lerobot_normals.normals._ops import channel_norm
+
 __all__ = ["encode_normals", "decode_normals", "INVALID_DECODE_NORM"]
 
 #: decoded vectors shorter than this (before renormalising) are treated as invalid.
@@ -28,7 +30,7 @@ def encode_normals(
         raise ValueError(f"normals: expected a floating dtype in [-1, 1], got {normals.dtype}")
     if not torch.isfinite(normals).all():
         raise ValueError("normals: contains NaN or inf; mark such pixels invalid (zero) before encoding")
-    norm = torch.linalg.vector_norm(normals.float(), dim=channel_dim, keepdim=True)
+    norm = channel_norm(normals.float(), channel_dim)
     keep = norm > INVALID_DECODE_NORM
     if valid is not None:
         keep = keep & _as_mask(valid, norm.shape, channel_dim)
@@ -55,7 +57,7 @@ def decode_normals(encoded: torch.Tensor, *, channel_dim: int = -3) -> tuple[tor
         raise ValueError(f"encoded: expected uint8 or float in [0, 1], got {encoded.dtype}")
     stored = (unit > 0).any(dim=channel_dim, keepdim=True)
     vec = unit * 2.0 - 1.0
-    norm = torch.linalg.vector_norm(vec, dim=channel_dim, keepdim=True)
+    norm = channel_norm(vec, channel_dim)
     valid = stored & (norm > INVALID_DECODE_NORM)
     return vec / norm.clamp_min(1e-12) * valid, valid
 

@@ -11,6 +11,8 @@ import math
 import numpy as np
 import torch
 
+from lerobot_normals.normals._ops import channel_norm
+
 __all__ = ["angular_error_deg", "normal_error_stats", "THRESHOLDS_DEG"]
 
 THRESHOLDS_DEG = (11.25, 22.5, 30.0)
@@ -24,7 +26,7 @@ def angular_error_deg(pred: torch.Tensor, target: torch.Tensor, *, channel_dim: 
         raise ValueError(f"pred: expected 3 components along dim {channel_dim}, got {tuple(pred.shape)}")
     pred, target = pred.double(), target.double()
     cos = (pred * target).sum(channel_dim) / (
-        torch.linalg.vector_norm(pred, dim=channel_dim) * torch.linalg.vector_norm(target, dim=channel_dim)
+        channel_norm(pred, channel_dim, keepdim=False) * channel_norm(target, channel_dim, keepdim=False)
     ).clamp_min(1e-12)
     return torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0))).float()
 
