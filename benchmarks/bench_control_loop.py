@@ -7,7 +7,8 @@ action dict -> ``robot.send_action()``. The policy is the visuo_normal ``late`` 
 + MLP, transformer chunk head, default sizes), untrained: latency does not depend on the weights.
 
 Printed beside the 6 Hz budget (166.7 ms) and a baseline from the same run: the observation alone
-(``get_observation``, i.e. sim render + fisheye remap). Two policy regimes:
+(``get_observation``, i.e. sim render + fisheye remap), and one plain ResNet-18 forward as a yardstick
+for how loaded the (shared) CPU was during the run. Two policy regimes:
 - ``full``: the policy is reset before every step, so every step runs the network (worst case);
 - ``chunked``: the policy's own action queue (n_action_steps), the mean cost per step in deployment.
 ``send_action`` in sim also runs 1/6 s of physics (on the real arm it only hands the target to the
@@ -105,6 +106,23 @@ def run(robot, ds, policy, pre, post, steps: int, warmup: int, full: bool) -> di
     return out
 
 
+def resnet18_reference_ms(image_size: int = 128, reps: int = 10) -> float:
+    """One torchvision ResNet-18 forward at the policy's image size: a yardstick for machine load."""
+    import torch
+    import torchvision
+
+    m = torchvision.models.resnet18().eval()
+    x = torch.rand(1, 3, image_size, image_size)
+    times = []
+    with torch.inference_mode():
+        for i in range(reps + 2):
+            t = time.perf_counter()
+            m(x)
+            if i >= 2:
+                times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
 def pct(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
@@ -131,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             robot.disconnect()
             teleop.disconnect()
+    ref_ms = resnet18_reference_ms()
 
     print(f"\nxarm sim control loop @ 6 Hz, visuo_normal fusion={args.fusion} + live depth normals, "
           f"{args.steps} steps, torch threads={torch.get_num_threads()}, cpu count={os.cpu_count()}")
@@ -146,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{e2e_m:>8.1f} {statistics.median(no_send):>9.1f} {pct(e2e, 0.9):>8.1f} "
             f"{e2e_m / BUDGET_MS:>10.2f} {e2e_m / obs_m:>8.1f}   (mean e2e {mean_e2e:.1f})"
         )
-    print(f"budget: {BUDGET_MS:.1f} ms per step (6 Hz)")
+    print(f"budget: {BUDGET_MS:.1f} ms per step (6 Hz); load yardstick: one ResNet-18 forward at 128x128 = "
+          f"{ref_ms:.1f} ms (the late-fusion network runs two), load average {os.getloadavg()[0]:.1f}")
     return 0
 
 
