@@ -50,7 +50,10 @@ class FakeXArmAPI:
             if name in self.raise_on:
                 raise self.raise_on[name]
             codes = self.scripted.get(name)
-            return codes.pop(0) if codes else 0
+            if codes:
+                return codes.pop(0)
+            # Like the real SDK: every call on a closed connection returns -1.
+            return 0 if self.connected or name in ("connect", "disconnect") else -1
 
     # -------------------------------------------------------------- XArmAPI surface
     def connect(self, port=None, baudrate=None, timeout=None, axis=None, **kwargs):
@@ -89,6 +92,8 @@ class FakeXArmAPI:
         return code
 
     def get_err_warn_code(self, show=False, lang="en"):
+        if not self.connected:
+            return -1, [0, 0]
         return 0, [self.error_code, self.warn_code]
 
     def set_collision_sensitivity(self, value, wait=True):

@@ -6,6 +6,7 @@ import math
 import sys
 import time
 
+import numpy as np
 import pytest
 from fake_xarm_api import FakeXArmAPI
 
@@ -277,6 +278,65 @@ def test_disconnect_completes_when_stop_call_raises(fake_sdk, tmp_path):
         robot.disconnect()
     assert "disconnect" in api.names()  # the socket was closed anyway
     assert not robot.is_connected
+
+
+def test_lost_connection_is_reported_and_disconnect_still_cleans_up(fake_sdk, tmp_path):
+    robot = make_robot(tmp_path)
+    robot.connect()
+    api = fake_sdk.instances[-1]
+    api.connected = False  # the cable was pulled
+    assert wait_until(lambda: robot.backend._fault is not None)
+    with pytest.raises(XArmSDKError, match=r"returned code -1 \(xArm is disconnected or not connected\)"):
+        robot.get_observation()
+    # The stop command cannot reach the arm: disconnect says so instead of pretending, and still closes.
+    with pytest.raises(XArmError, match="disconnect did not complete cleanly.*set_state returned code -1"):
+        robot.disconnect()
+    assert robot.backend._thread is None and robot.backend.api is None
+    assert not robot.is_connected
+
+
+def test_wrist_camera_crop_resize_and_depth_units(fake_sdk, tmp_path, monkeypatch):
+    from lerobot.cameras.realsense import RealSenseCameraConfig
+
+    from lerobot_normals.robots.xarm import xarm as xarm_module
+
+    class StubCamera:
+        is_connected = False
+
+        def connect(self):
+            self.is_connected = True
+
+        def disconnect(self):
+            self.is_connected = False
+
+        def async_read(self):
+            frame = np.zeros((120, 160, 3), dtype=np.uint8)
+            frame[:, :128] = (255, 0, 0)
+            frame[:, 128:] = (0, 0, 255)  # the right 20 % (gripper housing) must be cropped away
+            return frame
+
+        def read_depth(self):
+            depth = np.full((120, 160), 400, dtype=np.uint16)  # RealSense: uint16 millimetres
+            depth[:, 128:] = 50
+            return depth
+
+    # No pyrealsense2 here: the robot gets a stub camera with the RealSense read API.
+    monkeypatch.setattr(xarm_module, "make_cameras_from_configs", lambda cfgs: {k: StubCamera() for k in cfgs})
+    cam_cfg = RealSenseCameraConfig(serial_number_or_name="1", fps=30, width=160, height=120, use_depth=True)
+    robot = make_robot(tmp_path, cameras={"wrist": cam_cfg})
+    assert robot.observation_features["wrist"] == (128, 128, 3)
+    assert robot.observation_features["wrist_depth"] == (128, 128, 1)
+    robot.connect()
+    assert robot.cameras["wrist"].is_connected
+    try:
+        obs = robot.get_observation()
+        assert obs["wrist"].shape == (128, 128, 3) and obs["wrist"].dtype == np.uint8
+        assert (obs["wrist"][..., 0] == 255).all() and (obs["wrist"][..., 2] == 0).all()
+        assert obs["wrist_depth"].shape == (128, 128, 1) and obs["wrist_depth"].dtype == np.float32
+        assert np.allclose(obs["wrist_depth"], 0.4)
+    finally:
+        robot.disconnect()
+    assert not robot.cameras["wrist"].is_connected
 
 
 def test_recover_clears_errors_and_resumes(fake_sdk, tmp_path):

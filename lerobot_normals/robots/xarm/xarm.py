@@ -102,7 +102,9 @@ class XArm(Robot):
 
     @property
     def is_connected(self) -> bool:
-        return self._connected and self.backend.is_connected
+        # Our own state, not the socket's: if the link drops mid-run, calls fail loudly and
+        # disconnect() must still run its cleanup (stop the servo thread, close cameras).
+        return self._connected
 
     @property
     def is_calibrated(self) -> bool:
