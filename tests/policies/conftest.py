@@ -44,6 +44,13 @@ def _frame(ep: int, t: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return rgb, enc, state, action
 
 
+def depth_mm(size: int, t: int) -> np.ndarray:
+    """A slanted plane 0.4-0.6 m away, uint16 millimetres (H, W, 1); the slant changes with ``t``."""
+    ramp = np.linspace(0.0, 1.0, size, dtype=np.float32)
+    plane = 400.0 + 200.0 * ((1 - t / N_FRAMES) * ramp[None, :] + (t / N_FRAMES) * ramp[:, None])
+    return plane.astype(np.uint16)[..., None]
+
+
 def make_dataset(
     root: Path,
     *,
@@ -80,7 +87,7 @@ def make_dataset(
             if with_normals:
                 frame[normal_key] = enc
             if with_depth:
-                frame[f"observation.images.{camera}_depth"] = np.full((size, size, 1), 128, dtype=np.uint8)
+                frame[f"observation.images.{camera}_depth"] = depth_mm(size, t)
             ds.add_frame(frame)
         ds.save_episode()
     ds.finalize()

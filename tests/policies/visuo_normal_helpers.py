@@ -12,9 +12,16 @@ from lerobot.utils.feature_utils import dataset_to_policy_features
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 
 
+# A small head keeps the suite fast on 2 shared cores; the encoders are the real ResNet-18s.
+SMALL_HEAD = {"dim_model": 64, "n_heads": 4, "n_layers": 2, "dim_feedforward": 128, "action_head_hidden_dim": 128,
+              "late_fusion_hidden_dim": 256}
+
+_ITEMS: dict[tuple, list] = {}
+
+
 def build(dataset, **overrides: Any):
     """(policy, preprocessor, postprocessor) from a dataset, via LeRobot's factories."""
-    kwargs = {"device": "cpu", "push_to_hub": False, "dropout": 0.0, **overrides}
+    kwargs = {"device": "cpu", "push_to_hub": False, "dropout": 0.0, **SMALL_HEAD, **overrides}
     cfg = VisuoNormalConfig(**kwargs)
     policy = make_policy(cfg, ds_meta=dataset.meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
@@ -36,15 +43,23 @@ def with_deltas(dataset, cfg: VisuoNormalConfig):
 
 
 def train(policy, pre, dataset, steps: int, *, batch_size: int = 8, lr: float = 1e-3, seed: int = 0) -> list[float]:
-    """Plain training loop (AdamW on get_optim_params); returns the loss per step."""
+    """Plain training loop (AdamW on get_optim_params) over in-memory frames; returns the loss per step.
+
+    Frames are read once per (dataset, config) so the loop measures the policy, not PNG decoding.
+    """
     torch.manual_seed(seed)
-    ds = with_deltas(dataset, policy.config)
-    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=True, drop_last=False, num_workers=0)
+    key = (str(dataset.root), policy.config.chunk_size, policy.config.n_obs_steps)
+    if key not in _ITEMS:
+        ds = with_deltas(dataset, policy.config)
+        _ITEMS[key] = [ds[i] for i in range(len(ds))]
+    items = _ITEMS[key]
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=lr)
     policy.train()
     losses: list[float] = []
     while len(losses) < steps:
-        for batch in loader:
+        order = torch.randperm(len(items)).tolist()
+        for start in range(0, len(order), batch_size):
+            batch = torch.utils.data.default_collate([items[i] for i in order[start : start + batch_size]])
             loss, info = policy.forward(pre(batch))
             assert all(isinstance(v, float) for v in info.values()), info
             opt.zero_grad()

@@ -59,7 +59,8 @@ class VisuoNormalConfig(PreTrainedConfig):
             ``normal_encoder_path``; for ``early`` the fused encoder is read from ``rgb_encoder_path``).
         freeze_encoder: keep encoders frozen and in eval mode (BatchNorm statistics frozen too).
         normal_estimator: estimator run live when a frame arrives without normals (e.g. ``"depth"``, which
-            needs ``observation.images.<camera>_depth``); None turns live estimation off.
+            needs ``observation.images.<camera>_depth``); None turns live estimation off. The
+            ``normal_estimator_*`` fields configure it (depth unit "mm" | "m", vertical FOV, 3x3 intrinsics).
         feature_cache: cache frozen-encoder features by dataset frame ``index`` during training.
         random_shift_pad: DrQ/BAKU-style random shift (pixels of replicate padding) applied identically to
             RGB and normals during training; 0 = off. Turns the feature cache off.
@@ -93,6 +94,10 @@ class VisuoNormalConfig(PreTrainedConfig):
     # Live normal estimation (processor step inserted when set).
     normal_estimator: str | None = None
     normal_estimator_options: dict[str, Any] = field(default_factory=dict)
+    # Float depth unit of observation.images.<camera>_depth: LeRobot datasets read depth in mm by default.
+    normal_estimator_depth_unit: str = "mm"
+    normal_estimator_fovy_deg: float | None = None
+    normal_estimator_intrinsics: list[list[float]] | None = None
 
     # Augmentation (spatial only; applied to RGB and normals alike).
     random_shift_pad: int = 0

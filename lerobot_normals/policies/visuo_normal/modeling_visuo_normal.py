@@ -546,7 +546,8 @@ class VisuoNormalPolicy(PreTrainedPolicy):
     def _encode_raw(self, rgb: Tensor | None, normals: Tensor | None) -> Tensor:
         if self.config.freeze_encoder:
             with torch.inference_mode():
-                return self.encoder.encode_frozen(rgb, normals).clone()
+                out = self.encoder.encode_frozen(rgb, normals)
+            return out.clone()  # cloned outside inference mode: a normal tensor autograd may use
         return self.encoder.encode_frozen(rgb, normals)
 
     def _encode(self, batch: dict[str, Tensor], use_cache: bool) -> tuple[Tensor, int, int]:

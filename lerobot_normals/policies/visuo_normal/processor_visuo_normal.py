@@ -88,7 +88,10 @@ def _make_normal_estimation_step(config: VisuoNormalConfig):
         estimator=config.normal_estimator,
         estimator_options=dict(config.normal_estimator_options),
         cameras=None if cam is None else [cam],
+        intrinsics=config.normal_estimator_intrinsics,
+        fovy_deg=config.normal_estimator_fovy_deg,
         overwrite=False,
+        depth_unit=config.normal_estimator_depth_unit,
     )
 
 
