@@ -241,3 +241,27 @@ def test_example_sender_drives_the_teleop(vr):
 def test_rpy_delta_roundtrip_sanity():
     R = rpy_to_matrix([0.01, -0.02, 0.03])
     assert matrix_to_rpy(R) == pytest.approx([0.01, -0.02, 0.03])
+
+
+def test_zmq_transport_loopback_or_clear_error(tmp_path):
+    cfg = VRTeleopConfig(transport="zmq", zmq_address="tcp://127.0.0.1:0", calibration_dir=tmp_path)
+    try:
+        import zmq
+    except ImportError:
+        teleop = VRTeleop(cfg)
+        with pytest.raises(ImportError, match=r"pyzmq.*lerobot_policy_normals\[vr\].*transport=udp"):
+            teleop.connect()
+        return
+    pub = zmq.Context.instance().socket(zmq.PUB)
+    port = pub.bind_to_random_port("tcp://127.0.0.1")
+    teleop = VRTeleop(VRTeleopConfig(transport="zmq", zmq_address=f"tcp://127.0.0.1:{port}", calibration_dir=tmp_path))
+    teleop.connect()
+    try:
+        deadline = time.monotonic() + 3.0
+        while teleop.receiver.n_received == 0 and time.monotonic() < deadline:  # slow-joiner: resend
+            pub.send(encode_message(1, [0, 1, 0], IDENTITY_Q, False, 0.25))
+            time.sleep(0.02)
+        assert teleop.get_action()["gripper.pos"] == pytest.approx(0.25)
+    finally:
+        teleop.disconnect()
+        pub.close(linger=0)
