@@ -374,3 +374,31 @@ def test_depth_camera_is_not_an_rgb_camera(tmp_path):
     policy = make_policy(cfg, ds_meta=ds.meta)
     assert policy.rgb_key == "observation.images.front"
     assert cfg.depth_key == "observation.images.front_depth"
+
+
+def test_live_normal_estimation_from_depth(tmp_path):
+    pytest.importorskip("lerobot_normals.processor")
+    ds = make_dataset(tmp_path / "depth_only", with_normals=False, with_depth=True, n_episodes=1, n_frames=6)
+    policy, pre, _ = build(ds, fusion="late", normal_estimator="depth")
+    names = [s.__class__.__name__ for s in pre.steps]
+    assert names.index("NormalDecodeProcessorStep") < names.index("NormalEstimationProcessorStep")
+    assert names.index("NormalEstimationProcessorStep") < names.index("NormalizerProcessorStep")
+    out = pre(first_frames(ds, 2))
+    n = out["observation.normal"]
+    assert n.shape == (2, 3, 64, 64)
+    norm = torch.linalg.vector_norm(n, dim=1)
+    valid = norm > 0
+    assert valid.float().mean() > 0.8
+    torch.testing.assert_close(norm[valid], torch.ones_like(norm[valid]), atol=1e-4, rtol=0)
+    assert (n[:, 2][valid] < 0).all()  # facing the camera
+    losses = train(policy, pre, ds, steps=2, batch_size=3)
+    assert all(torch.isfinite(torch.tensor(losses)))
+
+
+def test_dataset_normals_win_over_live_estimation(tmp_path):
+    pytest.importorskip("lerobot_normals.processor")
+    ds = make_dataset(tmp_path / "both", with_normals=True, with_depth=True, n_episodes=1, n_frames=3)
+    _, pre, _ = build(ds, fusion="normal", normal_estimator="depth")
+    raw = first_frames(ds, 2)
+    out = pre(dict(raw))
+    torch.testing.assert_close(out["observation.normal"], decode_normals(raw["observation.normal"])[0])

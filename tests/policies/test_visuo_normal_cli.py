@@ -1,0 +1,70 @@
+"""The real ``lerobot-train`` CLI trains a visuo_normal policy offline on CPU, then resumes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import make_dataset
+
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+SMALL = ["--policy.dim_model=64", "--policy.n_layers=2", "--policy.dim_feedforward=128", "--policy.late_fusion_hidden_dim=256"]
+
+
+def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2"}
+    proc = subprocess.run([str(LEROBOT_TRAIN), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
+    return proc
+
+
+def _train_and_resume(fusion: str, data_root: Path, out: Path) -> None:
+    common = [
+        f"--policy.fusion={fusion}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--num_workers=0",
+        "--batch_size=4",
+        "--log_freq=1",
+        "--save_freq=2",
+        "--dataset.video_backend=pyav",
+    ]
+    _run(
+        ["--policy.type=visuo_normal", "--dataset.repo_id=local/visuo_normal_test", f"--dataset.root={data_root}",
+         *common, *SMALL, "--steps=2", f"--output_dir={out}"],
+        cwd=out.parent,
+    )
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    cfg = json.loads((ckpt / "config.json").read_text())
+    assert cfg["type"] == "visuo_normal" and cfg["fusion"] == fusion
+    pre = json.loads((ckpt / "policy_preprocessor.json").read_text())
+    names = [s.get("registry_name") for s in pre["steps"]]
+    assert names == [
+        "rename_observations_processor", "to_batch_processor", "device_processor", "normal_decode",
+        "normalizer_processor",
+    ]
+    _run([f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=4"], cwd=out.parent)
+    assert (out / "checkpoints" / "000004" / "pretrained_model" / "model.safetensors").is_file()
+    state = json.loads((out / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())
+    assert state["step"] == 4
+
+
+@pytest.fixture(scope="module")
+def cli_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("vn_cli") / "data"
+    make_dataset(root, n_episodes=2, n_frames=8)
+    return root
+
+
+def test_lerobot_train_late_fusion_and_resume(cli_dataset, tmp_path):
+    _train_and_resume("late", cli_dataset, tmp_path / "run")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fusion", ["rgb", "normal", "early"])
+def test_lerobot_train_other_fusions_and_resume(cli_dataset, tmp_path, fusion):
+    _train_and_resume(fusion, cli_dataset, tmp_path / "run")
