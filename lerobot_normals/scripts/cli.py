@@ -14,6 +14,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "annotate": ("lerobot_normals.scripts.annotate", "add observation.normal to a LeRobotDataset (writes a new one)"),
     "generate": ("lerobot_normals.scripts.generate", "record scripted-expert demos of the sim insertion suite"),
     "augment": ("lerobot_normals.scripts.augment", "write a green-screen-augmented copy of a dataset"),
+    "downsample": ("lerobot_normals.scripts.downsample", "downsample a recorded dataset (e.g. 30 Hz -> 6 Hz), composing deltas"),
     "study": ("lerobot_normals.scripts.study", "run the paper's comparison grid in simulation"),
     "demo": ("lerobot_normals.scripts.demo", "the main job on the embedded default (what `make demo` runs)"),
 }
