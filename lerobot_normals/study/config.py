@@ -79,8 +79,11 @@ class StudyConfig:
     results_root: str = "results"
     # big artefacts (datasets, checkpoints, eval logs); default outputs/study/<name>
     work_dir: str | None = None
-    # normal estimator for train and eval normals: "depth" (the wrist camera's rendered depth)
+    # normal estimator for train and eval normals, run live by the policy: "depth" (the wrist camera's
+    # rendered depth, the default) or a learned RGB estimator of the registry ("dsine", "marigold"), which
+    # needs its weights available offline and is far slower on a CPU
     estimator: str = "depth"
+    estimator_options: dict[str, Any] = field(default_factory=dict)
     grid: GridOptions = field(default_factory=GridOptions)
     data: DataOptions = field(default_factory=DataOptions)
     train: TrainOptions = field(default_factory=TrainOptions)
@@ -100,11 +103,10 @@ class StudyConfig:
             self.name = self.preset
         if self.work_dir is None:
             self.work_dir = f"outputs/study/{self.name}"
-        if self.estimator != "depth":
-            raise ValueError(
-                f"estimator={self.estimator!r}: the sim study supports 'depth' only so far (the env gives RGB + "
-                "depth; a learned estimator needs its weights available offline)"
-            )
+        from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY
+
+        if self.estimator not in ESTIMATOR_REGISTRY:
+            raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")
         bad = [c for c in self.eval.conditions if c not in CONDITIONS]
         if bad:
             raise ValueError(f"unknown eval condition(s) {bad}; valid: {list(CONDITIONS)}")

@@ -12,7 +12,7 @@ import logging
 from pathlib import Path
 
 from lerobot_normals.study.grid import CONDITIONS, Cell, condition_env_kwargs
-from lerobot_normals.study.markers import is_done, write_marker
+from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
 __all__ = ["eval_seed", "ensure_evaluated", "load_eval"]
@@ -44,6 +44,11 @@ def ensure_evaluated(
 ) -> dict[str, dict]:
     """Return {condition: result}, evaluating the conditions whose marker is missing."""
     todo = [c for c in conditions if not is_done(cell.eval_dir(work_dir, c))]
+    for c in set(conditions) - set(todo):
+        done_n = read_marker(cell.eval_dir(work_dir, c)).get("n_episodes")
+        if done_n != n_episodes:
+            raise ValueError(f"eval {cell.id}/{c}: finished with {done_n} episodes, now {n_episodes} are asked; "
+                             "use a new --name (or --work_dir) for a study with other settings")
     jobs = []
     for cond in todo:
         env = {"task": cell.task, "image_size": int(image_size), **condition_env_kwargs(cond)}

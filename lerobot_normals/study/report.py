@@ -107,7 +107,8 @@ def render_markdown(results: StudyResults) -> str:
     conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]
     s = results.settings
     out = [f"# Robustness study `{results.name}` (simulation)", ""]
-    if s.get("preset") != "full":
+    full_size = s.get("preset") == "full" and (s.get("episodes") or 0) >= 50 and (s.get("n_episodes") or 0) >= 50
+    if not full_size:
         out += [f"**Preset `{s.get('preset')}`: a reduced run, not the full-size study.** "
                 "Its numbers check the pipeline and show a trend at best; do not compare them with the "
                 "paper's as if they were a reproduction.", ""]

@@ -36,7 +36,7 @@ ESTIMATOR_NOTES = {
 
 def _machine() -> str:
     try:
-        load = "load average %.1f/%.1f/%.1f" % os.getloadavg()
+        load = "load average " + "/".join(f"{v:.1f}" for v in os.getloadavg())
     except OSError:
         load = "load unknown"
     return f"{platform.machine()}, {os.cpu_count()} CPU cores, {load} at the end"
@@ -67,7 +67,10 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
         "estimator": cfg.estimator,
-        "estimator_note": ESTIMATOR_NOTES[cfg.estimator],
+        "estimator_options": dict(cfg.estimator_options),
+        "estimator_note": ESTIMATOR_NOTES.get(
+            cfg.estimator, f"learned estimator `{cfg.estimator}` run live on the wrist RGB at training and evaluation"
+        ),
         "git_commit": _git_commit(),
     }
 
@@ -79,7 +82,8 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds)
     settings = TrainSettings(steps=cfg.train.steps, batch_size=cfg.train.batch_size, chunk_size=cfg.train.chunk_size,
                              log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
-                             estimator=cfg.estimator, image_size=cfg.data.image_size)
+                             estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
+                             image_size=cfg.data.image_size)
     records: list[EvalRecord] = []
     failed: list[str] = []
     for i, cell in enumerate(cells, 1):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from lerobot_normals.study.grid import Cell
@@ -32,6 +32,7 @@ class TrainSettings:
     greenscreen_p: float = 0.5
     # normal estimator used for train and eval normals ("depth": from the wrist camera's depth)
     estimator: str = "depth"
+    estimator_options: dict | None = None
     image_size: int = 128
 
 
@@ -76,6 +77,8 @@ def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: Tra
             "--policy.normal_estimator_depth_unit=mm",  # LeRobot datasets read depth in mm
             f"--policy.normal_estimator_intrinsics={json.dumps(fisheye_intrinsics(s.image_size))}",
         ]
+        if s.estimator_options:
+            argv.append(f"--policy.normal_estimator_options={json.dumps(s.estimator_options)}")
     return argv
 
 
@@ -88,8 +91,14 @@ def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s
     """Return the cell's final ``pretrained_model`` directory, training it unless its marker exists."""
     cell_dir = cell.train_dir(work_dir)
     if is_done(cell_dir):
+        marker = read_marker(cell_dir)
+        if marker.get("settings", asdict(s)) != asdict(s):
+            raise ValueError(
+                f"train {cell.id}: finished with other settings ({marker['settings']}) than now ({asdict(s)}); "
+                "use a new --name (or --work_dir) for a study with other settings"
+            )
         logger.info("train %s: done, reused", cell.id)
-        return Path(read_marker(cell_dir)["policy_dir"])
+        return Path(marker["policy_dir"])
     run_dir = cell_dir / "run"
     last_cfg = run_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     if last_cfg.is_file():
@@ -113,6 +122,6 @@ def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s
     if not (policy_dir / "model.safetensors").is_file():
         raise RuntimeError(f"train {cell.id}: no checkpoint at {policy_dir}; see {cell_dir / 'train.log'}")
     write_marker(cell_dir, {"policy_dir": str(policy_dir), "steps": s.steps, "wall_s": wall,
-                            "cell": cell.id})
+                            "cell": cell.id, "settings": asdict(s)})
     logger.info("train %s: %d steps in %.0f s", cell.id, s.steps, wall)
     return policy_dir

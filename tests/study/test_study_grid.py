@@ -1,0 +1,79 @@
+"""Grid expansion, artefact paths, eval seeding and preset resolution."""
+
+from __future__ import annotations
+
+import draccus
+import pytest
+from draccus.utils import ParsingError
+
+from lerobot_normals.study.config import PRESETS, StudyConfig
+from lerobot_normals.study.evaluate import eval_seed
+from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS, Cell, data_appearance, expand_grid
+
+
+def test_full_grid_is_the_product() -> None:
+    cells = expand_grid(TASKS, FUSIONS, [False, True], [0, 1, 2])
+    assert len(cells) == 3 * 4 * 2 * 3
+    assert len({c.id for c in cells}) == len(cells)
+    assert {c.fusion for c in cells} == set(FUSIONS)
+    assert {(c.aug, c.appearance) for c in cells} == {(False, "train"), (True, "greenscreen")}
+
+
+def test_grid_subsets_dedupe_and_keep_order() -> None:
+    cells = expand_grid(["card_swipe"], ["late", "rgb", "late"], [True, True], [1, 0, 1])
+    assert [(c.fusion, c.seed) for c in cells] == [("late", 1), ("late", 0), ("rgb", 1), ("rgb", 0)]
+    assert all(c.task == "card_swipe" and c.aug for c in cells)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"tasks": ["peg_in_hole"], "fusions": ["rgb"]},
+        {"tasks": ["card_swipe"], "fusions": ["mid"]},
+        {"tasks": [], "fusions": ["rgb"]},
+    ],
+)
+def test_grid_rejects_unknown_or_empty(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        expand_grid(kwargs["tasks"], kwargs["fusions"], [False], [0])
+
+
+def test_cell_paths_separate_everything(tmp_path) -> None:
+    a = Cell("usb_insertion", "early", False, 0)
+    b = Cell("usb_insertion", "early", True, 0)
+    assert a.train_dir(tmp_path) != b.train_dir(tmp_path)
+    assert a.eval_dir(tmp_path, "heldout") != a.eval_dir(tmp_path, "train")
+    assert data_appearance(True) == "greenscreen" and data_appearance(False) == "train"
+
+
+def test_eval_seeds_pair_rows_and_never_hit_demo_seeds() -> None:
+    seeds = {(c, s): eval_seed(c, s) for c in CONDITIONS for s in range(3)}
+    assert len(set(seeds.values())) == len(seeds)
+    assert min(seeds.values()) >= 100_000  # demos use seeds 0, 1, 2, ...
+
+
+def test_presets_fill_unset_fields_and_flags_win() -> None:
+    cfg = draccus.parse(config_class=StudyConfig, args=["--preset=quick", "--train.steps=33", "--grid.seeds=[4,5]"])
+    assert cfg.train.steps == 33
+    assert cfg.grid.seeds == [4, 5]
+    assert cfg.train.batch_size == PRESETS["quick"]["train"]["batch_size"]
+    assert cfg.data.episodes == PRESETS["quick"]["data"]["episodes"]
+    assert cfg.name == "quick" and cfg.work_dir == "outputs/study/quick"
+    full = StudyConfig()
+    assert full.preset == "full" and full.eval.n_episodes >= 50 and full.data.episodes == 50
+    assert len(expand_grid(full.grid.tasks, full.grid.fusions, full.grid.augs, full.grid.seeds)) == 72
+
+
+def test_demo_preset_is_the_issue_s_demo() -> None:
+    cfg = StudyConfig(preset="demo")
+    assert cfg.grid.tasks == ["plug_in_socket"] and cfg.grid.fusions == ["rgb", "late"]
+    assert cfg.grid.augs == [True] and cfg.eval.conditions == ["heldout"]
+
+
+def test_bad_preset_or_condition_is_rejected() -> None:
+    with pytest.raises(ValueError):
+        StudyConfig(preset="huge")
+    # draccus wraps the config's ValueError; its chained cause names the bad condition
+    with pytest.raises(ParsingError) as err:
+        draccus.parse(config_class=StudyConfig, args=["--preset=quick", "--eval.conditions=[night]"])
+    assert "night" in str(err.value.__cause__ or err.value)

@@ -1,0 +1,69 @@
+"""Report generation on fake results: tables in the paper's layout, JSON numbers, the bar plot."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from PIL import Image
+
+from lerobot_normals.study.report import PAPER, EvalRecord, StudyResults, pool, write_report
+from lerobot_normals.study.stats import wilson_interval
+
+
+def _records() -> list[EvalRecord]:
+    out = []
+    # rgb/no aug on heldout: 1/4 + 0/4 over two seeds; early/no aug on heldout: 3/4 + 2/4
+    for seed, (rgb, early) in enumerate([((1, 0, 0, 0), (1, 1, 1, 0)), ((0, 0, 0, 0), (1, 0, 1, 0))]):
+        out.append(EvalRecord("plug_in_socket", "rgb", False, seed, "heldout", tuple(map(bool, rgb))))
+        out.append(EvalRecord("plug_in_socket", "early", False, seed, "heldout", tuple(map(bool, early))))
+        out.append(EvalRecord("plug_in_socket", "rgb", False, seed, "train", (True, True, False, True)))
+    out.append(EvalRecord("card_swipe", "late", True, 0, "geometry_shift", (False, True)))
+    return out
+
+
+def test_pool_sums_over_seeds() -> None:
+    pooled = pool(_records())
+    assert (pooled[("plug_in_socket", "rgb", False, "heldout")].successes,
+            pooled[("plug_in_socket", "rgb", False, "heldout")].n) == (1, 8)
+    assert pooled[("plug_in_socket", "early", False, "heldout")].successes == 5
+    assert pooled[("plug_in_socket", "rgb", False, "train")].successes == 6
+
+
+def test_markdown_has_paper_tables_with_ours_beside(tmp_path) -> None:
+    res = StudyResults("fake", _records(), {"preset": "quick", "estimator": "depth", "estimator_note": "from depth"})
+    out = write_report(res, tmp_path)
+    md = out["markdown"].read_text()
+    assert "## Table 1" in md and "## Table 2" in md
+    assert "reduced run, not the full-size study" in md
+    assert "estimator `depth`" in md
+    lo, hi = wilson_interval(5, 8)
+    table1 = md.split("## Table 1")[1].split("## Table 2")[0]
+    visuo_row = next(line for line in table1.splitlines() if line.startswith("| Visuo-Normal BC |"))
+    assert f"62% [{100 * lo:.0f}, {100 * hi:.0f}] (5/8)" in visuo_row
+    assert f"{PAPER['table1'][('early', False)]['plug_in_socket']}/10" in visuo_row
+    aug_row = next(line for line in table1.splitlines() if line.startswith("| Visual BC + Aug |"))
+    assert "not run" in aug_row  # no augmented rgb cell in the fake results
+    table2 = md.split("## Table 2")[1].split("## Every cell")[0]
+    assert "75%" in table2 and "(6/8)" in table2 and "4/10" in table2
+    assert "Card swiping | late | yes" in md
+
+
+def test_json_holds_every_number(tmp_path) -> None:
+    out = write_report(StudyResults("fake", _records(), {"preset": "full"}), tmp_path)
+    data = json.loads(out["json"].read_text())
+    assert len(data["records"]) == len(_records())
+    entry = next(p for p in data["pooled"] if p["fusion"] == "late")
+    assert (entry["successes"], entry["n"], entry["condition"]) == (1, 2, "geometry_shift")
+    assert entry["ci95"] == pytest.approx(list(wilson_interval(1, 2)))
+    assert {row["fusion"] for row in data["paper"]["table1"]} == {"rgb", "early"}
+
+
+def test_plot_draws_one_bar_per_series(tmp_path) -> None:
+    out = write_report(StudyResults("fake", _records(), {"preset": "quick"}), tmp_path)
+    img = Image.open(out["plot"]).convert("RGB")
+    colours = {c for _n, c in img.getcolors(maxcolors=1 << 20)}
+    assert (86, 180, 233) in colours  # early, no aug
+    assert (120, 120, 120) in colours  # rgb, no aug
+    assert (213, 94, 0) in colours  # late + aug
+    assert (0, 114, 178) not in colours  # early + aug was not run: no bar, no legend entry

@@ -1,0 +1,124 @@
+"""Resume: a rerun redoes nothing, and only unfinished steps are redone.
+
+The step subprocesses are replaced by a fake that writes the artefacts each real step leaves behind
+(a dataset folder, a checkpoint, eval results) and counts its calls; markers and skip logic are real.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from lerobot_normals.study import data, evaluate, runner, train
+from lerobot_normals.study.config import EvalOptions, GridOptions, StudyConfig
+from lerobot_normals.study.markers import MARKER
+
+
+class FakeSteps:
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def __call__(self, cmd: list[str], log_path, *, what: str) -> float:
+        self.calls.append(what)
+        if "generate" in cmd:
+            root = Path(next(a.split("=", 1)[1] for a in cmd if a.startswith("--root=")))
+            (root / "meta").mkdir(parents=True)
+        elif cmd[-2] == "train":
+            spec = json.loads(Path(cmd[-1]).read_text())
+            if any(a.startswith("--resume=true") for a in spec["argv"]):
+                out = Path(next(a.split("=", 1)[1] for a in spec["argv"] if a.startswith("--config_path="))).parents[3]
+            else:
+                out = Path(next(a.split("=", 1)[1] for a in spec["argv"] if a.startswith("--output_dir=")))
+            ckpt = out / "checkpoints" / "000004" / "pretrained_model"
+            ckpt.mkdir(parents=True, exist_ok=True)
+            (ckpt / "model.safetensors").write_bytes(b"x")
+            (ckpt / "train_config.json").write_text("{}")
+            last = out / "checkpoints" / "last"
+            if not last.exists():
+                last.symlink_to("000004")
+        else:
+            spec = json.loads(Path(cmd[-1]).read_text())
+            for job in spec["jobs"]:
+                Path(job["output"]).write_text(json.dumps({"successes": [True] * job["n_episodes"]}))
+        return 0.0
+
+
+@pytest.fixture
+def fake(monkeypatch) -> FakeSteps:
+    steps = FakeSteps()
+    for module in (data, train, evaluate):
+        monkeypatch.setattr(module, "run_logged", steps)
+    return steps
+
+
+def _cfg(tmp_path: Path) -> StudyConfig:
+    return StudyConfig(preset="quick", work_dir=str(tmp_path / "work"), results_root=str(tmp_path / "results"),
+                       grid=GridOptions(tasks=["plug_in_socket"], fusions=["rgb", "late"], augs=[False, True],
+                                        seeds=[0]),
+                       eval=EvalOptions(conditions=["train", "heldout"]))
+
+
+def _markers(root: Path) -> dict[str, int]:
+    return {str(p): p.stat().st_mtime_ns for p in root.rglob(MARKER)}
+
+
+def test_second_run_redoes_nothing(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    runner.run_study(cfg)
+    # 2 datasets (train, greenscreen appearance), 4 trainings, 4 evals (both conditions in one call each)
+    assert sorted(w.split()[0] for w in fake.calls) == ["eval"] * 4 + ["generate"] * 2 + ["train"] * 4
+    before = _markers(tmp_path / "work")
+    assert len(before) == 2 + 4 + 4 * 2
+    fake.calls.clear()
+    out = runner.run_study(cfg)
+    assert fake.calls == []
+    assert _markers(tmp_path / "work") == before
+    assert "100% [" in out["markdown"].read_text()
+
+
+def test_only_unfinished_steps_are_redone(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    runner.run_study(cfg)
+    work = tmp_path / "work"
+    late_aug = work / "train" / "plug_in_socket" / "late-aug" / "seed0"
+    os.remove(late_aug / MARKER)  # as if training was killed after its last checkpoint
+    os.remove(work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "heldout" / MARKER)
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert sorted(fake.calls) == sorted([
+        "train plug_in_socket/late-aug/seed0",
+        "eval plug_in_socket/rgb-noaug/seed0 on ['heldout']",
+    ])
+    spec = json.loads((late_aug / "train_spec.json").read_text())
+    assert "--resume=true" in spec["argv"]  # resumed from the checkpoint, not restarted
+
+
+def test_unfinished_dataset_is_regenerated_from_scratch(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs = [False]
+    cfg.grid.fusions = ["rgb"]
+    runner.run_study(cfg)
+    data_dir = next((tmp_path / "work" / "data").iterdir())
+    os.remove(data_dir / MARKER)
+    (data_dir / "dataset" / "half_written").write_text("")
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate"]
+    assert not (data_dir / "dataset" / "half_written").exists()
+
+
+def test_changed_settings_are_refused_not_silently_reused(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    runner.run_study(cfg)
+    cfg.train.steps = cfg.train.steps + 1
+    cfg.fail_fast = True
+    with pytest.raises(ValueError, match="other settings"):
+        runner.run_study(cfg)
+    cfg.train.steps -= 1
+    cfg.eval.n_episodes += 1
+    with pytest.raises(ValueError, match="episodes"):
+        runner.run_study(cfg)
