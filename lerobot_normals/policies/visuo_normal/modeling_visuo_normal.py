@@ -296,8 +296,9 @@ class FrozenFeatureCache:
 
     def check_key(self, modules: list[nn.Module], data_fp: str) -> None:
         """Clear the cache if the encoder weights (or the dataset) changed since it was filled."""
-        tensors = [t for m in modules for t in m.state_dict().values()]
-        token = tuple((t.data_ptr(), t._version) for t in tensors)
+        # Cheap change detector: storage pointer + in-place version counter of every weight and buffer
+        # (optimizer steps, load_state_dict and .to() all change it); the full hash runs only then.
+        token = tuple((t.data_ptr(), t._version) for m in modules for t in (*m.parameters(), *m.buffers()))
         if token == self._weights_token and self.key is not None and self.key[1] == data_fp:
             return
         key = (module_fingerprint(modules), data_fp)

@@ -1,0 +1,162 @@
+"""visuo_normal speed beside LeRobot's ACT, in the same run, on the CPU.
+
+    .venv/bin/python benchmarks/bench_policy.py [--size 128] [--seconds 3] [--batch-sizes 8 64] [--threads 1]
+
+1. Inference at 128x128, batch 1, one camera: a full forward (``reset()`` then ``select_action``, i.e.
+   a new chunk is predicted) for each fusion mode and for ACT (``pretrained_backbone_weights=None``,
+   LeRobot's defaults otherwise), in ms, and the ratio to ACT. Target: ``late`` no slower than ACT.
+2. Training steps/s (forward + backward + AdamW, in-memory batches) with frozen encoders, with and
+   without the frozen-feature cache (warm), and the ratio. Target: >= 10x.
+
+The machine is shared and noisy, so the minimum over many calls is the figure compared (median shown).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.policies.act.configuration_act import ACTConfig
+from lerobot.policies.act.modeling_act import ACTPolicy
+
+import lerobot_policy_normals  # noqa: F401  (registers visuo_normal)
+from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalPolicy
+
+STATE_DIM, ACTION_DIM = 7, 7
+
+
+def features(size: int, normals: bool) -> dict[str, PolicyFeature]:
+    feats = {
+        "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, size, size)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+    }
+    if normals:
+        feats["observation.normal"] = PolicyFeature(FeatureType.VISUAL, (3, size, size))
+    return feats
+
+
+def observation(batch: int, size: int) -> dict[str, torch.Tensor]:
+    n = torch.randn(batch, 3, size, size)
+    n = n / n.norm(dim=1, keepdim=True)
+    return {
+        "observation.images.wrist": torch.rand(batch, 3, size, size),
+        "observation.normal": n,
+        "observation.state": torch.randn(batch, STATE_DIM),
+    }
+
+
+def timed_ms(fn, seconds: float, min_calls: int = 10) -> tuple[float, float]:
+    """(min, median) wall time per call in ms: the machine is shared, so the minimum is the figure to compare."""
+    fn()
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < min_calls or time.perf_counter() - start < seconds:
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1000)
+    return min(times), statistics.median(times)
+
+
+def visuo_normal(fusion: str, size: int, **kw) -> VisuoNormalPolicy:
+    cfg = VisuoNormalConfig(fusion=fusion, device="cpu", push_to_hub=False, **kw)
+    cfg.input_features = features(size, normals=fusion != "rgb")
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
+    return VisuoNormalPolicy(cfg)
+
+
+def act(size: int) -> ACTPolicy:
+    cfg = ACTConfig(device="cpu", push_to_hub=False, pretrained_backbone_weights=None)
+    cfg.input_features = features(size, normals=False)
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
+    return ACTPolicy(cfg)
+
+
+def full_forward_ms(policy, obs: dict[str, torch.Tensor], seconds: float) -> tuple[float, float]:
+    policy.eval()
+
+    def step():
+        policy.reset()  # empty action queue: select_action predicts a new chunk
+        policy.select_action(obs)
+
+    return timed_ms(step, seconds)
+
+
+def train_steps_per_s(policy: VisuoNormalPolicy, batches: list[dict], seconds: float) -> float:
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+    policy.train()
+    i = 0
+
+    def step():
+        nonlocal i
+        loss, _ = policy.forward(batches[i % len(batches)])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        i += 1
+
+    for _ in range(len(batches)):  # one epoch: fills the cache when it is on
+        step()
+    return 1000.0 / timed_ms(step, seconds, min_calls=5)[0]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--seconds", type=float, default=3.0)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[8, 64])
+    parser.add_argument("--n-frames", type=int, default=128, help="frames per cached epoch")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument(
+        "--keep-denormals",
+        action="store_true",
+        help="do not flush denormals (random-init ResNets then run several times slower on x86, ACT most)",
+    )
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if not args.keep_denormals:
+        torch.set_flush_denormal(True)
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch threads "
+        f"{torch.get_num_threads()}, torch {torch.__version__}, flush denormals {not args.keep_denormals}"
+    )
+
+    obs = observation(1, args.size)
+    print(f"\n1) full forward (reset + select_action), batch 1, {args.size}x{args.size}, CPU")
+    act_ms, act_med = full_forward_ms(
+        act(args.size), {k: v for k, v in obs.items() if k != "observation.normal"}, args.seconds
+    )
+    print(f"{'policy':<22}{'min ms':>9}{'median':>9}{'min vs ACT':>12}")
+    print(f"{'ACT (resnet18, 1 cam)':<22}{act_ms:>9.1f}{act_med:>9.1f}{1.0:>11.2f}x")
+    for fusion in ("rgb", "normal", "early", "late"):
+        ms, med = full_forward_ms(visuo_normal(fusion, args.size), obs, args.seconds)
+        print(f"{'visuo_normal ' + fusion:<22}{ms:>9.1f}{med:>9.1f}{ms / act_ms:>11.2f}x")
+
+    for batch_size in args.batch_sizes:
+        n_batches = max(2, args.n_frames // batch_size)
+        print(f"\n2) training steps/s, late fusion, frozen encoders, batch {batch_size}, {args.size}x{args.size}")
+        batches = []
+        for b in range(n_batches):
+            batch = observation(batch_size, args.size)
+            batch["action"] = torch.randn(batch_size, 10, ACTION_DIM)
+            batch["action_is_pad"] = torch.zeros(batch_size, 10, dtype=torch.bool)
+            batch["index"] = torch.arange(b * batch_size, (b + 1) * batch_size)
+            batches.append(batch)
+        no_cache = train_steps_per_s(visuo_normal("late", args.size, feature_cache=False), batches, args.seconds)
+        cached_policy = visuo_normal("late", args.size, feature_cache=True)
+        cached = train_steps_per_s(cached_policy, batches, args.seconds)
+        assert len(cached_policy.feature_cache) == batch_size * n_batches
+        print(f"{'re-encode every step':<24}{no_cache:>9.2f} steps/s")
+        print(f"{'feature cache (warm)':<24}{cached:>9.2f} steps/s")
+        print(f"{'ratio':<24}{cached / no_cache:>9.1f}x")
+
+
+if __name__ == "__main__":
+    main()
