@@ -73,6 +73,7 @@ class EvalOptions:
 
 @dataclass
 class StudyConfig:
+    # full (the paper's grid and more) | quick (CI smoke test) | demo (`make demo`, ~15 min)
     preset: str = "full"
     # results/<name>/ gets the report; defaults to the preset's name
     name: str | None = None
