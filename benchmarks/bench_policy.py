@@ -111,7 +111,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[8, 64])
     parser.add_argument("--n-frames", type=int, default=128, help="frames per cached epoch")
-    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch intra-op threads (1: stable on a shared machine; 0: torch's)"
+    )
     parser.add_argument(
         "--keep-denormals",
         action="store_true",

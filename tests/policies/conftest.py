@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-torch.set_num_threads(2)
+# One intra-op thread: on a shared 2-core machine two OpenMP threads spin-wait on each other and small
+# ops (AdamW on the head) run 20x slower.
+torch.set_num_threads(1)
 
 N_EPISODES = 2
 N_FRAMES = 20
