@@ -112,7 +112,10 @@ def main() -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[8, 64])
     parser.add_argument("--n-frames", type=int, default=128, help="frames per cached epoch")
     parser.add_argument(
-        "--threads", type=int, default=1, help="torch intra-op threads (1: stable on a shared machine; 0: torch's)"
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (1: stable on a shared machine; 0: torch's)",
     )
     parser.add_argument(
         "--keep-denormals",
@@ -143,7 +146,9 @@ def main() -> None:
 
     for batch_size in args.batch_sizes:
         n_batches = max(2, args.n_frames // batch_size)
-        print(f"\n2) training steps/s, late fusion, frozen encoders, batch {batch_size}, {args.size}x{args.size}")
+        print(
+            f"\n2) training steps/s, late fusion, frozen encoders, batch {batch_size}, {args.size}x{args.size}"
+        )
         batches = []
         for b in range(n_batches):
             batch = observation(batch_size, args.size)
@@ -151,7 +156,9 @@ def main() -> None:
             batch["action_is_pad"] = torch.zeros(batch_size, 10, dtype=torch.bool)
             batch["index"] = torch.arange(b * batch_size, (b + 1) * batch_size)
             batches.append(batch)
-        no_cache = train_steps_per_s(visuo_normal("late", args.size, feature_cache=False), batches, args.seconds)
+        no_cache = train_steps_per_s(
+            visuo_normal("late", args.size, feature_cache=False), batches, args.seconds
+        )
         cached_policy = visuo_normal("late", args.size, feature_cache=True)
         cached = train_steps_per_s(cached_policy, batches, args.seconds)
         assert len(cached_policy.feature_cache) == batch_size * n_batches

@@ -81,11 +81,18 @@ def make_dataset(
             "shape": (size, size, 1),
             "names": ["height", "width", "channels"],
         }
-    ds = LeRobotDataset.create(repo_id="local/visuo_normal_test", fps=10, features=features, root=root, use_videos=False)
+    ds = LeRobotDataset.create(
+        repo_id="local/visuo_normal_test", fps=10, features=features, root=root, use_videos=False
+    )
     for ep in range(n_episodes):
         for t in range(n_frames):
             rgb, enc, state, action = _frame(ep, t, size)
-            frame = {f"observation.images.{camera}": rgb, "observation.state": state, "action": action, "task": "reach"}
+            frame = {
+                f"observation.images.{camera}": rgb,
+                "observation.state": state,
+                "action": action,
+                "task": "reach",
+            }
             if with_normals:
                 frame[normal_key] = enc
             if with_depth:

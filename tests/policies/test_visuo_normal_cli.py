@@ -12,12 +12,19 @@ import pytest
 from conftest import make_dataset
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
-SMALL = ["--policy.dim_model=64", "--policy.n_layers=2", "--policy.dim_feedforward=128", "--policy.late_fusion_hidden_dim=256"]
+SMALL = [
+    "--policy.dim_model=64",
+    "--policy.n_layers=2",
+    "--policy.dim_feedforward=128",
+    "--policy.late_fusion_hidden_dim=256",
+]
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([str(LEROBOT_TRAIN), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [str(LEROBOT_TRAIN), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
     return proc
 
@@ -34,8 +41,15 @@ def _train_and_resume(fusion: str, data_root: Path, out: Path) -> None:
         "--dataset.video_backend=pyav",
     ]
     _run(
-        ["--policy.type=visuo_normal", "--dataset.repo_id=local/visuo_normal_test", f"--dataset.root={data_root}",
-         *common, *SMALL, "--steps=2", f"--output_dir={out}"],
+        [
+            "--policy.type=visuo_normal",
+            "--dataset.repo_id=local/visuo_normal_test",
+            f"--dataset.root={data_root}",
+            *common,
+            *SMALL,
+            "--steps=2",
+            f"--output_dir={out}",
+        ],
         cwd=out.parent,
     )
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
@@ -44,7 +58,10 @@ def _train_and_resume(fusion: str, data_root: Path, out: Path) -> None:
     pre = json.loads((ckpt / "policy_preprocessor.json").read_text())
     names = [s.get("registry_name") for s in pre["steps"]]
     assert names == [
-        "rename_observations_processor", "to_batch_processor", "device_processor", "normal_decode",
+        "rename_observations_processor",
+        "to_batch_processor",
+        "device_processor",
+        "normal_decode",
         "normalizer_processor",
     ]
     _run([f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=4"], cwd=out.parent)

@@ -118,7 +118,9 @@ def test_save_load_round_trip_gives_identical_actions(tiny_dataset, tmp_path):
     a2 = post2(loaded.select_action(pre2(dict(obs))))
     assert a1.shape == (3, 2)
     torch.testing.assert_close(a1, a2, rtol=0, atol=0)
-    torch.testing.assert_close(policy.predict_action_chunk(pre(dict(obs))), loaded.predict_action_chunk(pre2(dict(obs))))
+    torch.testing.assert_close(
+        policy.predict_action_chunk(pre(dict(obs))), loaded.predict_action_chunk(pre2(dict(obs)))
+    )
 
 
 def test_action_queue_and_temporal_ensembling(tiny_dataset):
@@ -130,7 +132,9 @@ def test_action_queue_and_temporal_ensembling(tiny_dataset):
     torch.testing.assert_close(torch.stack(steps[:3], 1), chunk[:, :3])
     torch.testing.assert_close(steps[3], chunk[:, 0])  # queue refilled from a new chunk (same obs)
 
-    ens, pre_e, _ = build(tiny_dataset, fusion="rgb", chunk_size=5, n_action_steps=1, temporal_ensemble_coeff=0.01)
+    ens, pre_e, _ = build(
+        tiny_dataset, fusion="rgb", chunk_size=5, n_action_steps=1, temporal_ensemble_coeff=0.01
+    )
     ens.eval()
     batch = pre_e(first_frames(tiny_dataset, 1))
     a = ens.select_action(batch)
@@ -286,7 +290,9 @@ def test_feature_cache_turns_itself_off_under_dataset_augmentation(tiny_dataset)
     policy.train()
     for _ in range(4):
         jittered = dict(batch)
-        jittered["observation.images.wrist"] = (batch["observation.images.wrist"] + 0.05 * torch.rand(1)).clamp(0, 1)
+        jittered["observation.images.wrist"] = (
+            batch["observation.images.wrist"] + 0.05 * torch.rand(1)
+        ).clamp(0, 1)
         policy.forward(jittered)
     assert not policy.feature_cache.enabled and len(policy.feature_cache) == 0
 
@@ -302,7 +308,9 @@ def test_encoder_init_from_checkpoint_paths(tiny_dataset, tmp_path):
     from safetensors.torch import save_file
 
     other = torchvision.models.resnet18(weights=None)
-    save_file({k: v.contiguous() for k, v in other.state_dict().items()}, str(tmp_path / "normal.safetensors"))
+    save_file(
+        {k: v.contiguous() for k, v in other.state_dict().items()}, str(tmp_path / "normal.safetensors")
+    )
 
     late, _, _ = build(
         tiny_dataset,
@@ -314,7 +322,9 @@ def test_encoder_init_from_checkpoint_paths(tiny_dataset, tmp_path):
     torch.testing.assert_close(late.encoder.rgb_encoder.layer3[0].conv1.weight, src.layer3[0].conv1.weight)
     torch.testing.assert_close(late.encoder.normal_encoder.conv1.weight, other.conv1.weight)
 
-    early, _, _ = build(tiny_dataset, fusion="early", encoder_init="path", rgb_encoder_path=str(tmp_path / "rgb.pt"))
+    early, _, _ = build(
+        tiny_dataset, fusion="early", encoder_init="path", rgb_encoder_path=str(tmp_path / "rgb.pt")
+    )
     torch.testing.assert_close(early.encoder.fused_encoder.conv1.weight[:, :3], src.conv1.weight)
 
     torch.save({"not_resnet.weight": torch.zeros(2)}, tmp_path / "bad.pt")
@@ -367,7 +377,9 @@ def test_missing_keys_give_clear_errors(tmp_path, tiny_dataset):
 
 
 def test_depth_camera_is_not_an_rgb_camera(tmp_path):
-    ds = make_dataset(tmp_path / "depth", camera="front", with_normals=False, with_depth=True, n_episodes=1, n_frames=4)
+    ds = make_dataset(
+        tmp_path / "depth", camera="front", with_normals=False, with_depth=True, n_episodes=1, n_frames=4
+    )
     cfg = VisuoNormalConfig(fusion="rgb", device="cpu", push_to_hub=False)
     from lerobot.policies.factory import make_policy
 
@@ -379,7 +391,7 @@ def test_depth_camera_is_not_an_rgb_camera(tmp_path):
 def test_live_normal_estimation_from_depth(tmp_path):
     pytest.importorskip("lerobot_normals.processor")
     ds = make_dataset(tmp_path / "depth_only", with_normals=False, with_depth=True, n_episodes=1, n_frames=6)
-    policy, pre, _ = build(ds, fusion="late", normal_estimator="depth")
+    policy, pre, _ = build(ds, fusion="late", normal_estimator="depth", normal_estimator_depth_unit="mm")
     names = [s.__class__.__name__ for s in pre.steps]
     assert names.index("NormalDecodeProcessorStep") < names.index("NormalEstimationProcessorStep")
     assert names.index("NormalEstimationProcessorStep") < names.index("NormalizerProcessorStep")

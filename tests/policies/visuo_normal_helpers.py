@@ -11,10 +11,15 @@ from lerobot.utils.feature_utils import dataset_to_policy_features
 
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 
-
 # A small head keeps the suite fast on 2 shared cores; the encoders are the real ResNet-18s.
-SMALL_HEAD = {"dim_model": 64, "n_heads": 4, "n_layers": 2, "dim_feedforward": 128, "action_head_hidden_dim": 128,
-              "late_fusion_hidden_dim": 256}
+SMALL_HEAD = {
+    "dim_model": 64,
+    "n_heads": 4,
+    "n_layers": 2,
+    "dim_feedforward": 128,
+    "action_head_hidden_dim": 128,
+    "late_fusion_hidden_dim": 256,
+}
 
 _ITEMS: dict[tuple, list] = {}
 
@@ -42,7 +47,9 @@ def with_deltas(dataset, cfg: VisuoNormalConfig):
     return LeRobotDataset(dataset.repo_id, root=dataset.root, delta_timestamps=deltas)
 
 
-def train(policy, pre, dataset, steps: int, *, batch_size: int = 8, lr: float = 1e-3, seed: int = 0) -> list[float]:
+def train(
+    policy, pre, dataset, steps: int, *, batch_size: int = 8, lr: float = 1e-3, seed: int = 0
+) -> list[float]:
     """Plain training loop (AdamW on get_optim_params) over in-memory frames; returns the loss per step.
 
     Frames are read once per (dataset, config) so the loop measures the policy, not PNG decoding.

@@ -94,8 +94,9 @@ class VisuoNormalConfig(PreTrainedConfig):
     # Live normal estimation (processor step inserted when set).
     normal_estimator: str | None = None
     normal_estimator_options: dict[str, Any] = field(default_factory=dict)
-    # Float depth unit of observation.images.<camera>_depth: LeRobot datasets read depth in mm by default.
-    normal_estimator_depth_unit: str = "mm"
+    # Unit of float depth in observation.images.<camera>_depth: "m" for live envs/robots; LeRobot datasets
+    # read depth back in "mm" by default, so set "mm" to estimate normals from a dataset while training.
+    normal_estimator_depth_unit: str = "m"
     normal_estimator_fovy_deg: float | None = None
     normal_estimator_intrinsics: list[list[float]] | None = None
 
@@ -229,7 +230,9 @@ class VisuoNormalConfig(PreTrainedConfig):
                     f"'{self.normal_key}'; input features: {have}"
                 )
         if self.action_feature is None:
-            raise ValueError(f"visuo_normal needs an 'action' output feature; outputs: {sorted(self.output_features)}")
+            raise ValueError(
+                f"visuo_normal needs an 'action' output feature; outputs: {sorted(self.output_features)}"
+            )
         for key in ([self.rgb_key] if self.uses_rgb else []) + (
             [self.normal_key] if self.uses_normals and self.normal_key in self.input_features else []
         ):

@@ -24,6 +24,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F  # noqa: N812
 import torchvision
+from lerobot.configs import NormalizationMode
 from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
@@ -128,7 +129,9 @@ def _load_checkpoint_state_dict(path: str | Path) -> dict[str, Tensor]:
     return out
 
 
-def build_resnet18(in_channels: int, state_dict: dict[str, Tensor] | None = None, *, source: str = "") -> nn.Module:
+def build_resnet18(
+    in_channels: int, state_dict: dict[str, Tensor] | None = None, *, source: str = ""
+) -> nn.Module:
     """torchvision ResNet-18 trunk returning the 512-d average-pooled feature.
 
     For ``in_channels=6`` the first conv is widened; 3-channel weights (ImageNet, an RGB checkpoint) go
@@ -179,13 +182,17 @@ class VisuoNormalEncoder(nn.Module):
 
         self.rgb_encoder = self.normal_encoder = self.fused_encoder = None
         if self.fusion in ("rgb", "late"):
-            self.rgb_encoder = build_resnet18(3, weights(config.rgb_encoder_path, "rgb"), source=str(config.rgb_encoder_path))
+            self.rgb_encoder = build_resnet18(
+                3, weights(config.rgb_encoder_path, "rgb"), source=str(config.rgb_encoder_path)
+            )
         if self.fusion in ("normal", "late"):
             self.normal_encoder = build_resnet18(
                 3, weights(config.normal_encoder_path, "normal"), source=str(config.normal_encoder_path)
             )
         if self.fusion == "early":
-            self.fused_encoder = build_resnet18(6, weights(config.rgb_encoder_path, "early"), source=str(config.rgb_encoder_path))
+            self.fused_encoder = build_resnet18(
+                6, weights(config.rgb_encoder_path, "early"), source=str(config.rgb_encoder_path)
+            )
         if self.fusion == "late":
             self.fusion_mlp = nn.Sequential(
                 nn.Linear(2 * FEATURE_DIM, config.late_fusion_hidden_dim),
@@ -355,6 +362,13 @@ class FrozenFeatureCache:
 _SKIP_ENCODER_WEIGHTS = False
 
 
+def _rows(frames: Tensor | None, b: int, t: int, rows: Tensor) -> Tensor | None:
+    """Frames of the samples ``rows`` from a flattened (B*T, C, H, W) tensor, still flattened."""
+    if frames is None:
+        return None
+    return frames.reshape(b, t, *frames.shape[1:])[rows].reshape(-1, *frames.shape[1:])
+
+
 @contextmanager
 def _skip_encoder_weights():
     """While loading a saved policy the encoder weights come from the checkpoint: skip ImageNet/path loads."""
@@ -385,7 +399,9 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             from lerobot.configs import FeatureType, PolicyFeature
 
             shape = tuple(config.input_features[config.depth_key].shape[-2:])
-            config.input_features[config.normal_key] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, *shape))
+            config.input_features[config.normal_key] = PolicyFeature(
+                type=FeatureType.VISUAL, shape=(3, *shape)
+            )
 
         self.rgb_key = config.rgb_key if config.uses_rgb else None
         self.normal_key = config.normal_key if config.uses_normals else None
@@ -404,17 +420,39 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         nn.init.normal_(self.action_token, std=0.02)
         nn.init.normal_(self.pos_embed, std=0.02)
         layer = nn.TransformerEncoderLayer(
-            d, config.n_heads, config.dim_feedforward, config.dropout, activation="gelu", batch_first=True, norm_first=True
+            d,
+            config.n_heads,
+            config.dim_feedforward,
+            config.dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
         )
-        self.transformer = nn.TransformerEncoder(layer, config.n_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False)
+        self.transformer = nn.TransformerEncoder(
+            layer, config.n_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False
+        )
         n = config.n_obs_steps * self.tokens_per_step
-        self.register_buffer("causal_mask", torch.triu(torch.full((n, n), float("-inf")), diagonal=1), persistent=False)
+        self.register_buffer(
+            "causal_mask", torch.triu(torch.full((n, n), float("-inf")), diagonal=1), persistent=False
+        )
         self.action_dim = config.action_feature.shape[0]
         h = config.action_head_hidden_dim
         self.action_head = nn.Sequential(
-            nn.Linear(d, h), nn.GELU(), nn.Linear(h, h), nn.GELU(), nn.Linear(h, config.chunk_size * self.action_dim)
+            nn.Linear(d, h),
+            nn.GELU(),
+            nn.Linear(h, h),
+            nn.GELU(),
+            nn.Linear(h, config.chunk_size * self.action_dim),
         )
 
+        if (
+            config.encoder_init == "imagenet"
+            and config.normalization_mapping.get("VISUAL") is NormalizationMode.IDENTITY
+        ):
+            logger.warning(
+                "visuo_normal: ImageNet encoders expect ImageNet-normalised RGB; set normalization_mapping "
+                "VISUAL=MEAN_STD and keep --dataset.use_imagenet_stats=true (normals are never normalised)"
+            )
         self.feature_cache = FrozenFeatureCache(config.feature_cache_verify_every)
         self._data_fingerprint = dataset_fingerprint(kwargs.get("dataset_meta"))
         self.reset()
@@ -447,20 +485,20 @@ class VisuoNormalPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Called at each episode start: empty the action queue / ensembler and the observation history."""
         if self.config.temporal_ensemble_coeff is not None:
-            self.temporal_ensembler = ACTTemporalEnsembler(self.config.temporal_ensemble_coeff, self.config.chunk_size)
+            self.temporal_ensembler = ACTTemporalEnsembler(
+                self.config.temporal_ensemble_coeff, self.config.chunk_size
+            )
         self._action_queue: deque[Tensor] = deque([], maxlen=self.config.n_action_steps)
         self._obs_history: dict[str, deque[Tensor]] = {}
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """(B, chunk_size, action_dim) normalised actions; expects (B, ...) or (B, n_obs_steps, ...) inputs."""
-        self.eval()
         return self._predict(batch, use_cache=False)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """One action per call: pops the chunk queue (or temporally ensembles a fresh chunk every step)."""
-        self.eval()
         batch = self._stack_history(batch)
         if self.config.temporal_ensemble_coeff is not None:
             return self.temporal_ensembler.update(self._predict(batch, use_cache=False))
@@ -484,7 +522,11 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         pred = self._predict(batch, use_cache=use_cache)
         err = (pred - target) ** 2
         pad = batch.get(f"{ACTION}_is_pad")
-        valid = torch.ones(err.shape[:2], dtype=err.dtype, device=err.device) if pad is None else (~pad).to(err.dtype)
+        valid = (
+            torch.ones(err.shape[:2], dtype=err.dtype, device=err.device)
+            if pad is None
+            else (~pad).to(err.dtype)
+        )
         per_sample = (err.mean(-1) * valid).sum(1) / valid.sum(1).clamp_min(1.0)
         loss = per_sample if reduction == "none" else per_sample.mean()
         info = {"mse": float(per_sample.mean().detach())}
@@ -515,9 +557,13 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             if x.ndim == 4:
                 x = x.unsqueeze(1)
             if x.ndim != 5 or x.shape[2] != 3:
-                raise ValueError(f"{key}: expected (B, 3, H, W) or (B, T, 3, H, W), got {tuple(batch[key].shape)}")
+                raise ValueError(
+                    f"{key}: expected (B, 3, H, W) or (B, T, 3, H, W), got {tuple(batch[key].shape)}"
+                )
             if x.shape[1] != self.config.n_obs_steps:
-                raise ValueError(f"{key}: expected {self.config.n_obs_steps} observation steps, got {x.shape[1]}")
+                raise ValueError(
+                    f"{key}: expected {self.config.n_obs_steps} observation steps, got {x.shape[1]}"
+                )
             if not torch.isfinite(x).all():
                 raise ValueError(f"{key}: contains NaN or inf")
             if kind == "normal" and x.numel() and (x.min() < -1.001 or x.max() > 1.001):
@@ -541,7 +587,10 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             it = iter(shifted)
             rgb = next(it) if rgb is not None else None
             normals = next(it) if normals is not None else None
-        flat = lambda v: None if v is None else v.reshape(b * t, *v.shape[2:])  # noqa: E731
+
+        def flat(v: Tensor | None) -> Tensor | None:
+            return None if v is None else v.reshape(b * t, *v.shape[2:])
+
         return flat(rgb), flat(normals), b, t
 
     def _encode_raw(self, rgb: Tensor | None, normals: Tensor | None) -> Tensor:
@@ -567,8 +616,8 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         raw = torch.empty(b, t, self.encoder.raw_dim, device=device)
         if todo:
             sel = torch.tensor(todo, device=device)
-            pick = lambda v: None if v is None else v.reshape(b, t, *v.shape[1:])[sel].reshape(-1, *v.shape[1:])  # noqa: E731
-            fresh = self._encode_raw(pick(rgb), pick(normals)).reshape(len(todo), t, -1)
+            fresh = self._encode_raw(_rows(rgb, b, t, sel), _rows(normals, b, t, sel))
+            fresh = fresh.reshape(len(todo), t, -1)
             raw[sel] = fresh
             cache.insert([index[i] for i in todo], signature[todo], fresh)
         hits = [i for i, f in enumerate(found) if f is not None]
@@ -576,8 +625,8 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             raw[torch.tensor(hits, device=device)] = torch.stack([found[i] for i in hits]).to(device)
             if cache.due_for_verification():
                 i = hits[0]
-                one = lambda v: None if v is None else v.reshape(b, t, *v.shape[1:])[i]  # noqa: E731
-                fresh = self._encode_raw(one(rgb), one(normals))
+                one = torch.tensor([i], device=device)
+                fresh = self._encode_raw(_rows(rgb, b, t, one), _rows(normals, b, t, one))
                 if not torch.allclose(fresh, raw[i], rtol=1e-3, atol=1e-4):
                     logger.warning("visuo_normal: cached features differ from a fresh encode; cache cleared")
                     cache.clear()
@@ -592,12 +641,16 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         if self.state_proj is not None:
             state = batch.get(OBS_STATE)
             if state is None:
-                raise ValueError(f"visuo_normal: batch lacks '{OBS_STATE}' (set --policy.use_state=false to drop it)")
+                raise ValueError(
+                    f"visuo_normal: batch lacks '{OBS_STATE}' (set --policy.use_state=false to drop it)"
+                )
             if state.ndim == 2:
                 state = state.unsqueeze(1)
             expected = (b, t, self.state_proj.in_features)
             if tuple(state.shape) != expected:
-                raise ValueError(f"{OBS_STATE}: expected shape {expected} (B, T, state_dim), got {tuple(state.shape)}")
+                raise ValueError(
+                    f"{OBS_STATE}: expected shape {expected} (B, T, state_dim), got {tuple(state.shape)}"
+                )
             tokens.append(self.state_proj(state.float()))
         tokens.append(self.action_token.expand(b, t, -1))
         x = torch.stack(tokens, dim=2).reshape(b, t * self.tokens_per_step, -1) + self.pos_embed
@@ -610,7 +663,11 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         n = self.config.n_obs_steps
         if n == 1:
             return batch
-        keys = [k for k in (self.rgb_key, self.normal_key, OBS_STATE if self.state_proj is not None else None) if k]
+        keys = [
+            k
+            for k in (self.rgb_key, self.normal_key, OBS_STATE if self.state_proj is not None else None)
+            if k
+        ]
         out = dict(batch)
         for key in keys:
             if key not in batch:

@@ -54,7 +54,12 @@ class NormalDecodeProcessorStep(ObservationProcessorStep):
         out = dict(observation)
         for key in [k for k in observation if is_normal_key(k) and (self.keys is None or k in self.keys)]:
             value = torch.as_tensor(observation[key])
-            if value.dtype == torch.uint8 and value.ndim >= 3 and value.shape[-3] != 3 and value.shape[-1] == 3:
+            if (
+                value.dtype == torch.uint8
+                and value.ndim >= 3
+                and value.shape[-3] != 3
+                and value.shape[-1] == 3
+            ):
                 value = value.movedim(-1, -3)
             try:
                 normals, _ = decode_normals(value)
@@ -111,7 +116,9 @@ def make_visuo_normal_pre_post_processors(
         stats=dataset_stats,
         device=config.device,
         # Normals and depth are never normalised (not as RGB, not with ImageNet stats).
-        normalize_observation_keys={k for k in config.input_features if not (is_normal_key(k) or is_depth_key(k))},
+        normalize_observation_keys={
+            k for k in config.input_features if not (is_normal_key(k) or is_depth_key(k))
+        },
     )
     steps = [s.rename_observations, s.add_batch_dim, s.to_device, NormalDecodeProcessorStep()]
     if config.normal_estimator is not None:
