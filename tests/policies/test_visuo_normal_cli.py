@@ -85,3 +85,72 @@ def test_lerobot_train_late_fusion_and_resume(cli_dataset, tmp_path):
 @pytest.mark.parametrize("fusion", ["rgb", "normal", "early"])
 def test_lerobot_train_other_fusions_and_resume(cli_dataset, tmp_path, fusion):
     _train_and_resume(fusion, cli_dataset, tmp_path / "run")
+
+
+@pytest.mark.slow
+def test_lerobot_train_with_live_normal_estimation(tmp_path):
+    pytest.importorskip("lerobot_normals.processor")
+    data = tmp_path / "data"
+    make_dataset(data, with_normals=False, with_depth=True, n_episodes=2, n_frames=6)
+    out = tmp_path / "run"
+    _run(
+        [
+            "--policy.type=visuo_normal",
+            "--policy.fusion=early",
+            "--policy.normal_estimator=depth",
+            "--policy.normal_estimator_depth_unit=mm",
+            "--dataset.repo_id=local/visuo_normal_test",
+            f"--dataset.root={data}",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--num_workers=0",
+            "--batch_size=4",
+            "--steps=2",
+            "--dataset.video_backend=pyav",
+            f"--output_dir={out}",
+            *SMALL,
+        ],
+        cwd=tmp_path,
+    )
+    pre = json.loads(
+        (out / "checkpoints" / "last" / "pretrained_model" / "policy_preprocessor.json").read_text()
+    )
+    names = [s.get("registry_name") for s in pre["steps"]]
+    assert (
+        names.index("normal_decode") < names.index("normal_estimation") < names.index("normalizer_processor")
+    )
+
+
+@pytest.mark.slow
+def test_lerobot_eval_in_sim_with_live_normals(tmp_path):
+    """An (untrained) late-fusion policy built from the sim env's features runs through lerobot-eval."""
+    env_configs = pytest.importorskip("lerobot_normals.envs.configs")
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+    cfg = VisuoNormalConfig(fusion="late", normal_estimator="depth", device="cpu", push_to_hub=False)
+    policy = make_policy(cfg, env_cfg=env_configs.XArmInsertionEnvConfig(episode_length=4))
+    pre, post = make_pre_post_processors(cfg)
+    for obj in (policy, pre, post):
+        obj.save_pretrained(tmp_path / "model")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+    proc = subprocess.run(
+        [
+            str(LEROBOT_TRAIN.with_name("lerobot-eval")),
+            f"--policy.path={tmp_path / 'model'}",
+            "--env.type=xarm_insertion",
+            "--env.episode_length=4",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            "--policy.device=cpu",
+            f"--output_dir={tmp_path / 'eval'}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-6000:]
+    assert "pc_success" in proc.stdout + proc.stderr
