@@ -327,6 +327,12 @@ def test_encoder_init_from_checkpoint_paths(tiny_dataset, tmp_path):
     )
     torch.testing.assert_close(early.encoder.fused_encoder.conv1.weight[:, :3], src.conv1.weight)
 
+    # A saved policy reloads from its own weights, without the (possibly gone) encoder checkpoints.
+    late.save_pretrained(tmp_path / "saved")
+    (tmp_path / "rgb.pt").rename(tmp_path / "moved.pt")
+    reloaded = VisuoNormalPolicy.from_pretrained(tmp_path / "saved")
+    torch.testing.assert_close(reloaded.encoder.rgb_encoder.layer3[0].conv1.weight, src.layer3[0].conv1.weight)
+
     torch.save({"not_resnet.weight": torch.zeros(2)}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="not a ResNet-18"):
         build(tiny_dataset, fusion="rgb", encoder_init="path", rgb_encoder_path=str(tmp_path / "bad.pt"))
@@ -414,3 +420,13 @@ def test_dataset_normals_win_over_live_estimation(tmp_path):
     raw = first_frames(ds, 2)
     out = pre(dict(raw))
     torch.testing.assert_close(out["observation.normal"], decode_normals(raw["observation.normal"])[0])
+
+
+def test_per_camera_normal_key(tmp_path):
+    ds = make_dataset(tmp_path / "cam", normal_key="observation.normal.wrist", n_episodes=1, n_frames=6)
+    policy, pre, _ = build(ds, fusion="early")
+    assert policy.normal_key == "observation.normal.wrist"
+    out = pre(first_frames(ds, 2))
+    assert out["observation.normal.wrist"].min() < 0  # decoded to [-1, 1]
+    losses = train(policy, pre, ds, steps=2, batch_size=3)
+    assert all(torch.isfinite(torch.tensor(losses)))
