@@ -14,9 +14,16 @@ import numpy as np
 import pytest
 import torch
 
-# One intra-op thread: on a shared 2-core machine two OpenMP threads spin-wait on each other and small
-# ops (AdamW on the head) run 20x slower.
-torch.set_num_threads(1)
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One intra-op thread for these tests: on a shared 2-core machine two OpenMP threads spin-wait on
+    each other and small ops (AdamW on the head) run ~20x slower. Restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 
 N_EPISODES = 2
 N_FRAMES = 20

@@ -331,7 +331,9 @@ def test_encoder_init_from_checkpoint_paths(tiny_dataset, tmp_path):
     late.save_pretrained(tmp_path / "saved")
     (tmp_path / "rgb.pt").rename(tmp_path / "moved.pt")
     reloaded = VisuoNormalPolicy.from_pretrained(tmp_path / "saved")
-    torch.testing.assert_close(reloaded.encoder.rgb_encoder.layer3[0].conv1.weight, src.layer3[0].conv1.weight)
+    torch.testing.assert_close(
+        reloaded.encoder.rgb_encoder.layer3[0].conv1.weight, src.layer3[0].conv1.weight
+    )
 
     torch.save({"not_resnet.weight": torch.zeros(2)}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="not a ResNet-18"):
