@@ -432,3 +432,37 @@ def test_per_camera_normal_key(tmp_path):
     assert out["observation.normal.wrist"].min() < 0  # decoded to [-1, 1]
     losses = train(policy, pre, ds, steps=2, batch_size=3)
     assert all(torch.isfinite(torch.tensor(losses)))
+
+
+def test_greenscreen_augmentation_replaces_rgb_background_only(tiny_dataset):
+    _, pre_aug, _ = build(tiny_dataset, fusion="late", greenscreen_p=1.0)
+    _, pre_plain, _ = build(tiny_dataset, fusion="late")
+    names = [s.__class__.__name__ for s in pre_aug.steps]
+    assert (
+        names.index("NormalDecodeProcessorStep")
+        < names.index("GreenScreenAugmentStep")
+        < names.index("NormalizerProcessorStep")
+    )
+    raw = first_frames(tiny_dataset, 2)
+    raw["action"] = torch.stack([tiny_dataset[i]["action"] for i in range(2)])
+    rgb = raw["observation.images.wrist"].clone()
+    rgb[..., :, : rgb.shape[-1] // 2] = (
+        torch.tensor([0, 177, 64]).view(3, 1, 1) / 255.0
+    )  # key-green left half
+    raw["observation.images.wrist"] = rgb
+    with torch.enable_grad():  # a training batch: gradients on and an action present
+        aug = pre_aug(dict(raw))
+        plain = pre_plain(dict(raw))
+    half = rgb.shape[-1] // 2
+    assert not torch.allclose(
+        aug["observation.images.wrist"][..., : half - 3], plain["observation.images.wrist"][..., : half - 3]
+    )
+    torch.testing.assert_close(
+        aug["observation.images.wrist"][..., half + 3 :], plain["observation.images.wrist"][..., half + 3 :]
+    )
+    assert torch.equal(aug["observation.normal"], plain["observation.normal"])
+    with torch.no_grad():  # evaluation: never augmented
+        evaluated = pre_aug({k: v for k, v in raw.items() if k != "action"})
+    torch.testing.assert_close(evaluated["observation.images.wrist"], plain["observation.images.wrist"])
+    with pytest.raises(ValueError, match="greenscreen_p"):
+        VisuoNormalConfig(greenscreen_p=1.5)

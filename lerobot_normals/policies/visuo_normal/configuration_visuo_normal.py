@@ -102,6 +102,11 @@ class VisuoNormalConfig(PreTrainedConfig):
 
     # Augmentation (spatial only; applied to RGB and normals alike).
     random_shift_pad: int = 0
+    # Green-screen background replacement of the RGB camera on training batches (normals untouched);
+    # 0 = off. Backgrounds: a lerobot_normals.augment background source name, or "folder" + a directory.
+    greenscreen_p: float = 0.0
+    greenscreen_backgrounds: str = "procedural"
+    greenscreen_background_dir: str | None = None
 
     # Frozen-encoder feature cache.
     feature_cache: bool = True
@@ -154,6 +159,8 @@ class VisuoNormalConfig(PreTrainedConfig):
             )
         if self.dim_model % self.n_heads:
             raise ValueError(f"dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}")
+        if not 0.0 <= self.greenscreen_p <= 1.0:
+            raise ValueError(f"greenscreen_p: expected a probability in [0, 1], got {self.greenscreen_p}")
         if self.random_shift_pad < 0:
             raise ValueError(f"random_shift_pad: expected >= 0, got {self.random_shift_pad}")
         visual = self.normalization_mapping.get("VISUAL", NormalizationMode.IDENTITY)

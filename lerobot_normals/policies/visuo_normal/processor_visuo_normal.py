@@ -1,7 +1,8 @@
 """Pre/post-processing pipelines of the visuo-normal policy.
 
 Pre:  rename_observations_processor -> to_batch_processor -> device_processor -> normal_decode
-      [-> normal_estimation, when ``config.normal_estimator`` is set] -> normalizer_processor
+      [-> normal_estimation, when ``config.normal_estimator`` is set]
+      [-> greenscreen_augment, when ``config.greenscreen_p > 0``; training batches only] -> normalizer_processor
 Post: unnormalizer_processor -> device_processor
 
 Normal conventions in the pipeline are fixed:
@@ -123,5 +124,20 @@ def make_visuo_normal_pre_post_processors(
     steps = [s.rename_observations, s.add_batch_dim, s.to_device, NormalDecodeProcessorStep()]
     if config.normal_estimator is not None:
         steps.append(_make_normal_estimation_step(config))
+    if config.greenscreen_p > 0:
+        if not config.uses_rgb or config.rgb_key is None:
+            raise ValueError(
+                f"greenscreen_p={config.greenscreen_p} needs an RGB camera, but fusion={config.fusion!r} has none"
+            )
+        from lerobot_normals.augment.processor import GreenScreenAugmentStep
+
+        steps.append(
+            GreenScreenAugmentStep(
+                camera_keys=[config.rgb_key],
+                p=config.greenscreen_p,
+                backgrounds=config.greenscreen_backgrounds,
+                background_dir=config.greenscreen_background_dir,
+            )
+        )
     steps.append(normalize)
     return make_policy_processor_pipelines(input_steps=steps, output_steps=[s.unnormalize, s.to_cpu])
