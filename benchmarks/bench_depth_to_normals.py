@@ -9,6 +9,7 @@ accuracy of both on the rendered reference scene (interior pixels and pixels nea
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 
@@ -35,22 +36,26 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=2.0)
     args = parser.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}, torch {torch.__version__}")
+    load = os.getloadavg()[0]
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {load:.1f}, torch {torch.__version__}")
 
-    scene = ReferenceScene(128, 128)
-    print("\nspeed (frames/s, CPU)")
-    print(f"{'size':>6}{'batch':>7}{'ours':>10}{'kornia':>10}{'ratio':>8}")
-    for size in (128, 224):
-        if size != 128:
-            scene.close()
+    default_threads = torch.get_num_threads()
+    print("\nspeed (frames/s, CPU; OpenMP with 2 threads suffers badly when the machine is shared, so both)")
+    print(f"{'threads':>8}{'size':>6}{'batch':>7}{'ours':>10}{'kornia':>10}{'ratio':>8}")
+    for threads in sorted({1, default_threads}):
+        torch.set_num_threads(threads)
+        for size in (128, 224):
             scene = ReferenceScene(size, size)
-        view = scene.render("front")
-        for batch in (1, 64):
-            depth = torch.from_numpy(view.depth)[None, None].repeat(batch, 1, 1, 1)
-            K = intrinsics_from_fovy(size, size, 60.0).expand(batch, 3, 3)
-            ours = frames_per_second(lambda: depth_to_normals(depth, K), batch, args.seconds)
-            theirs = frames_per_second(lambda: kornia.geometry.depth.depth_to_normals(depth, K), batch, args.seconds)
-            print(f"{size:>6}{batch:>7}{ours:>10.0f}{theirs:>10.0f}{ours / theirs:>7.1f}x")
+            view = scene.render("front")
+            scene.close()
+            for batch in (1, 64):
+                depth = torch.from_numpy(view.depth)[None, None].repeat(batch, 1, 1, 1)
+                K = intrinsics_from_fovy(size, size, 60.0).expand(batch, 3, 3)
+                ours = frames_per_second(lambda: depth_to_normals(depth, K), batch, args.seconds)
+                theirs = frames_per_second(lambda: kornia.geometry.depth.depth_to_normals(depth, K), batch, args.seconds)
+                print(f"{threads:>8}{size:>6}{batch:>7}{ours:>10.0f}{theirs:>10.0f}{ours / theirs:>7.1f}x")
+    torch.set_num_threads(default_threads)
+    scene = ReferenceScene(224, 224)
 
     print("\naccuracy on the reference scene, 224x224 (degrees; edges = within 2 px of a silhouette or crease)")
     print(f"{'camera':<9}{'ours interior':>14}{'kornia interior':>16}{'ours edges':>12}{'kornia edges':>14}{'ratio':>7}")
