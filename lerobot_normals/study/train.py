@@ -79,12 +79,10 @@ def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: Tra
         ]
         if s.estimator_options:
             argv.append(f"--policy.normal_estimator_options={json.dumps(s.estimator_options)}")
+    if cell.aug:
+        # the policy's greenscreen_augment step: chroma-keys the green background of training frames
+        argv += [f"--policy.greenscreen_p={s.greenscreen_p}", "--policy.greenscreen_backgrounds=procedural"]
     return argv
-
-
-def _greenscreen_step_kwargs(cell: Cell, p: float) -> dict:
-    return {"camera_keys": ["wrist"], "p": float(p), "backgrounds": "procedural", "mask_source": "chroma",
-            "seed": 7 + cell.seed}
 
 
 def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s: TrainSettings) -> Path:
@@ -108,11 +106,7 @@ def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s
         if run_dir.exists():
             shutil.rmtree(run_dir)
         argv = train_argv(cell, dataset_root, run_dir, s)
-    spec = {
-        "argv": argv,
-        "greenscreen": _greenscreen_step_kwargs(cell, s.greenscreen_p) if cell.aug else None,
-        "normals_from_depth": cell.fusion != "rgb",
-    }
+    spec = {"argv": argv, "normals_from_depth": cell.fusion != "rgb"}
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"
     spec_path.write_text(json.dumps(spec, indent=2))

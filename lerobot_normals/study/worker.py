@@ -4,12 +4,11 @@ Why a subprocess per step: each training or evaluation gets a fresh interpreter 
 renderers, dataloaders or memory between cells), a crash fails one cell with its log kept, and the
 parent stays a light orchestrator.
 
-Training runs LeRobot's own ``lerobot_train.main()`` on a ``lerobot-train`` argv, with two study
-hooks wrapped around its processor factory (``make_pre_post_processors``), neither of which a CLI
-flag of the ``visuo_normal`` policy offers yet:
+Training runs LeRobot's own ``lerobot_train.main()`` on a ``lerobot-train`` argv (green-screen
+augmentation is the policy's own ``--policy.greenscreen_p``), with one study hook wrapped around its
+processor factory (``make_pre_post_processors``), which no CLI flag of the ``visuo_normal`` policy
+offers yet:
 
-- ``greenscreen``: insert the ``greenscreen_augment`` step (training batches only) before the
-  normalizer, so the augmented rows see replaced backgrounds;
 - ``normals_from_depth``: make the live ``normal_estimation`` step *recompute* the normals from the
   wrist depth (``overwrite=True``) during training too, so train and eval normals come from the same
   estimator on the same (fisheye) depth. The env gives only RGB + depth, so at eval the normals are
@@ -31,12 +30,11 @@ from typing import Any
 __all__ = ["main", "run_train", "run_eval"]
 
 
-def _patch_processor_factory(module: Any, greenscreen: dict | None, normals_from_depth: bool) -> None:
+def _patch_processor_factory(module: Any, normals_from_depth: bool) -> None:
     original = module.make_pre_post_processors
 
     def make_pre_post_processors(*args: Any, **kwargs: Any):
         pre, post = original(*args, **kwargs)
-        from lerobot_normals.augment.processor import GreenScreenAugmentStep
         from lerobot_normals.processor import NormalEstimationProcessorStep
 
         if normals_from_depth:
@@ -44,10 +42,6 @@ def _patch_processor_factory(module: Any, greenscreen: dict | None, normals_from
                 if isinstance(step, NormalEstimationProcessorStep) and not step.overwrite:
                     step.overwrite = True
                     step.__post_init__()  # rebuild the annotator with the new flag
-        if greenscreen is not None and not any(isinstance(s, GreenScreenAugmentStep) for s in pre.steps):
-            names = [type(s).__name__ for s in pre.steps]
-            at = names.index("NormalizerProcessorStep") if "NormalizerProcessorStep" in names else len(names)
-            pre.steps.insert(at, GreenScreenAugmentStep(**greenscreen))
         return pre, post
 
     module.make_pre_post_processors = make_pre_post_processors
@@ -60,7 +54,7 @@ def run_train(spec: dict[str, Any]) -> None:
     lerobot_normals.register_all()
     from lerobot.scripts import lerobot_train
 
-    _patch_processor_factory(lerobot_train, spec.get("greenscreen"), bool(spec.get("normals_from_depth")))
+    _patch_processor_factory(lerobot_train, bool(spec.get("normals_from_depth")))
     sys.argv = ["lerobot-train", *spec["argv"]]
     lerobot_train.main()
 

@@ -1,4 +1,4 @@
-"""The training hooks of the study worker on a real visuo_normal processor pipeline."""
+"""The study worker's hooks on a real visuo_normal processor pipeline, and the training flags."""
 
 from __future__ import annotations
 
@@ -6,10 +6,11 @@ import types
 
 from lerobot.configs import FeatureType, PolicyFeature
 
-from lerobot_normals.augment.processor import GreenScreenAugmentStep
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 from lerobot_normals.policies.visuo_normal.processor_visuo_normal import make_visuo_normal_pre_post_processors
 from lerobot_normals.processor import NormalEstimationProcessorStep
+from lerobot_normals.study.grid import Cell
+from lerobot_normals.study.train import TrainSettings, train_argv
 from lerobot_normals.study.worker import _patch_processor_factory, _set_depth_unit
 
 
@@ -18,6 +19,7 @@ def _config() -> VisuoNormalConfig:
         fusion="late",
         device="cpu",
         normal_estimator="depth",
+        normal_estimator_depth_unit="mm",
         input_features={
             "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
             "observation.images.wrist_depth": PolicyFeature(FeatureType.VISUAL, (1, 32, 32)),
@@ -28,37 +30,40 @@ def _config() -> VisuoNormalConfig:
     )
 
 
-def _names(pipeline) -> list[str]:
-    return [type(s).__name__ for s in pipeline.steps]
+def _estimator(pipeline) -> NormalEstimationProcessorStep:
+    return next(s for s in pipeline.steps if isinstance(s, NormalEstimationProcessorStep))
 
 
-def test_hooks_insert_greenscreen_before_normalizer_and_recompute_normals() -> None:
+def test_hook_makes_training_recompute_normals_from_depth() -> None:
     module = types.SimpleNamespace(make_pre_post_processors=lambda cfg: make_visuo_normal_pre_post_processors(cfg))
     plain, _ = module.make_pre_post_processors(_config())
-    est = next(s for s in plain.steps if isinstance(s, NormalEstimationProcessorStep))
-    assert est.overwrite is False and "GreenScreenAugmentStep" not in _names(plain)
-
-    _patch_processor_factory(module, {"camera_keys": ["wrist"], "p": 0.5, "seed": 1}, normals_from_depth=True)
+    assert _estimator(plain).overwrite is False
+    _patch_processor_factory(module, normals_from_depth=True)
     pre, _ = module.make_pre_post_processors(_config())
-    names = _names(pre)
-    assert names.index("GreenScreenAugmentStep") == names.index("NormalizerProcessorStep") - 1
-    assert names.index("NormalEstimationProcessorStep") < names.index("GreenScreenAugmentStep")
-    est = next(s for s in pre.steps if isinstance(s, NormalEstimationProcessorStep))
-    assert est.overwrite is True and est.get_config()["overwrite"] is True
+    assert _estimator(pre).overwrite is True and _estimator(pre).get_config()["overwrite"] is True
+    # the rebuilt step still estimates: a frame with stored normals gets them replaced
+    import torch
 
-
-def test_hooks_do_not_duplicate_a_step_already_in_a_resumed_pipeline() -> None:
-    plain, post = make_visuo_normal_pre_post_processors(_config())
-    plain.steps.insert(len(plain.steps) - 1, GreenScreenAugmentStep(camera_keys=["wrist"]))
-    module = types.SimpleNamespace(make_pre_post_processors=lambda *a, **k: (plain, post))
-    _patch_processor_factory(module, {"camera_keys": ["wrist"]}, normals_from_depth=False)
-    pre, _ = module.make_pre_post_processors()
-    assert _names(pre).count("GreenScreenAugmentStep") == 1
+    depth = torch.full((1, 1, 32, 32), 500.0)  # a fronto-parallel plane 0.5 m away, in mm
+    obs = {"observation.images.wrist_depth": depth, "observation.normal": torch.zeros(1, 3, 32, 32)}
+    out = _estimator(pre).observation(obs)
+    assert out["observation.normal"][0, 2, 16, 16] < -0.99  # faces the camera: n_z = -1
 
 
 def test_eval_switches_the_live_estimator_to_metres() -> None:
     pre, _ = make_visuo_normal_pre_post_processors(_config())
-    est = next(s for s in pre.steps if isinstance(s, NormalEstimationProcessorStep))
-    assert est.depth_unit == "mm"
+    assert _estimator(pre).depth_unit == "mm"
     _set_depth_unit(pre, "m")
-    assert est.depth_unit == "m" and est.get_config()["depth_unit"] == "m"
+    assert _estimator(pre).depth_unit == "m" and _estimator(pre).get_config()["depth_unit"] == "m"
+
+
+def test_train_flags_per_cell(tmp_path) -> None:
+    s = TrainSettings(steps=5, batch_size=2, image_size=64)
+    rgb = train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o", s)
+    late_aug = train_argv(Cell("plug_in_socket", "late", True, 1), tmp_path, tmp_path / "o", s)
+    assert "--policy.fusion=rgb" in rgb and not any("normal_estimator" in a for a in rgb)
+    assert not any("greenscreen_p" in a for a in rgb) and "--policy.feature_cache=true" in rgb
+    assert "--policy.normal_estimator=depth" in late_aug and "--policy.feature_cache=false" in late_aug
+    assert f"--policy.greenscreen_p={s.greenscreen_p}" in late_aug and "--seed=1001" in late_aug
+    K = next(a for a in late_aug if a.startswith("--policy.normal_estimator_intrinsics="))
+    assert "31.5" in K  # principal point of a 64 px camera, 0-based pixel centres
