@@ -1,8 +1,13 @@
-"""`lerobot-normals demo`: the main job on the embedded default.
+"""`lerobot-normals demo` (what `make demo` runs): the main job on the embedded default.
 
-Renders the built-in MuJoCo reference scene (floor, walls, a tilted panel, a sphere, a box) from
-each of its cameras, estimates normals from the rendered depth, compares them with the exact
-normals of the geometry, prints the accuracy and writes an RGB | estimated | exact picture.
+1. Normals check (seconds): renders the built-in MuJoCo reference scene (floor, walls, a tilted
+   panel, a sphere, a box) from each of its cameras, estimates normals from the rendered depth,
+   compares them with the exact normals of the geometry, prints the accuracy and writes an
+   RGB | estimated | exact picture.
+2. The small but real study (``--study=true``, the default; about 15 min on an idle 2-core CPU):
+   the `demo` preset of `lerobot-normals study` (plug_in_socket, rgb vs late fusion, green-screen
+   augmentation, evaluated on held-out appearances), written under ``<output_dir>/study``. It is
+   resumable: a second run reuses finished data, policies and evaluations and just prints the table.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ class DemoConfig:
     image_size: int = 128
     cameras: tuple[str, ...] = ("front", "oblique", "top")
     render_profile: str = "fast"
+    # run the demo preset of the study after the normals check
+    study: bool = True
 
 
 def normals_to_rgb(normals: np.ndarray) -> np.ndarray:
@@ -86,4 +93,10 @@ def run_demo(cfg: DemoConfig) -> dict[str, dict[str, float]]:
 def main(argv: list[str] | None = None) -> int:
     cfg = draccus.parse(config_class=DemoConfig, args=argv)
     run_demo(cfg)
+    if cfg.study:
+        from lerobot_normals.study.runner import run_demo_study
+
+        study_dir = cfg.output_dir / "study"
+        print(f"\nrunning the study's demo preset under {study_dir} (about 15 min on an idle 2-core CPU) ...")
+        run_demo_study(results_root=str(study_dir / "results"), work_dir=str(study_dir / "work"))
     return 0
