@@ -140,6 +140,7 @@ def main() -> None:
         src = tmp / "src"
         build_source(src, args.frames, args.episodes)
         n = args.frames // args.episodes * args.episodes
+        run_annotate(src, tmp / "warmup", args.batch_size, validate=True)  # imports and caches, not timed
         t_full = run_annotate(src, tmp / "batched", args.batch_size, validate=True)
         t_core = run_annotate(src, tmp / "batched_noval", args.batch_size, validate=False)
         t_naive, n_naive = run_naive(src, tmp / "naive", list(range(min(args.naive_episodes, args.episodes))))
@@ -149,6 +150,8 @@ def main() -> None:
         naive_fps = n_naive / t_naive
         print(f"naive one-frame-at-a-time loop (LeRobot add_frame):       {naive_fps:8.0f} frames/s ({t_naive:.2f} s for {n_naive} frames)")
         print(f"ratio (annotate incl. validation / naive): {n / t_full / naive_fps:.1f}x")
+        print(f"ratio (annotate without validation / naive): {n / t_core / naive_fps:.1f}x")
+        print(f"load average: {os.getloadavg()[0]:.1f}")
         dsine_latency()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -525,17 +525,21 @@ def validate_output(plan: _Plan) -> None:
         if table.num_rows != src_rows:
             raise RuntimeError(f"validation: {rel} has {table.num_rows} rows, the source has {src_rows}")
         total += table.num_rows
+        # |v| of v = 2q/255 - 1, checked in integers on the whole file at once: the stored length is
+        # |2q - 255| / 255, so "unit within tolerance" is a range on the integer sum of squares.
+        lo, hi = ((1.0 - UNIT_TOLERANCE) * 255.0) ** 2, ((1.0 + UNIT_TOLERANCE) * 255.0) ** 2
         for key in plan.new_features:
-            for i, cell in enumerate(table.column(key).to_pylist()):
-                q = _decode_image_bytes(cell["bytes"]).astype(np.float32)
-                stored = q.any(axis=-1)
-                v = q / 255.0 * 2.0 - 1.0
-                norm = np.linalg.norm(v, axis=-1)
-                bad = stored & (np.abs(norm - 1.0) > UNIT_TOLERANCE)
-                if bad.any():
-                    raise RuntimeError(
-                        f"validation: {rel} row {i} key {key}: {int(bad.sum())} pixels decode to non-unit vectors"
-                    )
+            cells = table.column(key).to_pylist()
+            if not cells:
+                continue
+            q = np.stack([_decode_image_bytes(cell["bytes"]) for cell in cells]).astype(np.int32)
+            sq = ((2 * q - 255) ** 2).sum(axis=-1)
+            bad = q.any(axis=-1) & ((sq < lo) | (sq > hi))
+            if bad.any():
+                i = int(np.flatnonzero(bad.reshape(len(cells), -1).any(axis=1))[0])
+                raise RuntimeError(
+                    f"validation: {rel} row {i} key {key}: {int(bad[i].sum())} pixels decode to non-unit vectors"
+                )
     if total != plan.total_frames:
         raise RuntimeError(f"validation: output has {total} frames, the source has {plan.total_frames}")
     ds = LeRobotDataset(plan.out_repo_id, root=plan.out_root)
