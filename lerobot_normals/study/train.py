@@ -79,8 +79,10 @@ def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: Tra
         ]
         if s.estimator_options:
             argv.append(f"--policy.normal_estimator_options={json.dumps(s.estimator_options)}")
-    if cell.aug:
-        # the policy's greenscreen_augment step: chroma-keys the green background of training frames
+    if cell.aug and cell.fusion != "normal":
+        # the policy's greenscreen_augment step: chroma-keys the green background of training frames.
+        # Normal-only policies see no RGB (the policy refuses greenscreen_p there): their "aug" row differs
+        # from the plain one only by training on the green-screen rendering, whose normals are the same.
         argv += [f"--policy.greenscreen_p={s.greenscreen_p}", "--policy.greenscreen_backgrounds=procedural"]
     return argv
 

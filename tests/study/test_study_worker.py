@@ -65,5 +65,7 @@ def test_train_flags_per_cell(tmp_path) -> None:
     assert not any("greenscreen_p" in a for a in rgb) and "--policy.feature_cache=true" in rgb
     assert "--policy.normal_estimator=depth" in late_aug and "--policy.feature_cache=false" in late_aug
     assert f"--policy.greenscreen_p={s.greenscreen_p}" in late_aug and "--seed=1001" in late_aug
+    normal_aug = train_argv(Cell("plug_in_socket", "normal", True, 0), tmp_path, tmp_path / "o", s)
+    assert not any("greenscreen_p" in a for a in normal_aug)  # visuo_normal rejects it without RGB
     K = next(a for a in late_aug if a.startswith("--policy.normal_estimator_intrinsics="))
     assert "31.5" in K  # principal point of a 64 px camera, 0-based pixel centres
