@@ -112,7 +112,7 @@ def depth_to_normals(
     valid = z > min_depth  # False for NaN
     valid &= z < (math.inf if max_depth is None else max_depth)
     # Inverse depth; invalid pixels become 0 ("at infinity"), so a step to them is a full jump.
-    w = torch.reciprocal(z).masked_fill_(~valid, 0.0)
+    w = torch.where(valid, z, math.inf).reciprocal_()
     w_u, jump_u = _one_sided_derivative(w, dim=3)
     w_v, jump_v = _one_sided_derivative(w, dim=2)
 
@@ -125,9 +125,12 @@ def depth_to_normals(
     # Grazing test: tan(angle between normal and ray) ~ f |w'| / w. Using the smaller one-sided jump
     # per axis, a pixel fails only when both sides disagree with it (slivers land here too).
     tan_max = math.tan(math.radians(max_grazing_angle_deg))
-    valid &= torch.maximum(jump_u.mul_(fx), jump_v.mul_(fy)) <= w.mul_(tan_max)
+    if bool((K[:, 0, 0] == K[:, 1, 1]).all()):  # square pixels: one multiply fewer
+        valid &= torch.maximum(jump_u, jump_v) <= w.mul_(tan_max / fx)
+    else:
+        valid &= torch.maximum(jump_u.mul_(fx), jump_v.mul_(fy)) <= w.mul_(tan_max)
     scale = nx * nx
-    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)
+    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)  # rsqrt(0) = inf: fill, not multiply
     normals.mul_(scale)
     return normals, valid
 

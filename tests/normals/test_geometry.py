@@ -269,3 +269,13 @@ K0 = intrinsics_from_fovy(8, 8, 60)
 def test_bad_input_raises_clear_errors(depth, K, match):
     with pytest.raises(ValueError, match=match):
         depth_to_normals(depth, K)
+
+
+def test_non_square_pixels():
+    """fx != fy: the plane's normal is still exact, and the grazing gate uses each axis' focal length."""
+    normal = _unit(0.3, -0.4, -0.8)
+    K = np.array([[90.0, 0, 47.5], [0, 140.0, 47.5], [0, 0, 1]])
+    depth = torch.from_numpy(_plane_depth(normal, -1.0, K, H, W))[None, None].float()
+    n, valid = depth_to_normals(depth, torch.from_numpy(K).float())
+    assert valid.all()
+    assert angular_error_deg(n, torch.from_numpy(normal).float().view(1, 3, 1, 1).expand_as(n)).max() < 0.05
