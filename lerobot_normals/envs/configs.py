@@ -3,7 +3,9 @@
 Importing this module registers the gym ids (``lerobot_normals/XArm*-v0``) and the config. The
 ``package_name`` override points LeRobot at this module instead of a ``gym_xarm_insertion`` package.
 The env preprocessor moves the float depth from ``observation.wrist_depth`` (B,H,W,1) to
-``observation.images.wrist_depth`` (B,1,H,W) metres, the key the generated datasets use.
+``observation.images.wrist_depth`` (B,1,H,W) metres, and the stored-form normals from
+``observation.normal`` (B,H,W,3) in 0..255 to (B,3,H,W) in [0, 1]: the keys and forms of the
+generated datasets.
 """
 
 from __future__ import annotations
@@ -26,21 +28,28 @@ register_gym_envs()
 
 _RAW_DEPTH = f"{OBS_STR}.wrist_depth"
 _DEPTH = f"{OBS_IMAGES}.wrist_depth"
+_NORMAL = f"{OBS_STR}.normal"
 
 
 @dataclass
 @ProcessorStepRegistry.register(name="xarm_insertion_wrist_depth")
 class WristDepthToImageStep(ObservationProcessorStep):
-    """``observation.wrist_depth`` (B,H,W,1) metres -> ``observation.images.wrist_depth`` (B,1,H,W)."""
+    """``observation.wrist_depth`` (B,H,W,1) metres -> ``observation.images.wrist_depth`` (B,1,H,W);
+    ``observation.normal`` (B,H,W,3) in 0..255 -> (B,3,H,W) in [0, 1] (the dataset's stored form)."""
 
     def observation(self, observation: dict) -> dict:
-        if _RAW_DEPTH not in observation:
-            return observation
         out = dict(observation)
-        depth = torch.as_tensor(out.pop(_RAW_DEPTH)).float()
-        if depth.ndim == 3:  # unbatched (H, W, 1)
-            depth = depth.unsqueeze(0)
-        out[_DEPTH] = depth.permute(0, 3, 1, 2).contiguous()
+        if _RAW_DEPTH in out:
+            depth = torch.as_tensor(out.pop(_RAW_DEPTH)).float()
+            if depth.ndim == 3:  # unbatched (H, W, 1)
+                depth = depth.unsqueeze(0)
+            out[_DEPTH] = depth.permute(0, 3, 1, 2).contiguous()
+        normal = out.get(_NORMAL)
+        if normal is not None and normal.shape[-1] == 3 and normal.shape[-3] != 3:
+            normal = torch.as_tensor(normal).float()
+            if normal.ndim == 3:
+                normal = normal.unsqueeze(0)
+            out[_NORMAL] = normal.permute(0, 3, 1, 2).div(255.0).contiguous()
         return out
 
     def transform_features(
@@ -66,6 +75,8 @@ class XArmInsertionEnvConfig(EnvConfig):
     render_profile: str = "fast"
     geometry_shift: bool = False
     distractors: bool = False
+    # also expose the wrist normals (from the rendered depth) as observation.normal, as generated datasets hold
+    normals: bool = True
     episode_length: int = DEFAULT_EPISODE_STEPS
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
@@ -75,6 +86,7 @@ class XArmInsertionEnvConfig(EnvConfig):
             "agent_pos": OBS_STATE,
             "wrist": f"{OBS_IMAGES}.wrist",
             "wrist_depth": _DEPTH,
+            "normal": _NORMAL,
         }
     )
 
@@ -97,6 +109,8 @@ class XArmInsertionEnvConfig(EnvConfig):
                 "wrist": PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 3)),
                 "wrist_depth": PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 1)),
             }
+            if self.normals:
+                self.features["normal"] = PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 3))
 
     @property
     def package_name(self) -> str:
@@ -116,6 +130,7 @@ class XArmInsertionEnvConfig(EnvConfig):
             "geometry_shift": self.geometry_shift,
             "distractors": self.distractors,
             "render_mode": self.render_mode,
+            "normals": self.normals,
             "max_episode_steps": self.episode_length,
         }
 

@@ -91,12 +91,7 @@ def dataset_features(image_size: int, video: bool) -> dict:
 
 
 def _encoded_normals(sim) -> np.ndarray:
-    import torch
-
-    from lerobot_normals.normals import encode_normals
-
-    n, valid = sim.normals()
-    return encode_normals(torch.from_numpy(n), torch.from_numpy(valid)[..., None], channel_dim=-1).numpy()
+    return sim.encoded_normals()
 
 
 def _run_episode(sim, cfg: GenerateConfig, seed: int) -> list[dict] | None:

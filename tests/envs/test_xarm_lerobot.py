@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 import pytest
 
 import lerobot_normals.envs.configs  # noqa: F401  (registers xarm_insertion and the gym ids)
@@ -29,6 +30,19 @@ def test_env_factory_and_observation_keys() -> None:
         np.testing.assert_allclose(depth[0, 0].numpy(), obs["wrist_depth"][0, ..., 0])  # metres, not /255
         assert 0.05 < float(depth.max()) < 5.0
         sim = env.envs[0].unwrapped.sim
+        # normals arrive in the datasets' stored form (float image in [0, 1]) and decode to the sim's
+        from lerobot_normals.normals import decode_normals
+
+        stored = out["observation.normal"]
+        assert stored.shape == (1, 3, 128, 128) and 0.0 <= float(stored.min()) and float(stored.max()) <= 1.0
+        decoded, valid = decode_normals(stored)
+        exact, exact_valid = sim.normals()
+        assert torch.equal(valid[0, 0], torch.from_numpy(exact_valid)) and exact_valid.mean() > 0.9
+        err = torch.rad2deg(torch.arccos((decoded[0].permute(1, 2, 0) * torch.from_numpy(exact)).sum(-1).clamp(-1, 1)))
+        assert float(err[torch.from_numpy(exact_valid)].max()) < 0.5  # only 8-bit quantisation
+        from lerobot.envs.utils import env_to_policy_features
+
+        assert env_to_policy_features(cfg)["observation.normal"].shape == (3, 128, 128)
         done = False
         for _ in range(60):
             obs, _, term, trunc, info = env.step(sim.expert_action()[None])

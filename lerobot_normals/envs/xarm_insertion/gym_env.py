@@ -6,6 +6,10 @@ Observation dict (what ``lerobot.envs.utils.preprocess_observation`` expects):
 ``observation.wrist_depth`` (it must not go under ``pixels``: that path asserts uint8 and divides by
 255) and the env preprocessor (``configs.WristDepthToImageStep``) moves it to
 ``observation.images.wrist_depth`` with shape (B,1,H,W), matching the generated datasets.
+``normal`` uint8 (H,W,3) holds the stored form of the wrist normals (round((n+1)/2*255), exactly what
+``lerobot-normals generate`` writes); LeRobot passes it through as ``observation.normal`` and the env
+preprocessor turns it into the dataset's (B,3,H,W) float image in [0, 1]. So a policy trained on
+generated data sees the same normals at evaluation, without estimating them from fisheye depth.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ class XArmInsertionEnv(gym.Env):
         geometry_shift: bool = False,
         distractors: bool = False,
         render_mode: str | None = "rgb_array",
+        normals: bool = True,
     ) -> None:
         super().__init__()
         self.sim = XArmInsertionSim(
@@ -54,14 +59,16 @@ class XArmInsertionEnv(gym.Env):
             distractors=distractors,
         )
         self.render_mode = render_mode
+        self.with_normals = normals
         n = self.sim.image_size
-        self.observation_space = spaces.Dict(
-            {
-                "pixels": spaces.Dict({"wrist": spaces.Box(0, 255, (n, n, 3), dtype=np.uint8)}),
-                "wrist_depth": spaces.Box(0.0, np.inf, (n, n, 1), dtype=np.float32),
-                "agent_pos": spaces.Box(-np.inf, np.inf, (7,), dtype=np.float32),
-            }
-        )
+        spaces_ = {
+            "pixels": spaces.Dict({"wrist": spaces.Box(0, 255, (n, n, 3), dtype=np.uint8)}),
+            "wrist_depth": spaces.Box(0.0, np.inf, (n, n, 1), dtype=np.float32),
+            "agent_pos": spaces.Box(-np.inf, np.inf, (7,), dtype=np.float32),
+        }
+        if normals:
+            spaces_["normal"] = spaces.Box(0, 255, (n, n, 3), dtype=np.uint8)
+        self.observation_space = spaces.Dict(spaces_)
         lim = np.array([self.sim.max_translation] * 3 + [self.sim.max_rotation] * 3 + [1.0], dtype=np.float32)
         low = -lim.copy()
         low[6] = 0.0
@@ -73,7 +80,10 @@ class XArmInsertionEnv(gym.Env):
     def _obs(self) -> dict[str, Any]:
         o = self.sim.observation()
         self._last_rgb = o["wrist"]
-        return {"pixels": {"wrist": o["wrist"]}, "wrist_depth": o["wrist_depth"], "agent_pos": o["state"]}
+        obs = {"pixels": {"wrist": o["wrist"]}, "wrist_depth": o["wrist_depth"], "agent_pos": o["state"]}
+        if self.with_normals:
+            obs["normal"] = self.sim.encoded_normals()
+        return obs
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -305,6 +305,15 @@ class XArmInsertionSim:
         n_fe[~v_fe] = 0.0
         return n_fe, v_fe
 
+    def encoded_normals(self) -> np.ndarray:
+        """:meth:`normals` in their stored form: uint8 (H, W, 3) round((n+1)/2*255), invalid = 0."""
+        import torch
+
+        from lerobot_normals.normals import encode_normals
+
+        n, valid = self.normals()
+        return encode_normals(torch.from_numpy(n), torch.from_numpy(valid)[..., None], channel_dim=-1).numpy()
+
     def render(self) -> np.ndarray:
         """RGB frame for videos (the wrist view)."""
         return self.observation()["wrist"]
