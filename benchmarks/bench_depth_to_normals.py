@@ -51,8 +51,8 @@ def main() -> None:
             for batch in (1, 64):
                 depth = torch.from_numpy(view.depth)[None, None].repeat(batch, 1, 1, 1)
                 K = intrinsics_from_fovy(size, size, 60.0).expand(batch, 3, 3)
-                ours = frames_per_second(lambda: depth_to_normals(depth, K), batch, args.seconds)
-                theirs = frames_per_second(lambda: kornia.geometry.depth.depth_to_normals(depth, K), batch, args.seconds)
+                ours = frames_per_second(lambda d=depth, k=K: depth_to_normals(d, k), batch, args.seconds)
+                theirs = frames_per_second(lambda d=depth, k=K: kornia.geometry.depth.depth_to_normals(d, k), batch, args.seconds)
                 print(f"{threads:>8}{size:>6}{batch:>7}{ours:>10.0f}{theirs:>10.0f}{ours / theirs:>7.1f}x")
     torch.set_num_threads(default_threads)
     scene = ReferenceScene(224, 224)

@@ -314,7 +314,7 @@ class _FrameSource:
             self._dataset = LeRobotDataset(self.plan.repo_id, root=self.plan.src_root, depth_output_unit="m")
         return self._dataset
 
-    def read(self, key: str, table: Any, rows: slice) -> "torch.Tensor":  # noqa: F821
+    def read(self, key: str, table: Any, rows: slice) -> torch.Tensor:  # noqa: F821
         import torch
 
         ft = self.plan.info["features"][key]

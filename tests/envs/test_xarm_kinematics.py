@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from lerobot_normals.envs.xarm_insertion.controller import DLSInverseKinematics
-from lerobot_normals.envs.xarm_insertion.kinematics import JOINT_LIMITS, rotation_log, rpy_to_matrix, matrix_to_rpy
+from lerobot_normals.envs.xarm_insertion.kinematics import (
+    JOINT_LIMITS,
+    matrix_to_rpy,
+    rotation_log,
+    rpy_to_matrix,
+)
 from lerobot_normals.envs.xarm_insertion.scene import build_scene_xml
 from lerobot_normals.envs.xarm_insertion.tasks import get_task
 

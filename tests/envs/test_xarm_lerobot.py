@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import torch
 import pytest
+import torch
 
 import lerobot_normals.envs.configs  # noqa: F401  (registers xarm_insertion and the gym ids)
 from lerobot_normals.envs.configs import XArmInsertionEnvConfig

@@ -103,7 +103,7 @@ class AppearanceRandomizer:
         split = "heldout" if self.appearance == "heldout" else "train"
         hues = _HELDOUT_HUES if split == "heldout" else _TRAIN_HUES
         rgb_role = int(mujoco.mjtTextureRole.mjTEXROLE_RGB)
-        for surface, mat in h.materials.items():
+        for mat in h.materials.values():
             if self.appearance == "greenscreen":
                 m.mat_texid[mat, rgb_role] = -1
                 m.mat_rgba[mat] = (*(c / 255.0 for c in KEY_GREEN), 1.0)
