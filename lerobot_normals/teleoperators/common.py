@@ -2,13 +2,43 @@
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
+from lerobot.teleoperators.teleoperator import Teleoperator
 
 from lerobot_normals.robots.xarm import registry
 from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS
 from lerobot_normals.robots.xarm.transforms import matrix_to_rpy
 
-__all__ = ["ACTION_KEYS", "delta_to_action", "zero_action", "lookup_robot"]
+__all__ = ["ACTION_KEYS", "XArmActionTeleoperator", "delta_to_action", "zero_action", "lookup_robot"]
+
+
+class XArmActionTeleoperator(Teleoperator):
+    """Base of the xArm teleoperators: they emit exactly the robot's action keys, take no feedback
+    and need no calibration. Subclasses implement connect, disconnect and get_action."""
+
+    @cached_property
+    def action_features(self) -> dict[str, type]:
+        return dict.fromkeys(ACTION_KEYS, float)
+
+    @cached_property
+    def feedback_features(self) -> dict:
+        return {}
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    def calibrate(self) -> None:
+        pass
+
+    def configure(self) -> None:
+        pass
 
 
 def delta_to_action(dp, dR, gripper: float) -> dict[str, float]:

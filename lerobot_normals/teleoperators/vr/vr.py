@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import logging
 import time
-from functools import cached_property
 from typing import Any
 
 import numpy as np
-from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
 from lerobot_normals.robots.xarm.transforms import (
@@ -30,14 +28,14 @@ from lerobot_normals.robots.xarm.transforms import (
     rpy_to_matrix,
 )
 
-from ..common import ACTION_KEYS, delta_to_action, lookup_robot
+from ..common import XArmActionTeleoperator, delta_to_action, lookup_robot
 from .config_vr import VRTeleopConfig, axis_map_matrix
 from .protocol import UDPReceiver, ZMQReceiver
 
 logger = logging.getLogger(__name__)
 
 
-class VRTeleop(Teleoperator):
+class VRTeleop(XArmActionTeleoperator):
     """Clutch-based VR teleoperation emitting ``delta_*.pos`` + ``gripper.pos``."""
 
     config_class = VRTeleopConfig
@@ -56,27 +54,9 @@ class VRTeleop(Teleoperator):
         self._warned: set[str] = set()
         self.status = "idle"  # idle | engaged | released | stale | invalid (for logs and tests)
 
-    @cached_property
-    def action_features(self) -> dict[str, type]:
-        return dict.fromkeys(ACTION_KEYS, float)
-
-    @cached_property
-    def feedback_features(self) -> dict:
-        return {}
-
     @property
     def is_connected(self) -> bool:
         return self.receiver is not None
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     @property
     def port(self) -> int | None:

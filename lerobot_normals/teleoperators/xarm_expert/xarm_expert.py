@@ -8,21 +8,19 @@ clipped with the robot's own limits, so what lerobot-record stores is what the r
 
 from __future__ import annotations
 
-from functools import cached_property
 from typing import Any
 
 import numpy as np
-from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
 from lerobot_normals.robots.xarm import registry
 from lerobot_normals.robots.xarm.transforms import rpy_to_matrix
 
-from ..common import ACTION_KEYS, delta_to_action, lookup_robot
+from ..common import ACTION_KEYS, XArmActionTeleoperator, delta_to_action, lookup_robot
 from .config_xarm_expert import XArmExpertTeleopConfig
 
 
-class XArmExpertTeleop(Teleoperator):
+class XArmExpertTeleop(XArmActionTeleoperator):
     config_class = XArmExpertTeleopConfig
     name = "xarm_expert"
 
@@ -30,28 +28,6 @@ class XArmExpertTeleop(Teleoperator):
         super().__init__(config)
         self.config = config
         self._connected = False
-
-    @cached_property
-    def action_features(self) -> dict[str, type]:
-        return dict.fromkeys(ACTION_KEYS, float)
-
-    @cached_property
-    def feedback_features(self) -> dict:
-        return {}
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     @check_if_already_connected
     def connect(self, calibrate: bool = True) -> None:

@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import logging
 import threading
-from functools import cached_property
 from typing import Any
 
 import numpy as np
-from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
 from lerobot_normals.robots.xarm.transforms import rpy_to_matrix
 
-from ..common import ACTION_KEYS, delta_to_action
+from ..common import XArmActionTeleoperator, delta_to_action
 from .config_xarm_keyboard import XArmKeyboardTeleopConfig
 
 logger = logging.getLogger(__name__)
@@ -45,7 +43,7 @@ KEYMAP: dict[str, tuple[int, float]] = {
 GRIPPER_KEYS = {"c": 1.0, "o": 0.0}
 
 
-class XArmKeyboardTeleop(Teleoperator):
+class XArmKeyboardTeleop(XArmActionTeleoperator):
     config_class = XArmKeyboardTeleopConfig
     name = "xarm_keyboard"
 
@@ -58,28 +56,6 @@ class XArmKeyboardTeleop(Teleoperator):
         self._listener = None
         self._connected = False
         self.capturing = False  # True when real key events can arrive
-
-    @cached_property
-    def action_features(self) -> dict[str, type]:
-        return dict.fromkeys(ACTION_KEYS, float)
-
-    @cached_property
-    def feedback_features(self) -> dict:
-        return {}
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     @check_if_already_connected
     def connect(self, calibrate: bool = True) -> None:
