@@ -99,3 +99,14 @@ def test_ik_reaches_targets(model: mujoco.MjModel) -> None:
         assert err < 1e-4 and np.linalg.norm(p - pos) < 1e-4
         assert np.linalg.norm(rotation_log(rot @ r.T)) < 1e-3
         assert np.all(q >= ik.lower - 1e-9) and np.all(q <= ik.upper + 1e-9)
+
+
+def test_rotation_exp_inverts_rotation_log() -> None:
+    from lerobot_normals.envs.xarm_insertion.kinematics import rotation_exp, rotation_log, rpy_to_matrix
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        rot = rpy_to_matrix(*rng.uniform(-3.0, 3.0, 3))
+        np.testing.assert_allclose(rotation_exp(rotation_log(rot)), rot, atol=1e-9)
+    np.testing.assert_allclose(rotation_exp(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(rotation_exp(np.zeros(3)), np.eye(3))

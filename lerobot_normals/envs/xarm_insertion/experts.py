@@ -14,7 +14,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lerobot_normals.envs.xarm_insertion.kinematics import matrix_to_rpy, pose_matrix, rot_z, rotation_log
+from lerobot_normals.envs.xarm_insertion.kinematics import (
+    matrix_to_rpy,
+    pose_matrix,
+    rot_z,
+    rotation_exp,
+    rotation_log,
+)
 
 if TYPE_CHECKING:
     from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
@@ -99,7 +105,7 @@ def expert_action(sim: XArmInsertionSim) -> np.ndarray:
     ang = float(np.linalg.norm(rotvec))
     if ang > _ROT_SPEED:
         rotvec = rotvec * (_ROT_SPEED / ang)
-    drot = matrix_to_rpy(_exp(rotvec))
+    drot = matrix_to_rpy(rotation_exp(rotvec))
     return np.concatenate([dpos, drot, [1.0]]).astype(np.float32)
 
 
@@ -122,12 +128,3 @@ def noise_weight(sim: XArmInsertionSim) -> float:
         return 0.05 if abs(p[1]) < 0.004 and p[2] < 0.03 else 1.0
     near = float(np.hypot(p[0], p[1])) < 0.008 and p[2] < 0.025
     return 0.05 if near else 1.0
-
-
-def _exp(v: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = v / angle
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx

@@ -113,6 +113,16 @@ def rotation_log(rot: np.ndarray) -> np.ndarray:
     return angle * axis / (2.0 * math.sin(angle))
 
 
+def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of an axis-angle vector (Rodrigues); the inverse of :func:`rotation_log`."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = np.asarray(rotvec) / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
+
+
 def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
     """(w, x, y, z) unit quaternion, MuJoCo's order."""
     import mujoco

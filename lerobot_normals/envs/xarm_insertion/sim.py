@@ -33,6 +33,7 @@ from lerobot_normals.envs.xarm_insertion.kinematics import (
     rot_x,
     rot_y,
     rot_z,
+    rotation_exp,
     rotation_log,
     rpy_to_matrix,
 )
@@ -236,7 +237,7 @@ class XArmInsertionSim:
             # the target reaches the goal at 70% of the period; the servos settle in the remainder
             s = min(1.0, k / (0.7 * _IK_TICKS))
             pos = start_pos + s * (goal_pos - start_pos)
-            rot = _exp_so3(s * rot_step) @ start_rot
+            rot = rotation_exp(s * rot_step) @ start_rot
             self._q_cmd = self.ik.step(self._q_cmd, pos, rot)
             d.ctrl[self._arm_act] = self._q_cmd
             for _ in range(per_tick):
@@ -360,12 +361,3 @@ class XArmInsertionSim:
             self.close()
         except Exception:  # noqa: BLE001
             pass
-
-
-def _exp_so3(v: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = v / angle
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
