@@ -513,6 +513,26 @@ def _video_files(plan: _Plan) -> list[Path]:
     return sorted(p.relative_to(plan.src_root) for p in videos.rglob("*") if p.is_file()) if videos.is_dir() else []
 
 
+# |v| of v = 2q/255 - 1 is |2q - 255| / 255, so "unit within tolerance" is a range on the integer sum
+# of squares, which a lookup table gives without any float or temporary arrays.
+_SQUARES = ((2 * np.arange(256, dtype=np.int32) - 255) ** 2).astype(np.int32)
+_UNIT_RANGE = (((1.0 - UNIT_TOLERANCE) * 255.0) ** 2, ((1.0 + UNIT_TOLERANCE) * 255.0) ** 2)
+
+
+def _check_unit_normals(cells: list[dict], rel: str, key: str, chunk: int = 256) -> None:
+    """Every stored pixel of these PNG cells decodes to a unit vector or is (0, 0, 0); bounded memory."""
+    lo, hi = _UNIT_RANGE
+    for start in range(0, len(cells), chunk):
+        q = np.stack([_decode_image_bytes(c["bytes"]) for c in cells[start : start + chunk]])
+        sq = _SQUARES[q].sum(axis=-1, dtype=np.int32)
+        bad = ((sq < lo) | (sq > hi)) & q.any(axis=-1)
+        if bad.any():
+            i = int(np.flatnonzero(bad.reshape(len(q), -1).any(axis=1))[0])
+            raise RuntimeError(
+                f"validation: {rel} row {start + i} key {key}: {int(bad[i].sum())} pixels decode to non-unit vectors"
+            )
+
+
 def validate_output(plan: _Plan) -> None:
     """Frame counts match the source and every stored normal decodes to unit length or is invalid."""
     import pyarrow.parquet as pq
@@ -525,21 +545,8 @@ def validate_output(plan: _Plan) -> None:
         if table.num_rows != src_rows:
             raise RuntimeError(f"validation: {rel} has {table.num_rows} rows, the source has {src_rows}")
         total += table.num_rows
-        # |v| of v = 2q/255 - 1, checked in integers on the whole file at once: the stored length is
-        # |2q - 255| / 255, so "unit within tolerance" is a range on the integer sum of squares.
-        lo, hi = ((1.0 - UNIT_TOLERANCE) * 255.0) ** 2, ((1.0 + UNIT_TOLERANCE) * 255.0) ** 2
         for key in plan.new_features:
-            cells = table.column(key).to_pylist()
-            if not cells:
-                continue
-            q = np.stack([_decode_image_bytes(cell["bytes"]) for cell in cells]).astype(np.int32)
-            sq = ((2 * q - 255) ** 2).sum(axis=-1)
-            bad = q.any(axis=-1) & ((sq < lo) | (sq > hi))
-            if bad.any():
-                i = int(np.flatnonzero(bad.reshape(len(cells), -1).any(axis=1))[0])
-                raise RuntimeError(
-                    f"validation: {rel} row {i} key {key}: {int(bad[i].sum())} pixels decode to non-unit vectors"
-                )
+            _check_unit_normals(table.column(key).to_pylist(), rel, key)
     if total != plan.total_frames:
         raise RuntimeError(f"validation: output has {total} frames, the source has {plan.total_frames}")
     ds = LeRobotDataset(plan.out_repo_id, root=plan.out_root)
