@@ -259,3 +259,42 @@ def test_episode_stats_are_exact() -> None:
     for name, q in (("q01", 0.01), ("q50", 0.5), ("q99", 0.99)):
         np.testing.assert_allclose(stats[name].ravel(), np.quantile(x, q, axis=1, method="inverted_cdf"))
     assert stats["mean"].shape == (3, 1, 1) and stats["count"].tolist() == [7]
+
+
+def test_rgb_estimator_reads_video_frames(video_source: Path, tmp_path: Path) -> None:
+    """A learned (RGB) estimator on a video camera goes through the per-item LeRobotDataset path.
+
+    A tiny deterministic RGB "estimator" registered here stands in for DSINE/Marigold (no weights
+    offline); the stored normals must equal it applied to the decoded video frames.
+    """
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.normals.estimators.base import (
+        ESTIMATOR_REGISTRY,
+        NormalEstimator,
+        register_estimator,
+    )
+
+    def colour_normals(rgb: torch.Tensor) -> torch.Tensor:
+        v = torch.stack([rgb[:, 0] - 0.5, rgb[:, 1] - 0.5, -(rgb[:, 2] + 0.5)], 1)
+        return v / v.norm(dim=1, keepdim=True)
+
+    @register_estimator("test_colour")
+    class ColourEstimator(NormalEstimator):
+        def _estimate(self, rgb, depth, intrinsics):
+            n = colour_normals(rgb)
+            return n, torch.ones_like(n[:, :1], dtype=torch.bool)
+
+    try:
+        out = tmp_path / "out"
+        argv = [a for a in args(video_source, out) if not a.startswith(("--estimator", "--fovy_deg"))]
+        assert annotate_mod.main([*argv, "--estimator=test_colour"]) == 0
+        src = LeRobotDataset("test/normals_src", root=video_source)
+        ds = LeRobotDataset("test/normals_src_normals", root=out)
+        for i in (0, len(ds) - 1):
+            expected = colour_normals(src[i]["observation.images.front"][None].float())
+            stored, valid = decode_normals(ds[i]["observation.normal"][None])
+            assert valid.all()
+            assert angular_error_deg(stored, expected).max() < 0.5  # 8-bit PNG quantisation only
+    finally:
+        ESTIMATOR_REGISTRY.pop("test_colour", None)
