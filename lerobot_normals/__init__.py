@@ -13,9 +13,9 @@ __version__ = "0.1.0"
 
 # Headless MuJoCo rendering by default on Linux machines without a display (servers, CI).
 # Must happen before anything imports mujoco; an explicit MUJOCO_GL always wins.
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("MUJOCO_GL"):
+    os.environ["MUJOCO_GL"] = "egl"
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
 def register_all() -> None:
@@ -26,13 +26,7 @@ def register_all() -> None:
     import importlib
 
     for module in _REGISTERING_MODULES:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            # Only tolerate modules that are not written yet in this checkout; a missing
-            # third-party dependency inside an existing module must surface.
-            if err.name is None or not module.startswith(err.name):
-                raise
+        importlib.import_module(module)
 
 
 # Every module whose import registers a LeRobot config, processor step or gym env.

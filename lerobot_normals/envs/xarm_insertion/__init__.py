@@ -6,11 +6,7 @@ when the name is touched.
 
 from __future__ import annotations
 
-import os
-
-# Headless rendering by default (before any submodule imports mujoco); export MUJOCO_GL=glfw to override.
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+# (The headless MUJOCO_GL=egl default is set by lerobot_normals/__init__.py, which always runs first.)
 
 TASK_NAMES: tuple[str, ...] = ("plug_in_socket", "usb_insertion", "card_swipe")
 APPEARANCE_NAMES: tuple[str, ...] = ("train", "heldout", "greenscreen")
