@@ -96,7 +96,11 @@ def encode_message(
     t: float | None = None,
     valid: bool = True,
 ) -> bytes:
-    """The sender side of :func:`parse_message` (used by examples/vr_sender.py and the tests)."""
+    """The sender side of :func:`parse_message`, for the tests and Python senders.
+
+    examples/vr_sender.py writes the same packet itself (the VR machine need not have LeRobot); a
+    test drives the teleop with that script, so the two cannot drift apart unnoticed.
+    """
     return json.dumps(
         {
             "seq": int(seq),
