@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/bench_depth_to_normals.py [--seconds 2]
 
-Prints frames/s for both at 128x128 and 224x224, batch 1 and 64, on the CPU, the ratio, and the
-accuracy of both on the rendered reference scene (interior pixels and pixels near depth edges).
+Prints frames/s at 128x128 and 224x224, batch 1 and 64, on the CPU, for the default (fused native
+kernel) and the torch implementation, beside kornia, with the ratios; then the accuracy of ours and
+kornia's on the rendered reference scene (interior pixels and pixels near depth edges).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 import kornia
 import torch
 
-from lerobot_normals.normals import depth_to_normals, intrinsics_from_fovy, normal_error_stats
+from lerobot_normals.normals import _native, depth_to_normals, intrinsics_from_fovy, normal_error_stats
 from lerobot_normals.normals.reference_scene import ReferenceScene
 
 
@@ -37,11 +38,20 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0)
     args = parser.parse_args()
     load = os.getloadavg()[0]
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {load:.1f}, torch {torch.__version__}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {load:.1f}, torch {torch.__version__}"
+    )
 
     default_threads = torch.get_num_threads()
     print("\nspeed (frames/s, CPU; OpenMP with 2 threads suffers badly when the machine is shared, so both)")
-    print(f"{'threads':>8}{'size':>6}{'batch':>7}{'ours':>10}{'kornia':>10}{'ratio':>8}")
+    reason = _native.unavailable_reason()
+    print(
+        "native kernel: "
+        + ("built" if reason is None else f"UNAVAILABLE ({reason}); 'native' column is torch")
+    )
+    print(
+        f"{'threads':>8}{'size':>6}{'batch':>7}{'native':>10}{'torch':>10}{'kornia':>10}{'nat/kornia':>12}{'nat/torch':>11}"
+    )
     for threads in sorted({1, default_threads}):
         torch.set_num_threads(threads)
         for size in (128, 224):
@@ -52,13 +62,25 @@ def main() -> None:
                 depth = torch.from_numpy(view.depth)[None, None].repeat(batch, 1, 1, 1)
                 K = intrinsics_from_fovy(size, size, 60.0).expand(batch, 3, 3)
                 ours = frames_per_second(lambda d=depth, k=K: depth_to_normals(d, k), batch, args.seconds)
-                theirs = frames_per_second(lambda d=depth, k=K: kornia.geometry.depth.depth_to_normals(d, k), batch, args.seconds)
-                print(f"{threads:>8}{size:>6}{batch:>7}{ours:>10.0f}{theirs:>10.0f}{ours / theirs:>7.1f}x")
+                eager = frames_per_second(
+                    lambda d=depth, k=K: depth_to_normals(d, k, backend="torch"), batch, args.seconds
+                )
+                theirs = frames_per_second(
+                    lambda d=depth, k=K: kornia.geometry.depth.depth_to_normals(d, k), batch, args.seconds
+                )
+                print(
+                    f"{threads:>8}{size:>6}{batch:>7}{ours:>10.0f}{eager:>10.0f}{theirs:>10.0f}"
+                    f"{ours / theirs:>11.1f}x{ours / eager:>10.1f}x"
+                )
     torch.set_num_threads(default_threads)
     scene = ReferenceScene(224, 224)
 
-    print("\naccuracy on the reference scene, 224x224 (degrees; edges = within 2 px of a silhouette or crease)")
-    print(f"{'camera':<9}{'ours interior':>14}{'kornia interior':>16}{'ours edges':>12}{'kornia edges':>14}{'ratio':>7}")
+    print(
+        "\naccuracy on the reference scene, 224x224 (degrees; edges = within 2 px of a silhouette or crease)"
+    )
+    print(
+        f"{'camera':<9}{'ours interior':>14}{'kornia interior':>16}{'ours edges':>12}{'kornia edges':>14}{'ratio':>7}"
+    )
     for camera in scene.cameras:
         view = scene.render(camera)
         depth = torch.from_numpy(view.depth)[None, None]

@@ -20,8 +20,11 @@ jump away (a one-pixel sliver, or a surface seen at a grazing angle beyond ``max
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
+
+from lerobot_normals.normals import _native
 
 __all__ = [
     "depth_to_normals",
@@ -74,6 +77,7 @@ def depth_to_normals(
     max_depth: float | None = None,
     max_grazing_angle_deg: float = 87.0,
     depth_is_range: bool = False,
+    backend: Literal["auto", "native", "torch"] = "auto",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Unit surface normals from metric depth.
 
@@ -87,6 +91,9 @@ def depth_to_normals(
         max_grazing_angle_deg: pixels whose surface is seen at a larger angle from the viewing ray
             (measured from both sides) are marked invalid; they carry no reliable orientation.
         depth_is_range: set when ``depth`` holds Euclidean distance to the camera centre instead of z.
+        backend: ``"native"`` is a fused C kernel built on first use (CPU tensors; ~2.5x faster),
+            ``"torch"`` the tensor version below (any device); ``"auto"`` takes the kernel for CPU
+            tensors when it builds. Both give the same results; neither is differentiable.
 
     Returns:
         ``(normals, valid)``: normals (B, 3, H, W) float32, unit length where valid and exactly 0
@@ -99,14 +106,32 @@ def depth_to_normals(
         raise ValueError(f"max_grazing_angle_deg must be in (0, 90), got {max_grazing_angle_deg!r}")
     if height < 2 or width < 2:
         raise ValueError(f"depth: need at least 2x2 pixels, got (H, W) = ({height}, {width})")
+    if not (math.isfinite(min_depth) and min_depth >= 0.0):
+        raise ValueError(
+            f"min_depth must be finite and >= 0 (a zero depth is never valid), got {min_depth!r}"
+        )
+    if max_depth is not None and not max_depth > min_depth:
+        raise ValueError(f"max_depth must be greater than min_depth={min_depth!r}, got {max_depth!r}")
+    if backend not in ("auto", "native", "torch"):
+        raise ValueError(f"backend must be 'auto', 'native' or 'torch', got {backend!r}")
 
     z = depth.to(torch.float32)
     K = K.to(device=depth.device, dtype=torch.float32)
     fx, fy = K[:, 0, 0].view(batch, 1, 1, 1), K[:, 1, 1].view(batch, 1, 1, 1)
-    u = torch.arange(width, device=z.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(-1, 1, 1, 1)
-    v = torch.arange(height, device=z.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(-1, 1, 1, 1)
+    u = torch.arange(width, device=z.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(
+        -1, 1, 1, 1
+    )
+    v = torch.arange(height, device=z.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(
+        -1, 1, 1, 1
+    )
     if depth_is_range:  # range r -> z = r / |((u-cx)/fx, (v-cy)/fy, 1)|
         z = z * torch.rsqrt((u / fx) ** 2 + (v / fy) ** 2 + 1.0)
+
+    if _use_native(backend, depth):
+        one_K = intrinsics.ndim == 2 or intrinsics.shape[0] == 1  # then K is an expanded view: pass it once
+        return _native.depth_to_normals_native(
+            z, K[:1] if one_K else K, min_depth, max_depth, max_grazing_angle_deg
+        )
 
     # This function is memory-bound on CPUs, so it is written as few passes as possible, in place.
     valid = z > min_depth  # False for NaN
@@ -130,9 +155,28 @@ def depth_to_normals(
     else:
         valid &= torch.maximum(jump_u.mul_(fx), jump_v.mul_(fy)) <= w.mul_(tan_max)
     scale = nx * nx
-    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)  # rsqrt(0) = inf: fill, not multiply
+    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(
+        ~valid, 0.0
+    )  # rsqrt(0) = inf: fill, not multiply
     normals.mul_(scale)
     return normals, valid
+
+
+def _use_native(backend: str, depth: torch.Tensor) -> bool:
+    on_cpu = depth.device.type == "cpu"
+    if backend == "torch":
+        return False
+    if backend == "native":
+        if not on_cpu:
+            raise ValueError(
+                f"depth_to_normals(backend='native') needs a CPU tensor, got device={depth.device}"
+                " (use backend='torch' or 'auto')"
+            )
+        reason = _native.unavailable_reason()
+        if reason is not None:
+            raise _native.NativeKernelUnavailable(reason)
+        return True
+    return on_cpu and _native.available()
 
 
 def _one_sided_derivative(w: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor]:

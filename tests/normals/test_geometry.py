@@ -1,4 +1,7 @@
-"""depth_to_normals against exact geometry: analytic depth maps and MuJoCo renders."""
+"""depth_to_normals against exact geometry: analytic depth maps and MuJoCo renders.
+
+Every test runs twice: on the fused native kernel and on the torch implementation.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import torch
 
 from lerobot_normals.envs.rendering import CameraRenderer
 from lerobot_normals.normals import (
+    _native,
     angular_error_deg,
     depth_to_normals,
     intrinsics_from_assumed_fov,
@@ -34,6 +38,19 @@ def _plane_depth(normal: np.ndarray, offset: float, K: np.ndarray, h: int, w: in
 def _unit(*xyz: float) -> np.ndarray:
     n = np.asarray(xyz, dtype=np.float64)
     return n / np.linalg.norm(n)
+
+
+@pytest.fixture(params=["native", "torch"], autouse=True)
+def backend(request, monkeypatch):
+    """Run each test on both implementations; 'auto' (the default) must then pick the one named."""
+    if request.param == "torch":
+        monkeypatch.setenv(_native.DISABLE_ENV, "0")
+    else:
+        monkeypatch.delenv(_native.DISABLE_ENV, raising=False)
+        if _native._compiler() is None:
+            pytest.skip("no C compiler: the native kernel cannot be built here")
+        assert _native.available(), _native.unavailable_reason()
+    return request.param
 
 
 @pytest.fixture(scope="module")
