@@ -5,8 +5,9 @@
 1. Inference at 128x128, batch 1, one camera: a full forward (``reset()`` then ``select_action``, i.e.
    a new chunk is predicted) for each fusion mode and for ACT (``pretrained_backbone_weights=None``,
    LeRobot's defaults otherwise), in ms, and the ratio to ACT. Target: ``late`` no slower than ACT.
-2. Training steps/s (forward + backward + AdamW, in-memory batches) with frozen encoders, with and
-   without the frozen-feature cache (warm), and the ratio. Target: >= 10x.
+2. Training steps/s (forward + backward + gradient clipping + the policy's optimizer preset, as
+   lerobot-train's update_policy does; in-memory batches) with frozen encoders, with and without the
+   frozen-feature cache (warm), and the ratio. Target: >= 10x.
 
 The machine is shared and noisy, so the minimum over many calls is the figure compared (median shown).
 """
@@ -88,16 +89,19 @@ def full_forward_ms(policy, obs: dict[str, torch.Tensor], seconds: float) -> tup
 
 
 def train_steps_per_s(policy: VisuoNormalPolicy, batches: list[dict], seconds: float) -> float:
-    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+    """One step as lerobot-train's update_policy does it: forward, backward, clip, optimizer preset step."""
+    preset = policy.config.get_optimizer_preset()
+    opt = preset.build(policy.get_optim_params())
     policy.train()
     i = 0
 
     def step():
         nonlocal i
         loss, _ = policy.forward(batches[i % len(batches)])
-        opt.zero_grad()
         loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), preset.grad_clip_norm)
         opt.step()
+        opt.zero_grad()
         i += 1
 
     for _ in range(len(batches)):  # one epoch: fills the cache when it is on

@@ -32,6 +32,7 @@ def register_all() -> None:
 # Every module whose import registers a LeRobot config, processor step or gym env.
 _REGISTERING_MODULES: list[str] = [
     "lerobot_normals.processor",  # live normal-estimation ProcessorStep
+    "lerobot_normals.optim",  # --optimizer.type=fused_adamw
     "lerobot_normals.policies.visuo_normal.configuration_visuo_normal",  # --policy.type=visuo_normal
     "lerobot_normals.policies.visuo_normal.processor_visuo_normal",
     "lerobot_normals.envs.configs",  # --env.type=xarm_insertion (+ gym registration)

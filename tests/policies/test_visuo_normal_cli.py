@@ -64,6 +64,8 @@ def _train_and_resume(fusion: str, data_root: Path, out: Path) -> None:
         "normal_decode",
         "normalizer_processor",
     ]
+    train_cfg = json.loads((ckpt / "train_config.json").read_text())
+    assert train_cfg["optimizer"]["type"] == "fused_adamw"  # the policy's preset, resumable by name
     _run([f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=4"], cwd=out.parent)
     assert (out / "checkpoints" / "000004" / "pretrained_model" / "model.safetensors").is_file()
     state = json.loads((out / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())

@@ -10,7 +10,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
-from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+from lerobot.optim import CosineDecayWithWarmupSchedulerConfig
+
+from lerobot_normals.optim import FusedAdamWConfig
 
 FUSION_MODES = ("rgb", "normal", "early", "late")
 ENCODER_INITS = ("random", "imagenet", "path")
@@ -249,8 +251,9 @@ class VisuoNormalConfig(PreTrainedConfig):
 
     # ---- presets -------------------------------------------------------------------------------------
 
-    def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(
+    def get_optimizer_preset(self) -> FusedAdamWConfig:
+        """AdamW (fused kernel where torch has one: the head's step dominates with cached encoders)."""
+        return FusedAdamWConfig(
             lr=self.optimizer_lr,
             weight_decay=self.optimizer_weight_decay,
             grad_clip_norm=self.optimizer_grad_clip_norm,

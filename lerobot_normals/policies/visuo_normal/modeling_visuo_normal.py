@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 from collections import deque
 from contextlib import contextmanager
 from pathlib import Path
@@ -238,14 +239,13 @@ class VisuoNormalEncoder(nn.Module):
 
 
 def input_signature(inputs: list[Tensor]) -> Tensor:
-    """Per-sample checksum of the encoder inputs, (B, 2) float64: catches data changes and augmentation."""
-    sums, dots = [], []
-    for x in inputs:
-        flat = x.reshape(x.shape[0], -1).double()
-        ramp = torch.linspace(0.5, 1.5, flat.shape[1], dtype=torch.float64, device=flat.device)
-        sums.append(flat.sum(1))
-        dots.append(flat @ ramp)
-    return torch.stack([torch.stack(sums).sum(0), torch.stack(dots).sum(0)], dim=1).cpu()
+    """Per-sample checksum of the encoder inputs, (B, 2) float64: catches data changes and augmentation.
+
+    A plain and a ramp-weighted sum in float64, where a one-pixel change of 1/255 still shows.
+    """
+    flat = torch.cat([x.reshape(x.shape[0], -1) for x in inputs], dim=1).double()
+    ramp = torch.linspace(0.5, 1.5, flat.shape[1], dtype=torch.float64, device=flat.device)
+    return torch.stack([flat.sum(1), flat @ ramp], dim=1).cpu()
 
 
 def module_fingerprint(modules: list[nn.Module]) -> str:
@@ -318,11 +318,16 @@ class FrozenFeatureCache:
 
     def lookup(self, index: list[int], signature: Tensor) -> tuple[list[Tensor | None], list[int]]:
         """Cached features (or None) per sample, and the positions that need encoding."""
+        entries = [self.store.get(idx) for idx in index]
+        present = [pos for pos, entry in enumerate(entries) if entry is not None]
+        same = torch.zeros(len(index), dtype=torch.bool)
+        if present:  # one vectorised comparison for the whole batch
+            stored = torch.stack([entries[pos][1] for pos in present])
+            same[present] = torch.isclose(stored, signature[present], rtol=1e-9, atol=1e-6).all(1)
         found: list[Tensor | None] = []
         todo = []
-        for pos, idx in enumerate(index):
-            entry = self.store.get(idx)
-            if entry is not None and torch.allclose(entry[1], signature[pos], rtol=1e-9, atol=1e-6):
+        for pos, entry in enumerate(entries):
+            if entry is not None and same[pos]:
                 found.append(entry[0])
                 self.hits += 1
                 self._hits_since_verify += 1
@@ -564,13 +569,16 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 raise ValueError(
                     f"{key}: expected {self.config.n_obs_steps} observation steps, got {x.shape[1]}"
                 )
-            if not torch.isfinite(x).all():
-                raise ValueError(f"{key}: contains NaN or inf")
-            if kind == "normal" and x.numel() and (x.min() < -1.001 or x.max() > 1.001):
-                raise ValueError(
-                    f"{key}: expected decoded unit normals in [-1, 1] (run the policy preprocessor, whose "
-                    f"'normal_decode' step decodes stored [0, 1] normal images), got [{x.min():.3f}, {x.max():.3f}]"
-                )
+            if x.numel():
+                # One pass for both checks: min/max propagate NaN, and an inf is the min or the max.
+                low, high = (float(v) for v in torch.aminmax(x))
+                if not (math.isfinite(low) and math.isfinite(high)):
+                    raise ValueError(f"{key}: contains NaN or inf")
+                if kind == "normal" and (low < -1.001 or high > 1.001):
+                    raise ValueError(
+                        f"{key}: expected decoded unit normals in [-1, 1] (run the policy preprocessor, whose "
+                        f"'normal_decode' step decodes stored [0, 1] normal images), got [{low:.3f}, {high:.3f}]"
+                    )
             if lead is not None and (x.shape[:2] != lead[:2] or x.shape[-2:] != lead[2:]):
                 raise ValueError(
                     f"{self.rgb_key} {tuple(rgb.shape)} and {key} {tuple(x.shape)} must share batch, steps and size"

@@ -1,0 +1,5 @@
+"""Optimizer configs for LeRobot's ``--optimizer.type`` registry."""
+
+from lerobot_normals.optim.fused_adamw import FusedAdamWConfig
+
+__all__ = ["FusedAdamWConfig"]
