@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 
 from lerobot_normals.envs.xarm_insertion.controller import DLSInverseKinematics
-from lerobot_normals.envs.xarm_insertion.kinematics import (
-    JOINT_LIMITS,
-    matrix_to_rpy,
-    rotation_log,
-    rpy_to_matrix,
-)
+from lerobot_normals.envs.xarm_insertion.kinematics import JOINT_LIMITS
 from lerobot_normals.envs.xarm_insertion.scene import build_scene_xml
 from lerobot_normals.envs.xarm_insertion.tasks import get_task
+from lerobot_normals.robots.xarm.transforms import (
+    matrix_to_rotvec,
+    matrix_to_rpy,
+    rotvec_to_matrix,
+    rpy_to_matrix,
+)
 
 # UFACTORY xArm 7 modified-DH table (Craig convention): (a_{i-1} [m], alpha_{i-1} [rad], d_i [m]).
 _DH = [
@@ -84,7 +85,7 @@ def test_rpy_roundtrip() -> None:
     rng = np.random.default_rng(0)
     for _ in range(20):
         rpy = rng.uniform([-3, -1.4, -3], [3, 1.4, 3])
-        np.testing.assert_allclose(matrix_to_rpy(rpy_to_matrix(*rpy)), rpy, atol=1e-9)
+        np.testing.assert_allclose(matrix_to_rpy(rpy_to_matrix(rpy)), rpy, atol=1e-9)
 
 
 def test_ik_reaches_targets(model: mujoco.MjModel) -> None:
@@ -93,20 +94,27 @@ def test_ik_reaches_targets(model: mujoco.MjModel) -> None:
     rng = np.random.default_rng(1)
     for _ in range(5):
         pos = np.array([0.45, 0.0, 0.2]) + rng.uniform(-0.1, 0.1, size=3)
-        rot = rpy_to_matrix(math.pi + rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.8, 0.8))
+        rot = rpy_to_matrix([math.pi + rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.8, 0.8)])
         q, err = ik.solve(q0, pos, rot, iters=400)
         p, r = ik.forward(q)
         assert err < 1e-4 and np.linalg.norm(p - pos) < 1e-4
-        assert np.linalg.norm(rotation_log(rot @ r.T)) < 1e-3
+        assert np.linalg.norm(matrix_to_rotvec(rot @ r.T)) < 1e-3
         assert np.all(q >= ik.lower - 1e-9) and np.all(q <= ik.upper + 1e-9)
 
 
-def test_rotation_exp_inverts_rotation_log() -> None:
-    from lerobot_normals.envs.xarm_insertion.kinematics import rotation_exp, rotation_log, rpy_to_matrix
-
+def test_rotvec_to_matrix_inverts_matrix_to_rotvec() -> None:
     rng = np.random.default_rng(0)
     for _ in range(20):
-        rot = rpy_to_matrix(*rng.uniform(-3.0, 3.0, 3))
-        np.testing.assert_allclose(rotation_exp(rotation_log(rot)), rot, atol=1e-9)
-    np.testing.assert_allclose(rotation_exp(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
-    np.testing.assert_array_equal(rotation_exp(np.zeros(3)), np.eye(3))
+        rot = rpy_to_matrix(rng.uniform(-3.0, 3.0, 3))
+        np.testing.assert_allclose(rotvec_to_matrix(matrix_to_rotvec(rot)), rot, atol=1e-9)
+    np.testing.assert_allclose(rotvec_to_matrix(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(rotvec_to_matrix(np.zeros(3)), np.eye(3))
+
+
+@pytest.mark.parametrize("angle", [1e-9, 1e-5, 0.7, math.pi - 1e-5, math.pi - 1e-8])
+def test_matrix_to_rotvec_near_zero_and_pi(angle: float) -> None:
+    """The axis keeps its sign just below 180 degrees, where the antisymmetric part nearly vanishes."""
+    axis = np.array([0.36, -0.48, 0.8])
+    rotvec = angle * axis
+    got = matrix_to_rotvec(rotvec_to_matrix(rotvec))
+    np.testing.assert_allclose(got, rotvec, atol=1e-7)

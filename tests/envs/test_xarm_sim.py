@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from lerobot_normals.envs.xarm_insertion.appearance import KEY_GREEN
-from lerobot_normals.envs.xarm_insertion.kinematics import matrix_to_rpy, pose_matrix, rot_z, rotation_log
+from lerobot_normals.envs.xarm_insertion.kinematics import pose_matrix, rot_z
 from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec, matrix_to_rpy
 
 TASKS = ("plug_in_socket", "usb_insertion", "card_swipe")
 
@@ -148,7 +149,7 @@ def test_action_clipping_and_tool_frame(sim: XArmInsertionSim) -> None:
     moved = np.linalg.inv(before) @ after  # tool frame: +z is along the tool (downwards here)
     np.testing.assert_allclose(moved[:3, 3], [0, 0, sim.max_translation], atol=1.5e-3)
     assert after[2, 3] < before[2, 3] - 0.015
-    assert abs(np.linalg.norm(rotation_log(moved[:3, :3])) - sim.max_rotation) < 0.01
+    assert abs(np.linalg.norm(matrix_to_rotvec(moved[:3, :3])) - sim.max_rotation) < 0.01
     with pytest.raises(ValueError, match="shape"):
         sim.apply_action(np.zeros(6))
 

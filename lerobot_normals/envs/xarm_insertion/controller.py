@@ -11,7 +11,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from lerobot_normals.envs.xarm_insertion.kinematics import HOME_QPOS, JOINT_LIMITS, rotation_log
+from lerobot_normals.envs.xarm_insertion.kinematics import HOME_QPOS, JOINT_LIMITS
+from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec
 
 __all__ = ["DLSInverseKinematics"]
 
@@ -46,7 +47,7 @@ class DLSInverseKinematics:
         mujoco.mj_comPos(self.model, self.data)
         mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
         jac = np.vstack([self._jacp[:, self.dofadr], self._jacr[:, self.dofadr]])
-        err = np.concatenate([pos - cur_p, rotation_log(rot @ cur_r.T)])
+        err = np.concatenate([pos - cur_p, matrix_to_rotvec(rot @ cur_r.T)])
         jjt = jac @ jac.T + (self.damping**2) * np.eye(6)
         dq = jac.T @ np.linalg.solve(jjt, err)
         # null-space posture term keeps the elbow (redundant DoF) near the home configuration
@@ -65,7 +66,7 @@ class DLSInverseKinematics:
         for _ in range(iters):
             q = self.step(q, pos, rot)
             p, r = self.forward(q)
-            if np.linalg.norm(p - pos) < tol and np.linalg.norm(rotation_log(rot @ r.T)) < 1e-5:
+            if np.linalg.norm(p - pos) < tol and np.linalg.norm(matrix_to_rotvec(rot @ r.T)) < 1e-5:
                 break
         p, _ = self.forward(q)
         return q, float(np.linalg.norm(p - pos))

@@ -14,13 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lerobot_normals.envs.xarm_insertion.kinematics import (
-    matrix_to_rpy,
-    pose_matrix,
-    rot_z,
-    rotation_exp,
-    rotation_log,
-)
+from lerobot_normals.envs.xarm_insertion.kinematics import pose_matrix, rot_z
+from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec, matrix_to_rpy, rotvec_to_matrix
 
 if TYPE_CHECKING:
     from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
@@ -44,7 +39,7 @@ def _target_yaw(rot: np.ndarray, symmetric: bool) -> float:
 def _insert_target(sim: XArmInsertionSim, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     t = sim.task
     lateral = float(np.hypot(p[0], p[1]))
-    ang = float(np.linalg.norm(rotation_log(rot_z(_target_yaw(r, True)).T @ r)))
+    ang = float(np.linalg.norm(matrix_to_rotvec(rot_z(_target_yaw(r, True)).T @ r)))
     clearance = t.lateral_tolerance
     if p[2] > 0.003:  # above the opening
         aligned = lateral < 0.25 * clearance and ang < math.radians(1.0)
@@ -60,7 +55,7 @@ def _insert_target(sim: XArmInsertionSim, p: np.ndarray, r: np.ndarray) -> np.nd
 def _swipe_target(sim: XArmInsertionSim, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     t, ex = sim.task, sim.task.extra
     x_entry = -(ex["reader_half_x"] + ex["card_half_x"]) - 0.006
-    ang = float(np.linalg.norm(rotation_log(rot_z(_target_yaw(r, False)).T @ r)))
+    ang = float(np.linalg.norm(matrix_to_rotvec(rot_z(_target_yaw(r, False)).T @ r)))
     aligned = abs(p[1]) < 0.0005 and ang < math.radians(1.0)
     low = p[2] < -t.seat_depth + 0.003
     if sim.is_success():
@@ -101,11 +96,11 @@ def expert_action(sim: XArmInsertionSim) -> np.ndarray:
     norm = float(np.linalg.norm(dpos))
     if norm > speed:
         dpos = dpos * (speed / norm)
-    rotvec = rotation_log(delta[:3, :3])
+    rotvec = matrix_to_rotvec(delta[:3, :3])
     ang = float(np.linalg.norm(rotvec))
     if ang > _ROT_SPEED:
         rotvec = rotvec * (_ROT_SPEED / ang)
-    drot = matrix_to_rpy(rotation_exp(rotvec))
+    drot = matrix_to_rpy(rotvec_to_matrix(rotvec))
     return np.concatenate([dpos, drot, [1.0]]).astype(np.float32)
 
 

@@ -1,4 +1,7 @@
-"""xArm 7 kinematic data (UFACTORY's published link offsets) and the rotation helpers the suite shares.
+"""xArm 7 kinematic data (UFACTORY's published link offsets) and the elementary rotations the suite uses.
+
+Roll/pitch/yaw and axis-angle conversions live in :mod:`lerobot_normals.robots.xarm.transforms`, one
+implementation for the sim and the real robot.
 
 The joint origins below are the xArm 7 link offsets as UFACTORY publishes them (the xarm_ros URDF joint
 origins: translation in the parent link frame, then a rotation about the parent x axis). They are the
@@ -23,9 +26,6 @@ __all__ = [
     "rot_x",
     "rot_y",
     "rot_z",
-    "rpy_to_matrix",
-    "matrix_to_rpy",
-    "rotation_log",
     "quat_from_matrix",
     "matrix_from_quat",
     "pose_matrix",
@@ -78,49 +78,12 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """xArm convention: roll about x, pitch about y, yaw about z, composed R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
-def matrix_to_rpy(rot: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rpy_to_matrix`, angles wrapped to (-pi, pi] like the xArm controller reports them."""
-    pitch = math.asin(float(np.clip(-rot[2, 0], -1.0, 1.0)))
-    if abs(rot[2, 0]) < 1.0 - 1e-9:
-        roll = math.atan2(rot[2, 1], rot[2, 2])
-        yaw = math.atan2(rot[1, 0], rot[0, 0])
-    else:  # gimbal lock: put everything into yaw
-        roll = 0.0
-        yaw = math.atan2(-rot[0, 1], rot[1, 1])
-    return np.array([roll, pitch, yaw])
 
 
-def rotation_log(rot: np.ndarray) -> np.ndarray:
-    """Axis-angle vector (rotvec) of a rotation matrix, robust near 0 and pi."""
-    cos = float(np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0))
-    angle = math.acos(cos)
-    axis = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
-    if angle < 1e-7:
-        return 0.5 * axis
-    if math.pi - angle < 1e-4:
-        # near pi the antisymmetric part vanishes; take the axis from the symmetric part
-        sym = (rot + np.eye(3)) / 2.0
-        k = int(np.argmax(np.diag(sym)))
-        v = sym[:, k] / math.sqrt(max(sym[k, k], 1e-12))
-        if axis @ v < 0:
-            v = -v
-        return angle * v / np.linalg.norm(v)
-    return angle * axis / (2.0 * math.sin(angle))
 
 
-def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix of an axis-angle vector (Rodrigues); the inverse of :func:`rotation_log`."""
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = np.asarray(rotvec) / angle
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
 
 
 def quat_from_matrix(rot: np.ndarray) -> np.ndarray:

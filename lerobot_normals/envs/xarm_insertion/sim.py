@@ -27,18 +27,20 @@ from lerobot_normals.envs.xarm_insertion.controller import DLSInverseKinematics
 from lerobot_normals.envs.xarm_insertion.fisheye import EquidistantFisheye
 from lerobot_normals.envs.xarm_insertion.kinematics import (
     HOME_QPOS,
-    matrix_to_rpy,
     pose_matrix,
     quat_from_matrix,
     rot_x,
     rot_y,
     rot_z,
-    rotation_exp,
-    rotation_log,
-    rpy_to_matrix,
 )
 from lerobot_normals.envs.xarm_insertion.scene import CONTROL_HZ, N_DISTRACTORS, N_SUBSTEPS, build_scene_xml
 from lerobot_normals.envs.xarm_insertion.tasks import TaskSpec, get_task, tip_in_fixture
+from lerobot_normals.robots.xarm.transforms import (
+    matrix_to_rotvec,
+    matrix_to_rpy,
+    rotvec_to_matrix,
+    rpy_to_matrix,
+)
 
 __all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES"]
 
@@ -222,10 +224,10 @@ class XArmInsertionSim:
         a = self.clip_action(action)
         m, d = self.model, self.data
         cur = self.tcp_pose
-        goal_rot = cur[:3, :3] @ rpy_to_matrix(*a[3:6])
+        goal_rot = cur[:3, :3] @ rpy_to_matrix(a[3:6])
         goal_pos = cur[:3, 3] + cur[:3, :3] @ a[:3]
         start_pos, start_rot = self.ik.forward(self._q_cmd)
-        rot_step = rotation_log(goal_rot @ start_rot.T)
+        rot_step = matrix_to_rotvec(goal_rot @ start_rot.T)
         # gripper: opening below half releases the object (it is not re-grasped)
         self._gripper_cmd = float(a[6])
         if self._gripper_cmd < 0.5 and self.grasped:
@@ -237,7 +239,7 @@ class XArmInsertionSim:
             # the target reaches the goal at 70% of the period; the servos settle in the remainder
             s = min(1.0, k / (0.7 * _IK_TICKS))
             pos = start_pos + s * (goal_pos - start_pos)
-            rot = rotation_exp(s * rot_step) @ start_rot
+            rot = rotvec_to_matrix(s * rot_step) @ start_rot
             self._q_cmd = self.ik.step(self._q_cmd, pos, rot)
             d.ctrl[self._arm_act] = self._q_cmd
             for _ in range(per_tick):

@@ -54,20 +54,22 @@ def rotvec_to_matrix(rv) -> np.ndarray:
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> axis-angle vector (angle in [0, pi])."""
+    """Rotation matrix -> axis-angle vector (angle in [0, pi]), robust near 0 and near pi."""
     R = np.asarray(R, dtype=float)
-    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    cos = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
     theta = float(np.arccos(cos))
-    if theta < 1e-9:
-        return np.zeros(3)
-    if np.pi - theta < 1e-6:
-        # Near 180 deg the antisymmetric part vanishes: take the axis from the symmetric part.
-        M = (R + np.eye(3)) / 2.0
-        axis = np.sqrt(np.clip(np.diag(M), 0.0, None))
-        i = int(np.argmax(axis))
-        axis = M[:, i] / max(np.sqrt(M[i, i]), _EPS)
-        return axis / np.linalg.norm(axis) * theta
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-7:
+        return 0.5 * w  # first order: R ~ I + [w/2]x
+    if np.pi - theta < 1e-4:
+        # Near 180 deg the antisymmetric part vanishes: the axis comes from the symmetric part,
+        # (R + R^T)/2 = cos(theta) I + (1 - cos(theta)) k k^T, its sign from what is left of w.
+        kk = ((R + R.T) / 2.0 - cos * np.eye(3)) / (1.0 - cos)
+        i = int(np.argmax(np.diag(kk)))
+        axis = kk[:, i] / np.sqrt(max(kk[i, i], _EPS))
+        if w @ axis < 0:
+            axis = -axis
+        return theta * axis / np.linalg.norm(axis)
     return w / (2.0 * np.sin(theta)) * theta
 
 
