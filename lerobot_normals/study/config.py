@@ -61,6 +61,9 @@ class TrainOptions:
     chunk_size: int = 10
     lr: float = 1e-4
     greenscreen_p: float = 0.5
+    # DataLoader worker processes for lerobot-train: decoding the PNG frames, not the (cached) network,
+    # is what a frozen-encoder step waits for on a CPU. Speed only: samples and their order are the same.
+    num_workers: int = 2
 
 
 @dataclass

@@ -105,7 +105,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
 
 def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:
     root = ensure_dataset(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size)
-    policy_dir = ensure_trained(cell, work, root, settings)
+    policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers)
     results = ensure_evaluated(cell, work, policy_dir, list(cfg.eval.conditions), cfg.eval.n_episodes,
                                cfg.data.image_size, batch_size=cfg.eval.batch_size,
                                episode_length=cfg.eval.episode_length)

@@ -43,8 +43,14 @@ def fisheye_intrinsics(image_size: int) -> list[list[float]]:
     return [[round(float(v), 6) for v in row] for row in EquidistantFisheye(int(image_size)).intrinsics]
 
 
-def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings) -> list[str]:
-    """The ``lerobot-train`` flags of one cell (CPU, offline, no Hub push)."""
+def train_argv(
+    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int = 0
+) -> list[str]:
+    """The ``lerobot-train`` flags of one cell (CPU, offline, no Hub push).
+
+    ``num_workers`` (DataLoader processes) changes speed only, not the samples or their order, so it is
+    not one of the settings a finished cell is checked against.
+    """
     uses_normals = cell.fusion != "rgb"
     argv = [
         "--policy.type=visuo_normal",
@@ -64,7 +70,7 @@ def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: Tra
         "--dataset.video_backend=pyav",
         f"--steps={s.steps}",
         f"--batch_size={s.batch_size}",
-        "--num_workers=0",
+        f"--num_workers={int(num_workers)}",
         f"--save_freq={max(1, min(s.steps, 5000))}",
         f"--log_freq={s.log_freq}",
         f"--seed={1000 + cell.seed}",
@@ -87,7 +93,9 @@ def train_argv(cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: Tra
     return argv
 
 
-def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s: TrainSettings) -> Path:
+def ensure_trained(
+    cell: Cell, work_dir: str | Path, dataset_root: str | Path, s: TrainSettings, num_workers: int = 0
+) -> Path:
     """Return the cell's final ``pretrained_model`` directory, training it unless its marker exists."""
     cell_dir = cell.train_dir(work_dir)
     if is_done(cell_dir):
@@ -107,7 +115,7 @@ def ensure_trained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, s
     else:
         if run_dir.exists():
             shutil.rmtree(run_dir)
-        argv = train_argv(cell, dataset_root, run_dir, s)
+        argv = train_argv(cell, dataset_root, run_dir, s, num_workers)
     spec = {"argv": argv, "normals_from_depth": cell.fusion != "rgb"}
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"

@@ -69,3 +69,5 @@ def test_train_flags_per_cell(tmp_path) -> None:
     assert not any("greenscreen_p" in a for a in normal_aug)  # visuo_normal rejects it without RGB
     K = next(a for a in late_aug if a.startswith("--policy.normal_estimator_intrinsics="))
     assert "31.5" in K  # principal point of a 64 px camera, 0-based pixel centres
+    assert "--num_workers=0" in rgb
+    assert "--num_workers=2" in train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o", s, 2)
