@@ -28,6 +28,15 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"steps": 20, "batch_size": 4, "log_freq": 10},
         "eval": {"n_episodes": 2, "conditions": ["heldout"], "batch_size": 1},
     },
+    # The paper's comparison at the paper's data size, sized for a CPU: its rows (rgb vs early fusion, with
+    # and without aug), 3 tasks, 3 seeds, 50 demos, 50 episodes per condition and seed (~7 h on 2 cores;
+    # run it in pieces with --max_hours, finished cells are kept).
+    "paper": {
+        "grid": {"tasks": list(TASKS), "fusions": ["rgb", "early"], "augs": [False, True], "seeds": [0, 1, 2]},
+        "data": {"episodes": 50, "image_size": 64},
+        "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
+        "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 10},
+    },
     # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~15 min.
     "demo": {
         "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
@@ -76,7 +85,8 @@ class EvalOptions:
 
 @dataclass
 class StudyConfig:
-    # full (the paper's grid and more) | quick (CI smoke test) | demo (`make demo`, ~15 min)
+    # full (the paper's grid and more) | paper (its rows at its data size, CPU-sized) | quick (CI smoke
+    # test) | demo (`make demo`, ~15 min)
     preset: str = "full"
     # results/<name>/ gets the report; defaults to the preset's name
     name: str | None = None
@@ -94,6 +104,9 @@ class StudyConfig:
     eval: EvalOptions = field(default_factory=EvalOptions)
     # stop at the first failing cell (default: log it, go on, and report the cells that finished)
     fail_fast: bool = False
+    # start no new cell after this many hours: the report then covers the finished cells and lists the
+    # others as not run; rerun the same command to go on (finished cells are never redone)
+    max_hours: float | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:

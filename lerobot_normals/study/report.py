@@ -107,11 +107,21 @@ def render_markdown(results: StudyResults) -> str:
     conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]
     s = results.settings
     out = [f"# Robustness study `{results.name}` (simulation)", ""]
-    full_size = s.get("preset") == "full" and (s.get("episodes") or 0) >= 50 and (s.get("n_episodes") or 0) >= 50
+    # The paper's size: 50 demos per task, and (pooled over several seeds) at least 50 episodes per cell.
+    full_size = ((s.get("episodes") or 0) >= 50 and (s.get("n_episodes") or 0) >= 50
+                 and len(s.get("seeds") or []) >= 2)
     if not full_size:
         out += [f"**Preset `{s.get('preset')}`: a reduced run, not the full-size study.** "
                 "Its numbers check the pipeline and show a trend at best; do not compare them with the "
                 "paper's as if they were a reproduction.", ""]
+    if s.get("not_run_cells"):
+        n_cells = s.get("n_cells") or 0
+        out += [f"**Partial run: {n_cells - len(s['not_run_cells'])} of {n_cells} cells finished** (the run "
+                f"stopped at `--max_hours={s.get('max_hours')}`); not run yet: "
+                + ", ".join(f"`{c}`" for c in s["not_run_cells"]) + ". Rerunning the same command goes on.", ""]
+    if s.get("failed_cells"):
+        out += ["**Failed cells** (see their logs under the work directory): "
+                + ", ".join(f"`{c}`" for c in s["failed_cells"]) + ".", ""]
     out += [
         "## Setting",
         "",

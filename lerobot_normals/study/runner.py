@@ -19,6 +19,7 @@ from lerobot_normals.study.config import StudyConfig
 from lerobot_normals.study.data import ensure_dataset
 from lerobot_normals.study.evaluate import ensure_evaluated
 from lerobot_normals.study.grid import Cell, expand_grid
+from lerobot_normals.study.markers import is_done
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed
 from lerobot_normals.study.train import TrainSettings, ensure_trained
@@ -57,6 +58,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "fusions": list(cfg.grid.fusions),
         "augs": list(cfg.grid.augs),
         "seeds": list(cfg.grid.seeds),
+        "max_hours": cfg.max_hours,
         "episodes": cfg.data.episodes,
         "image_size": cfg.data.image_size,
         "steps": cfg.train.steps,
@@ -86,7 +88,12 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
                              image_size=cfg.data.image_size)
     records: list[EvalRecord] = []
     failed: list[str] = []
+    not_run: list[str] = []
+    deadline = None if cfg.max_hours is None else _now() + cfg.max_hours * 3600.0
     for i, cell in enumerate(cells, 1):
+        if deadline is not None and _now() > deadline and not _cell_finished(cfg, work, cell):
+            not_run.append(cell.id)
+            continue
         logger.info("[%d/%d] %s", i, len(cells), cell.id)
         try:
             records += _run_cell(cfg, work, cell, settings)
@@ -96,11 +103,25 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             logger.error("%s", err)
             failed.append(cell.id)
     info = _settings(cfg)
-    info.update({"failed_cells": failed, "wall_s": time.time() - t0, "machine": _machine()})
+    info.update({"failed_cells": failed, "not_run_cells": not_run, "n_cells": len(cells),
+                 "wall_s": time.time() - t0, "machine": _machine()})
+    if not_run:
+        logger.info("max_hours=%s reached: %d cell(s) not run yet; rerun the same command to go on",
+                    cfg.max_hours, len(not_run))
     out = write_report(StudyResults(name=cfg.name, records=records, settings=info),
                        Path(cfg.results_root) / cfg.name)
     logger.info("report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"])
     return out
+
+
+def _now() -> float:
+    """Clock for the ``max_hours`` budget (a function, so tests can move time)."""
+    return time.monotonic()
+
+
+def _cell_finished(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
+    """Trained and evaluated on every condition (reusing it costs nothing)."""
+    return is_done(cell.train_dir(work)) and all(is_done(cell.eval_dir(work, c)) for c in cfg.eval.conditions)
 
 
 def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:

@@ -67,3 +67,22 @@ def test_plot_draws_one_bar_per_series(tmp_path) -> None:
     assert (120, 120, 120) in colours  # rgb, no aug
     assert (213, 94, 0) in colours  # late + aug
     assert (0, 114, 178) not in colours  # early + aug was not run: no bar, no legend entry
+
+
+@pytest.mark.parametrize(
+    "settings, reduced",
+    [
+        ({"preset": "paper", "episodes": 50, "n_episodes": 50, "seeds": [0, 1, 2]}, False),
+        ({"preset": "full", "episodes": 50, "n_episodes": 50, "seeds": [0]}, True),  # one seed is not enough
+        ({"preset": "paper", "episodes": 20, "n_episodes": 50, "seeds": [0, 1]}, True),
+    ],
+)
+def test_reduced_banner_follows_the_size_not_the_preset_name(tmp_path, settings, reduced) -> None:
+    md = write_report(StudyResults("fake", _records(), settings), tmp_path)["markdown"].read_text()
+    assert ("reduced run, not the full-size study" in md) is reduced
+
+
+def test_failed_cells_are_listed(tmp_path) -> None:
+    settings = {"preset": "quick", "failed_cells": ["usb_insertion/late-aug/seed1"]}
+    md = write_report(StudyResults("fake", _records(), settings), tmp_path)["markdown"].read_text()
+    assert "**Failed cells**" in md and "`usb_insertion/late-aug/seed1`" in md

@@ -122,3 +122,29 @@ def test_changed_settings_are_refused_not_silently_reused(tmp_path, fake) -> Non
     cfg.eval.n_episodes += 1
     with pytest.raises(ValueError, match="episodes"):
         runner.run_study(cfg)
+
+
+def test_max_hours_stops_new_cells_and_reports_the_rest_as_not_run(tmp_path, fake, monkeypatch) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs = [False]  # two cells: rgb-noaug, late-noaug
+    clock = iter([0.0, 10.0, 7200.0])  # start, before cell 1, before cell 2
+    monkeypatch.setattr(runner, "_now", lambda: next(clock))
+    cfg.max_hours = 1.0
+    out = runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]  # only the first cell ran
+    md = out["markdown"].read_text()
+    assert "Partial run: 1 of 2 cells finished" in md and "`plug_in_socket/late-noaug/seed0`" in md
+    report = json.loads(out["json"].read_text())
+    assert report["settings"]["not_run_cells"] == ["plug_in_socket/late-noaug/seed0"]
+
+    # Past the budget, a finished cell still counts (reusing it costs nothing); rerunning goes on.
+    monkeypatch.setattr(runner, "_now", lambda: 0.0)
+    fake.calls.clear()
+    out = runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["train", "eval"]
+    assert "Partial run" not in out["markdown"].read_text()
+    clock = iter([0.0, 7200.0, 7200.0])  # past the budget at once: both cells are finished, both count
+    monkeypatch.setattr(runner, "_now", lambda: next(clock))
+    fake.calls.clear()
+    out = runner.run_study(cfg)
+    assert fake.calls == [] and "Partial run" not in out["markdown"].read_text()
