@@ -4,7 +4,7 @@
    panel, a sphere, a box) from each of its cameras, estimates normals from the rendered depth,
    compares them with the exact normals of the geometry, prints the accuracy and writes an
    RGB | estimated | exact picture.
-2. The small but real study (``--study=true``, the default; about 15 min on an idle 2-core CPU):
+2. The small but real study (``--study=true``, the default; about 5 min on an idle 2-core CPU):
    the `demo` preset of `lerobot-normals study` (plug_in_socket, rgb vs late fusion, green-screen
    augmentation, evaluated on held-out appearances), written under ``<output_dir>/study``. It is
    resumable: a second run reuses finished data, policies and evaluations and just prints the table.
@@ -97,6 +97,6 @@ def main(argv: list[str] | None = None) -> int:
         from lerobot_normals.study.runner import run_demo_study
 
         study_dir = cfg.output_dir / "study"
-        print(f"\nrunning the study's demo preset under {study_dir} (about 15 min on an idle 2-core CPU) ...")
+        print(f"\nrunning the study's demo preset under {study_dir} (about 5 min on an idle 2-core CPU, longer when it is shared) ...")
         run_demo_study(results_root=str(study_dir / "results"), work_dir=str(study_dir / "work"))
     return 0

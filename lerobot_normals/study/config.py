@@ -37,7 +37,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
         "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 10},
     },
-    # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~15 min.
+    # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~5 min on 2 idle cores.
     "demo": {
         "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
         "data": {"episodes": 20, "image_size": 64},
@@ -86,7 +86,7 @@ class EvalOptions:
 @dataclass
 class StudyConfig:
     # full (the paper's grid and more) | paper (its rows at its data size, CPU-sized) | quick (CI smoke
-    # test) | demo (`make demo`, ~15 min)
+    # test) | demo (`make demo`, ~5 min)
     preset: str = "full"
     # results/<name>/ gets the report; defaults to the preset's name
     name: str | None = None
