@@ -118,12 +118,8 @@ def depth_to_normals(
     z = depth.to(torch.float32)
     K = K.to(device=depth.device, dtype=torch.float32)
     fx, fy = K[:, 0, 0].view(batch, 1, 1, 1), K[:, 1, 1].view(batch, 1, 1, 1)
-    u = torch.arange(width, device=z.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(
-        -1, 1, 1, 1
-    )
-    v = torch.arange(height, device=z.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(
-        -1, 1, 1, 1
-    )
+    u = torch.arange(width, device=z.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(-1, 1, 1, 1)
+    v = torch.arange(height, device=z.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(-1, 1, 1, 1)
     if depth_is_range:  # range r -> z = r / |((u-cx)/fx, (v-cy)/fy, 1)|
         z = z * torch.rsqrt((u / fx) ** 2 + (v / fy) ** 2 + 1.0)
 
@@ -155,9 +151,7 @@ def depth_to_normals(
     else:
         valid &= torch.maximum(jump_u.mul_(fx), jump_v.mul_(fy)) <= w.mul_(tan_max)
     scale = nx * nx
-    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(
-        ~valid, 0.0
-    )  # rsqrt(0) = inf: fill, not multiply
+    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)  # rsqrt(0) = inf: fill, not multiply
     normals.mul_(scale)
     return normals, valid
 
