@@ -128,13 +128,10 @@ def _compile(cc: list[str], flags: list[str], source: bytes, target: Path) -> No
 
 def available() -> bool:
     """Whether the fused kernel can be used (builds it on the first call)."""
-    if native_disabled():
-        return False
-    loaded = _load()
-    if isinstance(loaded, NativeKernelUnavailable):
-        _warn_once(str(loaded))
-        return False
-    return True
+    reason = unavailable_reason()
+    if reason is not None and not native_disabled():  # asked for by the user: no warning
+        _warn_once(reason)
+    return reason is None
 
 
 def unavailable_reason() -> str | None:

@@ -117,10 +117,9 @@ def depth_to_normals(
 
     z = depth.to(torch.float32)
     K = K.to(device=depth.device, dtype=torch.float32)
-    fx, fy = K[:, 0, 0].view(batch, 1, 1, 1), K[:, 1, 1].view(batch, 1, 1, 1)
-    u = torch.arange(width, device=z.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(-1, 1, 1, 1)
-    v = torch.arange(height, device=z.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(-1, 1, 1, 1)
+    pixels = None  # the torch path's per-pixel terms; the kernel derives its own
     if depth_is_range:  # range r -> z = r / |((u-cx)/fx, (v-cy)/fy, 1)|
+        fx, fy, u, v = pixels = _pixel_terms(K, height, width)
         z = z * torch.rsqrt((u / fx) ** 2 + (v / fy) ** 2 + 1.0)
 
     if _use_native(backend, depth):
@@ -128,6 +127,7 @@ def depth_to_normals(
         return _native.depth_to_normals_native(
             z, K[:1] if one_K else K, min_depth, max_depth, max_grazing_angle_deg
         )
+    fx, fy, u, v = pixels if pixels is not None else _pixel_terms(K, height, width)
 
     # This function is memory-bound on CPUs, so it is written as few passes as possible, in place.
     valid = z > min_depth  # False for NaN
@@ -154,6 +154,15 @@ def depth_to_normals(
     scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)  # rsqrt(0) = inf: fill, not multiply
     normals.mul_(scale)
     return normals, valid
+
+
+def _pixel_terms(K: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, ...]:
+    """Broadcastable fx, fy (B,1,1,1) and pixel offsets u = x - cx (B,1,1,W), v = y - cy (B,1,H,1)."""
+    batch = K.shape[0]
+    fx, fy = K[:, 0, 0].view(batch, 1, 1, 1), K[:, 1, 1].view(batch, 1, 1, 1)
+    u = torch.arange(width, device=K.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(-1, 1, 1, 1)
+    v = torch.arange(height, device=K.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(-1, 1, 1, 1)
+    return fx, fy, u, v
 
 
 def _use_native(backend: str, depth: torch.Tensor) -> bool:
