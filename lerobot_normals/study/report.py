@@ -152,6 +152,11 @@ def render_markdown(results: StudyResults) -> str:
         "![success rates](study.png)",
         "",
     ]
+    if s.get("compute_s"):
+        c = s["compute_s"]
+        out += [f"Time the finished cells took, summed over every run that made them: {c['total'] / 60:.1f} min "
+                f"(data generation {c['data'] / 60:.1f}, training {c['train'] / 60:.1f}, evaluation rollouts "
+                f"{c['eval'] / 60:.1f}).", ""]
     if s.get("wall_s") is not None:
         out += [f"Wall time of this run: {s['wall_s'] / 60:.1f} min ({s.get('machine', '')}).", ""]
     return "\n".join(out)

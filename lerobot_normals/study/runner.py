@@ -17,9 +17,9 @@ from typing import Any
 
 from lerobot_normals.study.config import StudyConfig
 from lerobot_normals.study.data import ensure_dataset
-from lerobot_normals.study.evaluate import ensure_evaluated
-from lerobot_normals.study.grid import Cell, expand_grid
-from lerobot_normals.study.markers import is_done
+from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
+from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
+from lerobot_normals.study.markers import is_done, read_marker
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed
 from lerobot_normals.study.train import TrainSettings, ensure_trained
@@ -87,6 +87,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
                              image_size=cfg.data.image_size)
     records: list[EvalRecord] = []
+    finished: list[Cell] = []
     failed: list[str] = []
     not_run: list[str] = []
     deadline = None if cfg.max_hours is None else _now() + cfg.max_hours * 3600.0
@@ -97,6 +98,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
         logger.info("[%d/%d] %s", i, len(cells), cell.id)
         try:
             records += _run_cell(cfg, work, cell, settings)
+            finished.append(cell)
         except StepFailed as err:
             if cfg.fail_fast:
                 raise
@@ -104,7 +106,8 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             failed.append(cell.id)
     info = _settings(cfg)
     info.update({"failed_cells": failed, "not_run_cells": not_run, "n_cells": len(cells),
-                 "wall_s": time.time() - t0, "machine": _machine()})
+                 "wall_s": time.time() - t0, "compute_s": _compute_seconds(cfg, work, finished),
+                 "machine": _machine()})
     if not_run:
         logger.info("max_hours=%s reached: %d cell(s) not run yet; rerun the same command to go on",
                     cfg.max_hours, len(not_run))
@@ -122,6 +125,24 @@ def _now() -> float:
 def _cell_finished(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
     """Trained and evaluated on every condition (reusing it costs nothing)."""
     return is_done(cell.train_dir(work)) and all(is_done(cell.eval_dir(work, c)) for c in cfg.eval.conditions)
+
+
+def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[str, float]:
+    """Seconds the finished cells cost, summed from their step records, whichever run made them.
+
+    A study run in pieces (``--max_hours``) reuses earlier cells at no cost, so this run's wall time
+    says little about what the whole table took; the markers and eval results keep each step's time.
+    Evaluation counts the rollouts only (LeRobot's ``eval_s``), not loading the policy.
+    """
+    data_s = train_s = eval_s = 0.0
+    for key in {(c.task, c.appearance) for c in cells}:
+        base = dataset_dir(work, key[0], key[1], cfg.data.episodes, cfg.data.image_size)
+        data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
+    for cell in cells:
+        train_s += float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)
+        for cond in cfg.eval.conditions:
+            eval_s += float((load_eval(cell, work, cond) or {}).get("eval_s") or 0.0)
+    return {"data": data_s, "train": train_s, "eval": eval_s, "total": data_s + train_s + eval_s}
 
 
 def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:

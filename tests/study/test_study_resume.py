@@ -18,6 +18,10 @@ from lerobot_normals.study.markers import MARKER
 
 
 class FakeSteps:
+    """Each step "takes" these seconds: its wall time, and the eval rollouts' ``eval_s`` per condition."""
+
+    SECONDS = {"generate": 60.0, "train": 300.0, "eval_rollouts": 40.0}
+
     def __init__(self) -> None:
         self.calls: list[str] = []
 
@@ -42,8 +46,10 @@ class FakeSteps:
         else:
             spec = json.loads(Path(cmd[-1]).read_text())
             for job in spec["jobs"]:
-                Path(job["output"]).write_text(json.dumps({"successes": [True] * job["n_episodes"]}))
-        return 0.0
+                Path(job["output"]).write_text(json.dumps({"successes": [True] * job["n_episodes"],
+                                                           "eval_s": self.SECONDS["eval_rollouts"]}))
+            return self.SECONDS["eval_rollouts"] * len(spec["jobs"]) + 5.0
+        return self.SECONDS["generate" if "generate" in cmd else "train"]
 
 
 @pytest.fixture
@@ -148,3 +154,19 @@ def test_max_hours_stops_new_cells_and_reports_the_rest_as_not_run(tmp_path, fak
     fake.calls.clear()
     out = runner.run_study(cfg)
     assert fake.calls == [] and "Partial run" not in out["markdown"].read_text()
+
+
+def test_time_of_a_study_run_in_pieces_sums_every_piece(tmp_path, fake, monkeypatch) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs = [False]  # two cells sharing one dataset, two conditions each
+    clock = iter([0.0, 10.0, 7200.0])
+    monkeypatch.setattr(runner, "_now", lambda: next(clock))
+    cfg.max_hours = 1.0
+    first = json.loads(runner.run_study(cfg)["json"].read_text())["settings"]["compute_s"]
+    assert first == {"data": 60.0, "train": 300.0, "eval": 80.0, "total": 440.0}
+    monkeypatch.setattr(runner, "_now", lambda: 0.0)
+    out = runner.run_study(cfg)
+    total = json.loads(out["json"].read_text())["settings"]["compute_s"]
+    # the dataset counts once; each cell's training and its two conditions' rollouts count
+    assert total == {"data": 60.0, "train": 600.0, "eval": 160.0, "total": 820.0}
+    assert "summed over every run that made them: 13.7 min" in out["markdown"].read_text()
