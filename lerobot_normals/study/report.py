@@ -159,6 +159,12 @@ def render_markdown(results: StudyResults) -> str:
                 f"{c['eval'] / 60:.1f}).", ""]
     if s.get("wall_s") is not None:
         out += [f"Wall time of this run: {s['wall_s'] / 60:.1f} min ({s.get('machine', '')}).", ""]
+    commits = s.get("train_commits") or {}
+    if commits:
+        out += ["Code the cells were trained with: " + "; ".join(
+            f"`{c}` ({len(ids)} cell{'s' if len(ids) != 1 else ''})" if c != "unknown"
+            else f"not recorded ({len(ids)} cell{'s' if len(ids) != 1 else ''}, trained before commits were recorded)"
+            for c, ids in commits.items()) + f". Report written at `{s.get('git_commit')}`.", ""]
     return "\n".join(out)
 
 

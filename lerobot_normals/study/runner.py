@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
-from lerobot_normals.study.subproc import StepFailed
+from lerobot_normals.study.subproc import StepFailed, source_commit
 from lerobot_normals.study.train import TrainSettings, ensure_trained
 
 __all__ = ["run_study", "run_demo_study", "ESTIMATOR_NOTES"]
@@ -41,14 +40,6 @@ def _machine() -> str:
     except OSError:
         load = "load unknown"
     return f"{platform.machine()}, {os.cpu_count()} CPU cores, {load} at the end"
-
-
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def _settings(cfg: StudyConfig) -> dict[str, Any]:
@@ -73,7 +64,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "estimator_note": ESTIMATOR_NOTES.get(
             cfg.estimator, f"learned estimator `{cfg.estimator}` run live on the wrist RGB at training and evaluation"
         ),
-        "git_commit": _git_commit(),
+        "git_commit": source_commit(),
     }
 
 
@@ -107,6 +98,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     info = _settings(cfg)
     info.update({"failed_cells": failed, "not_run_cells": not_run, "n_cells": len(cells),
                  "wall_s": time.time() - t0, "compute_s": _compute_seconds(cfg, work, finished),
+                 "train_commits": _train_commits(work, finished),
                  "machine": _machine()})
     if not_run:
         logger.info("max_hours=%s reached: %d cell(s) not run yet; rerun the same command to go on",
@@ -143,6 +135,15 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
         for cond in cfg.eval.conditions:
             eval_s += float((load_eval(cell, work, cond) or {}).get("eval_s") or 0.0)
     return {"data": data_s, "train": train_s, "eval": eval_s, "total": data_s + train_s + eval_s}
+
+
+def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
+    """{commit: cells trained with it}; cells trained before commits were recorded are under "unknown"."""
+    out: dict[str, list[str]] = {}
+    for cell in cells:
+        commit = read_marker(cell.train_dir(work)).get("git_commit") or "unknown"
+        out.setdefault(commit, []).append(cell.id)
+    return out
 
 
 def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:

@@ -8,11 +8,20 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["StepFailed", "run_logged", "python_module_cmd"]
+__all__ = ["StepFailed", "run_logged", "python_module_cmd", "source_commit"]
 
 
 class StepFailed(RuntimeError):
     """A step's subprocess exited non-zero; the message carries the log's tail."""
+
+
+def source_commit() -> str | None:
+    """The git commit of the code a step runs (``-dirty`` when uncommitted changes exist); None outside git."""
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], capture_output=True,
+                              text=True, check=True, cwd=Path(__file__).resolve().parent).stdout.strip() or None
+    except (OSError, subprocess.CalledProcessError):
+        return None
 
 
 def python_module_cmd(module: str, *args: str) -> list[str]:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
-from lerobot_normals.study.subproc import python_module_cmd, run_logged
+from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
 
 __all__ = ["TrainSettings", "train_argv", "ensure_trained", "fisheye_intrinsics"]
 
@@ -120,12 +120,13 @@ def ensure_trained(
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"
     spec_path.write_text(json.dumps(spec, indent=2))
+    commit = source_commit()  # the code the cell trains with, before it runs (the tree may change later)
     wall = run_logged(python_module_cmd("lerobot_normals.study.worker", "train", str(spec_path)),
                       cell_dir / "train.log", what=f"train {cell.id}")
     policy_dir = (run_dir / "checkpoints" / "last" / "pretrained_model").resolve()
     if not (policy_dir / "model.safetensors").is_file():
         raise RuntimeError(f"train {cell.id}: no checkpoint at {policy_dir}; see {cell_dir / 'train.log'}")
     write_marker(cell_dir, {"policy_dir": str(policy_dir), "steps": s.steps, "wall_s": wall,
-                            "cell": cell.id, "settings": asdict(s)})
+                            "cell": cell.id, "settings": asdict(s), "git_commit": commit})
     logger.info("train %s: %d steps in %.0f s", cell.id, s.steps, wall)
     return policy_dir

@@ -170,3 +170,17 @@ def test_time_of_a_study_run_in_pieces_sums_every_piece(tmp_path, fake, monkeypa
     # the dataset counts once; each cell's training and its two conditions' rollouts count
     assert total == {"data": 60.0, "train": 600.0, "eval": 160.0, "total": 820.0}
     assert "summed over every run that made them: 13.7 min" in out["markdown"].read_text()
+
+
+def test_report_names_the_code_each_cell_was_trained_with(tmp_path, fake, monkeypatch) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    monkeypatch.setattr(train, "source_commit", lambda: "abc1234-dirty")
+    runner.run_study(cfg)
+    cfg.grid.fusions = ["rgb", "late"]
+    monkeypatch.setattr(train, "source_commit", lambda: "def5678")
+    out = runner.run_study(cfg)
+    commits = json.loads(out["json"].read_text())["settings"]["train_commits"]
+    assert commits == {"abc1234-dirty": ["plug_in_socket/rgb-noaug/seed0"], "def5678": ["plug_in_socket/late-noaug/seed0"]}
+    md = out["markdown"].read_text()
+    assert "`abc1234-dirty` (1 cell); `def5678` (1 cell)" in md
