@@ -101,6 +101,26 @@ def _full_table(pooled: dict, tasks: list[str], conditions: list[str]) -> list[s
     return lines
 
 
+def _seed_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
+    """Successes per training seed: the Wilson intervals count episodes, not training-to-training spread."""
+    by_key: dict[tuple[str, str, bool, str], dict[int, tuple[bool, ...]]] = defaultdict(dict)
+    for r in records:
+        by_key[(r.task, r.fusion, r.aug, r.condition)][r.seed] = r.successes
+    seeds = sorted({r.seed for r in records})
+    lines = ["| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+             "|---|---|---|" + "---|" * len(conditions)]
+    keys = sorted({(t, f, a) for (t, f, a, _c) in by_key},
+                  key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
+    for t, f, a in keys:
+        vals = []
+        for c in conditions:
+            per_seed = by_key.get((t, f, a, c), {})
+            vals.append(", ".join(f"{sum(per_seed[sd])}/{len(per_seed[sd])}" if sd in per_seed else "—"
+                                  for sd in seeds) if per_seed else "not run")
+        lines.append(f"| {TASK_TITLES[t]} | {f} | {'yes' if a else 'no'} | " + " | ".join(vals) + " |")
+    return lines
+
+
 def render_markdown(results: StudyResults) -> str:
     pooled = pool(results.records)
     tasks = _tasks(results.records)
@@ -149,6 +169,18 @@ def render_markdown(results: StudyResults) -> str:
         "",
         *_full_table(pooled, tasks, conditions),
         "",
+    ]
+    if len({r.seed for r in results.records}) > 1:
+        out += [
+            f"## Per training seed (successes of seeds {sorted({r.seed for r in results.records})})",
+            "",
+            "The intervals above treat every episode as independent; these counts show how much policies "
+            "trained with different seeds differ, which the intervals do not cover.",
+            "",
+            *_seed_table(results.records, conditions),
+            "",
+        ]
+    out += [
         "![success rates](study.png)",
         "",
     ]

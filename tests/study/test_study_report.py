@@ -86,3 +86,15 @@ def test_failed_cells_are_listed(tmp_path) -> None:
     settings = {"preset": "quick", "failed_cells": ["usb_insertion/late-aug/seed1"]}
     md = write_report(StudyResults("fake", _records(), settings), tmp_path)["markdown"].read_text()
     assert "**Failed cells**" in md and "`usb_insertion/late-aug/seed1`" in md
+
+
+def test_per_seed_counts_are_listed_when_there_are_several_seeds(tmp_path) -> None:
+    md = write_report(StudyResults("fake", _records(), {"preset": "full"}), tmp_path)["markdown"].read_text()
+    seeds = md.split("## Per training seed")[1].split("![success rates]")[0]
+    row = next(line for line in seeds.splitlines() if line.startswith("| Plug in socket | early | no |"))
+    assert "| not run | 3/4, 2/4 |" in row  # no train-scene early cell; held-out: seed 0 3/4, seed 1 2/4
+    card = next(line for line in seeds.splitlines() if line.startswith("| Card swiping | late | yes |"))
+    assert card.endswith("| not run | not run | 1/2, — |")  # seed 1 never evaluated this cell
+    one_seed = [r for r in _records() if r.seed == 0]
+    md = write_report(StudyResults("fake", one_seed, {"preset": "full"}), tmp_path)["markdown"].read_text()
+    assert "## Per training seed" not in md
