@@ -121,6 +121,31 @@ def _seed_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
     return lines
 
 
+def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
+    """Each fusion minus rgb (same task, aug, seed and condition), in points, seed by seed.
+
+    Within a seed and condition every row is scored on the same initial states, so these differences are
+    paired; their spread over seeds is the honest measure of whether a fusion helps.
+    """
+    rates = {(r.task, r.fusion, r.aug, r.condition, r.seed): 100.0 * sum(r.successes) / max(len(r.successes), 1)
+             for r in records}
+    seeds = sorted({r.seed for r in records})
+    keys = sorted({(t, f, a) for (t, f, a, _c, _s) in rates if f != "rgb"},
+                  key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
+    lines = ["| Task | Fusion − rgb | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+             "|---|---|---|" + "---|" * len(conditions)]
+    for t, f, a in keys:
+        vals = []
+        for c in conditions:
+            diffs = [rates[(t, f, a, c, sd)] - rates[(t, "rgb", a, c, sd)] for sd in seeds
+                     if (t, f, a, c, sd) in rates and (t, "rgb", a, c, sd) in rates]
+            vals.append(f"{', '.join(f'{d:+.0f}' for d in diffs)} (mean {sum(diffs) / len(diffs):+.0f})"
+                        if diffs else "not run")
+        if any(v != "not run" for v in vals):
+            lines.append(f"| {TASK_TITLES[t]} | {f} | {'yes' if a else 'no'} | " + " | ".join(vals) + " |")
+    return lines if len(lines) > 2 else []
+
+
 def render_markdown(results: StudyResults) -> str:
     pooled = pool(results.records)
     tasks = _tasks(results.records)
@@ -178,6 +203,17 @@ def render_markdown(results: StudyResults) -> str:
             "trained with different seeds differ, which the intervals do not cover.",
             "",
             *_seed_table(results.records, conditions),
+            "",
+        ]
+    vs_rgb = _vs_rgb_table(results.records, conditions)
+    if vs_rgb:
+        out += [
+            "## Normals against RGB, seed by seed (percentage points)",
+            "",
+            "Each fusion's success rate minus rgb's with the same augmentation, training seed and condition "
+            "(the same initial states), one number per seed.",
+            "",
+            *vs_rgb,
             "",
         ]
     out += [

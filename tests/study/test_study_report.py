@@ -98,3 +98,15 @@ def test_per_seed_counts_are_listed_when_there_are_several_seeds(tmp_path) -> No
     one_seed = [r for r in _records() if r.seed == 0]
     md = write_report(StudyResults("fake", one_seed, {"preset": "full"}), tmp_path)["markdown"].read_text()
     assert "## Per training seed" not in md
+
+
+def test_differences_to_rgb_are_paired_by_seed(tmp_path) -> None:
+    md = write_report(StudyResults("fake", _records(), {"preset": "full"}), tmp_path)["markdown"].read_text()
+    section = md.split("## Normals against RGB, seed by seed")[1].split("![success rates]")[0]
+    row = next(line for line in section.splitlines() if line.startswith("| Plug in socket | early | no |"))
+    # held-out: seed 0 3/4 - 1/4 = +50 points, seed 1 2/4 - 0/4 = +50; no early cell in the training scene
+    assert "| not run | +50, +50 (mean +50) |" in row
+    assert "Card swiping" not in section  # late on card_swipe has no rgb cell to compare with
+    rgb_only = [r for r in _records() if r.fusion == "rgb"]
+    md = write_report(StudyResults("fake", rgb_only, {"preset": "full"}), tmp_path)["markdown"].read_text()
+    assert "## Normals against RGB" not in md
