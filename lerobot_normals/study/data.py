@@ -10,6 +10,7 @@ import logging
 import shutil
 from pathlib import Path
 
+from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
 from lerobot_normals.study.grid import dataset_dir
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
@@ -26,6 +27,12 @@ def ensure_dataset(
     base = dataset_dir(work_dir, task, appearance, episodes, image_size)
     root = base / "dataset"
     if is_done(base):
+        made_with = read_marker(base).get("state_convention")
+        if made_with != STATE_CONVENTION:
+            raise ValueError(
+                f"data {base}: generated with the sim state encoding {made_with!r}, the code now writes "
+                f"{STATE_CONVENTION!r}; use a new --name (or --work_dir) so old and new data are not mixed"
+            )
         logger.info("data %s: done, reused", base.name)
         return Path(read_marker(base)["root"])
     # Unfinished: remove whatever a killed run left (generate refuses an existing root).
@@ -46,6 +53,7 @@ def ensure_dataset(
     )
     wall = run_logged(cmd, base / "generate.log", what=f"generate {task}/{appearance}")
     write_marker(base, {"root": str(root), "task": task, "appearance": appearance, "episodes": episodes,
-                        "image_size": image_size, "seed": seed, "wall_s": wall})
+                        "image_size": image_size, "seed": seed, "wall_s": wall,
+                        "state_convention": STATE_CONVENTION})
     logger.info("data %s: generated in %.0f s", base.name, wall)
     return root

@@ -12,6 +12,7 @@ import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
 from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
@@ -34,6 +35,8 @@ class TrainSettings:
     estimator: str = "depth"
     estimator_options: dict | None = None
     image_size: int = 128
+    # the sim's state encoding: cells trained on data with another encoding are never reused
+    state_convention: str = STATE_CONVENTION
 
 
 def fisheye_intrinsics(image_size: int) -> list[list[float]]:

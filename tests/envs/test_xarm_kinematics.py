@@ -17,6 +17,8 @@ from lerobot_normals.robots.xarm.transforms import (
     matrix_to_rpy,
     rotvec_to_matrix,
     rpy_to_matrix,
+    state_rpy,
+    wrap_angles,
 )
 
 # UFACTORY xArm 7 modified-DH table (Craig convention): (a_{i-1} [m], alpha_{i-1} [rad], d_i [m]).
@@ -118,3 +120,33 @@ def test_matrix_to_rotvec_near_zero_and_pi(angle: float) -> None:
     rotvec = angle * axis
     got = matrix_to_rotvec(rotvec_to_matrix(rotvec))
     np.testing.assert_allclose(got, rotvec, atol=1e-7)
+
+
+def test_wrap_angles_moves_into_center_plus_minus_pi() -> None:
+    a = np.array([-math.pi, -3.0, 0.0, 3.0, math.pi, 7.0])
+    out = wrap_angles(a, math.pi)
+    assert np.all(out >= 0.0) and np.all(out < 2 * math.pi)
+    np.testing.assert_allclose(np.cos(out), np.cos(a), atol=1e-12)  # same angles, other branch
+    np.testing.assert_allclose(np.sin(out), np.sin(a), atol=1e-12)
+    np.testing.assert_allclose(wrap_angles([0.1, -0.1], 0.0), [0.1, -0.1])
+    np.testing.assert_allclose(wrap_angles([math.pi + 0.1, math.pi - 0.1], 0.0), [-math.pi + 0.1, math.pi - 0.1])
+
+
+@pytest.mark.parametrize("tilt", [-1e-4, 1e-4, -0.2, 0.2])
+def test_state_rpy_is_continuous_through_the_tool_pointing_down(tilt: float) -> None:
+    """matrix_to_rpy flips between roll +pi and -pi around the downward pose; state_rpy does not."""
+    R = rpy_to_matrix([math.pi + tilt, 0.05, -0.3])
+    assert abs(matrix_to_rpy(R)[0]) == pytest.approx(math.pi - abs(tilt), abs=1e-9)  # sign flips with tilt
+    rpy = state_rpy(R)
+    np.testing.assert_allclose(rpy, [math.pi + tilt, 0.05, -0.3], atol=1e-9)
+    np.testing.assert_allclose(rpy_to_matrix(rpy), R, atol=1e-12)  # the same rotation
+
+
+def test_state_rpy_round_trips_any_rotation_for_any_center() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        R = rpy_to_matrix(rng.uniform([-3.1, -1.5, -3.1], [3.1, 1.5, 3.1]))
+        center = rng.uniform(-4.0, 4.0, 3)
+        rpy = state_rpy(R, center)
+        np.testing.assert_allclose(rpy_to_matrix(rpy), R, atol=1e-9)
+        assert np.all(rpy >= center - math.pi - 1e-12) and np.all(rpy < center + math.pi + 1e-12)

@@ -183,3 +183,16 @@ def test_geometry_shift_moves_fixture_and_expert_copes() -> None:
         assert _run_expert(s, 4) is not None
     finally:
         s.close()
+
+
+def test_state_roll_does_not_flip_sign_while_the_tool_points_down(sim: XArmInsertionSim) -> None:
+    """The working pose has roll near pi, where raw roll/pitch/yaw flip between +-pi at every tilt."""
+    rolls = []
+    for seed in (5, 6):
+        sim.reset(seed=seed)
+        for _ in range(30):
+            sim.apply_action(sim.expert_action())
+            rolls.append(float(sim.state()[3]))
+    rolls = np.array(rolls)
+    assert np.all(np.abs(rolls - math.pi) < 0.6), f"roll left the band around pi: {rolls.min():.3f}..{rolls.max():.3f}"
+    assert np.max(np.abs(np.diff(rolls))) < 0.3  # no 2 pi jumps between steps

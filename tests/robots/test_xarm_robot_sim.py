@@ -41,6 +41,24 @@ def test_defaults_give_a_working_sim_robot(sim_robot):
     assert list(sim_robot.action_features) == list(ACTION_KEYS)
 
 
+def test_observed_orientation_is_wrapped_around_the_configured_center(sim_robot):
+    obs = sim_robot.get_observation()
+    rpy = np.array([obs["ee_roll.pos"], obs["ee_pitch.pos"], obs["ee_yaw.pos"]])
+    assert abs(rpy[0] - np.pi) < 0.6  # default center: tool down, roll near +pi, never -pi
+    R = rpy_to_matrix(rpy)
+    default = sim_robot.config.state_rpy_center
+    sim_robot.config.state_rpy_center = (0.0, 0.0, 0.0)  # the controller's own [-pi, pi) branch
+    try:
+        obs = sim_robot.get_observation()
+    finally:
+        sim_robot.config.state_rpy_center = default
+    other = np.array([obs["ee_roll.pos"], obs["ee_pitch.pos"], obs["ee_yaw.pos"]])
+    assert np.all(np.abs(other) <= np.pi)
+    np.testing.assert_allclose(rpy_to_matrix(other), R, atol=1e-5)  # same pose, other branch
+    with pytest.raises(ValueError, match="state_rpy_center"):
+        XArmConfig(backend="sim", state_rpy_center=(0.0, float("nan"), 0.0))
+
+
 def test_tool_frame_delta_moves_the_sim_tcp(sim_robot):
     before = sim_robot.get_observation()
     p0 = np.array([before["ee_x.pos"], before["ee_y.pos"], before["ee_z.pos"]])

@@ -184,3 +184,25 @@ def test_report_names_the_code_each_cell_was_trained_with(tmp_path, fake, monkey
     assert commits == {"abc1234-dirty": ["plug_in_socket/rgb-noaug/seed0"], "def5678": ["plug_in_socket/late-noaug/seed0"]}
     md = out["markdown"].read_text()
     assert "`abc1234-dirty` (1 cell); `def5678` (1 cell)" in md
+
+
+def test_data_and_cells_made_with_an_older_state_encoding_are_not_reused(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    cfg.fail_fast = True
+    runner.run_study(cfg)
+    work = tmp_path / "work"
+    data_marker = next((work / "data").iterdir()) / MARKER
+    train_marker = work / "train" / "plug_in_socket" / "rgb-noaug" / "seed0" / MARKER
+    for marker, field in ((data_marker, "state_convention"), (train_marker, "settings")):
+        payload = json.loads(marker.read_text())
+        if field == "settings":
+            payload["settings"].pop("state_convention")  # as written before the encoding was recorded
+        else:
+            payload.pop(field)
+        original = marker.read_text()
+        marker.write_text(json.dumps(payload))
+        with pytest.raises(ValueError, match="state encoding" if field != "settings" else "other settings"):
+            runner.run_study(cfg)
+        marker.write_text(original)
+    runner.run_study(cfg)  # both markers restored: reused again

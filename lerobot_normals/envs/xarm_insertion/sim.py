@@ -37,9 +37,9 @@ from lerobot_normals.envs.xarm_insertion.scene import CONTROL_HZ, N_DISTRACTORS,
 from lerobot_normals.envs.xarm_insertion.tasks import TaskSpec, get_task, tip_in_fixture
 from lerobot_normals.robots.xarm.transforms import (
     matrix_to_rotvec,
-    matrix_to_rpy,
     rotvec_to_matrix,
     rpy_to_matrix,
+    state_rpy,
 )
 
 __all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES"]
@@ -256,7 +256,7 @@ class XArmInsertionSim:
         gap = float(np.mean(self.data.qpos[self._finger_qadr]))
         lo = hw if self.grasped else 0.0
         grip = np.clip((_FINGER_OPEN - gap) / (_FINGER_OPEN - lo), 0.0, 1.0)
-        return np.concatenate([tcp[:3, 3], matrix_to_rpy(tcp[:3, :3]), [grip]]).astype(np.float32)
+        return np.concatenate([tcp[:3, 3], state_rpy(tcp[:3, :3]), [grip]]).astype(np.float32)
 
     def _render(self, segmentation: bool = False):
         """Render the pinhole view once per control step (cached: observation, normals and mask share it)."""

@@ -7,10 +7,13 @@ One config for both backends: ``backend=sdk`` drives the real arm through xarm-p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.cameras import CameraConfig
 from lerobot.robots.config import RobotConfig
+
+from .transforms import STATE_RPY_CENTER
 
 # Feature names shared with the sim suite's datasets: keep them in sync (see envs/xarm_insertion).
 EE_POSE_KEYS: tuple[str, ...] = ("ee_x.pos", "ee_y.pos", "ee_z.pos", "ee_roll.pos", "ee_pitch.pos", "ee_yaw.pos")
@@ -60,6 +63,10 @@ class XArmConfig(RobotConfig):
 
     # Policy / record rate. The servo loop interpolates between these steps.
     fps: int = 6
+    # Observed roll/pitch/yaw are reported within pi of this orientation (rad), so the state is continuous
+    # around the working pose. Default: the tool pointing down (roll pi), where the controller's own
+    # angles flip between +pi and -pi. Set it to your task's nominal tool orientation.
+    state_rpy_center: tuple[float, float, float] = STATE_RPY_CENTER
     # Host-side servo streaming rate (set_servo_cartesian in servo mode 1), backend=sdk.
     servo_hz: float = 100.0
 
@@ -116,6 +123,8 @@ class XArmConfig(RobotConfig):
             )
         if self.fps <= 0:
             raise ValueError(f"robot.fps={self.fps} must be > 0")
+        if len(self.state_rpy_center) != 3 or not all(math.isfinite(float(a)) for a in self.state_rpy_center):
+            raise ValueError(f"robot.state_rpy_center={self.state_rpy_center} must be 3 finite angles in radians")
         if self.servo_hz < self.fps:
             raise ValueError(f"robot.servo_hz={self.servo_hz} must be >= robot.fps={self.fps}")
         if self.image_size <= 0:

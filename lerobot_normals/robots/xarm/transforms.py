@@ -3,6 +3,8 @@
 Conventions
 - A pose is ``(p, R)``: position in metres (3,) and rotation matrix (3, 3), base frame.
 - Roll/pitch/yaw follow the xArm controller: ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
+- Observed orientations (``ee_roll/pitch/yaw.pos``) are wrapped into ``center ± pi`` with
+  ``center = STATE_RPY_CENTER`` (roll pi: the tool pointing down), see :func:`state_rpy`.
 - An end-effector-frame (tool-frame) delta ``(dp, dR)`` is applied by right-multiplication:
   ``p' = p + R @ dp``, ``R' = R @ dR``. Its rotation part travels as roll/pitch/yaw of ``dR``
   (the action keys ``delta_roll/pitch/yaw.pos``), the same convention as the simulator.
@@ -40,6 +42,35 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
         roll = 0.0
         yaw = np.arctan2(-R[0, 1], R[1, 1])
     return np.array([roll, pitch, yaw])
+
+
+#: Orientation around which observed roll/pitch/yaw are continuous: the tool pointing straight down
+#: (z axis along -z of the base), the working pose of table-top insertion. There ``matrix_to_rpy``
+#: gives roll = +-pi, flipping sign with every tiny tilt, which would make the roll state a random
+#: +-pi (a 2 pi jump, several standard deviations after normalisation) in every recorded dataset.
+STATE_RPY_CENTER: tuple[float, float, float] = (np.pi, 0.0, 0.0)
+
+
+#: How observed states encode the pose (the sim's and the robot's at the default center); the study
+#: records it so data made with an older encoding is never mixed with new (before it, roll was the raw
+#: [-pi, pi) angle, a random +-pi near the working pose).
+STATE_CONVENTION = "tcp xyz (m), rpy wrapped into (pi, 0, 0) +- pi (rad), gripper 0..1"
+
+
+def wrap_angles(angles, center) -> np.ndarray:
+    """Angles (rad) moved by multiples of 2 pi into ``[center - pi, center + pi)``, element-wise."""
+    angles = np.asarray(angles, dtype=float)
+    center = np.broadcast_to(np.asarray(center, dtype=float), angles.shape)
+    return center + np.mod(angles - center + np.pi, 2.0 * np.pi) - np.pi
+
+
+def state_rpy(R: np.ndarray, center=STATE_RPY_CENTER) -> np.ndarray:
+    """Roll/pitch/yaw of ``R`` for observations: continuous for orientations within pi of ``center``.
+
+    Same rotation as :func:`matrix_to_rpy` (``rpy_to_matrix`` of either gives ``R``); only the branch
+    of each angle differs. Pitch stays in [-pi/2, pi/2] whatever the center's pitch.
+    """
+    return wrap_angles(matrix_to_rpy(R), center)
 
 
 def rotvec_to_matrix(rv) -> np.ndarray:

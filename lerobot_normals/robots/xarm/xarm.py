@@ -34,7 +34,7 @@ from .config_xarm import (
     WRIST_KEY,
     XArmConfig,
 )
-from .transforms import matrix_to_rpy, relative_ee_delta, rpy_to_matrix
+from .transforms import matrix_to_rpy, relative_ee_delta, rpy_to_matrix, state_rpy
 
 logger = logging.getLogger(__name__)
 
@@ -168,7 +168,8 @@ class XArm(Robot):
         state = self.backend.read_state()
         self.last_state = state
         obs: dict[str, Any] = {}
-        for key, value in zip(EE_POSE_KEYS, [*state.position, *matrix_to_rpy(state.rotation)], strict=True):
+        rpy = state_rpy(state.rotation, self.config.state_rpy_center)
+        for key, value in zip(EE_POSE_KEYS, [*state.position, *rpy], strict=True):
             obs[key] = float(value)
         obs[GRIPPER_KEY] = float(state.gripper)
         obs.update(self.backend.read_images())
