@@ -16,12 +16,19 @@ class StepFailed(RuntimeError):
 
 
 def source_commit() -> str | None:
-    """The git commit of the code a step runs (``-dirty`` when uncommitted changes exist); None outside git."""
+    """The git commit of the code a step runs, ``-dirty`` when the package has uncommitted changes.
+
+    Only the package's own files count (a README edit does not make a run dirty); None outside git.
+    """
+    package = Path(__file__).resolve().parents[1]
     try:
-        return subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], capture_output=True,
-                              text=True, check=True, cwd=Path(__file__).resolve().parent).stdout.strip() or None
+        head = subprocess.run(["git", "rev-parse", "--short=7", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=package).stdout.strip()
+        changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+                                 capture_output=True, text=True, check=True, cwd=package).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None
+    return f"{head}-dirty" if changed else head or None
 
 
 def python_module_cmd(module: str, *args: str) -> list[str]:

@@ -206,3 +206,24 @@ def test_data_and_cells_made_with_an_older_state_encoding_are_not_reused(tmp_pat
             runner.run_study(cfg)
         marker.write_text(original)
     runner.run_study(cfg)  # both markers restored: reused again
+
+
+def test_source_commit_is_dirty_only_for_changes_to_the_package(monkeypatch) -> None:
+    import subprocess
+
+    from lerobot_normals.study import subproc
+
+    calls = []
+
+    def fake_run(cmd, **kwargs):
+        calls.append((cmd, kwargs["cwd"]))
+        out = "abc1234\n" if "rev-parse" in cmd else status
+        return subprocess.CompletedProcess(cmd, 0, stdout=out, stderr="")
+
+    monkeypatch.setattr(subproc.subprocess, "run", fake_run)
+    status = ""
+    assert subproc.source_commit() == "abc1234"
+    status = " M lerobot_normals/study/grid.py\n"
+    assert subproc.source_commit() == "abc1234-dirty"
+    package = Path(subproc.__file__).resolve().parents[1]
+    assert all(cwd == package for _, cwd in calls) and calls[-1][0][-2:] == ["--", "."]  # scoped to the package
