@@ -31,7 +31,8 @@ def ensure_dataset(
         if made_with != STATE_CONVENTION:
             raise ValueError(
                 f"data {base}: generated with the sim state encoding {made_with!r}, the code now writes "
-                f"{STATE_CONVENTION!r}; use a new --name (or --work_dir) so old and new data are not mixed"
+                f"{STATE_CONVENTION!r}; use a new --name (or --work_dir) so old and new data are not mixed, or "
+                f"delete {Path(work_dir)} to redo the study"
             )
         logger.info("data %s: done, reused", base.name)
         return Path(read_marker(base)["root"])

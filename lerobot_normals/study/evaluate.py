@@ -48,7 +48,8 @@ def ensure_evaluated(
         done_n = read_marker(cell.eval_dir(work_dir, c)).get("n_episodes")
         if done_n != n_episodes:
             raise ValueError(f"eval {cell.id}/{c}: finished with {done_n} episodes, now {n_episodes} are asked; "
-                             "use a new --name (or --work_dir) for a study with other settings")
+                             "use a new --name (or --work_dir) for a study with other settings, or delete "
+                             f"{Path(work_dir)} to redo the study")
     jobs = []
     for cond in todo:
         env = {"task": cell.task, "image_size": int(image_size), **condition_env_kwargs(cond)}

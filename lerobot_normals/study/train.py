@@ -106,7 +106,8 @@ def ensure_trained(
         if marker.get("settings", asdict(s)) != asdict(s):
             raise ValueError(
                 f"train {cell.id}: finished with other settings ({marker['settings']}) than now ({asdict(s)}); "
-                "use a new --name (or --work_dir) for a study with other settings"
+                f"use a new --name (or --work_dir) for a study with other settings, or delete {Path(work_dir)} "
+                "to redo the study"
             )
         logger.info("train %s: done, reused", cell.id)
         return Path(marker["policy_dir"])
