@@ -90,14 +90,21 @@ def _paper_table(table: str, pooled: dict, tasks: list[str]) -> list[str]:
     return lines
 
 
+def _rows(keys) -> list[tuple[str, str, bool]]:
+    """(task, fusion, aug) rows in table order: by task, then without aug before with, then by fusion."""
+    return sorted(set(keys), key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
+
+
+def _row(task: str, fusion: str, aug: bool, vals: list[str]) -> str:
+    return f"| {TASK_TITLES[task]} | {fusion} | {'yes' if aug else 'no'} | " + " | ".join(vals) + " |"
+
+
 def _full_table(pooled: dict, tasks: list[str], conditions: list[str]) -> list[str]:
     lines = ["| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
              "|---|---|---|" + "---|" * len(conditions)]
-    keys = sorted({(t, f, a) for (t, f, a, _c) in pooled},
-                  key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
-    for t, f, a in keys:
+    for t, f, a in _rows((t, f, a) for (t, f, a, _c) in pooled):
         vals = [pooled[(t, f, a, c)].fmt() if (t, f, a, c) in pooled else "not run" for c in conditions]
-        lines.append(f"| {TASK_TITLES[t]} | {f} | {'yes' if a else 'no'} | " + " | ".join(vals) + " |")
+        lines.append(_row(t, f, a, vals))
     return lines
 
 
@@ -109,15 +116,13 @@ def _seed_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
     seeds = sorted({r.seed for r in records})
     lines = ["| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
              "|---|---|---|" + "---|" * len(conditions)]
-    keys = sorted({(t, f, a) for (t, f, a, _c) in by_key},
-                  key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
-    for t, f, a in keys:
+    for t, f, a in _rows((t, f, a) for (t, f, a, _c) in by_key):
         vals = []
         for c in conditions:
             per_seed = by_key.get((t, f, a, c), {})
             vals.append(", ".join(f"{sum(per_seed[sd])}/{len(per_seed[sd])}" if sd in per_seed else "—"
                                   for sd in seeds) if per_seed else "not run")
-        lines.append(f"| {TASK_TITLES[t]} | {f} | {'yes' if a else 'no'} | " + " | ".join(vals) + " |")
+        lines.append(_row(t, f, a, vals))
     return lines
 
 
@@ -130,11 +135,9 @@ def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]
     rates = {(r.task, r.fusion, r.aug, r.condition, r.seed): 100.0 * sum(r.successes) / max(len(r.successes), 1)
              for r in records}
     seeds = sorted({r.seed for r in records})
-    keys = sorted({(t, f, a) for (t, f, a, _c, _s) in rates if f != "rgb"},
-                  key=lambda k: (TASKS.index(k[0]), k[2], FUSIONS.index(k[1])))
     lines = ["| Task | Fusion − rgb | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
              "|---|---|---|" + "---|" * len(conditions)]
-    for t, f, a in keys:
+    for t, f, a in _rows((t, f, a) for (t, f, a, _c, _s) in rates if f != "rgb"):
         vals = []
         for c in conditions:
             diffs = [rates[(t, f, a, c, sd)] - rates[(t, "rgb", a, c, sd)] for sd in seeds
@@ -142,7 +145,7 @@ def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]
             vals.append(f"{', '.join(f'{d:+.0f}' for d in diffs)} (mean {sum(diffs) / len(diffs):+.0f})"
                         if diffs else "not run")
         if any(v != "not run" for v in vals):
-            lines.append(f"| {TASK_TITLES[t]} | {f} | {'yes' if a else 'no'} | " + " | ".join(vals) + " |")
+            lines.append(_row(t, f, a, vals))
     return lines if len(lines) > 2 else []
 
 
