@@ -257,14 +257,25 @@ _COLOURS = {("rgb", False): (120, 120, 120), ("rgb", True): (60, 60, 60), ("earl
             ("normal", False): (0, 158, 115), ("normal", True): (0, 100, 70)}
 
 
+SEED_DOT = (255, 255, 255)
+
+
 def plot_png(results: StudyResults, path: str | Path) -> Path:
     """Grouped bars (one group per task and condition) with 95% Wilson whiskers, drawn with PIL.
+
+    With several training seeds, a dot per seed marks its own rate on the bar (the spread the pooled
+    interval does not show).
 
     PIL rather than matplotlib because matplotlib is not a dependency of this project yet.
     """
     from PIL import Image, ImageDraw
 
     pooled = pool(results.records)
+    per_seed: dict[tuple[str, str, bool, str], list[float]] = defaultdict(list)
+    for rec in results.records:
+        if rec.successes:
+            per_seed[(rec.task, rec.fusion, rec.aug, rec.condition)].append(sum(rec.successes) / len(rec.successes))
+    several_seeds = len({rec.seed for rec in results.records}) > 1
     tasks = _tasks(results.records)
     conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]
     series = sorted({(f, a) for (_t, f, a, _c) in pooled}, key=lambda k: (k[1], FUSIONS.index(k[0])))
@@ -279,7 +290,8 @@ def plot_png(results: StudyResults, path: str | Path) -> Path:
         y = y0 - plot_h * pct / 100
         d.line([(left, y), (width - 170, y)], fill=(225, 225, 225))
         d.text((left - 32, y - 6), f"{pct}%", fill="black")
-    d.text((left, 8), f"success rate, 95% Wilson CI ({results.name})", fill="black")
+    dots = "; dots: single training seeds" if several_seeds else ""
+    d.text((left, 8), f"success rate, 95% Wilson CI{dots} ({results.name})", fill="black")
     x = left + 10
     for t, c in groups:
         gx = x
@@ -293,6 +305,9 @@ def plot_png(results: StudyResults, path: str | Path) -> Path:
                 d.line([(cx, y0 - plot_h * lo), (cx, y0 - plot_h * hi)], fill="black", width=1)
                 for v in (lo, hi):
                     d.line([(cx - 3, y0 - plot_h * v), (cx + 3, y0 - plot_h * v)], fill="black")
+                for v in per_seed[(t, f, a, c)] if several_seeds else []:
+                    yv = y0 - plot_h * v
+                    d.ellipse([cx - 2, yv - 2, cx + 2, yv + 2], fill=SEED_DOT, outline="black")
             x += bar_w
         d.text((gx, y0 + 6), TASK_TITLES[t].split()[0][:8], fill="black")
         d.text((gx, y0 + 20), c[:8], fill="black")

@@ -110,3 +110,18 @@ def test_differences_to_rgb_are_paired_by_seed(tmp_path) -> None:
     rgb_only = [r for r in _records() if r.fusion == "rgb"]
     md = write_report(StudyResults("fake", rgb_only, {"preset": "full"}), tmp_path)["markdown"].read_text()
     assert "## Normals against RGB" not in md
+
+
+def test_plot_marks_each_seed_when_there_are_several(tmp_path) -> None:
+    from lerobot_normals.study.report import SEED_DOT, plot_png
+
+    def white_inside_bars(records) -> int:
+        img = Image.open(plot_png(StudyResults("fake", records, {}), tmp_path / "p.png")).convert("RGB")
+        early = (86, 180, 233)
+        px = img.load()
+        # white pixels with bar colour 3 px left and right of them: a dot drawn on a bar
+        return sum(1 for x in range(3, img.width - 3) for y in range(img.height)
+                   if px[x, y] == SEED_DOT and px[x - 3, y] == early and px[x + 3, y] == early)
+
+    assert white_inside_bars(_records()) > 0  # two seeds: dots on the early bar
+    assert white_inside_bars([r for r in _records() if r.seed == 0]) == 0  # one seed: bars only
