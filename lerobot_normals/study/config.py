@@ -73,6 +73,9 @@ class TrainOptions:
     # DataLoader worker processes for lerobot-train: decoding the PNG frames, not the (cached) network,
     # is what a frozen-encoder step waits for on a CPU. Speed only: samples and their order are the same.
     num_workers: int = 2
+    # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
+    # (a result setting: cells trained with other options are never reused)
+    policy_options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -124,6 +127,14 @@ class StudyConfig:
 
         if self.estimator not in ESTIMATOR_REGISTRY:
             raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")
+        if self.train.policy_options:
+            from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+            known = {f.name for f in fields(VisuoNormalConfig)}
+            unknown = sorted(set(self.train.policy_options) - known)
+            if unknown:
+                raise ValueError(f"train.policy_options: {unknown} are not visuo_normal options; "
+                                 f"see `lerobot-train --policy.type=visuo_normal --help`")
         bad = [c for c in self.eval.conditions if c not in CONDITIONS]
         if bad:
             raise ValueError(f"unknown eval condition(s) {bad}; valid: {list(CONDITIONS)}")

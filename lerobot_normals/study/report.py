@@ -177,7 +177,8 @@ def render_markdown(results: StudyResults) -> str:
         f"({s.get('episodes')} per task and appearance).",
         f"- Policy: `visuo_normal`, frozen randomly initialised ResNet-18, transformer action-chunking head "
         f"(chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
-        f"trained with LeRobot's `lerobot-train`.",
+        f"trained with LeRobot's `lerobot-train`"
+        + (f"; policy options {s['policy_options']}." if s.get("policy_options") else "."),
         f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '')}",
         f"- Augmented rows train on demos rendered with a green screen, whose background is keyed out and "
         f"replaced by procedural textures with probability {s.get('greenscreen_p')} per frame.",

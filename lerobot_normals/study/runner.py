@@ -59,6 +59,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "greenscreen_p": cfg.train.greenscreen_p,
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
+        "policy_options": dict(cfg.train.policy_options),
         "estimator": cfg.estimator,
         "estimator_options": dict(cfg.estimator_options),
         "estimator_note": ESTIMATOR_NOTES.get(
@@ -76,7 +77,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     settings = TrainSettings(steps=cfg.train.steps, batch_size=cfg.train.batch_size, chunk_size=cfg.train.chunk_size,
                              log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
-                             image_size=cfg.data.image_size)
+                             image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None)
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
@@ -37,6 +37,37 @@ class TrainSettings:
     image_size: int = 128
     # the sim's state encoding: cells trained on data with another encoding are never reused
     state_convention: str = STATE_CONVENTION
+    # extra `--policy.<key>=<value>` flags for lerobot-train (head size, history, ...), e.g. for ablations
+    policy_options: dict | None = None
+
+    def matches(self, recorded: dict) -> bool:
+        """Whether a finished cell's recorded settings are these.
+
+        A field added after the cell was trained counts at its default (new fields default to the old
+        behaviour), except the state encoding: a cell that did not record it used the raw angles.
+        """
+        filled = {"state_convention": LEGACY_STATE_CONVENTION}
+        filled.update({f.name: f.default for f in fields(self) if f.default is not MISSING and f.name not in filled})
+        return {**filled, **recorded} == asdict(self)
+
+
+#: What cells trained before the state encoding was recorded used.
+LEGACY_STATE_CONVENTION = "raw controller rpy in [-pi, pi)"
+
+#: Policy flags the study sets from the cell itself: ``policy_options`` may not override them.
+STUDY_POLICY_FLAGS = frozenset({
+    "type", "fusion", "device", "push_to_hub", "encoder_init", "freeze_encoder", "chunk_size", "n_action_steps",
+    "optimizer_lr", "feature_cache", "normal_estimator", "normal_estimator_depth_unit",
+    "normal_estimator_intrinsics", "normal_estimator_options", "greenscreen_p", "greenscreen_backgrounds",
+})
+
+
+def _flag_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple, dict)):
+        return json.dumps(value)
+    return str(value)
 
 
 def fisheye_intrinsics(image_size: int) -> list[list[float]]:
@@ -88,6 +119,11 @@ def train_argv(
         ]
         if s.estimator_options:
             argv.append(f"--policy.normal_estimator_options={json.dumps(s.estimator_options)}")
+    for key, value in (s.policy_options or {}).items():
+        if key in STUDY_POLICY_FLAGS:
+            raise ValueError(f"train.policy_options: --policy.{key} is set by the study itself (from the cell or "
+                             f"another --train/--estimator option); the options it takes are any others")
+        argv.append(f"--policy.{key}={_flag_value(value)}")
     if cell.aug and cell.fusion != "normal":
         # the policy's greenscreen_augment step: chroma-keys the green background of training frames.
         # Normal-only policies see no RGB (the policy refuses greenscreen_p there): their "aug" row differs
@@ -103,7 +139,7 @@ def ensure_trained(
     cell_dir = cell.train_dir(work_dir)
     if is_done(cell_dir):
         marker = read_marker(cell_dir)
-        if marker.get("settings", asdict(s)) != asdict(s):
+        if not s.matches(marker.get("settings", asdict(s))):
             raise ValueError(
                 f"train {cell.id}: finished with other settings ({marker['settings']}) than now ({asdict(s)}); "
                 f"use a new --name (or --work_dir) for a study with other settings, or delete {Path(work_dir)} "

@@ -6,7 +6,7 @@ import draccus
 import pytest
 from draccus.utils import ParsingError
 
-from lerobot_normals.study.config import PRESETS, StudyConfig
+from lerobot_normals.study.config import PRESETS, StudyConfig, TrainOptions
 from lerobot_normals.study.evaluate import eval_seed
 from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS, Cell, data_appearance, expand_grid
 
@@ -77,3 +77,11 @@ def test_bad_preset_or_condition_is_rejected() -> None:
     with pytest.raises(ParsingError) as err:
         draccus.parse(config_class=StudyConfig, args=["--preset=quick", "--eval.conditions=[night]"])
     assert "night" in str(err.value.__cause__ or err.value)
+
+
+def test_policy_options_parse_from_the_command_line_and_typos_are_refused() -> None:
+    cfg = draccus.parse(config_class=StudyConfig,
+                        args=["--preset=quick", "--train.policy_options={n_layers: 2, dim_feedforward: 512}"])
+    assert cfg.train.policy_options == {"n_layers": 2, "dim_feedforward": 512}
+    with pytest.raises(ValueError, match=r"\['n_layer'\] are not visuo_normal options"):
+        StudyConfig(preset="quick", train=TrainOptions(policy_options={"n_layer": 2}))

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import types
+from dataclasses import asdict
 
+import pytest
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
@@ -71,3 +73,24 @@ def test_train_flags_per_cell(tmp_path) -> None:
     assert "31.5" in K  # principal point of a 64 px camera, 0-based pixel centres
     assert "--num_workers=0" in rgb
     assert "--num_workers=2" in train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o", s, 2)
+
+
+def test_policy_options_become_lerobot_train_flags_and_the_study_s_own_flags_are_refused(tmp_path) -> None:
+    s = TrainSettings(steps=5, batch_size=2, image_size=64,
+                      policy_options={"n_layers": 2, "use_state": False, "late_fusion_hidden_dim": 256})
+    argv = train_argv(Cell("plug_in_socket", "late", False, 0), tmp_path, tmp_path / "o", s)
+    assert {"--policy.n_layers=2", "--policy.use_state=false", "--policy.late_fusion_hidden_dim=256"} <= set(argv)
+    s.policy_options = {"fusion": "rgb"}
+    with pytest.raises(ValueError, match="--policy.fusion is set by the study"):
+        train_argv(Cell("plug_in_socket", "late", False, 0), tmp_path, tmp_path / "o", s)
+
+
+def test_recorded_settings_match_when_only_newer_fields_are_missing() -> None:
+    s = TrainSettings(steps=5, batch_size=2, image_size=64)
+    recorded = asdict(s)
+    assert s.matches(recorded)
+    older = {k: v for k, v in recorded.items() if k != "policy_options"}  # made before the field existed
+    assert s.matches(older)
+    assert not s.matches({k: v for k, v in older.items() if k != "state_convention"})  # raw angles back then
+    assert not s.matches({**recorded, "policy_options": {"n_layers": 2}})
+    assert not s.matches({**recorded, "steps": 6})
