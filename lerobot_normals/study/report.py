@@ -149,6 +149,14 @@ def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]
     return lines if len(lines) > 2 else []
 
 
+def _head_text(head: dict | None) -> str:
+    """The head's size for the setting line ("" for reports of cells that did not record it)."""
+    if not head:
+        return ""
+    return (f"{head['n_layers']} layers of width {head['dim_model']}, {head['n_heads']} heads, feed-forward "
+            f"{head['dim_feedforward']}; ")
+
+
 def render_markdown(results: StudyResults) -> str:
     pooled = pool(results.records)
     tasks = _tasks(results.records)
@@ -176,7 +184,7 @@ def render_markdown(results: StudyResults) -> str:
         f"- Sim: MuJoCo xArm 7, wrist fisheye camera, {s.get('image_size')} px, 6 Hz, scripted-expert demos "
         f"({s.get('episodes')} per task and appearance).",
         f"- Policy: `visuo_normal`, frozen randomly initialised ResNet-18, transformer action-chunking head "
-        f"(chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
+        f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
         f"trained with LeRobot's `lerobot-train`"
         + (f"; policy options {s['policy_options']}." if s.get("policy_options") else "."),
         f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '')}",

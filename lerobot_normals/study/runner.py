@@ -21,7 +21,7 @@ from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed, source_commit
-from lerobot_normals.study.train import TrainSettings, ensure_trained
+from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head
 
 __all__ = ["run_study", "run_demo_study", "ESTIMATOR_NOTES"]
 
@@ -60,6 +60,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
         "policy_options": dict(cfg.train.policy_options),
+        "head": policy_head(cfg.train.policy_options),
         "estimator": cfg.estimator,
         "estimator_options": dict(cfg.estimator_options),
         "estimator_note": ESTIMATOR_NOTES.get(

@@ -17,9 +17,29 @@ from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
 
-__all__ = ["TrainSettings", "train_argv", "ensure_trained", "fisheye_intrinsics"]
+__all__ = ["TrainSettings", "train_argv", "ensure_trained", "fisheye_intrinsics", "policy_head"]
 
 logger = logging.getLogger(__name__)
+
+#: The ``visuo_normal`` fields that size the transformer head.
+HEAD_FIELDS = ("dim_model", "n_heads", "n_layers", "dim_feedforward", "dropout", "action_head_hidden_dim")
+
+#: The head every cell trained before the study recorded it used (the policy's defaults until then).
+LEGACY_HEAD = {"dim_model": 256, "n_heads": 4, "n_layers": 4, "dim_feedforward": 1024, "dropout": 0.1,
+               "action_head_hidden_dim": 256}
+
+
+def policy_head(policy_options: dict | None = None, defaults: dict | None = None) -> dict:
+    """The head a cell trains: ``defaults`` (the policy's current ones if None) with ``policy_options`` on top.
+
+    Recorded with each cell, so a change of the policy's defaults is never mistaken for the same setting.
+    """
+    if defaults is None:
+        from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+        defaults = {f.name: f.default for f in fields(VisuoNormalConfig) if f.name in HEAD_FIELDS}
+    options = policy_options or {}
+    return {k: options.get(k, defaults[k]) for k in HEAD_FIELDS}
 
 
 @dataclass
@@ -39,14 +59,22 @@ class TrainSettings:
     state_convention: str = STATE_CONVENTION
     # extra `--policy.<key>=<value>` flags for lerobot-train (head size, history, ...), e.g. for ablations
     policy_options: dict | None = None
+    # the transformer head the cell trains (policy defaults with policy_options on top)
+    head: dict | None = None
+
+    def __post_init__(self) -> None:
+        if self.head is None:
+            self.head = policy_head(self.policy_options)
 
     def matches(self, recorded: dict) -> bool:
         """Whether a finished cell's recorded settings are these.
 
         A field added after the cell was trained counts at its default (new fields default to the old
-        behaviour), except the state encoding: a cell that did not record it used the raw angles.
+        behaviour), except the state encoding (a cell that did not record it used the raw angles) and
+        the head (one that did not record it used the policy's defaults of the time).
         """
-        filled = {"state_convention": LEGACY_STATE_CONVENTION}
+        filled = {"state_convention": LEGACY_STATE_CONVENTION,
+                  "head": policy_head(recorded.get("policy_options"), LEGACY_HEAD)}
         filled.update({f.name: f.default for f in fields(self) if f.default is not MISSING and f.name not in filled})
         return {**filled, **recorded} == asdict(self)
 

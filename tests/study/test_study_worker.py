@@ -12,7 +12,7 @@ from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import Vis
 from lerobot_normals.policies.visuo_normal.processor_visuo_normal import make_visuo_normal_pre_post_processors
 from lerobot_normals.processor import NormalEstimationProcessorStep
 from lerobot_normals.study.grid import Cell
-from lerobot_normals.study.train import TrainSettings, train_argv
+from lerobot_normals.study.train import HEAD_FIELDS, LEGACY_HEAD, TrainSettings, policy_head, train_argv
 from lerobot_normals.study.worker import _patch_processor_factory, _set_depth_unit
 
 
@@ -94,3 +94,21 @@ def test_recorded_settings_match_when_only_newer_fields_are_missing() -> None:
     assert not s.matches({k: v for k, v in older.items() if k != "state_convention"})  # raw angles back then
     assert not s.matches({**recorded, "policy_options": {"n_layers": 2}})
     assert not s.matches({**recorded, "steps": 6})
+
+
+def test_each_cell_records_its_head_so_a_change_of_the_policy_defaults_is_never_reused() -> None:
+    current = TrainSettings(steps=5, batch_size=2, image_size=64)
+    assert current.head == {k: getattr(VisuoNormalConfig, k) for k in HEAD_FIELDS}
+    assert policy_head({"n_layers": 2}, LEGACY_HEAD) == {**LEGACY_HEAD, "n_layers": 2}
+
+    # a marker written before the head was recorded: the policy's defaults of that time
+    unrecorded = {k: v for k, v in asdict(current).items() if k != "head"}
+    assert current.matches(unrecorded) == (current.head == LEGACY_HEAD)
+    assert TrainSettings(steps=5, batch_size=2, image_size=64, head=dict(LEGACY_HEAD)).matches(unrecorded)
+
+    # an ablation's options are part of the head, recorded or not
+    small = TrainSettings(steps=5, batch_size=2, image_size=64, policy_options={"n_layers": 2, "dim_feedforward": 512})
+    assert (small.head["n_layers"], small.head["dim_feedforward"]) == (2, 512)
+    assert small.matches({k: v for k, v in asdict(small).items() if k != "head"})
+    assert not small.matches({**asdict(small), "head": dict(LEGACY_HEAD)})
+    assert not current.matches({**asdict(current), "head": {**current.head, "dim_model": 128}})
