@@ -126,7 +126,20 @@ def main() -> None:
         action="store_true",
         help="do not flush denormals (random-init ResNets then run several times slower on x86, ACT most)",
     )
+    parser.add_argument(
+        "--head",
+        nargs="*",
+        default=[],
+        metavar="FIELD=INT",
+        help="transformer head fields for every visuo_normal policy, e.g. n_layers=2 dim_feedforward=512",
+    )
     args = parser.parse_args()
+    head = {}
+    for item in args.head:
+        key, sep, value = item.partition("=")
+        if not sep or not value.isdigit() or key not in VisuoNormalConfig.__dataclass_fields__:
+            parser.error(f"--head {item!r}: expected FIELD=INT with a VisuoNormalConfig field, e.g. n_layers=2")
+        head[key] = int(value)
     torch.manual_seed(0)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -134,7 +147,8 @@ def main() -> None:
         torch.set_flush_denormal(True)
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch threads "
-        f"{torch.get_num_threads()}, torch {torch.__version__}, flush denormals {not args.keep_denormals}"
+        f"{torch.get_num_threads()}, torch {torch.__version__}, flush denormals {not args.keep_denormals}, "
+        f"head {head or 'default'}"
     )
 
     obs = observation(1, args.size)
@@ -145,7 +159,7 @@ def main() -> None:
     print(f"{'policy':<22}{'min ms':>9}{'median':>9}{'min vs ACT':>12}")
     print(f"{'ACT (resnet18, 1 cam)':<22}{act_ms:>9.1f}{act_med:>9.1f}{1.0:>11.2f}x")
     for fusion in ("rgb", "normal", "early", "late"):
-        ms, med = full_forward_ms(visuo_normal(fusion, args.size), obs, args.seconds)
+        ms, med = full_forward_ms(visuo_normal(fusion, args.size, **head), obs, args.seconds)
         print(f"{'visuo_normal ' + fusion:<22}{ms:>9.1f}{med:>9.1f}{ms / act_ms:>11.2f}x")
 
     for batch_size in args.batch_sizes:
@@ -161,9 +175,9 @@ def main() -> None:
             batch["index"] = torch.arange(b * batch_size, (b + 1) * batch_size)
             batches.append(batch)
         no_cache = train_steps_per_s(
-            visuo_normal("late", args.size, feature_cache=False), batches, args.seconds
+            visuo_normal("late", args.size, feature_cache=False, **head), batches, args.seconds
         )
-        cached_policy = visuo_normal("late", args.size, feature_cache=True)
+        cached_policy = visuo_normal("late", args.size, feature_cache=True, **head)
         cached = train_steps_per_s(cached_policy, batches, args.seconds)
         assert len(cached_policy.feature_cache) == batch_size * n_batches
         print(f"{'re-encode every step':<24}{no_cache:>9.2f} steps/s")
