@@ -101,6 +101,9 @@ class StudyConfig:
     # needs its weights available offline and is far slower on a CPU
     estimator: str = "depth"
     estimator_options: dict[str, Any] = field(default_factory=dict)
+    # the training scene: "randomized" (textures, colours and lights drawn anew each episode) or
+    # "fixed" (one draw in every episode, as the paper's lab); held-out backgrounds are the same for both
+    scene: str = "randomized"
     grid: GridOptions = field(default_factory=GridOptions)
     data: DataOptions = field(default_factory=DataOptions)
     train: TrainOptions = field(default_factory=TrainOptions)
@@ -124,6 +127,9 @@ class StudyConfig:
         if self.work_dir is None:
             self.work_dir = f"outputs/study/{self.name}"
         from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY
+        from lerobot_normals.study.grid import check_scene
+
+        check_scene(self.scene)
 
         if self.estimator not in ESTIMATOR_REGISTRY:
             raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")

@@ -1,8 +1,12 @@
 """The study grid: fusion x augmentation x task x seed, and the evaluation conditions.
 
 A :class:`Cell` is one trained policy. Cells share datasets: every cell of a task trains on the same
-demos of that task, generated with the ``train`` appearance, or the ``greenscreen`` appearance for the
-augmented rows (whose green background is then keyed out and replaced during training).
+demos of that task, generated with the training scene's appearance, or the ``greenscreen`` appearance
+for the augmented rows (whose green background is then keyed out and replaced during training).
+
+The training scene is a study setting (:data:`SCENES`): ``randomized`` draws the ``train``
+appearance anew each episode (domain randomisation), ``fixed`` shows one draw of it in every episode,
+as a real lab scene does. Demos and the ``train`` and ``geometry_shift`` conditions use it alike.
 """
 
 from __future__ import annotations
@@ -11,7 +15,9 @@ import itertools
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["FUSIONS", "TASKS", "CONDITIONS", "Cell", "expand_grid", "data_appearance", "condition_env_kwargs"]
+__all__ = [
+    "FUSIONS", "TASKS", "SCENES", "CONDITIONS", "Cell", "check_scene", "expand_grid", "data_appearance", "condition_env_kwargs",
+]
 
 FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal")
 TASKS: tuple[str, ...] = ("plug_in_socket", "usb_insertion", "card_swipe")
@@ -23,15 +29,28 @@ CONDITIONS: dict[str, dict[str, object]] = {
 }
 
 
-def data_appearance(aug: bool) -> str:
+#: training scene -> the appearance that stands for ``train`` (demos and the training-scene conditions)
+SCENES: dict[str, str] = {"randomized": "train", "fixed": "fixed"}
+
+
+def check_scene(scene: str) -> str:
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}; valid scenes are {list(SCENES)}")
+    return scene
+
+
+def data_appearance(aug: bool, scene: str = "randomized") -> str:
     """Appearance the training demos are rendered with: green screen for the augmented rows."""
-    return "greenscreen" if aug else "train"
+    return "greenscreen" if aug else SCENES[check_scene(scene)]
 
 
-def condition_env_kwargs(condition: str) -> dict[str, object]:
+def condition_env_kwargs(condition: str, scene: str = "randomized") -> dict[str, object]:
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}; valid conditions are {list(CONDITIONS)}")
-    return dict(CONDITIONS[condition])
+    env = dict(CONDITIONS[condition])
+    if env["appearance"] == "train":
+        env["appearance"] = SCENES[check_scene(scene)]
+    return env
 
 
 @dataclass(frozen=True, order=True)
@@ -42,6 +61,8 @@ class Cell:
     fusion: str
     aug: bool
     seed: int
+    #: the training scene (:data:`SCENES`); not part of :attr:`id`: a work directory holds one scene
+    scene: str = "randomized"
 
     @property
     def id(self) -> str:
@@ -49,7 +70,7 @@ class Cell:
 
     @property
     def appearance(self) -> str:
-        return data_appearance(self.aug)
+        return data_appearance(self.aug, self.scene)
 
     def train_dir(self, work_dir: str | Path) -> Path:
         return Path(work_dir) / "train" / self.id
@@ -63,8 +84,10 @@ def expand_grid(
     fusions: list[str] | tuple[str, ...],
     augs: list[bool] | tuple[bool, ...],
     seeds: list[int] | tuple[int, ...],
+    scene: str = "randomized",
 ) -> list[Cell]:
     """All cells, validated and de-duplicated, in a stable order (task, aug, fusion, seed)."""
+    check_scene(scene)
     for name, values, valid in (("task", tasks, TASKS), ("fusion", fusions, FUSIONS)):
         bad = [v for v in values if v not in valid]
         if bad:
@@ -75,7 +98,7 @@ def expand_grid(
     for task, aug, fusion, seed in itertools.product(
         dict.fromkeys(tasks), dict.fromkeys(bool(a) for a in augs), dict.fromkeys(fusions), dict.fromkeys(seeds)
     ):
-        seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed))] = None
+        seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed), scene=scene)] = None
     return list(seen)
 
 

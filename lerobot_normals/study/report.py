@@ -20,6 +20,14 @@ from lerobot_normals.study.stats import Rate, rate
 __all__ = ["PAPER", "EvalRecord", "StudyResults", "pool", "write_report", "render_markdown", "plot_png"]
 
 TASK_TITLES = {"plug_in_socket": "Plug in socket", "usb_insertion": "USB insertion", "card_swipe": "Card swiping"}
+#: how the report names each training scene (grid.SCENES); a study that did not record one was randomised
+SCENE_TEXT = {
+    "randomized": "`randomized`: the demos and the training-scene evaluation draw textures, colours and lights "
+    "of the `train` set anew each episode (domain randomisation), so held-out backgrounds are new draws "
+    "of new patterns, not the first change a policy sees.",
+    "fixed": "`fixed`: one draw of the `train` set's textures, colours and lights in every demo and "
+    "training-scene episode, as a real lab scene; held-out backgrounds are the first change the policy sees.",
+}
 CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift"}
 FUSION_TITLES = {"rgb": "Visual BC (rgb)", "early": "Visuo-Normal BC (early)", "late": "Visuo-Normal BC (late)",
                  "normal": "Normal-only BC (normal)"}
@@ -183,11 +191,12 @@ def render_markdown(results: StudyResults) -> str:
         "",
         f"- Sim: MuJoCo xArm 7, wrist fisheye camera, {s.get('image_size')} px, 6 Hz, scripted-expert demos "
         f"({s.get('episodes')} per task and appearance).",
+        f"- Training scene: {SCENE_TEXT.get(s.get('scene', 'randomized'), s.get('scene'))}",
         f"- Policy: `visuo_normal`, frozen randomly initialised ResNet-18, transformer action-chunking head "
         f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
         f"trained with LeRobot's `lerobot-train`"
         + (f"; policy options {s['policy_options']}." if s.get("policy_options") else "."),
-        f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '')}",
+        f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '').rstrip('.')}.",
         f"- Augmented rows train on demos rendered with a green screen, whose background is keyed out and "
         f"replaced by procedural textures with probability {s.get('greenscreen_p')} per frame.",
         f"- Evaluation: LeRobot's eval loop, {s.get('n_episodes')} episodes per condition and seed, seeds "

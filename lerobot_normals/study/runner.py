@@ -45,6 +45,7 @@ def _machine() -> str:
 def _settings(cfg: StudyConfig) -> dict[str, Any]:
     return {
         "preset": cfg.preset,
+        "scene": cfg.scene,
         "tasks": list(cfg.grid.tasks),
         "fusions": list(cfg.grid.fusions),
         "augs": list(cfg.grid.augs),
@@ -74,11 +75,12 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     """Run (or resume) the study of ``cfg``; write and return the report files."""
     t0 = time.time()
     work = Path(cfg.work_dir)
-    cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds)
+    cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds, scene=cfg.scene)
     settings = TrainSettings(steps=cfg.train.steps, batch_size=cfg.train.batch_size, chunk_size=cfg.train.chunk_size,
                              log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
-                             image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None)
+                             image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None,
+                             scene=cfg.scene)
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []

@@ -61,6 +61,8 @@ class TrainSettings:
     policy_options: dict | None = None
     # the transformer head the cell trains (policy defaults with policy_options on top)
     head: dict | None = None
+    # the training scene (grid.SCENES): its demos, and the scene the cell's evaluation calls "train"
+    scene: str = "randomized"
 
     def __post_init__(self) -> None:
         if self.head is None:

@@ -4,11 +4,19 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
-from lerobot_normals.envs.xarm_insertion.appearance import KEY_GREEN
+from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES
+from lerobot_normals.envs.xarm_insertion.appearance import (
+    APPEARANCES,
+    FIXED_SCENE_SEED,
+    KEY_GREEN,
+    AppearanceRandomizer,
+)
 from lerobot_normals.envs.xarm_insertion.kinematics import pose_matrix, rot_z
+from lerobot_normals.envs.xarm_insertion.scene import build_scene_xml
 from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
 from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec, matrix_to_rpy
 
@@ -106,6 +114,38 @@ def test_heldout_changes_pixels_not_geometry() -> None:
     finally:
         for s in (train, held, green):
             s.close()
+
+
+def _appearance_params(m: mujoco.MjModel) -> list[np.ndarray]:
+    return [a.copy() for a in (m.mat_rgba, m.mat_texid, m.mat_texrepeat, m.light_diffuse, m.light_pos)]
+
+
+def test_fixed_appearance_is_one_train_draw_in_every_episode() -> None:
+    """``fixed`` is a single lab scene: the same textures and lights whatever the episode seed."""
+    assert APPEARANCE_NAMES == APPEARANCES  # the import-light copy the configs validate against
+
+    fixed = XArmInsertionSim("plug_in_socket", appearance="fixed", image_size=32)
+    train = XArmInsertionSim("plug_in_socket", appearance="train", image_size=32)
+    try:
+        per_seed = []
+        for seed in (0, 1, 7):
+            fixed.reset(seed=seed)
+            train.reset(seed=seed)
+            # appearance only: the same seed gives the same geometry under both sets
+            np.testing.assert_array_equal(fixed.observation()["wrist_depth"], train.observation()["wrist_depth"])
+            per_seed.append((_appearance_params(fixed.model), _appearance_params(train.model)))
+        for f, t in per_seed[1:]:
+            for a, b in zip(f, per_seed[0][0], strict=True):
+                np.testing.assert_array_equal(a, b)
+            assert any(not np.array_equal(a, b) for a, b in zip(t, per_seed[0][1], strict=True))
+        # it is the train set's draw of FIXED_SCENE_SEED on the scene as compiled, not a look of its own
+        model = mujoco.MjModel.from_xml_string(build_scene_xml(fixed.task))
+        AppearanceRandomizer(model, "train").apply(np.random.default_rng(FIXED_SCENE_SEED))
+        for a, b in zip(_appearance_params(model), per_seed[0][0], strict=True):
+            np.testing.assert_array_equal(a, b)
+    finally:
+        fixed.close()
+        train.close()
 
 
 def test_observation_layout_and_normals_are_consistent(sim: XArmInsertionSim) -> None:

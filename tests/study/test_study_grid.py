@@ -8,7 +8,15 @@ from draccus.utils import ParsingError
 
 from lerobot_normals.study.config import PRESETS, StudyConfig, TrainOptions
 from lerobot_normals.study.evaluate import eval_seed
-from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS, Cell, data_appearance, expand_grid
+from lerobot_normals.study.grid import (
+    CONDITIONS,
+    FUSIONS,
+    TASKS,
+    Cell,
+    condition_env_kwargs,
+    data_appearance,
+    expand_grid,
+)
 
 
 def test_full_grid_is_the_product() -> None:
@@ -85,3 +93,18 @@ def test_policy_options_parse_from_the_command_line_and_typos_are_refused() -> N
     assert cfg.train.policy_options == {"n_layers": 2, "dim_feedforward": 512}
     with pytest.raises(ValueError, match=r"\['n_layer'\] are not visuo_normal options"):
         StudyConfig(preset="quick", train=TrainOptions(policy_options={"n_layer": 2}))
+
+
+def test_fixed_scene_trains_and_tests_on_one_scene_but_keeps_the_heldout_backgrounds() -> None:
+    cells = expand_grid(["plug_in_socket"], ["rgb"], [False, True], [0], scene="fixed")
+    assert {(c.aug, c.appearance) for c in cells} == {(False, "fixed"), (True, "greenscreen")}
+    assert cells[0].id == Cell("plug_in_socket", "rgb", False, 0).id  # the scene is a study setting, not a cell id
+    assert condition_env_kwargs("train", "fixed") == {"appearance": "fixed", "geometry_shift": False}
+    assert condition_env_kwargs("geometry_shift", "fixed") == {"appearance": "fixed", "geometry_shift": True}
+    assert condition_env_kwargs("heldout", "fixed") == condition_env_kwargs("heldout") == CONDITIONS["heldout"]
+    assert condition_env_kwargs("train") == {"appearance": "train", "geometry_shift": False}
+    assert data_appearance(False) == "train"
+    with pytest.raises(ValueError, match="unknown scene 'lab'.*randomized.*fixed"):
+        expand_grid(["plug_in_socket"], ["rgb"], [False], [0], scene="lab")
+    with pytest.raises(ValueError, match="unknown scene 'lab'"):
+        StudyConfig(preset="quick", scene="lab")

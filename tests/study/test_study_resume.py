@@ -130,6 +130,22 @@ def test_changed_settings_are_refused_not_silently_reused(tmp_path, fake) -> Non
         runner.run_study(cfg)
 
 
+def test_a_fixed_scene_study_uses_one_scene_for_demos_and_training_scene_and_is_not_mixed(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.scene = "fixed"
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    cfg.eval.conditions = ["train", "heldout", "geometry_shift"]
+    out = runner.run_study(cfg)
+    work = tmp_path / "work"
+    assert [d.name.split("_ep")[0] for d in (work / "data").iterdir()] == ["plug_in_socket_fixed"]
+    spec = json.loads((work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text())
+    assert [j["env"]["appearance"] for j in spec["jobs"]] == ["fixed", "heldout", "fixed"]
+    assert "Training scene: `fixed`" in out["markdown"].read_text()
+    cfg.scene, cfg.fail_fast = "randomized", True
+    with pytest.raises(ValueError, match="other settings"):
+        runner.run_study(cfg)
+
+
 def test_max_hours_stops_new_cells_and_reports_the_rest_as_not_run(tmp_path, fake, monkeypatch) -> None:
     cfg = _cfg(tmp_path)
     cfg.grid.augs = [False]  # two cells: rgb-noaug, late-noaug

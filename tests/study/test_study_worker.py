@@ -112,3 +112,12 @@ def test_each_cell_records_its_head_so_a_change_of_the_policy_defaults_is_never_
     assert small.matches({k: v for k, v in asdict(small).items() if k != "head"})
     assert not small.matches({**asdict(small), "head": dict(LEGACY_HEAD)})
     assert not current.matches({**asdict(current), "head": {**current.head, "dim_model": 128}})
+
+
+def test_the_training_scene_is_a_setting_and_older_cells_were_randomized() -> None:
+    randomized = TrainSettings(steps=5, batch_size=2, image_size=64)
+    fixed = TrainSettings(steps=5, batch_size=2, image_size=64, scene="fixed")
+    unrecorded = {k: v for k, v in asdict(randomized).items() if k != "scene"}
+    assert randomized.matches(unrecorded)
+    assert not fixed.matches(unrecorded)
+    assert fixed.matches(asdict(fixed)) and not randomized.matches(asdict(fixed))

@@ -9,7 +9,7 @@ from __future__ import annotations
 # (The headless MUJOCO_GL=egl default is set by lerobot_normals/__init__.py, which always runs first.)
 
 TASK_NAMES: tuple[str, ...] = ("plug_in_socket", "usb_insertion", "card_swipe")
-APPEARANCE_NAMES: tuple[str, ...] = ("train", "heldout", "greenscreen")
+APPEARANCE_NAMES: tuple[str, ...] = ("train", "fixed", "heldout", "greenscreen")
 
 __all__ = ["TASK_NAMES", "APPEARANCE_NAMES", "XArmInsertionSim"]
 

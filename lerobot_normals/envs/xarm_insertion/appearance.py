@@ -2,9 +2,12 @@
 
 Why a bank of textures baked into the model: MuJoCo uploads textures once per render context, so
 switching a material's texture id and colour at reset costs nothing and keeps every sim instance's
-geometry byte-identical across appearance sets. Three sets:
+geometry byte-identical across appearance sets. Four sets:
 
-- ``train``: the texture/colour/lighting distribution policies are trained on;
+- ``train``: the texture/colour/lighting distribution policies are trained on, drawn anew each episode
+  (domain randomisation);
+- ``fixed``: one draw of the ``train`` distribution, the same in every episode: a single lab scene, as
+  the paper's real robot was trained in;
 - ``heldout``: disjoint texture patterns, colour hues and light tints, never seen in training;
 - ``greenscreen``: every background surface uniform key green (0, 177, 64), plus a background mask
   (from the segmentation render) so the green can be keyed exactly.
@@ -24,13 +27,16 @@ import numpy as np
 __all__ = [
     "APPEARANCES",
     "KEY_GREEN",
+    "FIXED_SCENE_SEED",
     "BACKGROUND_SURFACES",
     "texture_assets_xml",
     "AppearanceRandomizer",
     "check_appearance",
 ]
 
-APPEARANCES: tuple[str, ...] = ("train", "heldout", "greenscreen")
+APPEARANCES: tuple[str, ...] = ("train", "fixed", "heldout", "greenscreen")
+#: seed of the one ``train``-distribution draw that the ``fixed`` appearance shows in every episode
+FIXED_SCENE_SEED = 0
 KEY_GREEN: tuple[int, int, int] = (0, 177, 64)
 #: material names of the randomised background surfaces, as declared by the scene builder
 BACKGROUND_SURFACES: tuple[str, ...] = ("table", "panel", "wall", "floor", "distractor")
@@ -100,6 +106,8 @@ class AppearanceRandomizer:
 
     def apply(self, rng: np.random.Generator) -> None:
         m, h = self.model, self._h
+        if self.appearance == "fixed":  # the episode's stream is ignored: every episode shows one scene
+            rng = np.random.default_rng(FIXED_SCENE_SEED)
         split = "heldout" if self.appearance == "heldout" else "train"
         hues = _HELDOUT_HUES if split == "heldout" else _TRAIN_HUES
         rgb_role = int(mujoco.mjtTextureRole.mjTEXROLE_RGB)
