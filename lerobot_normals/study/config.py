@@ -29,7 +29,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "eval": {"n_episodes": 2, "conditions": ["heldout"], "batch_size": 1},
     },
     # The paper's comparison at the paper's data size, sized for a CPU: its rows (rgb vs early fusion, with
-    # and without aug), 3 tasks, 3 seeds, 50 demos, 50 episodes per condition and seed (~4 h on 2 cores;
+    # and without aug), 3 tasks, 3 seeds, 50 demos, 50 episodes per condition and seed (~3.3 h on 2 cores;
     # run it in pieces with --max_hours, finished cells are kept).
     "paper": {
         "grid": {"tasks": list(TASKS), "fusions": ["rgb", "early"], "augs": [False, True], "seeds": [0, 1, 2]},

@@ -23,8 +23,8 @@ TASK_TITLES = {"plug_in_socket": "Plug in socket", "usb_insertion": "USB inserti
 #: how the report names each training scene (grid.SCENES); a study that did not record one was randomised
 SCENE_TEXT = {
     "randomized": "`randomized`: the demos and the training-scene evaluation draw textures, colours and lights "
-    "of the `train` set anew each episode (domain randomisation), so held-out backgrounds are new draws "
-    "of new patterns, not the first change a policy sees.",
+    "of the `train` set anew each episode (domain randomisation), so held-out backgrounds are not the "
+    "first change of scene a policy sees.",
     "fixed": "`fixed`: one draw of the `train` set's textures, colours and lights in every demo and "
     "training-scene episode, as a real lab scene; held-out backgrounds are the first change the policy sees.",
 }
