@@ -14,7 +14,7 @@ from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS
 __all__ = ["PRESETS", "StudyConfig", "DataOptions", "TrainOptions", "EvalOptions"]
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    # The full study: the paper's grid and more (late and normal-only fusion, three conditions, 3 seeds).
+    # The full study: the paper's grid and more (late and normal-only fusion, every condition, 3 seeds).
     "full": {
         "grid": {"tasks": list(TASKS), "fusions": list(FUSIONS), "augs": [False, True], "seeds": [0, 1, 2]},
         "data": {"episodes": 50, "image_size": 128},
@@ -35,7 +35,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "grid": {"tasks": list(TASKS), "fusions": ["rgb", "early"], "augs": [False, True], "seeds": [0, 1, 2]},
         "data": {"episodes": 50, "image_size": 64},
         "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
-        "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 10},
+        "eval": {"n_episodes": 50, "conditions": ["train", "heldout", "geometry_shift"], "batch_size": 10},
     },
     # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~5 min on 2 idle cores.
     "demo": {

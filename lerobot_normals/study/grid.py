@@ -21,11 +21,15 @@ __all__ = [
 
 FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal")
 TASKS: tuple[str, ...] = ("plug_in_socket", "usb_insertion", "card_swipe")
-#: evaluation condition -> env options: the training scene, unseen backgrounds/textures, shifted geometry
+#: evaluation condition -> env options: the training scene, unseen backgrounds/textures, shifted geometry,
+#: and every background surface one flat key green (an uninformative background; the augmented rows
+#: keep it in part of their training frames, so for them it is not new). Appended conditions keep the
+#: episode seeds of the earlier ones (see ``evaluate.eval_seed``).
 CONDITIONS: dict[str, dict[str, object]] = {
     "train": {"appearance": "train", "geometry_shift": False},
     "heldout": {"appearance": "heldout", "geometry_shift": False},
     "geometry_shift": {"appearance": "train", "geometry_shift": True},
+    "greenscreen": {"appearance": "greenscreen", "geometry_shift": False},
 }
 
 

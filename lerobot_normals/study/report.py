@@ -28,7 +28,8 @@ SCENE_TEXT = {
     "fixed": "`fixed`: one draw of the `train` set's textures, colours and lights in every demo and "
     "training-scene episode, as a real lab scene; held-out backgrounds are the first change the policy sees.",
 }
-CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift"}
+CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift",
+                    "greenscreen": "green background"}
 FUSION_TITLES = {"rgb": "Visual BC (rgb)", "early": "Visuo-Normal BC (early)", "late": "Visuo-Normal BC (late)",
                  "normal": "Normal-only BC (normal)"}
 

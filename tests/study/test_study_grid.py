@@ -6,7 +6,7 @@ import draccus
 import pytest
 from draccus.utils import ParsingError
 
-from lerobot_normals.study.config import PRESETS, StudyConfig, TrainOptions
+from lerobot_normals.study.config import PRESETS, EvalOptions, StudyConfig, TrainOptions
 from lerobot_normals.study.evaluate import eval_seed
 from lerobot_normals.study.grid import (
     CONDITIONS,
@@ -58,6 +58,16 @@ def test_eval_seeds_pair_rows_and_never_hit_demo_seeds() -> None:
     seeds = {(c, s): eval_seed(c, s) for c in CONDITIONS for s in range(3)}
     assert len(set(seeds.values())) == len(seeds)
     assert min(seeds.values()) >= 100_000  # demos use seeds 0, 1, 2, ...
+    # a condition added later leaves the earlier conditions' episodes (and finished results) as they were
+    assert [eval_seed(c, 2) for c in ("train", "heldout", "geometry_shift")] == [102_000, 112_000, 122_000]
+
+
+def test_green_background_condition_is_opt_in_for_the_paper_preset() -> None:
+    assert condition_env_kwargs("greenscreen") == {"appearance": "greenscreen", "geometry_shift": False}
+    assert condition_env_kwargs("greenscreen", "fixed")["appearance"] == "greenscreen"
+    assert StudyConfig(preset="paper").eval.conditions == ["train", "heldout", "geometry_shift"]
+    assert StudyConfig(preset="full").eval.conditions == list(CONDITIONS)
+    assert "greenscreen" in StudyConfig(preset="paper", eval=EvalOptions(conditions=["heldout", "greenscreen"])).eval.conditions
 
 
 def test_presets_fill_unset_fields_and_flags_win() -> None:
