@@ -104,6 +104,10 @@ class StudyConfig:
     # the training scene: "randomized" (textures, colours and lights drawn anew each episode) or
     # "fixed" (one draw in every episode, as the paper's lab); held-out backgrounds are the same for both
     scene: str = "randomized"
+    # the fixture's pose: "nominal" (the same in every demo and condition but geometry_shift, so the robot
+    # state alone locates it) or "varied" (drawn from the geometry-shift range in every demo and
+    # condition, so the image must locate it)
+    placement: str = "nominal"
     grid: GridOptions = field(default_factory=GridOptions)
     data: DataOptions = field(default_factory=DataOptions)
     train: TrainOptions = field(default_factory=TrainOptions)
@@ -127,9 +131,10 @@ class StudyConfig:
         if self.work_dir is None:
             self.work_dir = f"outputs/study/{self.name}"
         from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY
-        from lerobot_normals.study.grid import check_scene
+        from lerobot_normals.study.grid import check_placement, check_scene
 
         check_scene(self.scene)
+        check_placement(self.placement)
 
         if self.estimator not in ESTIMATOR_REGISTRY:
             raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")

@@ -11,7 +11,7 @@ import shutil
 from pathlib import Path
 
 from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
-from lerobot_normals.study.grid import dataset_dir
+from lerobot_normals.study.grid import PLACEMENTS, dataset_dir
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
@@ -21,10 +21,16 @@ logger = logging.getLogger(__name__)
 
 
 def ensure_dataset(
-    work_dir: str | Path, task: str, appearance: str, episodes: int, image_size: int, seed: int = 0
+    work_dir: str | Path,
+    task: str,
+    appearance: str,
+    episodes: int,
+    image_size: int,
+    seed: int = 0,
+    placement: str = "nominal",
 ) -> Path:
-    """Return the dataset root for (task, appearance), generating it unless its marker exists."""
-    base = dataset_dir(work_dir, task, appearance, episodes, image_size)
+    """Return the dataset root for (task, appearance, placement), generating it unless its marker exists."""
+    base = dataset_dir(work_dir, task, appearance, episodes, image_size, placement)
     root = base / "dataset"
     if is_done(base):
         made_with = read_marker(base).get("state_convention")
@@ -51,10 +57,11 @@ def ensure_dataset(
         f"--image_size={image_size}",
         f"--seed={seed}",
         "--video=false",
+        f"--geometry_shift={'true' if PLACEMENTS[placement] else 'false'}",
     )
     wall = run_logged(cmd, base / "generate.log", what=f"generate {task}/{appearance}")
     write_marker(base, {"root": str(root), "task": task, "appearance": appearance, "episodes": episodes,
-                        "image_size": image_size, "seed": seed, "wall_s": wall,
+                        "image_size": image_size, "seed": seed, "placement": placement, "wall_s": wall,
                         "state_convention": STATE_CONVENTION})
     logger.info("data %s: generated in %.0f s", base.name, wall)
     return root

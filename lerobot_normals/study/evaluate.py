@@ -52,7 +52,7 @@ def ensure_evaluated(
                              f"{Path(work_dir)} to redo the study")
     jobs = []
     for cond in todo:
-        env = {"task": cell.task, "image_size": int(image_size), **condition_env_kwargs(cond, cell.scene)}
+        env = {"task": cell.task, "image_size": int(image_size), **condition_env_kwargs(cond, cell.scene, cell.placement)}
         if episode_length is not None:
             env["episode_length"] = int(episode_length)
         out = cell.eval_dir(work_dir, cond)

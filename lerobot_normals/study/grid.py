@@ -7,6 +7,11 @@ for the augmented rows (whose green background is then keyed out and replaced du
 The training scene is a study setting (:data:`SCENES`): ``randomized`` draws the ``train``
 appearance anew each episode (domain randomisation), ``fixed`` shows one draw of it in every episode,
 as a real lab scene does. Demos and the ``train`` and ``geometry_shift`` conditions use it alike.
+
+The fixture placement is another (:data:`PLACEMENTS`): ``nominal`` puts the fixture at the task's
+nominal pose in every demo and condition but ``geometry_shift``, so the robot state alone can tell
+where it is; ``varied`` draws its pose from the geometry-shift range in every demo and condition, so
+the wrist image must.
 """
 
 from __future__ import annotations
@@ -16,7 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = [
-    "FUSIONS", "TASKS", "SCENES", "CONDITIONS", "Cell", "check_scene", "expand_grid", "data_appearance", "condition_env_kwargs",
+    "FUSIONS", "TASKS", "SCENES", "PLACEMENTS", "CONDITIONS", "Cell", "check_scene", "check_placement", "expand_grid",
+    "data_appearance", "condition_env_kwargs", "dataset_dir",
 ]
 
 FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal")
@@ -43,17 +49,29 @@ def check_scene(scene: str) -> str:
     return scene
 
 
+#: fixture placement -> whether demos and every condition draw the fixture pose from the shift range
+PLACEMENTS: dict[str, bool] = {"nominal": False, "varied": True}
+
+
+def check_placement(placement: str) -> str:
+    if placement not in PLACEMENTS:
+        raise ValueError(f"unknown placement {placement!r}; valid placements are {list(PLACEMENTS)}")
+    return placement
+
+
 def data_appearance(aug: bool, scene: str = "randomized") -> str:
     """Appearance the training demos are rendered with: green screen for the augmented rows."""
     return "greenscreen" if aug else SCENES[check_scene(scene)]
 
 
-def condition_env_kwargs(condition: str, scene: str = "randomized") -> dict[str, object]:
+def condition_env_kwargs(condition: str, scene: str = "randomized", placement: str = "nominal") -> dict[str, object]:
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}; valid conditions are {list(CONDITIONS)}")
     env = dict(CONDITIONS[condition])
     if env["appearance"] == "train":
         env["appearance"] = SCENES[check_scene(scene)]
+    if PLACEMENTS[check_placement(placement)]:
+        env["geometry_shift"] = True
     return env
 
 
@@ -67,6 +85,8 @@ class Cell:
     seed: int
     #: the training scene (:data:`SCENES`); not part of :attr:`id`: a work directory holds one scene
     scene: str = "randomized"
+    #: the fixture placement (:data:`PLACEMENTS`); not part of :attr:`id` either
+    placement: str = "nominal"
 
     @property
     def id(self) -> str:
@@ -89,9 +109,11 @@ def expand_grid(
     augs: list[bool] | tuple[bool, ...],
     seeds: list[int] | tuple[int, ...],
     scene: str = "randomized",
+    placement: str = "nominal",
 ) -> list[Cell]:
     """All cells, validated and de-duplicated, in a stable order (task, aug, fusion, seed)."""
     check_scene(scene)
+    check_placement(placement)
     for name, values, valid in (("task", tasks, TASKS), ("fusion", fusions, FUSIONS)):
         bad = [v for v in values if v not in valid]
         if bad:
@@ -102,10 +124,13 @@ def expand_grid(
     for task, aug, fusion, seed in itertools.product(
         dict.fromkeys(tasks), dict.fromkeys(bool(a) for a in augs), dict.fromkeys(fusions), dict.fromkeys(seeds)
     ):
-        seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed), scene=scene)] = None
+        seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed), scene=scene, placement=placement)] = None
     return list(seen)
 
 
-def dataset_dir(work_dir: str | Path, task: str, appearance: str, episodes: int, image_size: int) -> Path:
+def dataset_dir(
+    work_dir: str | Path, task: str, appearance: str, episodes: int, image_size: int, placement: str = "nominal"
+) -> Path:
     """Datasets are keyed by everything that changes their content, so a changed preset never reuses one."""
-    return Path(work_dir) / "data" / f"{task}_{appearance}_ep{episodes}_px{image_size}"
+    varied = "" if check_placement(placement) == "nominal" else f"_{placement}"
+    return Path(work_dir) / "data" / f"{task}_{appearance}{varied}_ep{episodes}_px{image_size}"

@@ -28,6 +28,15 @@ SCENE_TEXT = {
     "fixed": "`fixed`: one draw of the `train` set's textures, colours and lights in every demo and "
     "training-scene episode, as a real lab scene; held-out backgrounds are the first change the policy sees.",
 }
+#: how the report names each fixture placement (grid.PLACEMENTS); a study that did not record one was nominal
+PLACEMENT_TEXT = {
+    "nominal": "`nominal`: the fixture stands at the task's nominal pose in every demo and condition but "
+    "the geometry shift, so the robot state alone can tell where it is.",
+    "varied": "`varied`: every demo and every condition draws the fixture's pose from the geometry-shift "
+    "range (offset, yaw, tilt), so the robot state no longer tells where it is and the wrist image must; "
+    "the geometry-shift condition "
+    "is then the training distribution on other episodes.",
+}
 CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift",
                     "greenscreen": "green background"}
 FUSION_TITLES = {"rgb": "Visual BC (rgb)", "early": "Visuo-Normal BC (early)", "late": "Visuo-Normal BC (late)",
@@ -193,6 +202,7 @@ def render_markdown(results: StudyResults) -> str:
         f"- Sim: MuJoCo xArm 7, wrist fisheye camera, {s.get('image_size')} px, 6 Hz, scripted-expert demos "
         f"({s.get('episodes')} per task and appearance).",
         f"- Training scene: {SCENE_TEXT.get(s.get('scene', 'randomized'), s.get('scene'))}",
+        f"- Fixture placement: {PLACEMENT_TEXT.get(s.get('placement', 'nominal'), s.get('placement'))}",
         f"- Policy: `visuo_normal`, frozen randomly initialised ResNet-18, transformer action-chunking head "
         f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
         f"trained with LeRobot's `lerobot-train`"

@@ -46,6 +46,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
     return {
         "preset": cfg.preset,
         "scene": cfg.scene,
+        "placement": cfg.placement,
         "tasks": list(cfg.grid.tasks),
         "fusions": list(cfg.grid.fusions),
         "augs": list(cfg.grid.augs),
@@ -75,12 +76,13 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     """Run (or resume) the study of ``cfg``; write and return the report files."""
     t0 = time.time()
     work = Path(cfg.work_dir)
-    cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds, scene=cfg.scene)
+    cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds, scene=cfg.scene,
+                        placement=cfg.placement)
     settings = TrainSettings(steps=cfg.train.steps, batch_size=cfg.train.batch_size, chunk_size=cfg.train.chunk_size,
                              log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
                              image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None,
-                             scene=cfg.scene)
+                             scene=cfg.scene, placement=cfg.placement)
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []
@@ -131,8 +133,8 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
     Evaluation counts the rollouts only (LeRobot's ``eval_s``), not loading the policy.
     """
     data_s = train_s = eval_s = 0.0
-    for key in {(c.task, c.appearance) for c in cells}:
-        base = dataset_dir(work, key[0], key[1], cfg.data.episodes, cfg.data.image_size)
+    for task, appearance in {(c.task, c.appearance) for c in cells}:
+        base = dataset_dir(work, task, appearance, cfg.data.episodes, cfg.data.image_size, cfg.placement)
         data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
     for cell in cells:
         train_s += float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)
@@ -151,7 +153,8 @@ def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
 
 
 def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:
-    root = ensure_dataset(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size)
+    root = ensure_dataset(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size,
+                          placement=cell.placement)
     policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers)
     results = ensure_evaluated(cell, work, policy_dir, list(cfg.eval.conditions), cfg.eval.n_episodes,
                                cfg.data.image_size, batch_size=cfg.eval.batch_size,

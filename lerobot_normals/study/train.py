@@ -63,6 +63,8 @@ class TrainSettings:
     head: dict | None = None
     # the training scene (grid.SCENES): its demos, and the scene the cell's evaluation calls "train"
     scene: str = "randomized"
+    # the fixture placement (grid.PLACEMENTS) of its demos and evaluation
+    placement: str = "nominal"
 
     def __post_init__(self) -> None:
         if self.head is None:

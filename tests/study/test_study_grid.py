@@ -15,6 +15,7 @@ from lerobot_normals.study.grid import (
     Cell,
     condition_env_kwargs,
     data_appearance,
+    dataset_dir,
     expand_grid,
 )
 
@@ -118,3 +119,20 @@ def test_fixed_scene_trains_and_tests_on_one_scene_but_keeps_the_heldout_backgro
         expand_grid(["plug_in_socket"], ["rgb"], [False], [0], scene="lab")
     with pytest.raises(ValueError, match="unknown scene 'lab'"):
         StudyConfig(preset="quick", scene="lab")
+
+
+def test_varied_placement_shifts_the_fixture_in_every_condition_and_keys_its_own_data() -> None:
+    cells = expand_grid(["plug_in_socket"], ["rgb"], [False], [0], placement="varied")
+    assert cells[0].placement == "varied" and cells[0].id == Cell("plug_in_socket", "rgb", False, 0).id
+    for cond in CONDITIONS:
+        varied = condition_env_kwargs(cond, placement="varied")
+        assert varied == {**condition_env_kwargs(cond), "geometry_shift": True}
+    assert condition_env_kwargs("train", "fixed", "varied") == {"appearance": "fixed", "geometry_shift": True}
+    assert condition_env_kwargs("heldout")["geometry_shift"] is False  # nominal: only geometry_shift moves it
+    nominal = dataset_dir("w", "plug_in_socket", "train", 50, 64)
+    assert nominal.name == "plug_in_socket_train_ep50_px64"  # unchanged, so earlier work dirs are reused
+    assert dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied").name == "plug_in_socket_train_varied_ep50_px64"
+    with pytest.raises(ValueError, match="unknown placement 'moving'.*nominal.*varied"):
+        expand_grid(["plug_in_socket"], ["rgb"], [False], [0], placement="moving")
+    with pytest.raises(ValueError, match="unknown placement 'moving'"):
+        StudyConfig(preset="quick", placement="moving")

@@ -146,6 +146,34 @@ def test_a_fixed_scene_study_uses_one_scene_for_demos_and_training_scene_and_is_
         runner.run_study(cfg)
 
 
+def test_a_varied_placement_study_generates_shifted_demos_evaluates_shifted_and_is_not_mixed(
+    tmp_path, fake, monkeypatch
+) -> None:
+    commands: list[list[str]] = []
+
+    def recording(cmd, log_path, *, what):
+        commands.append(list(cmd))
+        return fake(cmd, log_path, what=what)
+
+    monkeypatch.setattr(data, "run_logged", recording)
+    cfg = _cfg(tmp_path)
+    cfg.placement = "varied"
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    cfg.eval.conditions = ["train", "heldout"]
+    out = runner.run_study(cfg)
+    work = tmp_path / "work"
+    assert [d.name.split("_ep")[0] for d in (work / "data").iterdir()] == ["plug_in_socket_train_varied"]
+    assert "--geometry_shift=true" in commands[0]
+    spec = json.loads((work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text())
+    assert [(j["env"]["appearance"], j["env"]["geometry_shift"]) for j in spec["jobs"]] == [
+        ("train", True), ("heldout", True)]
+    assert "Fixture placement: `varied`" in out["markdown"].read_text()
+    assert json.loads(out["json"].read_text())["settings"]["placement"] == "varied"
+    cfg.placement, cfg.fail_fast = "nominal", True
+    with pytest.raises(ValueError, match="other settings"):
+        runner.run_study(cfg)
+
+
 def test_max_hours_stops_new_cells_and_reports_the_rest_as_not_run(tmp_path, fake, monkeypatch) -> None:
     cfg = _cfg(tmp_path)
     cfg.grid.augs = [False]  # two cells: rgb-noaug, late-noaug

@@ -121,3 +121,12 @@ def test_the_training_scene_is_a_setting_and_older_cells_were_randomized() -> No
     assert randomized.matches(unrecorded)
     assert not fixed.matches(unrecorded)
     assert fixed.matches(asdict(fixed)) and not randomized.matches(asdict(fixed))
+
+
+def test_the_fixture_placement_is_a_setting_and_older_cells_were_nominal() -> None:
+    nominal = TrainSettings(steps=5, batch_size=2, image_size=64)
+    varied = TrainSettings(steps=5, batch_size=2, image_size=64, placement="varied")
+    unrecorded = {k: v for k, v in asdict(nominal).items() if k != "placement"}
+    assert nominal.matches(unrecorded)
+    assert not varied.matches(unrecorded)
+    assert varied.matches(asdict(varied)) and not nominal.matches(asdict(varied))
