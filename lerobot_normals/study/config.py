@@ -105,8 +105,8 @@ class StudyConfig:
     # "fixed" (one draw in every episode, as the paper's lab); held-out backgrounds are the same for both
     scene: str = "randomized"
     # the fixture's pose: "nominal" (the same in every demo and condition but geometry_shift, so the robot
-    # state alone locates it) or "varied" (drawn from the geometry-shift range in every demo and
-    # condition, so the image must locate it)
+    # state alone can tell where it is) or "varied" (drawn from the geometry-shift range in every demo
+    # and condition, so the wrist image must)
     placement: str = "nominal"
     grid: GridOptions = field(default_factory=GridOptions)
     data: DataOptions = field(default_factory=DataOptions)
