@@ -73,6 +73,9 @@ class TrainOptions:
     # DataLoader worker processes for lerobot-train: decoding the PNG frames, not the (cached) network,
     # is what a frozen-encoder step waits for on a CPU. Speed only: samples and their order are the same.
     num_workers: int = 2
+    # false: train the randomly initialised encoders end to end (at the policy's optimizer_lr_encoder,
+    # settable with policy_options) instead of the paper's frozen ones; a result setting, as below
+    freeze_encoder: bool = True
     # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
     # (a result setting: cells trained with other options are never reused)
     policy_options: dict[str, Any] = field(default_factory=dict)

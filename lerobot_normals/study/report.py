@@ -175,6 +175,13 @@ def _head_text(head: dict | None) -> str:
             f"{head['dim_feedforward']}; ")
 
 
+def _encoder_text(s: dict[str, Any]) -> str:
+    """Frozen unless the study recorded ``freeze_encoder: false`` (older studies were all frozen)."""
+    if s.get("freeze_encoder", True):
+        return "frozen randomly initialised ResNet-18"
+    return "randomly initialised ResNet-18 trained end to end (not frozen, unlike the paper)"
+
+
 def render_markdown(results: StudyResults) -> str:
     pooled = pool(results.records)
     tasks = _tasks(results.records)
@@ -203,7 +210,7 @@ def render_markdown(results: StudyResults) -> str:
         f"({s.get('episodes')} per task and appearance).",
         f"- Training scene: {SCENE_TEXT.get(s.get('scene', 'randomized'), s.get('scene'))}",
         f"- Fixture placement: {PLACEMENT_TEXT.get(s.get('placement', 'nominal'), s.get('placement'))}",
-        f"- Policy: `visuo_normal`, frozen randomly initialised ResNet-18, transformer action-chunking head "
+        f"- Policy: `visuo_normal`, {_encoder_text(s)}, transformer action-chunking head "
         f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
         f"trained with LeRobot's `lerobot-train`"
         + (f"; policy options {s['policy_options']}." if s.get("policy_options") else "."),

@@ -59,6 +59,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "chunk_size": cfg.train.chunk_size,
         "lr": cfg.train.lr,
         "greenscreen_p": cfg.train.greenscreen_p,
+        "freeze_encoder": cfg.train.freeze_encoder,
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
         "policy_options": dict(cfg.train.policy_options),
@@ -82,7 +83,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
                              log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
                              image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None,
-                             scene=cfg.scene, placement=cfg.placement)
+                             scene=cfg.scene, placement=cfg.placement, freeze_encoder=cfg.train.freeze_encoder)
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []

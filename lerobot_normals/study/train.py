@@ -65,6 +65,9 @@ class TrainSettings:
     scene: str = "randomized"
     # the fixture placement (grid.PLACEMENTS) of its demos and evaluation
     placement: str = "nominal"
+    # False trains the randomly initialised ResNet-18s end to end (at the policy's optimizer_lr_encoder)
+    # instead of the paper's frozen ones
+    freeze_encoder: bool = True
 
     def __post_init__(self) -> None:
         if self.head is None:
@@ -124,12 +127,13 @@ def train_argv(
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
         "--policy.encoder_init=random",
-        "--policy.freeze_encoder=true",
+        f"--policy.freeze_encoder={'true' if s.freeze_encoder else 'false'}",
         f"--policy.chunk_size={s.chunk_size}",
         f"--policy.n_action_steps={s.chunk_size}",
         f"--policy.optimizer_lr={s.lr}",
-        # augmented batches differ every epoch, so cached frozen features would be stale
-        f"--policy.feature_cache={'false' if cell.aug else 'true'}",
+        # augmented batches differ every epoch and a trained encoder changes every step, so cached
+        # features would be stale
+        f"--policy.feature_cache={'false' if cell.aug or not s.freeze_encoder else 'true'}",
         "--dataset.repo_id=local/study",
         f"--dataset.root={Path(dataset_root).resolve()}",
         "--dataset.use_imagenet_stats=false",

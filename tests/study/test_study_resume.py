@@ -168,8 +168,21 @@ def test_a_varied_placement_study_generates_shifted_demos_evaluates_shifted_and_
     assert [(j["env"]["appearance"], j["env"]["geometry_shift"]) for j in spec["jobs"]] == [
         ("train", True), ("heldout", True)]
     assert "Fixture placement: `varied`" in out["markdown"].read_text()
+    assert "frozen randomly initialised ResNet-18" in out["markdown"].read_text()
     assert json.loads(out["json"].read_text())["settings"]["placement"] == "varied"
     cfg.placement, cfg.fail_fast = "nominal", True
+    with pytest.raises(ValueError, match="other settings"):
+        runner.run_study(cfg)
+
+
+def test_a_trained_encoder_study_says_so_and_is_not_mixed_with_a_frozen_one(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    cfg.train.freeze_encoder = False
+    out = runner.run_study(cfg)
+    assert "ResNet-18 trained end to end (not frozen" in out["markdown"].read_text()
+    assert json.loads(out["json"].read_text())["settings"]["freeze_encoder"] is False
+    cfg.train.freeze_encoder, cfg.fail_fast = True, True
     with pytest.raises(ValueError, match="other settings"):
         runner.run_study(cfg)
 

@@ -130,3 +130,17 @@ def test_the_fixture_placement_is_a_setting_and_older_cells_were_nominal() -> No
     assert nominal.matches(unrecorded)
     assert not varied.matches(unrecorded)
     assert varied.matches(asdict(varied)) and not nominal.matches(asdict(varied))
+
+
+def test_a_trained_encoder_is_a_setting_and_never_uses_the_feature_cache(tmp_path) -> None:
+    frozen = TrainSettings(steps=5, batch_size=2, image_size=64)
+    trained = TrainSettings(steps=5, batch_size=2, image_size=64, freeze_encoder=False)
+    argv = train_argv(Cell("plug_in_socket", "early", False, 0), tmp_path, tmp_path / "o", trained)
+    assert "--policy.freeze_encoder=false" in argv and "--policy.feature_cache=false" in argv
+    argv = train_argv(Cell("plug_in_socket", "early", False, 0), tmp_path, tmp_path / "o", frozen)
+    assert "--policy.freeze_encoder=true" in argv and "--policy.feature_cache=true" in argv
+    unrecorded = {k: v for k, v in asdict(frozen).items() if k != "freeze_encoder"}
+    assert frozen.matches(unrecorded) and not trained.matches(unrecorded)
+    with pytest.raises(ValueError, match="freeze_encoder is set by the study"):
+        train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o",
+                   TrainSettings(steps=5, batch_size=2, policy_options={"freeze_encoder": False}))
