@@ -90,6 +90,29 @@ def test_frozen_encoders_stay_in_eval_and_are_not_optimised(tiny_dataset):
     assert {id(p) for p in unfrozen.encoder.rgb_encoder.parameters()} == {id(p) for p in groups[1]["params"]}
 
 
+def test_a_trained_encoder_checkpoints_its_optimizer_state_with_lerobot(tiny_dataset, tmp_path):
+    """lerobot-train saves the optimizer state with safetensors, which refuses channels-last moments."""
+    from lerobot.optim.optimizers import load_optimizer_state, save_optimizer_state
+
+    policy, pre, _ = build(tiny_dataset, fusion="early", freeze_encoder=False)
+    assert not policy.encoder.channels_last
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    batch = pre(next(iter(torch.utils.data.DataLoader(with_deltas(tiny_dataset, policy.config), batch_size=4))))
+    policy.train()
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    optimizer.step()
+    save_optimizer_state(optimizer, tmp_path)
+    moments = optimizer.state_dict()["state"]
+    fresh = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    restored = load_optimizer_state(fresh, tmp_path).state_dict()["state"]
+    assert restored.keys() == moments.keys()
+    assert all(torch.equal(restored[k]["exp_avg"], moments[k]["exp_avg"]) for k in moments)
+    frozen, _, _ = build(tiny_dataset, fusion="early")
+    assert frozen.encoder.channels_last
+    assert frozen.encoder.fused_encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+
+
 def test_save_load_round_trip_gives_identical_actions(tiny_dataset, tmp_path):
     policy, pre, post = build(tiny_dataset, fusion="early")
     train(policy, pre, tiny_dataset, steps=3)

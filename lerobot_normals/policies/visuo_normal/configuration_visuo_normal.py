@@ -60,6 +60,8 @@ class VisuoNormalConfig(PreTrainedConfig):
             them in the torch hub cache when offline) or ``path`` (``rgb_encoder_path`` /
             ``normal_encoder_path``; for ``early`` the fused encoder is read from ``rgb_encoder_path``).
         freeze_encoder: keep encoders frozen and in eval mode (BatchNorm statistics frozen too).
+        channels_last: run frozen encoders in channels-last memory format (faster on a CPU); trained
+            encoders stay contiguous, since LeRobot saves their optimizer state with safetensors.
         normal_estimator: estimator run live when a frame arrives without normals (e.g. ``"depth"``, which
             needs ``observation.images.<camera>_depth``); None turns live estimation off. The
             ``normal_estimator_*`` fields configure it (depth unit "mm" | "m", vertical FOV, 3x3 intrinsics).

@@ -202,10 +202,13 @@ class VisuoNormalEncoder(nn.Module):
             )
         else:
             self.fusion_mlp = nn.Identity()
-        if config.channels_last:
+        # Channels-last convolutions are faster on a CPU, but only for frozen trunks: a trained trunk's
+        # optimizer state inherits the weights' strides and LeRobot checkpoints it with safetensors,
+        # which refuses non-contiguous tensors.
+        self.channels_last = config.channels_last and config.freeze_encoder
+        if self.channels_last:
             for enc in self.trunks():
                 enc.to(memory_format=torch.channels_last)
-        self.channels_last = config.channels_last
 
     def trunks(self) -> list[nn.Module]:
         return [m for m in (self.rgb_encoder, self.normal_encoder, self.fused_encoder) if m is not None]
