@@ -114,22 +114,15 @@ def test_each_cell_records_its_head_so_a_change_of_the_policy_defaults_is_never_
     assert not current.matches({**asdict(current), "head": {**current.head, "dim_model": 128}})
 
 
-def test_the_training_scene_is_a_setting_and_older_cells_were_randomized() -> None:
-    randomized = TrainSettings(steps=5, batch_size=2, image_size=64)
-    fixed = TrainSettings(steps=5, batch_size=2, image_size=64, scene="fixed")
-    unrecorded = {k: v for k, v in asdict(randomized).items() if k != "scene"}
-    assert randomized.matches(unrecorded)
-    assert not fixed.matches(unrecorded)
-    assert fixed.matches(asdict(fixed)) and not randomized.matches(asdict(fixed))
-
-
-def test_the_fixture_placement_is_a_setting_and_older_cells_were_nominal() -> None:
-    nominal = TrainSettings(steps=5, batch_size=2, image_size=64)
-    varied = TrainSettings(steps=5, batch_size=2, image_size=64, placement="varied")
-    unrecorded = {k: v for k, v in asdict(nominal).items() if k != "placement"}
-    assert nominal.matches(unrecorded)
-    assert not varied.matches(unrecorded)
-    assert varied.matches(asdict(varied)) and not nominal.matches(asdict(varied))
+@pytest.mark.parametrize(("setting", "value"), [("scene", "fixed"), ("placement", "varied")])
+def test_scene_and_placement_are_settings_and_older_cells_had_the_defaults(setting, value) -> None:
+    """Cells made before the setting existed were randomised and nominal, so they match only those."""
+    default = TrainSettings(steps=5, batch_size=2, image_size=64)
+    other = TrainSettings(steps=5, batch_size=2, image_size=64, **{setting: value})
+    unrecorded = {k: v for k, v in asdict(default).items() if k != setting}
+    assert default.matches(unrecorded)
+    assert not other.matches(unrecorded)
+    assert other.matches(asdict(other)) and not default.matches(asdict(other))
 
 
 def test_a_trained_encoder_is_a_setting_and_never_uses_the_feature_cache(tmp_path) -> None:
