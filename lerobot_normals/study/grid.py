@@ -43,10 +43,14 @@ CONDITIONS: dict[str, dict[str, object]] = {
 SCENES: dict[str, str] = {"randomized": "train", "fixed": "fixed"}
 
 
+def _check_choice(kind: str, value: str, valid: dict) -> str:
+    if value not in valid:
+        raise ValueError(f"unknown {kind} {value!r}; valid {kind}s are {list(valid)}")
+    return value
+
+
 def check_scene(scene: str) -> str:
-    if scene not in SCENES:
-        raise ValueError(f"unknown scene {scene!r}; valid scenes are {list(SCENES)}")
-    return scene
+    return _check_choice("scene", scene, SCENES)
 
 
 #: fixture placement -> whether demos and every condition draw the fixture pose from the shift range
@@ -54,9 +58,7 @@ PLACEMENTS: dict[str, bool] = {"nominal": False, "varied": True}
 
 
 def check_placement(placement: str) -> str:
-    if placement not in PLACEMENTS:
-        raise ValueError(f"unknown placement {placement!r}; valid placements are {list(PLACEMENTS)}")
-    return placement
+    return _check_choice("placement", placement, PLACEMENTS)
 
 
 def data_appearance(aug: bool, scene: str = "randomized") -> str:

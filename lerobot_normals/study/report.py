@@ -34,8 +34,7 @@ PLACEMENT_TEXT = {
     "the geometry shift, so the robot state alone can tell where it is.",
     "varied": "`varied`: every demo and every condition draws the fixture's pose from the geometry-shift "
     "range (offset, yaw, tilt), so the robot state no longer tells where it is and the wrist image must; "
-    "the geometry-shift condition "
-    "is then the training distribution on other episodes.",
+    "the geometry-shift condition is then the training distribution on other episodes.",
 }
 CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift",
                     "greenscreen": "green background"}

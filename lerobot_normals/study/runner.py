@@ -134,8 +134,8 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
     Evaluation counts the rollouts only (LeRobot's ``eval_s``), not loading the policy.
     """
     data_s = train_s = eval_s = 0.0
-    for task, appearance in {(c.task, c.appearance) for c in cells}:
-        base = dataset_dir(work, task, appearance, cfg.data.episodes, cfg.data.image_size, cfg.placement)
+    for task, appearance, placement in {(c.task, c.appearance, c.placement) for c in cells}:
+        base = dataset_dir(work, task, appearance, cfg.data.episodes, cfg.data.image_size, placement)
         data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
     for cell in cells:
         train_s += float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)

@@ -127,7 +127,7 @@ def train_argv(
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
         "--policy.encoder_init=random",
-        f"--policy.freeze_encoder={'true' if s.freeze_encoder else 'false'}",
+        f"--policy.freeze_encoder={_flag_value(s.freeze_encoder)}",
         f"--policy.chunk_size={s.chunk_size}",
         f"--policy.n_action_steps={s.chunk_size}",
         f"--policy.optimizer_lr={s.lr}",
