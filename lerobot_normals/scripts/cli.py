@@ -15,6 +15,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("lerobot_normals.scripts.generate", "record scripted-expert demos of the sim insertion suite"),
     "augment": ("lerobot_normals.scripts.augment", "write a green-screen-augmented copy of a dataset"),
     "downsample": ("lerobot_normals.scripts.downsample", "downsample a recorded dataset (e.g. 30 Hz -> 6 Hz), composing deltas"),
+    "pretrain": ("lerobot_normals.scripts.pretrain", "self-supervised (BYOL) pretraining of a visuo_normal encoder"),
     "study": ("lerobot_normals.scripts.study", "run the paper's comparison grid in simulation"),
     "demo": ("lerobot_normals.scripts.demo", "the main job on the embedded default (what `make demo` runs)"),
 }

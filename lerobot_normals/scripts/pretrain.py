@@ -1,0 +1,142 @@
+"""``lerobot-normals pretrain``: self-supervised pretraining of a ``visuo_normal`` encoder on a dataset.
+
+    lerobot-normals pretrain --dataset.root=data/sim --dataset.repo_id=local/sim --modality=normal \
+        --normal_estimator=depth --fovy_deg=60 --steps=2000 --output_dir=outputs/byol_normal
+
+    lerobot-train --policy.type=visuo_normal --policy.fusion=normal --policy.encoder_init=path \
+        --policy.normal_encoder_path=outputs/byol_normal/encoder.safetensors ...
+
+``--modality``: ``normal`` (BYOL with spatial augmentations only), ``rgb`` (spatial and colour) or
+``early`` (RGB + normals stacked, the early-fusion encoder; same crop and flip on both). Normals are
+read from the dataset's ``observation.normal`` feature, or computed with ``--normal_estimator`` when
+it has none. See :mod:`lerobot_normals.ssl.pretrain` for what is written and how a killed run resumes.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import draccus
+
+from lerobot_normals.ssl.methods import SSL_METHODS
+from lerobot_normals.ssl.views import MODALITIES
+
+logger = logging.getLogger("lerobot_normals.pretrain")
+
+
+@dataclass
+class PretrainDatasetOptions:
+    # A local dataset root (with any repo_id) or a Hub repo id (downloaded by LeRobot; needs the network).
+    repo_id: str | None = None
+    root: str | None = None
+    # Episodes to read (default: all).
+    episodes: list[int] | None = None
+    video_backend: str | None = None
+
+
+@dataclass
+class PretrainConfig:
+    """Settings of ``lerobot-normals pretrain`` (flags are ``--<field>=<value>``)."""
+
+    dataset: PretrainDatasetOptions = field(default_factory=PretrainDatasetOptions)
+    # New directory for the encoder, its settings and log (see --resume).
+    output_dir: str | None = None
+    # Registered SSL method (byol) and the encoder it pretrains: rgb | normal | early.
+    method: str = "byol"
+    modality: str = "normal"
+    # Camera: the suffix of observation.images.<camera>; default: the dataset's only RGB camera.
+    camera: str | None = None
+    # Estimator for normals when the dataset stores none (e.g. depth), its options, and the camera model
+    # (3x3 intrinsics at the image resolution, or a vertical FOV; neither: 60 degrees is assumed).
+    normal_estimator: str | None = None
+    normal_estimator_options: dict[str, Any] = field(default_factory=dict)
+    intrinsics: list[list[float]] | None = None
+    fovy_deg: float | None = None
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 1.5e-6
+    warmup_steps: int = 100
+    # The method's options, e.g. --method_options='{ema_base: 0.99, augmentation: {crop_scale: [0.5, 1.0]}}'.
+    method_options: dict[str, Any] = field(default_factory=dict)
+    # Frames kept in memory (evenly spaced over the dataset when it has more).
+    max_frames: int | None = 50_000
+    num_workers: int = 0
+    seed: int = 1000
+    device: str = "cpu"
+    log_freq: int = 50
+    save_freq: int = 500
+    # Go on with an interrupted run in --output_dir (same settings).
+    resume: bool = False
+
+
+def _load_dataset(opts: PretrainDatasetOptions) -> Any:
+    from lerobot.datasets import LeRobotDataset
+
+    if opts.repo_id is None and opts.root is None:
+        raise ValueError("give the dataset with --dataset.root=<local dataset dir> and/or --dataset.repo_id=<hub repo id>")
+    repo_id = opts.repo_id or f"local/{Path(opts.root).name}"
+    kwargs: dict[str, Any] = {"episodes": opts.episodes}
+    if opts.video_backend:
+        kwargs["video_backend"] = opts.video_backend
+    if opts.root is not None:
+        root = Path(opts.root).expanduser().resolve()
+        if not (root / "meta" / "info.json").is_file():
+            raise ValueError(f"--dataset.root={opts.root}: no LeRobot dataset there (missing {root / 'meta' / 'info.json'})")
+        return LeRobotDataset(repo_id, root=root, **kwargs)
+    try:
+        return LeRobotDataset(repo_id, **kwargs)
+    except Exception as err:  # the Hub's errors differ by version; name what to do instead
+        raise ValueError(
+            f"could not load dataset {repo_id!r} from the Hugging Face Hub ({type(err).__name__}: {err}). Offline, "
+            f"download it first (`hf download {repo_id} --repo-type dataset --local-dir <dir>`) and pass "
+            "--dataset.root=<dir>"
+        ) from err
+
+
+def run(cfg: PretrainConfig) -> Path:
+    """Check the config, read the frames and pretrain; return the exported encoder's path."""
+    from lerobot_normals.ssl.frames import load_frames
+    from lerobot_normals.ssl.pretrain import PretrainSettings, pretrain
+
+    if cfg.output_dir is None:
+        raise ValueError("--output_dir is required: the encoder is written to a new directory")
+    if cfg.method not in SSL_METHODS:
+        raise ValueError(f"--method={cfg.method}: unknown; registered methods are {sorted(SSL_METHODS)}")
+    if cfg.modality not in MODALITIES:
+        raise ValueError(f"--modality={cfg.modality}: unknown; valid modalities are {list(MODALITIES)}")
+    source = {"repo_id": cfg.dataset.repo_id, "root": None if cfg.dataset.root is None else str(Path(cfg.dataset.root).resolve()),
+              "episodes": cfg.dataset.episodes, "camera": cfg.camera, "normal_estimator": cfg.normal_estimator,
+              "normal_estimator_options": cfg.normal_estimator_options, "intrinsics": cfg.intrinsics,
+              "fovy_deg": cfg.fovy_deg, "max_frames": cfg.max_frames}
+    settings = PretrainSettings(method=cfg.method, modality=cfg.modality, steps=cfg.steps, batch_size=cfg.batch_size,
+                                lr=cfg.lr, weight_decay=cfg.weight_decay, warmup_steps=cfg.warmup_steps,
+                                seed=cfg.seed, method_options=dict(cfg.method_options), source=source)
+    dataset = _load_dataset(cfg.dataset)
+    frames = load_frames(dataset, cfg.modality, cfg.camera, estimator=cfg.normal_estimator,
+                         estimator_options=cfg.normal_estimator_options, intrinsics=cfg.intrinsics,
+                         fovy_deg=cfg.fovy_deg, max_frames=cfg.max_frames, num_workers=cfg.num_workers)
+    return pretrain(frames, settings, cfg.output_dir, device=cfg.device, log_freq=cfg.log_freq,
+                    save_freq=cfg.save_freq, resume=cfg.resume)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``lerobot-normals pretrain``; returns a process exit code."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cfg = draccus.parse(PretrainConfig, args=argv)
+    try:
+        path = run(cfg)
+    except (ValueError, FileExistsError, FileNotFoundError) as err:
+        print(f"lerobot-normals pretrain: error: {err}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""Frames of one camera of a LeRobotDataset, held in memory for self-supervised pretraining.
+
+Pretraining sees single frames in random order many times over, so they are read once (evenly
+spaced over the dataset when it has more than ``max_frames``) and kept as uint8: RGB as it was
+stored, normals in the storage encoding (``encode_normals``), 6 bytes a pixel in all. Normals come
+from the dataset's ``observation.normal[.<camera>]`` feature when it has one (``lerobot-normals
+annotate`` writes it), else from a registered estimator run on the frames, as the policy's live
+``normal_estimation`` step would.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_normals.normals import decode_normals, encode_normals
+from lerobot_normals.ssl.views import modality_channels
+from lerobot_normals.transforms import IMAGE_PREFIX, NormalEstimationTransform, camera_names, image_key
+
+__all__ = ["FrameSet", "load_frames", "resolve_camera", "normal_feature_key"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class FrameSet:
+    """uint8 frames (N, 3, H, W): ``rgb`` and/or ``normals`` (encoded), whichever the modality needs."""
+
+    modality: str
+    rgb: Tensor | None
+    normals: Tensor | None
+    #: dataset frame indices the frames were read from
+    indices: Tensor
+
+    def __len__(self) -> int:
+        return int(self.indices.numel())
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        ref = self.rgb if self.rgb is not None else self.normals
+        return int(ref.shape[-2]), int(ref.shape[-1])
+
+    def batch(self, idx: Tensor) -> Tensor:
+        """Frames ``idx`` as float (B, C, H, W) in the encoder's input space (RGB [0, 1], normals [-1, 1])."""
+        parts = []
+        if self.rgb is not None:
+            parts.append(self.rgb[idx].float() / 255.0)
+        if self.normals is not None:
+            parts.append(decode_normals(self.normals[idx])[0])
+        return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+
+
+def resolve_camera(features: dict[str, Any], camera: str | None, depth_keys: list[str]) -> str:
+    """The camera name to read: ``camera`` if given (checked), else the dataset's only RGB camera."""
+    cameras = camera_names(list(features), depth_keys)
+    if camera is not None:
+        camera = camera.removeprefix(IMAGE_PREFIX)
+        if image_key(camera) not in features:
+            raise ValueError(f"camera {camera!r}: the dataset has no feature {image_key(camera)!r}; "
+                             f"its RGB cameras are {cameras}")
+        return camera
+    if len(cameras) != 1:
+        raise ValueError(f"the dataset has {len(cameras)} RGB cameras {cameras}; choose one with --camera")
+    return cameras[0]
+
+
+def normal_feature_key(features: dict[str, Any], camera: str, n_cameras: int) -> str | None:
+    """The dataset's stored normal key for ``camera``, if it has one."""
+    for key in (f"observation.normal.{camera}", "observation.normal" if n_cameras == 1 else None):
+        if key is not None and key in features:
+            return key
+    return None
+
+
+def _as_uint8(images: Tensor, key: str) -> Tensor:
+    if images.dtype == torch.uint8:
+        return images
+    if not images.is_floating_point() or images.numel() and (images.min() < 0 or images.max() > 1):
+        raise ValueError(f"{key}: expected float images in [0, 1] (LeRobot's layout) or uint8, got {images.dtype} "
+                         f"in [{images.min().item():.3f}, {images.max().item():.3f}]")
+    return torch.round(images * 255.0).to(torch.uint8)
+
+
+def load_frames(
+    dataset: Any,
+    modality: str,
+    camera: str | None = None,
+    *,
+    estimator: str | None = None,
+    estimator_options: dict[str, Any] | None = None,
+    intrinsics: list[list[float]] | None = None,
+    fovy_deg: float | None = None,
+    max_frames: int | None = None,
+    batch_size: int = 64,
+    num_workers: int = 0,
+) -> FrameSet:
+    """Read the frames ``modality`` needs from a ``LeRobotDataset`` (or anything with its ``meta`` and items).
+
+    Normals: the stored feature if there is one; otherwise ``estimator`` (e.g. ``depth``, with the camera's
+    ``intrinsics`` or ``fovy_deg``) is required and run on each batch of frames.
+    """
+    n_rgb, n_normal = modality_channels(modality)
+    meta = dataset.meta
+    features = meta.features
+    depth_keys = list(getattr(meta, "depth_keys", []) or [])
+    camera = resolve_camera(features, camera, depth_keys)
+    n_cameras = len(camera_names(list(features), depth_keys))
+    stored_normals = normal_feature_key(features, camera, n_cameras) if n_normal else None
+    annotate = None
+    if n_normal and stored_normals is None:
+        if estimator is None:
+            raise ValueError(
+                f"modality {modality!r} needs normals, and the dataset has no 'observation.normal' feature for "
+                f"camera {camera!r}; add them with `lerobot-normals annotate`, or name an estimator to compute "
+                "them while reading (e.g. --normal_estimator=depth with the camera's --intrinsics)"
+            )
+        annotate = NormalEstimationTransform(dataset, estimator=estimator, estimator_options=estimator_options,
+                                             cameras=[camera], intrinsics=intrinsics, fovy_deg=fovy_deg)
+        out_key = annotate.normal_keys[0]
+    total = len(dataset)
+    if total == 0:
+        raise ValueError("the dataset has no frames")
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"max_frames: expected >= 1, got {max_frames}")
+    if max_frames is None or total <= max_frames:
+        indices = torch.arange(total)
+    else:
+        indices = torch.from_numpy(np.unique(np.linspace(0, total - 1, max_frames).round().astype(np.int64)))
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, indices.tolist()), batch_size=batch_size,
+                                         shuffle=False, num_workers=num_workers)
+    rgb_parts, normal_parts = [], []
+    rgb_key = image_key(camera)
+    for batch in loader:
+        if n_rgb:
+            rgb_parts.append(_as_uint8(batch[rgb_key], rgb_key))
+        if n_normal:
+            if annotate is not None:
+                normals = annotate(batch)[out_key]
+                if not torch.isfinite(normals).all():
+                    raise ValueError(f"estimator {estimator!r} gave non-finite normals for camera {camera!r}")
+                normal_parts.append(encode_normals(normals))
+            else:
+                normal_parts.append(_as_uint8(batch[stored_normals], stored_normals))
+    frames = FrameSet(modality=modality, rgb=torch.cat(rgb_parts) if rgb_parts else None,
+                      normals=torch.cat(normal_parts) if normal_parts else None, indices=indices)
+    logger.info("read %d frames of camera %r (%s) at %dx%d", len(frames), camera, modality, *frames.image_size)
+    return frames

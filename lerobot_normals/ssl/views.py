@@ -1,0 +1,131 @@
+"""Random views of encoder inputs for self-supervised pretraining.
+
+Inputs are laid out as the ``visuo_normal`` encoders see them: RGB float in [0, 1], normals float
+in [-1, 1] (OpenCV camera frame, invalid = 0), and for early fusion the two stacked into 6 channels
+(RGB first). Every view gets the same *spatial* change on all of its channels:
+
+* a random resized crop back to the input size (kornia), with normals resampled as vectors: a pixel
+  stays valid only where all its source pixels were valid, and is renormalised to unit length;
+* a horizontal flip, which mirrors the camera's x axis, so n_x is negated (flipping the image alone
+  would describe a surface that does not exist).
+
+Photometric changes (colour jitter, grayscale, blur) touch RGB channels only. Normals get spatial
+changes only, by construction: their values are geometry, and a colour change of a normal map is no
+longer a normal map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import kornia.augmentation as K
+import torch
+from torch import Tensor
+
+__all__ = ["MODALITIES", "ViewAugmentation", "flip_horizontal", "modality_channels"]
+
+#: modality -> (RGB channels, normal channels) of the encoder input
+MODALITIES: dict[str, tuple[int, int]] = {"rgb": (3, 0), "normal": (0, 3), "early": (3, 3)}
+
+#: a resampled pixel counts as valid only if (nearly) all of its source pixels were
+_VALID_AFTER_RESAMPLE = 0.999
+
+
+def modality_channels(modality: str) -> tuple[int, int]:
+    """(RGB channels, normal channels) of ``modality``; raises a ValueError naming the valid ones."""
+    if modality not in MODALITIES:
+        raise ValueError(f"unknown modality {modality!r}; valid modalities are {list(MODALITIES)}")
+    return MODALITIES[modality]
+
+
+def flip_horizontal(x: Tensor, modality: str) -> Tensor:
+    """Mirror (B, C, H, W) left-right; the normals' x component changes sign (invalid 0 stays 0).
+
+    Channels past the modality's own (a mask, say) are mirrored and left otherwise unchanged.
+    """
+    n_rgb, n_normal = modality_channels(modality)
+    out = x.flip(-1)
+    if n_normal:
+        out = out.clone()
+        out[:, n_rgb] = -out[:, n_rgb]
+    return out
+
+
+@dataclass
+class ViewAugmentation:
+    """Draws one random view per sample of a batch (BYOL's two views are two calls).
+
+    Args:
+        modality: ``rgb``, ``normal`` or ``early`` (see :data:`MODALITIES`).
+        crop_scale / crop_ratio: area fraction and aspect range of the random resized crop. Wrist
+            images are small and the object fills much of them, so the default keeps at least 60%.
+        flip_p: probability of a horizontal flip.
+        color_jitter_p, brightness, contrast, saturation, hue: colour jitter of the RGB channels.
+        grayscale_p: probability of turning the RGB channels gray.
+        blur_p, blur_sigma: Gaussian blur of the RGB channels (3x3 kernel, as fits 64-128 px).
+    Photometric probabilities are ignored for ``normal`` (there are no RGB channels).
+    """
+
+    modality: str = "normal"
+    crop_scale: tuple[float, float] = (0.6, 1.0)
+    crop_ratio: tuple[float, float] = (3 / 4, 4 / 3)
+    flip_p: float = 0.5
+    color_jitter_p: float = 0.8
+    brightness: float = 0.4
+    contrast: float = 0.4
+    saturation: float = 0.2
+    hue: float = 0.1
+    grayscale_p: float = 0.2
+    blur_p: float = 0.2
+    blur_sigma: tuple[float, float] = (0.1, 2.0)
+
+    def __post_init__(self) -> None:
+        self.n_rgb, self.n_normal = modality_channels(self.modality)
+        lo, hi = self.crop_scale
+        if not 0.0 < lo <= hi <= 1.0:
+            raise ValueError(f"crop_scale: expected 0 < min <= max <= 1, got {self.crop_scale}")
+        for name in ("flip_p", "color_jitter_p", "grayscale_p", "blur_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}: expected a probability in [0, 1], got {getattr(self, name)}")
+        self._photometric = None
+        if self.n_rgb:
+            self._photometric = K.AugmentationSequential(
+                K.ColorJitter(self.brightness, self.contrast, self.saturation, self.hue, p=self.color_jitter_p),
+                K.RandomGrayscale(p=self.grayscale_p),
+                K.RandomGaussianBlur((3, 3), self.blur_sigma, p=self.blur_p),
+            )
+
+    @property
+    def channels(self) -> int:
+        return self.n_rgb + self.n_normal
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """(B, C, H, W) float -> a random view of the same shape (uses torch's global RNG)."""
+        if x.ndim != 4 or x.shape[1] != self.channels:
+            raise ValueError(
+                f"ViewAugmentation({self.modality!r}): expected (B, {self.channels}, H, W), got {tuple(x.shape)}"
+            )
+        b, _, h, w = x.shape
+        parts = [x]
+        if self.n_normal:  # carry the validity mask through the resampling
+            normals = x[:, self.n_rgb:]
+            parts.append((normals.abs().sum(1, keepdim=True) > 0).to(x.dtype))
+        stacked = torch.cat(parts, dim=1)
+        crop = K.RandomResizedCrop((h, w), scale=self.crop_scale, ratio=self.crop_ratio, p=1.0)
+        stacked = crop(stacked)
+        if self.flip_p > 0:
+            flip = torch.rand(b, device=x.device) < self.flip_p
+            if bool(flip.any()):
+                stacked = stacked.clone()
+                stacked[flip] = flip_horizontal(stacked[flip], self.modality)
+        out = stacked[:, : self.channels]
+        if self.n_normal:
+            valid = stacked[:, self.channels :] >= _VALID_AFTER_RESAMPLE
+            normals = out[:, self.n_rgb :]
+            length = normals.norm(dim=1, keepdim=True).clamp_min(1e-6)
+            normals = torch.where(valid, normals / length, torch.zeros_like(normals))
+            out = torch.cat([out[:, : self.n_rgb], normals], dim=1) if self.n_rgb else normals
+        if self._photometric is not None:
+            rgb = self._photometric(out[:, : self.n_rgb].clamp(0.0, 1.0))
+            out = torch.cat([rgb, out[:, self.n_rgb :]], dim=1) if self.n_normal else rgb
+        return out.contiguous()

@@ -1,0 +1,163 @@
+"""``lerobot-normals pretrain`` end to end on tiny datasets: the frames it reads, the encoder it writes
+(loaded by the policy with ``encoder_init=path``), resuming a killed run, and refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from lerobot_normals.normals import decode_normals
+from lerobot_normals.scripts import pretrain as cli
+from lerobot_normals.ssl.frames import load_frames
+from lerobot_normals.ssl.methods import BYOL
+from lerobot_normals.ssl.pretrain import CHECKPOINT_FILE, ENCODER_FILE, read_encoder_metadata
+
+TINY = ["--steps=4", "--batch_size=4", "--warmup_steps=1", "--log_freq=1",
+        "--method_options={hidden_dim: 32, projection_dim: 16}"]
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory, make_dataset):
+    """Stored normals, RGB and depth for one camera."""
+    root = tmp_path_factory.mktemp("ssl") / "data"
+    make_dataset(root, with_depth=True, n_episodes=2, n_frames=6, size=32)
+    return root
+
+
+def _dataset(root):
+    from lerobot.datasets import LeRobotDataset
+
+    return LeRobotDataset("local/visuo_normal_test", root=root)
+
+
+def test_frames_are_the_stored_or_estimated_normals(data_root):
+    ds = _dataset(data_root)
+    stored = load_frames(ds, "early")
+    assert len(stored) == len(ds) == 12 and stored.image_size == (32, 32)
+    item = ds[5]
+    batch = stored.batch(torch.tensor([5]))
+    assert torch.allclose(batch[0, :3], item["observation.images.wrist"], atol=0.5 / 255)
+    assert torch.equal(batch[0, 3:], decode_normals(item["observation.normal"])[0])
+
+    from lerobot_normals.transforms import NormalEstimationTransform
+
+    estimated = load_frames(ds, "normal", estimator="depth", fovy_deg=60.0)
+    # the estimator only fills missing normals, so with stored ones it must not be used...
+    assert torch.equal(estimated.normals, stored.normals)
+    # ...and on a dataset without them it gives what the dataset transform gives
+    reference = NormalEstimationTransform(ds, estimator="depth", cameras=["wrist"], fovy_deg=60.0, overwrite=True)[5]
+    no_normals = _without_normals(ds)
+    from_depth = load_frames(no_normals, "normal", estimator="depth", fovy_deg=60.0)
+    assert torch.allclose(from_depth.batch(torch.tensor([5]))[0], reference["observation.normal"], atol=0.01)
+
+    sub = load_frames(ds, "rgb", max_frames=4)
+    assert sub.indices.tolist() == [0, 4, 7, 11] and sub.normals is None
+
+
+class _NoNormals(torch.utils.data.Dataset):
+    """The dataset as if it stored no normals (its meta and items without the normal key)."""
+
+    def __init__(self, ds):
+        import copy
+
+        self.ds = ds
+        self.meta = copy.copy(ds.meta)
+        self.meta.info = copy.deepcopy(ds.meta.info)
+        del self.meta.info.features["observation.normal"]
+
+    def __len__(self):
+        return len(self.ds)
+
+    def __getitem__(self, i):
+        item = dict(self.ds[i])
+        item.pop("observation.normal")
+        return item
+
+
+def _without_normals(ds):
+    wrapped = _NoNormals(ds)
+    assert "observation.normal" not in wrapped.meta.features
+    return wrapped
+
+
+def test_missing_normals_need_an_estimator(data_root):
+    with pytest.raises(ValueError, match="no 'observation.normal' feature for camera 'wrist'.*lerobot-normals annotate"):
+        load_frames(_without_normals(_dataset(data_root)), "normal")
+    with pytest.raises(ValueError, match="camera 'front': the dataset has no feature 'observation.images.front'"):
+        load_frames(_dataset(data_root), "rgb", camera="front")
+
+
+@pytest.mark.parametrize("modality, fusion, path_field", [("early", "early", "rgb_encoder_path"),
+                                                           ("normal", "normal", "normal_encoder_path")])
+def test_cli_writes_an_encoder_the_policy_loads(tmp_path, data_root, modality, fusion, path_field):
+    from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+    from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalEncoder
+
+    out = tmp_path / "byol"
+    assert cli.main([f"--dataset.root={data_root}", f"--modality={modality}", f"--output_dir={out}", *TINY]) == 0
+    encoder = out / ENCODER_FILE
+    meta = read_encoder_metadata(encoder)
+    assert meta["method"] == "byol" and meta["modality"] == modality
+    assert meta["in_channels"] == ("6" if modality == "early" else "3")
+    assert not (out / CHECKPOINT_FILE).exists()
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log] == [1, 2, 3, 4] and all(e["loss"] > 0 for e in log)
+
+    from safetensors.torch import load_file
+
+    weights = load_file(str(encoder))
+    cfg = VisuoNormalConfig(fusion=fusion, encoder_init="path", **{path_field: str(encoder)})
+    loaded = VisuoNormalEncoder(cfg).trunks()[0].state_dict()
+    assert set(weights) == set(loaded)
+    assert all(torch.equal(weights[k], loaded[k]) for k in weights)
+    random_init = BYOL(modality, hidden_dim=32, projection_dim=16).encoder.state_dict()
+    assert not torch.equal(weights["conv1.weight"], random_init["conv1.weight"])
+
+
+def test_killed_run_resumes_to_the_same_weights(tmp_path, data_root, monkeypatch):
+    from safetensors.torch import load_file
+
+    args = [f"--dataset.root={data_root}", "--modality=normal", "--save_freq=2", *TINY]
+    assert cli.main([*args, f"--output_dir={tmp_path / 'whole'}"]) == 0
+
+    original = BYOL.after_step
+
+    def killed_at_step_3(self, step, total):
+        original(self, step, total)
+        if step == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(BYOL, "after_step", killed_at_step_3)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main([*args, f"--output_dir={tmp_path / 'cut'}"])
+    monkeypatch.setattr(BYOL, "after_step", original)
+    assert (tmp_path / "cut" / CHECKPOINT_FILE).is_file() and not (tmp_path / "cut" / ENCODER_FILE).exists()
+    assert cli.main([*args, f"--output_dir={tmp_path / 'cut'}"]) == 2  # no silent restart over it
+    assert cli.main([*args, f"--output_dir={tmp_path / 'cut'}", "--resume=true"]) == 0
+    whole = load_file(str(tmp_path / "whole" / ENCODER_FILE))
+    cut = load_file(str(tmp_path / "cut" / ENCODER_FILE))
+    assert all(torch.equal(whole[k], cut[k]) for k in whole)
+    assert cli.main([*args, f"--output_dir={tmp_path / 'cut'}", "--resume=true"]) == 2  # finished: refused
+
+
+def test_cli_refusals(tmp_path, data_root, capsys):
+    base = [f"--dataset.root={data_root}", *TINY]
+    assert cli.main([*base]) == 2
+    assert "--output_dir is required" in capsys.readouterr().err
+    assert cli.main([*base, "--modality=depth", f"--output_dir={tmp_path / 'a'}"]) == 2
+    assert "--modality=depth: unknown" in capsys.readouterr().err
+    assert cli.main([*base, "--method=dynamo", f"--output_dir={tmp_path / 'a'}"]) == 2
+    assert "registered methods are ['byol']" in capsys.readouterr().err
+    assert cli.main(["--dataset.root=" + str(tmp_path / "nowhere"), f"--output_dir={tmp_path / 'a'}"]) == 2
+    assert "no LeRobot dataset there" in capsys.readouterr().err
+    assert cli.main([*base, "--batch_size=1", f"--output_dir={tmp_path / 'a'}"]) == 2
+    assert "batch_size: expected >= 2" in capsys.readouterr().err
+    out = tmp_path / "b"
+    assert cli.main([*base, f"--output_dir={out}", "--steps=2"]) == 0
+    assert cli.main([*base, f"--output_dir={tmp_path / 'c'}", "--steps=3", "--save_freq=1"]) == 0
+    # resuming with other settings than the run was started with is refused
+    (tmp_path / "c" / ENCODER_FILE).unlink()
+    assert cli.main([*base, f"--output_dir={tmp_path / 'c'}", "--steps=5", "--resume=true"]) == 2
+    assert "started with other settings" in capsys.readouterr().err

@@ -1,0 +1,107 @@
+"""Pretraining views: the flip is a real mirror of the geometry, crops keep RGB and normals aligned,
+normals get spatial changes only and stay unit vectors, invalid pixels stay invalid."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lerobot_normals.normals.geometry import depth_to_normals
+from lerobot_normals.ssl.views import ViewAugmentation, flip_horizontal
+
+SIZE = 32
+
+
+def _intrinsics(size: int) -> torch.Tensor:
+    c = (size - 1) / 2  # centred principal point: mirroring the image mirrors the camera's x axis
+    return torch.tensor([[40.0, 0.0, c], [0.0, 40.0, c], [0.0, 0.0, 1.0]])
+
+
+def _depth_of_tilted_bump(size: int) -> torch.Tensor:
+    """z-depth (1, 1, H, W) of a surface that is not left-right symmetric: a tilted plane with a bump."""
+    v, u = torch.meshgrid(torch.linspace(-1, 1, size), torch.linspace(-1, 1, size), indexing="ij")
+    z = 0.5 + 0.08 * u + 0.03 * v + 0.02 * torch.exp(-((u - 0.3) ** 2 + (v + 0.2) ** 2) / 0.1)
+    return z[None, None].double()
+
+
+def test_flip_negates_nx_as_mirrored_geometry_does():
+    """Normals of the mirrored depth map equal the flipped normal map (n_x negated), not the mirrored image."""
+    depth = _depth_of_tilted_bump(SIZE)
+    K = _intrinsics(SIZE).double()
+    normals, valid = depth_to_normals(depth, K, backend="torch")
+    mirrored, mvalid = depth_to_normals(depth.flip(-1), K, backend="torch")
+    assert torch.equal(valid.flip(-1), mvalid)
+    inside = mvalid.expand_as(mirrored)
+    flipped = flip_horizontal(normals, "normal")
+    assert torch.allclose(flipped[inside], mirrored[inside], atol=1e-9)
+    # the copy the paper's code made (mirror without negating n_x) describes another surface
+    assert (normals.flip(-1)[:, 0][mvalid[:, 0]] - mirrored[:, 0][mvalid[:, 0]]).abs().max() > 0.05
+    assert torch.equal(flip_horizontal(flipped, "normal"), normals)
+
+
+def test_flip_of_early_input_negates_only_the_normal_x_channel():
+    x = torch.rand(2, 6, 4, 5)
+    out = flip_horizontal(x, "early")
+    assert torch.equal(out[:, :3], x[:, :3].flip(-1))
+    assert torch.equal(out[:, 3], -x[:, 3].flip(-1))
+    assert torch.equal(out[:, 4:], x[:, 4:].flip(-1))
+
+
+def _aligned_early_batch(b: int, size: int) -> torch.Tensor:
+    """RGB carries the pixel coordinates (u, v); the normals are a function of the same (u, v)."""
+    v, u = torch.meshgrid(torch.linspace(0, 1, size), torch.linspace(0, 1, size), indexing="ij")
+    rgb = torch.stack([u, v, torch.full_like(u, 0.5)])
+    n = torch.stack([u - 0.5, v - 0.5, -torch.ones_like(u)])
+    n = n / n.norm(dim=0, keepdim=True)
+    return torch.cat([rgb, n])[None].expand(b, -1, -1, -1).clone()
+
+
+def test_early_views_share_one_crop_and_flip():
+    torch.manual_seed(0)
+    aug = ViewAugmentation("early", crop_scale=(0.3, 0.7), flip_p=0.5, color_jitter_p=0.0, grayscale_p=0.0,
+                           blur_p=0.0)
+    out = aug(_aligned_early_batch(16, SIZE))
+    u, v = out[:, 0], out[:, 1]
+    flipped = (u[:, :, -1] < u[:, :, 0]).all(dim=1)
+    assert 0 < int(flipped.sum()) < 16, "expected both flipped and unflipped views in 16 draws"
+    sign = torch.where(flipped, -1.0, 1.0)[:, None, None]
+    expected = torch.stack([sign * (u - 0.5), v - 0.5, -torch.ones_like(u)], dim=1)
+    expected = expected / expected.norm(dim=1, keepdim=True)
+    # the crop is not the identity, yet every normal still matches the RGB pixel it lands on
+    assert (out[:, 0].amax(dim=(1, 2)) - out[:, 0].amin(dim=(1, 2)) < 0.9).all()
+    assert torch.allclose(out[:, 3:], expected, atol=2e-3)
+
+
+def test_normal_views_stay_unit_and_keep_invalid_pixels_invalid():
+    torch.manual_seed(1)
+    x = _aligned_early_batch(8, SIZE)[:, 3:]
+    x[:, :, :10, :10] = 0.0  # an invalid corner
+    out = ViewAugmentation("normal", crop_scale=(0.5, 1.0))(x)
+    length = out.norm(dim=1)
+    valid = length > 0
+    assert torch.allclose(length[valid], torch.ones_like(length[valid]), atol=1e-5)
+    assert (~valid).any(dim=(1, 2)).sum() >= 1, "the invalid corner vanished from every view"
+    assert (out[~valid.unsqueeze(1).expand_as(out)] == 0).all()
+
+
+def test_photometric_changes_touch_rgb_only():
+    torch.manual_seed(2)
+    x = _aligned_early_batch(6, SIZE)
+    # a full-frame square crop and no flip: the spatial part is the identity
+    aug = ViewAugmentation("early", crop_scale=(1.0, 1.0), crop_ratio=(1.0, 1.0), flip_p=0.0,
+                           color_jitter_p=1.0, grayscale_p=0.0, blur_p=1.0)
+    out = aug(x)
+    assert torch.allclose(out[:, 3:], x[:, 3:], atol=1e-5)
+    assert (out[:, :3] - x[:, :3]).abs().amax() > 0.05
+    assert out[:, :3].min() >= 0 and out[:, :3].max() <= 1
+
+
+def test_bad_input_is_refused_with_the_expected_shape():
+    with pytest.raises(ValueError, match=r"expected \(B, 3, H, W\), got \(2, 6, 8, 8\)"):
+        ViewAugmentation("normal")(torch.zeros(2, 6, 8, 8))
+    with pytest.raises(ValueError, match="unknown modality 'depth'"):
+        ViewAugmentation("depth")
+    with pytest.raises(ValueError, match="crop_scale"):
+        ViewAugmentation("rgb", crop_scale=(0.0, 1.0))
+    with pytest.raises(ValueError, match="flip_p"):
+        ViewAugmentation("rgb", flip_p=1.5)
