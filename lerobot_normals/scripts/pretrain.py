@@ -56,6 +56,8 @@ class PretrainConfig:
     normal_estimator_options: dict[str, Any] = field(default_factory=dict)
     intrinsics: list[list[float]] | None = None
     fovy_deg: float | None = None
+    # Estimate normals even where the dataset stores them (as a policy with a live estimator will).
+    recompute_normals: bool = False
     steps: int = 2000
     batch_size: int = 64
     lr: float = 3e-4
@@ -112,14 +114,15 @@ def run(cfg: PretrainConfig) -> Path:
     source = {"repo_id": cfg.dataset.repo_id, "root": None if cfg.dataset.root is None else str(Path(cfg.dataset.root).resolve()),
               "episodes": cfg.dataset.episodes, "camera": cfg.camera, "normal_estimator": cfg.normal_estimator,
               "normal_estimator_options": cfg.normal_estimator_options, "intrinsics": cfg.intrinsics,
-              "fovy_deg": cfg.fovy_deg, "max_frames": cfg.max_frames}
+              "fovy_deg": cfg.fovy_deg, "recompute_normals": cfg.recompute_normals, "max_frames": cfg.max_frames}
     settings = PretrainSettings(method=cfg.method, modality=cfg.modality, steps=cfg.steps, batch_size=cfg.batch_size,
                                 lr=cfg.lr, weight_decay=cfg.weight_decay, warmup_steps=cfg.warmup_steps,
                                 seed=cfg.seed, method_options=dict(cfg.method_options), source=source)
     dataset = _load_dataset(cfg.dataset)
     frames = load_frames(dataset, cfg.modality, cfg.camera, estimator=cfg.normal_estimator,
                          estimator_options=cfg.normal_estimator_options, intrinsics=cfg.intrinsics,
-                         fovy_deg=cfg.fovy_deg, max_frames=cfg.max_frames, num_workers=cfg.num_workers)
+                         fovy_deg=cfg.fovy_deg, recompute_normals=cfg.recompute_normals, max_frames=cfg.max_frames,
+                         num_workers=cfg.num_workers)
     return pretrain(frames, settings, cfg.output_dir, device=cfg.device, log_freq=cfg.log_freq,
                     save_freq=cfg.save_freq, resume=cfg.resume)
 

@@ -95,14 +95,16 @@ def load_frames(
     estimator_options: dict[str, Any] | None = None,
     intrinsics: list[list[float]] | None = None,
     fovy_deg: float | None = None,
+    recompute_normals: bool = False,
     max_frames: int | None = None,
     batch_size: int = 64,
     num_workers: int = 0,
 ) -> FrameSet:
     """Read the frames ``modality`` needs from a ``LeRobotDataset`` (or anything with its ``meta`` and items).
 
-    Normals: the stored feature if there is one; otherwise ``estimator`` (e.g. ``depth``, with the camera's
-    ``intrinsics`` or ``fovy_deg``) is required and run on each batch of frames.
+    Normals: the stored feature if there is one (unless ``recompute_normals``); otherwise ``estimator``
+    (e.g. ``depth``, with the camera's ``intrinsics`` or ``fovy_deg``) is required and run on each batch of
+    frames. Recompute them when the policy will estimate its own live, so both see the same normals.
     """
     n_rgb, n_normal = modality_channels(modality)
     meta = dataset.meta
@@ -110,7 +112,9 @@ def load_frames(
     depth_keys = list(getattr(meta, "depth_keys", []) or [])
     camera = resolve_camera(features, camera, depth_keys)
     n_cameras = len(camera_names(list(features), depth_keys))
-    stored_normals = normal_feature_key(features, camera, n_cameras) if n_normal else None
+    if recompute_normals and estimator is None:
+        raise ValueError("recompute_normals needs an estimator to recompute them with (e.g. --normal_estimator=depth)")
+    stored_normals = normal_feature_key(features, camera, n_cameras) if n_normal and not recompute_normals else None
     annotate = None
     if n_normal and stored_normals is None:
         if estimator is None:
@@ -120,7 +124,8 @@ def load_frames(
                 "them while reading (e.g. --normal_estimator=depth with the camera's --intrinsics)"
             )
         annotate = NormalEstimationTransform(dataset, estimator=estimator, estimator_options=estimator_options,
-                                             cameras=[camera], intrinsics=intrinsics, fovy_deg=fovy_deg)
+                                             cameras=[camera], intrinsics=intrinsics, fovy_deg=fovy_deg,
+                                             overwrite=True)
         out_key = annotate.normal_keys[0]
     total = len(dataset)
     if total == 0:

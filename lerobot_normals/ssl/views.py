@@ -9,7 +9,9 @@ in [-1, 1] (OpenCV camera frame, invalid = 0), and for early fusion the two stac
 * a horizontal flip, which mirrors the camera's x axis, so n_x is negated (flipping the image alone
   would describe a surface that does not exist).
 
-Photometric changes (colour jitter, grayscale, blur) touch RGB channels only. Normals get spatial
+Photometric changes (colour jitter, grayscale, blur) touch RGB channels only, as does the optional
+green-screen background replacement (for frames rendered or filmed in front of a green screen: each
+view gets its own background, so the encoder learns to ignore it). Normals get spatial
 changes only, by construction: their values are geometry, and a colour change of a normal map is no
 longer a normal map.
 """
@@ -63,6 +65,8 @@ class ViewAugmentation:
         color_jitter_p, brightness, contrast, saturation, hue: colour jitter of the RGB channels.
         grayscale_p: probability of turning the RGB channels gray.
         blur_p, blur_sigma: Gaussian blur of the RGB channels (3x3 kernel, as fits 64-128 px).
+        greenscreen_p, greenscreen_backgrounds: probability of keying out a green background and
+            replacing it (a :mod:`lerobot_normals.augment` background source), before the crop.
     Photometric probabilities are ignored for ``normal`` (there are no RGB channels).
     """
 
@@ -78,16 +82,25 @@ class ViewAugmentation:
     grayscale_p: float = 0.2
     blur_p: float = 0.2
     blur_sigma: tuple[float, float] = (0.1, 2.0)
+    greenscreen_p: float = 0.0
+    greenscreen_backgrounds: str = "procedural"
 
     def __post_init__(self) -> None:
         self.n_rgb, self.n_normal = modality_channels(self.modality)
         lo, hi = self.crop_scale
         if not 0.0 < lo <= hi <= 1.0:
             raise ValueError(f"crop_scale: expected 0 < min <= max <= 1, got {self.crop_scale}")
-        for name in ("flip_p", "color_jitter_p", "grayscale_p", "blur_p"):
+        for name in ("flip_p", "color_jitter_p", "grayscale_p", "blur_p", "greenscreen_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: expected a probability in [0, 1], got {getattr(self, name)}")
-        self._photometric = None
+        self._photometric = self._greenscreen = None
+        if self.greenscreen_p > 0:
+            if not self.n_rgb:
+                raise ValueError(f"greenscreen_p: modality {self.modality!r} has no RGB channels to replace "
+                                 "the background of")
+            from lerobot_normals.augment.compose import GreenScreenAugmenter
+
+            self._greenscreen = GreenScreenAugmenter(self.greenscreen_p, backgrounds=self.greenscreen_backgrounds)
         if self.n_rgb:
             self._photometric = K.AugmentationSequential(
                 K.ColorJitter(self.brightness, self.contrast, self.saturation, self.hue, p=self.color_jitter_p),
@@ -106,6 +119,9 @@ class ViewAugmentation:
                 f"ViewAugmentation({self.modality!r}): expected (B, {self.channels}, H, W), got {tuple(x.shape)}"
             )
         b, _, h, w = x.shape
+        if self._greenscreen is not None:
+            rgb = self._greenscreen(x[:, : self.n_rgb].contiguous()).images
+            x = torch.cat([rgb, x[:, self.n_rgb :]], dim=1) if self.n_normal else rgb
         parts = [x]
         if self.n_normal:  # carry the validity mask through the resampling
             normals = x[:, self.n_rgb:]

@@ -76,6 +76,14 @@ class TrainOptions:
     # false: train the randomly initialised encoders end to end (at the policy's optimizer_lr_encoder,
     # settable with policy_options) instead of the paper's frozen ones; a result setting, as below
     freeze_encoder: bool = True
+    # self-supervised pretraining of every cell's encoders on its own demos before BC: "none" (the paper's
+    # random init) or a registered method of `lerobot-normals pretrain` ("byol"), with its steps, batch,
+    # learning rate and method options (e.g. '{augmentation: {crop_scale: [0.5, 1.0]}}'); a result setting
+    pretrain: str = "none"
+    pretrain_steps: int = 1000
+    pretrain_batch_size: int = 32
+    pretrain_lr: float = 3e-4
+    pretrain_options: dict[str, Any] = field(default_factory=dict)
     # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
     # (a result setting: cells trained with other options are never reused)
     policy_options: dict[str, Any] = field(default_factory=dict)
@@ -139,6 +147,15 @@ class StudyConfig:
         check_scene(self.scene)
         check_placement(self.placement)
 
+        if self.train.pretrain != "none":
+            from lerobot_normals.ssl.methods import SSL_METHODS
+
+            if self.train.pretrain not in SSL_METHODS:
+                raise ValueError(f"train.pretrain: unknown method {self.train.pretrain!r}; valid: "
+                                 f"{['none', *sorted(SSL_METHODS)]}")
+            if self.train.pretrain_steps < 1 or self.train.pretrain_batch_size < 2:
+                raise ValueError("train.pretrain_steps must be >= 1 and train.pretrain_batch_size >= 2, got "
+                                 f"{self.train.pretrain_steps} and {self.train.pretrain_batch_size}")
         if self.estimator not in ESTIMATOR_REGISTRY:
             raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")
         if self.train.policy_options:

@@ -175,10 +175,17 @@ def _head_text(head: dict | None) -> str:
 
 
 def _encoder_text(s: dict[str, Any]) -> str:
-    """Frozen unless the study recorded ``freeze_encoder: false`` (older studies were all frozen)."""
+    """Frozen unless the study recorded ``freeze_encoder: false`` (older studies were all frozen); randomly
+    initialised unless it recorded a ``pretrain`` method."""
+    p = s.get("pretrain")
+    if p:
+        init = (f"ResNet-18 pretrained with {p['method'].upper()} on each cell's own demos ({p['steps']} steps at "
+                f"batch {p['batch_size']}, seeded by the cell; spatial-only views for normals)")
+    else:
+        init = "randomly initialised ResNet-18"
     if s.get("freeze_encoder", True):
-        return "frozen randomly initialised ResNet-18"
-    return "randomly initialised ResNet-18 trained end to end (not frozen, unlike the paper)"
+        return f"frozen {init}"
+    return f"{init}{', then' if p else ''} trained end to end (not frozen, unlike the paper)"
 
 
 def render_markdown(results: StudyResults) -> str:
@@ -261,7 +268,9 @@ def render_markdown(results: StudyResults) -> str:
     if s.get("compute_s"):
         c = s["compute_s"]
         out += [f"Time the finished cells took, summed over every run that made them: {c['total'] / 60:.1f} min "
-                f"(data generation {c['data'] / 60:.1f}, training {c['train'] / 60:.1f}, evaluation rollouts "
+                f"(data generation {c['data'] / 60:.1f}, "
+                + (f"encoder pretraining {c['pretrain'] / 60:.1f}, " if c.get("pretrain") else "")
+                + f"training {c['train'] / 60:.1f}, evaluation rollouts "
                 f"{c['eval'] / 60:.1f}).", ""]
     if s.get("wall_s") is not None:
         out += [f"Wall time of this run: {s['wall_s'] / 60:.1f} min ({s.get('machine', '')}).", ""]

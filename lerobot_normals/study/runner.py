@@ -19,6 +19,7 @@ from lerobot_normals.study.data import ensure_dataset
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
+from lerobot_normals.study.pretrain import FUSION_ENCODERS, pretrain_dir
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed, source_commit
 from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head
@@ -60,6 +61,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "lr": cfg.train.lr,
         "greenscreen_p": cfg.train.greenscreen_p,
         "freeze_encoder": cfg.train.freeze_encoder,
+        "pretrain": pretrain_settings(cfg),
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
         "policy_options": dict(cfg.train.policy_options),
@@ -73,6 +75,15 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
     }
 
 
+def pretrain_settings(cfg: StudyConfig) -> dict[str, Any] | None:
+    """The recorded pretraining of ``cfg``'s encoders; None for the paper's random init."""
+    t = cfg.train
+    if t.pretrain == "none":
+        return None
+    return {"method": t.pretrain, "steps": t.pretrain_steps, "batch_size": t.pretrain_batch_size, "lr": t.pretrain_lr,
+            "method_options": dict(t.pretrain_options)}
+
+
 def run_study(cfg: StudyConfig) -> dict[str, Path]:
     """Run (or resume) the study of ``cfg``; write and return the report files."""
     t0 = time.time()
@@ -83,7 +94,8 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
                              log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
                              image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None,
-                             scene=cfg.scene, placement=cfg.placement, freeze_encoder=cfg.train.freeze_encoder)
+                             scene=cfg.scene, placement=cfg.placement, freeze_encoder=cfg.train.freeze_encoder,
+                             pretrain=pretrain_settings(cfg))
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []
@@ -137,11 +149,22 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
     for task, appearance, placement in {(c.task, c.appearance, c.placement) for c in cells}:
         base = dataset_dir(work, task, appearance, cfg.data.episodes, cfg.data.image_size, placement)
         data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
+    encoders = {d for c in cells for d in _pretrain_dirs(cfg, work, c) if is_done(d)}
+    pretrain_s = sum((float(read_marker(d).get("wall_s") or 0.0) for d in encoders), 0.0)
     for cell in cells:
         train_s += float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)
         for cond in cfg.eval.conditions:
             eval_s += float((load_eval(cell, work, cond) or {}).get("eval_s") or 0.0)
-    return {"data": data_s, "train": train_s, "eval": eval_s, "total": data_s + train_s + eval_s}
+    return {"data": data_s, "pretrain": pretrain_s, "train": train_s, "eval": eval_s,
+            "total": data_s + pretrain_s + train_s + eval_s}
+
+
+def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
+    """The pretraining directories of ``cell``'s encoders (none without ``--train.pretrain``)."""
+    if cfg.train.pretrain == "none":
+        return []
+    root = dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement) / "dataset"
+    return [pretrain_dir(work, cell, modality, root, cfg.train.pretrain) for _, modality in FUSION_ENCODERS[cell.fusion]]
 
 
 def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:

@@ -15,6 +15,7 @@ from pathlib import Path
 from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
 from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
+from lerobot_normals.study.pretrain import encoder_flags, ensure_pretrained
 from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
 
 __all__ = ["TrainSettings", "train_argv", "ensure_trained", "fisheye_intrinsics", "policy_head"]
@@ -68,6 +69,9 @@ class TrainSettings:
     # False trains the randomly initialised ResNet-18s end to end (at the policy's optimizer_lr_encoder)
     # instead of the paper's frozen ones
     freeze_encoder: bool = True
+    # self-supervised pretraining of the cell's encoders before BC (None: the paper's random init), e.g.
+    # {"method": "byol", "steps": 1000, "batch_size": 32, "lr": 3e-4, "method_options": {}}
+    pretrain: dict | None = None
 
     def __post_init__(self) -> None:
         if self.head is None:
@@ -94,6 +98,7 @@ STUDY_POLICY_FLAGS = frozenset({
     "type", "fusion", "device", "push_to_hub", "encoder_init", "freeze_encoder", "chunk_size", "n_action_steps",
     "optimizer_lr", "feature_cache", "normal_estimator", "normal_estimator_depth_unit",
     "normal_estimator_intrinsics", "normal_estimator_options", "greenscreen_p", "greenscreen_backgrounds",
+    "rgb_encoder_path", "normal_encoder_path",
 })
 
 
@@ -113,12 +118,14 @@ def fisheye_intrinsics(image_size: int) -> list[list[float]]:
 
 
 def train_argv(
-    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int = 0
+    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int = 0,
+    encoder_paths: dict[str, Path] | None = None,
 ) -> list[str]:
     """The ``lerobot-train`` flags of one cell (CPU, offline, no Hub push).
 
     ``num_workers`` (DataLoader processes) changes speed only, not the samples or their order, so it is
-    not one of the settings a finished cell is checked against.
+    not one of the settings a finished cell is checked against. ``encoder_paths`` ({policy path field:
+    file}) loads pretrained encoders; without it they are randomly initialised.
     """
     uses_normals = cell.fusion != "rgb"
     argv = [
@@ -126,7 +133,7 @@ def train_argv(
         f"--policy.fusion={cell.fusion}",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
-        "--policy.encoder_init=random",
+        *(encoder_flags(encoder_paths) if encoder_paths else ["--policy.encoder_init=random"]),
         f"--policy.freeze_encoder={_flag_value(s.freeze_encoder)}",
         f"--policy.chunk_size={s.chunk_size}",
         f"--policy.n_action_steps={s.chunk_size}",
@@ -191,7 +198,8 @@ def ensure_trained(
     else:
         if run_dir.exists():
             shutil.rmtree(run_dir)
-        argv = train_argv(cell, dataset_root, run_dir, s, num_workers)
+        encoders = ensure_pretrained(cell, work_dir, dataset_root, s) if s.pretrain else None
+        argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders)
     spec = {"argv": argv, "normals_from_depth": cell.fusion != "rgb"}
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"

@@ -46,11 +46,15 @@ def test_frames_are_the_stored_or_estimated_normals(data_root):
     estimated = load_frames(ds, "normal", estimator="depth", fovy_deg=60.0)
     # the estimator only fills missing normals, so with stored ones it must not be used...
     assert torch.equal(estimated.normals, stored.normals)
-    # ...and on a dataset without them it gives what the dataset transform gives
+    # ...and on a dataset without them (or when asked to recompute) it gives what the dataset transform gives
     reference = NormalEstimationTransform(ds, estimator="depth", cameras=["wrist"], fovy_deg=60.0, overwrite=True)[5]
-    no_normals = _without_normals(ds)
-    from_depth = load_frames(no_normals, "normal", estimator="depth", fovy_deg=60.0)
+    from_depth = load_frames(_without_normals(ds), "normal", estimator="depth", fovy_deg=60.0)
+    recomputed = load_frames(ds, "normal", estimator="depth", fovy_deg=60.0, recompute_normals=True)
+    assert torch.equal(recomputed.normals, from_depth.normals)
+    assert not torch.equal(recomputed.normals, stored.normals)
     assert torch.allclose(from_depth.batch(torch.tensor([5]))[0], reference["observation.normal"], atol=0.01)
+    with pytest.raises(ValueError, match="recompute_normals needs an estimator"):
+        load_frames(ds, "normal", recompute_normals=True)
 
     sub = load_frames(ds, "rgb", max_frames=4)
     assert sub.indices.tolist() == [0, 4, 7, 11] and sub.normals is None
@@ -63,6 +67,7 @@ class _NoNormals(torch.utils.data.Dataset):
         import copy
 
         self.ds = ds
+        self.depth_output_unit = ds.depth_output_unit
         self.meta = copy.copy(ds.meta)
         self.meta.info = copy.deepcopy(ds.meta.info)
         del self.meta.info.features["observation.normal"]

@@ -105,3 +105,20 @@ def test_bad_input_is_refused_with_the_expected_shape():
         ViewAugmentation("rgb", crop_scale=(0.0, 1.0))
     with pytest.raises(ValueError, match="flip_p"):
         ViewAugmentation("rgb", flip_p=1.5)
+
+
+def test_greenscreen_replaces_the_rgb_background_only():
+    torch.manual_seed(3)
+    x = _aligned_early_batch(4, SIZE)
+    x[:, :3] = torch.tensor([0.1, 0.8, 0.1])[:, None, None]  # a key-green backdrop...
+    x[:, :3, 8:24, 8:24] = torch.tensor([0.8, 0.3, 0.2])[:, None, None]  # ...behind a red-brown object
+    aug = ViewAugmentation("early", crop_scale=(1.0, 1.0), crop_ratio=(1.0, 1.0), flip_p=0.0, color_jitter_p=0.0,
+                           grayscale_p=0.0, blur_p=0.0, greenscreen_p=1.0)
+    out = aug(x)
+    assert torch.allclose(out[:, 3:], x[:, 3:], atol=1e-5)
+    assert torch.allclose(out[:, :3, 12:20, 12:20], x[:, :3, 12:20, 12:20], atol=1e-4)
+    backdrop = out[:, :3, :4, :]
+    assert (backdrop - x[:, :3, :4, :]).abs().amax() > 0.1
+    assert not torch.allclose(out[0, :3, :4], out[1, :3, :4], atol=1e-3), "each view should get its own background"
+    with pytest.raises(ValueError, match="has no RGB channels"):
+        ViewAugmentation("normal", greenscreen_p=0.5)

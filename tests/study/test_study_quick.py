@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import torch
+
 from lerobot_normals.scripts.study import main
 from lerobot_normals.study.markers import MARKER
 
@@ -52,3 +54,30 @@ def test_quick_preset_end_to_end_and_resume(tmp_path: Path) -> None:
     assert len(before) == 1 + 2 + 2  # one dataset, two trainings, two evals
     assert main(argv) == 0
     assert _markers(work) == before  # nothing was redone
+
+
+def test_quick_preset_with_byol_pretrained_encoders(tmp_path: Path) -> None:
+    """``--train.pretrain=byol``: real pretraining subprocesses, whose encoders the trained policy holds, frozen."""
+    from safetensors.torch import load_file
+
+    from lerobot_normals.ssl.pretrain import read_encoder_metadata
+
+    work, results = tmp_path / "work", tmp_path / "results"
+    argv = ["--preset=quick", f"--work_dir={work}", f"--results_root={results}", "--grid.fusions=[late]",
+            "--train.pretrain=byol", "--train.pretrain_steps=3", "--train.pretrain_batch_size=4",
+            "--train.pretrain_options={hidden_dim: 64, projection_dim: 32}"]
+    assert main(argv) == 0
+    report = json.loads((results / "quick" / "study.json").read_text())
+    assert report["settings"]["failed_cells"] == [] and report["settings"]["pretrain"]["steps"] == 3
+    assert "pretrained with BYOL" in (results / "quick" / "study.md").read_text()
+
+    ckpt = work / "train" / "plug_in_socket" / "late-aug" / "seed0" / "run" / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((ckpt / "config.json").read_text())
+    assert config["encoder_init"] == "path" and config["freeze_encoder"] is True
+    model = load_file(str(ckpt / "model.safetensors"))
+    for field, trunk, modality in (("rgb_encoder_path", "rgb_encoder", "rgb"),
+                                   ("normal_encoder_path", "normal_encoder", "normal")):
+        encoder_file = Path(config[field])
+        assert read_encoder_metadata(encoder_file)["modality"] == modality
+        encoder = load_file(str(encoder_file))
+        assert all(torch.equal(model[f"encoder.{trunk}.{k}"], v) for k, v in encoder.items())

@@ -8,19 +8,21 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
 
 from lerobot_normals.study import data, evaluate, runner, train
-from lerobot_normals.study.config import EvalOptions, GridOptions, StudyConfig
+from lerobot_normals.study import pretrain as study_pretrain
+from lerobot_normals.study.config import EvalOptions, GridOptions, StudyConfig, TrainOptions
 from lerobot_normals.study.markers import MARKER
 
 
 class FakeSteps:
     """Each step "takes" these seconds: its wall time, and the eval rollouts' ``eval_s`` per condition."""
 
-    SECONDS = {"generate": 60.0, "train": 300.0, "eval_rollouts": 40.0}
+    SECONDS = {"generate": 60.0, "pretrain": 120.0, "train": 300.0, "eval_rollouts": 40.0}
 
     def __init__(self) -> None:
         self.calls: list[str] = []
@@ -30,6 +32,11 @@ class FakeSteps:
         if "generate" in cmd:
             root = Path(next(a.split("=", 1)[1] for a in cmd if a.startswith("--root=")))
             (root / "meta").mkdir(parents=True)
+        elif "pretrain" in cmd:
+            out = Path(next(a.split("=", 1)[1] for a in cmd if a.startswith("--output_dir=")))
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "encoder.safetensors").write_bytes(b"x")
+            return self.SECONDS["pretrain"]
         elif cmd[-2] == "train":
             spec = json.loads(Path(cmd[-1]).read_text())
             if any(a.startswith("--resume=true") for a in spec["argv"]):
@@ -55,7 +62,7 @@ class FakeSteps:
 @pytest.fixture
 def fake(monkeypatch) -> FakeSteps:
     steps = FakeSteps()
-    for module in (data, train, evaluate):
+    for module in (data, study_pretrain, train, evaluate):
         monkeypatch.setattr(module, "run_logged", steps)
     return steps
 
@@ -187,6 +194,80 @@ def test_a_trained_encoder_study_says_so_and_is_not_mixed_with_a_frozen_one(tmp_
         runner.run_study(cfg)
 
 
+def _train_argv(work: Path, cell_id: str) -> list[str]:
+    return json.loads((work / "train" / cell_id / "train_spec.json").read_text())["argv"]
+
+
+def test_a_pretrained_encoder_study_pretrains_each_encoder_once_and_trains_on_it(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.fusions = ["rgb", "late", "early"]
+    cfg.train.pretrain, cfg.train.pretrain_steps = "byol", 7
+    out = runner.run_study(cfg)
+    work = Path(cfg.work_dir)
+    pretrains = [c for c in fake.calls if c.startswith("pretrain")]
+    # per data (noaug, aug): rgb (shared by rgb and late fusion), normal (late), early
+    assert len(pretrains) == 6 and len(set(pretrains)) == 6
+    encoders = sorted(p.parent.relative_to(work / "pretrain").as_posix() for p in work.rglob("encoder.safetensors"))
+    assert [e.split("/", 1)[1] for e in encoders] == ["byol-early/seed0/run", "byol-normal/seed0/run",
+                                                       "byol-rgb/seed0/run"] * 2
+    late = _train_argv(work, "plug_in_socket/late-noaug/seed0")
+    assert "--policy.encoder_init=path" in late and "--policy.encoder_init=random" not in late
+    rgb_path = next(a.split("=", 1)[1] for a in late if a.startswith("--policy.rgb_encoder_path="))
+    assert rgb_path == next(a.split("=", 1)[1] for a in _train_argv(work, "plug_in_socket/rgb-noaug/seed0")
+                            if a.startswith("--policy.rgb_encoder_path="))
+    assert "byol-rgb" in rgb_path and any("byol-normal" in a for a in late if a.startswith("--policy.normal_encoder_path="))
+    assert any("byol-early" in a for a in _train_argv(work, "plug_in_socket/early-aug/seed0")
+               if a.startswith("--policy.rgb_encoder_path="))
+    # the pretraining flags: normals recomputed as the policy computes them; aug rows key out the green
+    markers = {d.relative_to(work / "pretrain").as_posix(): json.loads((d / MARKER).read_text())
+               for d in (work / "pretrain").glob("*/*/seed0")}
+    early_aug = next(m["argv"] for k, m in markers.items() if "greenscreen" in k and k.endswith("byol-early/seed0"))
+    assert "--recompute_normals=true" in early_aug and "--steps=7" in early_aug and "--seed=1000" in early_aug
+    assert '"greenscreen_p": 0.5' in next(a for a in early_aug if a.startswith("--method_options="))
+    rgb_noaug = next(m["argv"] for k, m in markers.items() if "greenscreen" not in k and k.endswith("byol-rgb/seed0"))
+    assert not any(a.startswith(("--normal_estimator", "--intrinsics")) for a in rgb_noaug)
+    assert "greenscreen_p" not in next(a for a in rgb_noaug if a.startswith("--method_options="))
+
+    report = out["markdown"].read_text()
+    assert "frozen ResNet-18 pretrained with BYOL on each cell's own demos (7 steps at batch 32" in report
+    assert "encoder pretraining 12.0" in report  # 6 encoders x 120 s
+    assert json.loads(out["json"].read_text())["settings"]["pretrain"]["method"] == "byol"
+
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert fake.calls == []  # nothing redone
+    cfg.train.pretrain_steps, cfg.fail_fast = 8, True
+    with pytest.raises(ValueError, match="other settings"):
+        runner.run_study(cfg)
+
+
+def test_an_interrupted_pretraining_resumes(tmp_path, fake, monkeypatch) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.fusions, cfg.grid.augs = ["normal"], [False]
+    cfg.train.pretrain = "byol"
+    runner.run_study(cfg)
+    work = Path(cfg.work_dir)
+    (encoder_dir,) = (work / "pretrain").glob("*/byol-normal/seed0")
+    # killed while pretraining: its run directory is there, its marker and the cell's training are not
+    (encoder_dir / MARKER).unlink()
+    shutil.rmtree(work / "train")
+    seen = []
+
+    def record(cmd, log_path, *, what):
+        seen.append(cmd)
+        return fake(cmd, log_path, what=what)
+
+    monkeypatch.setattr(study_pretrain, "run_logged", record)
+    runner.run_study(cfg)
+    assert [c[-1] for c in seen] == ["--resume=true"]
+    assert json.loads((encoder_dir / MARKER).read_text())["resumed"] is True
+
+
+def test_unknown_pretraining_method_is_refused(tmp_path) -> None:
+    with pytest.raises(ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol'\]"):
+        StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(pretrain="simclr"))
+
+
 def test_max_hours_stops_new_cells_and_reports_the_rest_as_not_run(tmp_path, fake, monkeypatch) -> None:
     cfg = _cfg(tmp_path)
     cfg.grid.augs = [False]  # two cells: rgb-noaug, late-noaug
@@ -220,12 +301,12 @@ def test_time_of_a_study_run_in_pieces_sums_every_piece(tmp_path, fake, monkeypa
     monkeypatch.setattr(runner, "_now", lambda: next(clock))
     cfg.max_hours = 1.0
     first = json.loads(runner.run_study(cfg)["json"].read_text())["settings"]["compute_s"]
-    assert first == {"data": 60.0, "train": 300.0, "eval": 80.0, "total": 440.0}
+    assert first == {"data": 60.0, "pretrain": 0.0, "train": 300.0, "eval": 80.0, "total": 440.0}
     monkeypatch.setattr(runner, "_now", lambda: 0.0)
     out = runner.run_study(cfg)
     total = json.loads(out["json"].read_text())["settings"]["compute_s"]
     # the dataset counts once; each cell's training and its two conditions' rollouts count
-    assert total == {"data": 60.0, "train": 600.0, "eval": 160.0, "total": 820.0}
+    assert total == {"data": 60.0, "pretrain": 0.0, "train": 600.0, "eval": 160.0, "total": 820.0}
     assert "summed over every run that made them: 13.7 min" in out["markdown"].read_text()
 
 

@@ -137,3 +137,19 @@ def test_a_trained_encoder_is_a_setting_and_never_uses_the_feature_cache(tmp_pat
     with pytest.raises(ValueError, match="freeze_encoder is set by the study"):
         train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o",
                    TrainSettings(steps=5, batch_size=2, policy_options={"freeze_encoder": False}))
+
+
+def test_pretrained_encoders_are_a_setting_and_load_through_encoder_init_path(tmp_path) -> None:
+    random_init = TrainSettings(steps=5, batch_size=2, image_size=64)
+    byol = TrainSettings(steps=5, batch_size=2, image_size=64,
+                         pretrain={"method": "byol", "steps": 10, "batch_size": 4, "lr": 3e-4, "method_options": {}})
+    unrecorded = {k: v for k, v in asdict(random_init).items() if k != "pretrain"}
+    assert random_init.matches(unrecorded) and not byol.matches(unrecorded)
+    paths = {"rgb_encoder_path": tmp_path / "rgb.safetensors", "normal_encoder_path": tmp_path / "n.safetensors"}
+    argv = train_argv(Cell("plug_in_socket", "late", False, 0), tmp_path, tmp_path / "o", byol, 0, paths)
+    assert "--policy.encoder_init=path" in argv and "--policy.encoder_init=random" not in argv
+    assert f"--policy.rgb_encoder_path={paths['rgb_encoder_path']}" in argv
+    assert f"--policy.normal_encoder_path={paths['normal_encoder_path']}" in argv
+    with pytest.raises(ValueError, match="rgb_encoder_path is set by the study"):
+        train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o",
+                   TrainSettings(steps=5, batch_size=2, policy_options={"rgb_encoder_path": "x"}))

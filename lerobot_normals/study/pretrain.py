@@ -1,0 +1,102 @@
+"""Pretraining step (``--train.pretrain=byol``): self-supervised encoders for a cell, before its BC training.
+
+Each cell's encoders are pretrained on that cell's own training demos with ``lerobot-normals
+pretrain``, one per encoder the fusion has (rgb: RGB; normal: normals; early: the 6-channel one;
+late: an RGB and a normal one), with the cell's seed, so seeds vary the pretraining too. Normals are
+recomputed with the study's estimator from the wrist depth, as the policy computes its own, and the
+augmented rows replace the green background in every view, as their policy training does. Encoders
+are shared by the cells that need the same one (rgb and late fusion share the RGB encoder), kept in
+``<work_dir>/pretrain/`` and reused when their settings match; a killed pretraining resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+from lerobot_normals.study.grid import Cell
+from lerobot_normals.study.markers import is_done, read_marker, write_marker
+from lerobot_normals.study.subproc import python_module_cmd, run_logged
+
+__all__ = ["FUSION_ENCODERS", "pretrain_dir", "pretrain_argv", "ensure_pretrained", "encoder_flags"]
+
+logger = logging.getLogger(__name__)
+
+#: fusion -> (policy path field, pretraining modality) of each encoder it has
+FUSION_ENCODERS: dict[str, tuple[tuple[str, str], ...]] = {
+    "rgb": (("rgb_encoder_path", "rgb"),),
+    "normal": (("normal_encoder_path", "normal"),),
+    "early": (("rgb_encoder_path", "early"),),
+    "late": (("rgb_encoder_path", "rgb"), ("normal_encoder_path", "normal")),
+}
+
+
+def pretrain_dir(work_dir: str | Path, cell: Cell, modality: str, dataset_root: str | Path, method: str) -> Path:
+    """``<work_dir>/pretrain/<dataset>/<method>-<modality>/seed<seed>``: one encoder per data, kind and seed."""
+    data = Path(dataset_root).resolve().parent.name  # the dataset's directory under <work_dir>/data
+    return Path(work_dir) / "pretrain" / data / f"{method}-{modality}" / f"seed{cell.seed}"
+
+
+def pretrain_argv(cell: Cell, modality: str, dataset_root: str | Path, out_dir: str | Path, settings: Any) -> list[str]:
+    """The ``lerobot-normals pretrain`` flags of one of ``cell``'s encoders."""
+    from lerobot_normals.study.train import fisheye_intrinsics
+
+    p = settings.pretrain
+    options = json.loads(json.dumps(p.get("method_options") or {}))
+    if cell.aug and modality != "normal":
+        options.setdefault("augmentation", {})["greenscreen_p"] = settings.greenscreen_p
+    argv = [
+        f"--dataset.root={Path(dataset_root).resolve()}",
+        "--dataset.repo_id=local/study",
+        "--dataset.video_backend=pyav",
+        f"--method={p['method']}",
+        f"--modality={modality}",
+        f"--steps={p['steps']}",
+        f"--batch_size={p['batch_size']}",
+        f"--lr={p['lr']}",
+        f"--seed={1000 + cell.seed}",
+        f"--method_options={json.dumps(options)}",
+        f"--output_dir={Path(out_dir).resolve()}",
+        "--log_freq=50",
+    ]
+    if modality != "rgb":
+        argv += [f"--normal_estimator={settings.estimator}", "--recompute_normals=true",
+                 f"--intrinsics={json.dumps(fisheye_intrinsics(settings.image_size))}"]
+        if settings.estimator_options:
+            argv.append(f"--normal_estimator_options={json.dumps(settings.estimator_options)}")
+    return argv
+
+
+def ensure_pretrained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, settings: Any) -> dict[str, Path]:
+    """{policy path field: encoder file} for ``cell``, pretraining each encoder unless it is done."""
+    from lerobot_normals.ssl.pretrain import ENCODER_FILE
+
+    out: dict[str, Path] = {}
+    for field_name, modality in FUSION_ENCODERS[cell.fusion]:
+        directory = pretrain_dir(work_dir, cell, modality, dataset_root, settings.pretrain["method"])
+        argv = pretrain_argv(cell, modality, dataset_root, directory / "run", settings)
+        if is_done(directory):
+            recorded = read_marker(directory)
+            if recorded.get("argv") != argv:
+                raise ValueError(
+                    f"pretrain {directory}: finished with other settings ({recorded.get('argv')}) than now ({argv}); "
+                    "use a new --name (or --work_dir) for a study with other settings"
+                )
+            logger.info("pretrain %s: done, reused", directory)
+        else:
+            resume = (directory / "run").exists()
+            wall = run_logged(python_module_cmd("lerobot_normals.scripts.cli", "pretrain", *argv,
+                                                f"--resume={'true' if resume else 'false'}"),
+                              directory / "pretrain.log", what=f"pretrain {cell.id} {modality}")
+            write_marker(directory, {"argv": argv, "modality": modality, "wall_s": wall, "resumed": resume,
+                                     "encoder": str((directory / "run" / ENCODER_FILE).resolve())})
+            logger.info("pretrain %s %s: %d steps in %.0f s", cell.id, modality, settings.pretrain["steps"], wall)
+        out[field_name] = Path(read_marker(directory)["encoder"])
+    return out
+
+
+def encoder_flags(paths: dict[str, Path]) -> list[str]:
+    """The ``lerobot-train`` flags that load pretrained encoders."""
+    return ["--policy.encoder_init=path", *(f"--policy.{k}={Path(v).resolve()}" for k, v in sorted(paths.items()))]
