@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import draccus
+import torch
 
 from lerobot_normals.ssl.methods import SSL_METHODS
 from lerobot_normals.ssl.views import MODALITIES
@@ -69,7 +70,8 @@ class PretrainConfig:
     max_frames: int | None = 50_000
     num_workers: int = 0
     seed: int = 1000
-    device: str = "cpu"
+    # torch device; default: cuda when available, else cpu
+    device: str | None = None
     log_freq: int = 50
     save_freq: int = 500
     # Go on with an interrupted run in --output_dir (same settings).
@@ -123,7 +125,8 @@ def run(cfg: PretrainConfig) -> Path:
                          estimator_options=cfg.normal_estimator_options, intrinsics=cfg.intrinsics,
                          fovy_deg=cfg.fovy_deg, recompute_normals=cfg.recompute_normals, max_frames=cfg.max_frames,
                          num_workers=cfg.num_workers)
-    return pretrain(frames, settings, cfg.output_dir, device=cfg.device, log_freq=cfg.log_freq,
+    device = cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    return pretrain(frames, settings, cfg.output_dir, device=device, log_freq=cfg.log_freq,
                     save_freq=cfg.save_freq, resume=cfg.resume)
 
 
