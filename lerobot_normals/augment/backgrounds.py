@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
+
+from lerobot_normals.registry import Registry
 
 __all__ = [
     "BACKGROUND_SOURCES",
@@ -26,25 +27,13 @@ __all__ = [
     "PROCEDURAL_FAMILIES",
 ]
 
-BACKGROUND_SOURCES: dict[str, type[BackgroundSource]] = {}
-
-
-def register_background(name: str) -> Callable[[type[BackgroundSource]], type[BackgroundSource]]:
-    def wrap(cls: type[BackgroundSource]) -> type[BackgroundSource]:
-        if name in BACKGROUND_SOURCES:
-            raise ValueError(f"background source {name!r} is already registered")
-        cls.name = name
-        BACKGROUND_SOURCES[name] = cls
-        return cls
-
-    return wrap
+BACKGROUND_SOURCES: Registry[BackgroundSource] = Registry("background source")
+register_background = BACKGROUND_SOURCES.register
 
 
 def make_background_source(name: str, **kwargs) -> BackgroundSource:
     """Build a registered background source by name (``procedural``, ``noise``, ``folder``, ...)."""
-    if name not in BACKGROUND_SOURCES:
-        raise ValueError(f"unknown background source {name!r}; available: {sorted(BACKGROUND_SOURCES)}")
-    return BACKGROUND_SOURCES[name](**kwargs)
+    return BACKGROUND_SOURCES.build(name, **kwargs)
 
 
 class BackgroundSource(ABC):

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +22,7 @@ import torch
 
 from lerobot_normals.augment.backgrounds import BackgroundSource, make_background_source
 from lerobot_normals.augment.keying import ChromaKeyConfig, ChromaKeyer, check_image_batch
+from lerobot_normals.registry import Registry
 
 __all__ = [
     "MASK_SOURCES",
@@ -38,24 +38,12 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-MASK_SOURCES: dict[str, type[MaskSource]] = {}
-
-
-def register_mask_source(name: str) -> Callable[[type[MaskSource]], type[MaskSource]]:
-    def wrap(cls: type[MaskSource]) -> type[MaskSource]:
-        if name in MASK_SOURCES:
-            raise ValueError(f"mask source {name!r} is already registered")
-        cls.name = name
-        MASK_SOURCES[name] = cls
-        return cls
-
-    return wrap
+MASK_SOURCES: Registry[MaskSource] = Registry("mask source")
+register_mask_source = MASK_SOURCES.register
 
 
 def make_mask_source(name: str, **kwargs) -> MaskSource:
-    if name not in MASK_SOURCES:
-        raise ValueError(f"unknown mask source {name!r}; available: {sorted(MASK_SOURCES)}")
-    return MASK_SOURCES[name](**kwargs)
+    return MASK_SOURCES.build(name, **kwargs)
 
 
 def as_background_mask(

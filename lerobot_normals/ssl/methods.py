@@ -14,39 +14,28 @@ from __future__ import annotations
 import copy
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from lerobot_normals.registry import Registry
 from lerobot_normals.ssl.views import ViewAugmentation, modality_channels
 
 __all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "register_ssl_method", "make_ssl_method", "target_ema"]
 
-SSL_METHODS: dict[str, type[SSLMethod]] = {}
+SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
+register_ssl_method = SSL_METHODS.register
 
 #: width of the pooled ResNet-18 feature
 FEATURE_DIM = 512
 
 
-def register_ssl_method(name: str) -> Callable[[type[SSLMethod]], type[SSLMethod]]:
-    def wrap(cls: type[SSLMethod]) -> type[SSLMethod]:
-        if name in SSL_METHODS:
-            raise ValueError(f"SSL method {name!r} is already registered ({SSL_METHODS[name].__name__})")
-        cls.name = name
-        SSL_METHODS[name] = cls
-        return cls
-
-    return wrap
-
-
 def make_ssl_method(name: str, modality: str, **options: Any) -> SSLMethod:
     """Build the registered method ``name`` for ``modality`` (``rgb`` | ``normal`` | ``early``)."""
-    if name not in SSL_METHODS:
-        raise ValueError(f"unknown SSL method {name!r}; registered: {sorted(SSL_METHODS)}")
-    return SSL_METHODS[name](modality, **options)
+    return SSL_METHODS.build(name, modality, **options)
 
 
 class SSLMethod(nn.Module, ABC):

@@ -74,7 +74,7 @@ def test_bad_frames_and_options_are_refused():
 def test_registry():
     assert SSL_METHODS["byol"] is BYOL
     assert isinstance(make_ssl_method("byol", "rgb", **SMALL), BYOL)
-    with pytest.raises(ValueError, match=r"unknown SSL method 'dynamo'; registered: \['byol'\]"):
+    with pytest.raises(ValueError, match=r"unknown SSL method 'dynamo'; available: \['byol'\]"):
         make_ssl_method("dynamo", "rgb")
     with pytest.raises(ValueError, match="already registered"):
         register_ssl_method("byol")(BYOL)

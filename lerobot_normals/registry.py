@@ -1,0 +1,41 @@
+"""One small registry for the pluggable parts (background and mask sources, SSL methods).
+
+The diffusers/timm habit: one class per backend, registered under a name by a decorator, built by
+name through one entry point, and a clear error naming what is available.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["Registry"]
+
+
+class Registry[T](dict[str, type[T]]):
+    """``name -> class``; ``kind`` names the registered things in error messages."""
+
+    def __init__(self, kind: str) -> None:
+        super().__init__()
+        self.kind = kind
+
+    def register(self, name: str) -> Callable[[type[T]], type[T]]:
+        """Class decorator: registers the class under ``name`` and sets its ``name`` attribute."""
+
+        def wrap(cls: type[T]) -> type[T]:
+            if name in self:
+                raise ValueError(f"{self.kind} {name!r} is already registered ({self[name].__name__})")
+            cls.name = name
+            self[name] = cls
+            return cls
+
+        return wrap
+
+    def get_class(self, name: str) -> type[T]:
+        if name not in self:
+            raise ValueError(f"unknown {self.kind} {name!r}; available: {sorted(self)}")
+        return self[name]
+
+    def build(self, name: str, *args: Any, **kwargs: Any) -> T:
+        """An instance of the class registered as ``name``."""
+        return self.get_class(name)(*args, **kwargs)
