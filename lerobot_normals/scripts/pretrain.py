@@ -6,8 +6,9 @@
     lerobot-train --policy.type=visuo_normal --policy.fusion=normal --policy.encoder_init=path \
         --policy.normal_encoder_path=outputs/byol_normal/encoder.safetensors ...
 
-``--modality``: ``normal`` (BYOL with spatial augmentations only), ``rgb`` (spatial and colour) or
-``early`` (RGB + normals stacked, the early-fusion encoder; same crop and flip on both). Normals are
+``--method``: ``byol`` (two augmented views of a frame: spatial only for normals, spatial and colour
+for RGB) or ``dynamo`` (windows of consecutive frames, no augmentation; the paper's RGB method).
+``--modality``: ``normal``, ``rgb`` or ``early`` (RGB + normals stacked, the early-fusion encoder). Normals are
 read from the dataset's ``observation.normal`` feature, or computed with ``--normal_estimator`` when
 it has none. See :mod:`lerobot_normals.ssl.pretrain` for what is written and how a killed run resumes.
 """
@@ -23,7 +24,7 @@ from typing import Any
 import draccus
 import torch
 
-from lerobot_normals.ssl.methods import SSL_METHODS
+from lerobot_normals.ssl.methods import SSL_METHODS, make_ssl_method
 from lerobot_normals.ssl.views import MODALITIES
 
 logger = logging.getLogger("lerobot_normals.pretrain")
@@ -46,7 +47,7 @@ class PretrainConfig:
     dataset: PretrainDatasetOptions = field(default_factory=PretrainDatasetOptions)
     # New directory for the encoder, its settings and log (see --resume).
     output_dir: str | None = None
-    # Registered SSL method (byol) and the encoder it pretrains: rgb | normal | early.
+    # Registered SSL method (byol | dynamo) and the encoder it pretrains: rgb | normal | early.
     method: str = "byol"
     modality: str = "normal"
     # Camera: the suffix of observation.images.<camera>; default: the dataset's only RGB camera.
@@ -64,6 +65,8 @@ class PretrainConfig:
     lr: float = 3e-4
     weight_decay: float = 1.5e-6
     warmup_steps: int = 100
+    # Gradient-norm clip; default: the method's own (DynaMo 0.1, BYOL none).
+    grad_clip_norm: float | None = None
     # The method's options, e.g. --method_options='{ema_base: 0.99, augmentation: {crop_scale: [0.5, 1.0]}}'.
     method_options: dict[str, Any] = field(default_factory=dict)
     # Frames kept in memory (evenly spaced over the dataset when it has more).
@@ -119,12 +122,19 @@ def run(cfg: PretrainConfig) -> Path:
               "fovy_deg": cfg.fovy_deg, "recompute_normals": cfg.recompute_normals, "max_frames": cfg.max_frames}
     settings = PretrainSettings(method=cfg.method, modality=cfg.modality, steps=cfg.steps, batch_size=cfg.batch_size,
                                 lr=cfg.lr, weight_decay=cfg.weight_decay, warmup_steps=cfg.warmup_steps,
+                                grad_clip_norm=cfg.grad_clip_norm,
                                 seed=cfg.seed, method_options=dict(cfg.method_options), source=source)
+    # build the method once first: its options are checked before the frames are read, and its window
+    # (consecutive frames per sample) decides which frames to keep
+    try:
+        window = make_ssl_method(cfg.method, cfg.modality, **cfg.method_options).window
+    except TypeError as err:
+        raise ValueError(f"--method_options={cfg.method_options}: not options of {cfg.method!r} ({err})") from err
     dataset = _load_dataset(cfg.dataset)
     frames = load_frames(dataset, cfg.modality, cfg.camera, estimator=cfg.normal_estimator,
                          estimator_options=cfg.normal_estimator_options, intrinsics=cfg.intrinsics,
                          fovy_deg=cfg.fovy_deg, recompute_normals=cfg.recompute_normals, max_frames=cfg.max_frames,
-                         num_workers=cfg.num_workers)
+                         window=window, num_workers=cfg.num_workers)
     device = cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")
     return pretrain(frames, settings, cfg.output_dir, device=device, log_freq=cfg.log_freq,
                     save_freq=cfg.save_freq, resume=cfg.resume)

@@ -22,7 +22,7 @@ from lerobot_normals.normals import decode_normals, encode_normals
 from lerobot_normals.ssl.views import modality_channels
 from lerobot_normals.transforms import IMAGE_PREFIX, NormalEstimationTransform, camera_names, image_key
 
-__all__ = ["FrameSet", "load_frames", "resolve_camera", "normal_feature_key"]
+__all__ = ["FrameSet", "load_frames", "resolve_camera", "normal_feature_key", "select_frames"]
 
 logger = logging.getLogger(__name__)
 
@@ -34,8 +34,10 @@ class FrameSet:
     modality: str
     rgb: Tensor | None
     normals: Tensor | None
-    #: dataset frame indices the frames were read from
+    #: dataset frame indices the frames were read from (increasing)
     indices: Tensor
+    #: episode of each frame (None if not read): windows of consecutive frames never cross episodes
+    episodes: Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.indices.numel())
@@ -45,14 +47,48 @@ class FrameSet:
         ref = self.rgb if self.rgb is not None else self.normals
         return int(ref.shape[-2]), int(ref.shape[-1])
 
+    def window_starts(self, window: int) -> Tensor:
+        """Positions ``i`` where frames ``i .. i + window - 1`` are consecutive frames of one episode."""
+        if window == 1:
+            return torch.arange(len(self))
+        if self.episodes is None:
+            raise ValueError(f"windows of {window} frames need the frames' episode indices; load them with window={window}")
+        n = len(self) - window + 1
+        if n <= 0:
+            return torch.zeros(0, dtype=torch.long)
+        consecutive = (self.indices[window - 1 :] - self.indices[:n]) == window - 1
+        same_episode = self.episodes[window - 1 :] == self.episodes[:n]
+        return torch.nonzero(consecutive & same_episode).flatten()
+
+    def sample(self, n: int, window: int = 1, generator: torch.Generator | None = None) -> Tensor:
+        """Random frame positions: (n,) for single frames, (n, window) for windows of consecutive frames."""
+        starts = self.window_starts(window)
+        if starts.numel() == 0:
+            raise ValueError(f"no {window} consecutive frames of one episode among the {len(self)} frames read")
+        pick = starts[torch.randint(starts.numel(), (n,), generator=generator)]
+        return pick if window == 1 else pick[:, None] + torch.arange(window)
+
     def batch(self, idx: Tensor) -> Tensor:
-        """Frames ``idx`` as float (B, C, H, W) in the encoder's input space (RGB [0, 1], normals [-1, 1])."""
+        """Frames ``idx`` as float (*idx.shape, C, H, W) in the encoder's input space (RGB [0, 1], normals [-1, 1])."""
         parts = []
         if self.rgb is not None:
             parts.append(self.rgb[idx].float() / 255.0)
         if self.normals is not None:
             parts.append(decode_normals(self.normals[idx])[0])
-        return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        return torch.cat(parts, dim=-3) if len(parts) > 1 else parts[0]
+
+
+def select_frames(total: int, max_frames: int | None, window: int = 1) -> Tensor:
+    """Dataset indices to read: all, or ``max_frames`` spread evenly; for windows, in runs of consecutive frames."""
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"max_frames: expected >= 1, got {max_frames}")
+    if max_frames is None or total <= max_frames:
+        return torch.arange(total)
+    if window == 1:
+        return torch.from_numpy(np.unique(np.linspace(0, total - 1, max_frames).round().astype(np.int64)))
+    run = min(max(8 * window, 32), max_frames)
+    starts = np.linspace(0, total - run, max(max_frames // run, 1)).round().astype(np.int64)
+    return torch.from_numpy(np.unique((starts[:, None] + np.arange(run)).ravel()))
 
 
 def resolve_camera(features: dict[str, Any], camera: str | None, depth_keys: list[str]) -> str:
@@ -97,6 +133,7 @@ def load_frames(
     fovy_deg: float | None = None,
     recompute_normals: bool = False,
     max_frames: int | None = None,
+    window: int = 1,
     batch_size: int = 64,
     num_workers: int = 0,
 ) -> FrameSet:
@@ -105,6 +142,8 @@ def load_frames(
     Normals: the stored feature if there is one (unless ``recompute_normals``); otherwise ``estimator``
     (e.g. ``depth``, with the camera's ``intrinsics`` or ``fovy_deg``) is required and run on each batch of
     frames. Recompute them when the policy will estimate its own live, so both see the same normals.
+    ``window`` > 1 (methods that learn from consecutive frames) keeps runs of consecutive frames when
+    subsampling to ``max_frames`` and reads each frame's episode.
     """
     n_rgb, n_normal = modality_channels(modality)
     meta = dataset.meta
@@ -130,17 +169,19 @@ def load_frames(
     total = len(dataset)
     if total == 0:
         raise ValueError("the dataset has no frames")
-    if max_frames is not None and max_frames < 1:
-        raise ValueError(f"max_frames: expected >= 1, got {max_frames}")
-    if max_frames is None or total <= max_frames:
-        indices = torch.arange(total)
-    else:
-        indices = torch.from_numpy(np.unique(np.linspace(0, total - 1, max_frames).round().astype(np.int64)))
+    if window < 1:
+        raise ValueError(f"window: expected >= 1, got {window}")
+    indices = select_frames(total, max_frames, window)
     loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, indices.tolist()), batch_size=batch_size,
                                          shuffle=False, num_workers=num_workers)
-    rgb_parts, normal_parts = [], []
+    rgb_parts, normal_parts, episode_parts = [], [], []
     rgb_key = image_key(camera)
     for batch in loader:
+        if window > 1:
+            if "episode_index" not in batch:
+                raise ValueError(f"windows of {window} frames need each frame's 'episode_index', which the dataset "
+                                 "items do not have")
+            episode_parts.append(torch.as_tensor(batch["episode_index"]).flatten())
         if n_rgb:
             rgb_parts.append(_as_uint8(batch[rgb_key], rgb_key))
         if n_normal:
@@ -152,6 +193,7 @@ def load_frames(
             else:
                 normal_parts.append(_as_uint8(batch[stored_normals], stored_normals))
     frames = FrameSet(modality=modality, rgb=torch.cat(rgb_parts) if rgb_parts else None,
-                      normals=torch.cat(normal_parts) if normal_parts else None, indices=indices)
+                      normals=torch.cat(normal_parts) if normal_parts else None, indices=indices,
+                      episodes=torch.cat(episode_parts) if episode_parts else None)
     logger.info("read %d frames of camera %r (%s) at %dx%d", len(frames), camera, modality, *frames.image_size)
     return frames

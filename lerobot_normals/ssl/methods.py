@@ -5,8 +5,9 @@ it pretrains (built exactly as the policy builds it, so the exported weights loa
 ``--policy.encoder_init=path``), computes its loss from a batch of raw frames (it draws its own
 views), and updates any slow-moving state after each optimizer step.
 
-Registered: ``byol`` (Grill et al., 2020). DynaMo (Cui et al., 2024), which learns from frame
-sequences instead of augmented views, is the RGB method of the paper and not here yet.
+Registered: ``byol`` (Grill et al., 2020), which learns from two augmented views of one frame, and
+``dynamo`` (Cui et al., 2024), which learns from windows of consecutive frames without augmentation:
+the paper's RGB method.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from torch import Tensor, nn
 from lerobot_normals.registry import Registry
 from lerobot_normals.ssl.views import ViewAugmentation, modality_channels
 
-__all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "register_ssl_method", "make_ssl_method", "target_ema"]
+__all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "DynaMo", "register_ssl_method", "make_ssl_method", "target_ema",
+           "off_diagonal_covariance"]
 
 SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
 register_ssl_method = SSL_METHODS.register
@@ -43,6 +45,10 @@ class SSLMethod(nn.Module, ABC):
 
     name: ClassVar[str] = ""
     encoder: nn.Module
+    #: consecutive frames per sample: 1 = single frames (B, C, H, W), else windows (B, window, C, H, W)
+    window: int = 1
+    #: gradient-norm clip the method was designed with (None: no clipping)
+    grad_clip_norm: float | None = None
 
     def __init__(self, modality: str) -> None:
         super().__init__()
@@ -51,7 +57,8 @@ class SSLMethod(nn.Module, ABC):
 
     @abstractmethod
     def loss(self, frames: Tensor) -> Tensor:
-        """Scalar loss of a batch of frames (B, C, H, W) in the encoder's input space."""
+        """Scalar loss of a batch of frames (B, C, H, W), or windows (B, window, C, H, W), in the encoder's
+        input space."""
 
     def after_step(self, step: int, total_steps: int) -> None:
         """Called after optimizer step ``step`` (1-based) of ``total_steps``."""
@@ -81,7 +88,8 @@ class BYOL(SSLMethod):
     another view of the same frame; no negatives.
 
     Views come from :class:`~lerobot_normals.ssl.views.ViewAugmentation`: spatial only for normals,
-    spatial plus colour for RGB. ``augmentation`` holds its options (e.g. ``{"crop_scale": [0.5, 1]}``).
+    spatial plus colour for RGB. ``augmentation`` holds its options (e.g. ``{"crop_scale": [0.5, 1]}``);
+    ``greenscreen_p`` keys out a green background and gives each view its own.
     """
 
     def __init__(
@@ -91,6 +99,7 @@ class BYOL(SSLMethod):
         projection_dim: int = 256,
         hidden_dim: int = 4096,
         ema_base: float = 0.99,
+        greenscreen_p: float = 0.0,
         augmentation: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(modality)
@@ -99,6 +108,8 @@ class BYOL(SSLMethod):
         from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import build_resnet18
 
         aug = dict(augmentation or {})
+        if greenscreen_p:
+            aug["greenscreen_p"] = greenscreen_p
         for key in ("crop_scale", "crop_ratio", "blur_sigma"):
             if key in aug:
                 aug[key] = tuple(aug[key])
@@ -137,3 +148,98 @@ class BYOL(SSLMethod):
                 p_t.mul_(tau).add_(p_o.detach(), alpha=1.0 - tau)
             for b_o, b_t in zip(online.buffers(), target.buffers(), strict=True):
                 b_t.copy_(b_o)
+
+
+def off_diagonal_covariance(x: Tensor) -> Tensor:
+    """VICReg's covariance term: squared off-diagonal covariances of (N, D) features, summed, over D."""
+    n, d = x.shape
+    x = x - x.mean(dim=0)
+    cov = x.T @ x / max(n - 1, 1)
+    off = cov - torch.diag(torch.diagonal(cov))
+    return off.pow(2).sum() / d
+
+
+class _CausalTransformer(nn.Module):
+    """Pre-norm transformer over a short sequence whose step t sees steps <= t; maps in_dim -> out_dim."""
+
+    def __init__(self, in_dim: int, out_dim: int, dim: int, n_layers: int, n_heads: int, max_len: int) -> None:
+        super().__init__()
+        self.inp = nn.Linear(in_dim, dim)
+        self.position = nn.Parameter(torch.zeros(1, max_len, dim))
+        nn.init.normal_(self.position, std=0.02)
+        layer = nn.TransformerEncoderLayer(dim, n_heads, dim_feedforward=4 * dim, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.blocks = nn.TransformerEncoder(layer, n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(dim)
+        self.out = nn.Linear(dim, out_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        t = x.shape[1]
+        mask = nn.Transformer.generate_square_subsequent_mask(t, device=x.device, dtype=x.dtype)
+        h = self.blocks(self.inp(x) + self.position[:, :t], mask=mask, is_causal=True)
+        return self.out(self.norm(h))
+
+
+@register_ssl_method("dynamo")
+class DynaMo(SSLMethod):
+    """DynaMo: the encoder is trained so that a forward model can predict the next frame's embedding from
+    the current one and a latent action, which an inverse model infers from the embeddings (both causal
+    transformers); a covariance penalty keeps the embedding from collapsing. No augmentation, no labels.
+
+    Sizes follow DynaMo's Franka Kitchen setting: window 2, a 64-d latent action, transformers of 6
+    layers, 6 heads, width 120, covariance weight 0.04; gradients clipped at norm 0.1.
+    ``greenscreen_p`` keys out a green background and replaces it, with one background per window so
+    the frames of a window still differ by the motion alone.
+    """
+
+    grad_clip_norm = 0.1
+
+    def __init__(
+        self,
+        modality: str = "rgb",
+        *,
+        window: int = 2,
+        latent_action_dim: int = 64,
+        dim: int = 120,
+        n_layers: int = 6,
+        n_heads: int = 6,
+        covariance_weight: float = 0.04,
+        greenscreen_p: float = 0.0,
+    ) -> None:
+        super().__init__(modality)
+        if window < 2:
+            raise ValueError(f"window: DynaMo predicts the next frame, so it needs >= 2 frames, got {window}")
+        if dim % n_heads:
+            raise ValueError(f"dim={dim} must be divisible by n_heads={n_heads}")
+        from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import build_resnet18
+
+        self.window = int(window)
+        self.covariance_weight = float(covariance_weight)
+        self.encoder = build_resnet18(self.in_channels)
+        self.inverse_dynamics = _CausalTransformer(FEATURE_DIM, latent_action_dim, dim, n_layers, n_heads, window)
+        self.forward_dynamics = _CausalTransformer(FEATURE_DIM + latent_action_dim, FEATURE_DIM, dim, n_layers,
+                                                   n_heads, window - 1)
+        self.n_rgb = modality_channels(modality)[0]
+        self._greenscreen = None
+        if greenscreen_p:
+            if not self.n_rgb:
+                raise ValueError(f"greenscreen_p: modality {modality!r} has no RGB channels to replace the background of")
+            from lerobot_normals.augment.compose import GreenScreenAugmenter
+
+            self._greenscreen = GreenScreenAugmenter(greenscreen_p)
+
+    def loss(self, frames: Tensor) -> Tensor:
+        if frames.ndim != 5 or frames.shape[1] != self.window or frames.shape[2] != self.in_channels:
+            raise ValueError(f"DynaMo({self.modality!r}): expected windows (B, {self.window}, {self.in_channels}, H, W), "
+                             f"got {tuple(frames.shape)}")
+        b, t = frames.shape[:2]
+        if b < 2:
+            raise ValueError("DynaMo needs a batch of at least 2 windows (the encoder uses batch norm)")
+        if self._greenscreen is not None:  # (B, T, 3, H, W): one decision and one background per window
+            rgb = self._greenscreen(frames[:, :, : self.n_rgb].contiguous()).images
+            frames = torch.cat([rgb, frames[:, :, self.n_rgb :]], dim=2)
+        embedding = self.encoder(frames.flatten(0, 1)).view(b, t, -1)
+        latent_action = self.inverse_dynamics(embedding)  # step t sees frames <= t
+        prediction = self.forward_dynamics(torch.cat([embedding[:, :-1], latent_action[:, 1:]], dim=-1))
+        dynamics = 1.0 - F.cosine_similarity(prediction, embedding[:, 1:].detach(), dim=-1).mean()
+        return dynamics + self.covariance_weight * off_diagonal_covariance(embedding.flatten(0, 1))

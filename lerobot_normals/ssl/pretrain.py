@@ -51,6 +51,8 @@ class PretrainSettings:
     lr: float = 3e-4
     weight_decay: float = 1.5e-6
     warmup_steps: int = 100
+    # None: the method's own (DynaMo 0.1, BYOL none)
+    grad_clip_norm: float | None = None
     seed: int = 1000
     # keyword options of the method, e.g. {ema_base: 0.99, hidden_dim: 4096, augmentation: {crop_scale: [0.5, 1]}}
     method_options: dict[str, Any] = field(default_factory=dict)
@@ -152,18 +154,21 @@ def pretrain(
         torch.set_rng_state(state["torch_rng"])
         step = int(state["step"])
         logger.info("resuming %s pretraining at step %d of %d", settings.method, step, settings.steps)
-    batch_size = min(settings.batch_size, len(frames))
+    batch_size = settings.batch_size
+    clip = settings.grad_clip_norm if settings.grad_clip_norm is not None else method.grad_clip_norm
     method.train()
     t0 = time.time()
     log_path = output_dir / LOG_FILE
     while step < settings.steps:
-        idx = torch.randint(len(frames), (batch_size,), generator=generator)
+        idx = frames.sample(batch_size, method.window, generator)
         loss = method.loss(frames.batch(idx).to(device))
         if not torch.isfinite(loss):
             raise FloatingPointError(f"{settings.method} loss is {loss.item()} at step {step + 1}; lower --lr "
                                      f"(now {settings.lr}) or check the input frames")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if clip is not None:
+            torch.nn.utils.clip_grad_norm_(list(method.trainable_parameters()), clip)
         optimizer.step()
         scheduler.step()
         step += 1

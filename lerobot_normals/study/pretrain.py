@@ -46,7 +46,7 @@ def pretrain_argv(cell: Cell, modality: str, dataset_root: str | Path, out_dir: 
     p = settings.pretrain
     options = json.loads(json.dumps(p.get("method_options") or {}))
     if cell.aug and modality != "normal":
-        options.setdefault("augmentation", {})["greenscreen_p"] = settings.greenscreen_p
+        options["greenscreen_p"] = settings.greenscreen_p
     argv = [
         f"--dataset.root={Path(dataset_root).resolve()}",
         "--dataset.repo_id=local/study",

@@ -7,7 +7,15 @@ import math
 import pytest
 import torch
 
-from lerobot_normals.ssl.methods import BYOL, SSL_METHODS, make_ssl_method, register_ssl_method, target_ema
+from lerobot_normals.ssl.methods import (
+    BYOL,
+    SSL_METHODS,
+    DynaMo,
+    make_ssl_method,
+    off_diagonal_covariance,
+    register_ssl_method,
+    target_ema,
+)
 
 SMALL = {"hidden_dim": 32, "projection_dim": 16}
 
@@ -74,7 +82,61 @@ def test_bad_frames_and_options_are_refused():
 def test_registry():
     assert SSL_METHODS["byol"] is BYOL
     assert isinstance(make_ssl_method("byol", "rgb", **SMALL), BYOL)
-    with pytest.raises(ValueError, match=r"unknown SSL method 'dynamo'; available: \['byol'\]"):
-        make_ssl_method("dynamo", "rgb")
+    with pytest.raises(ValueError, match=r"unknown SSL method 'simclr'; available: \['byol', 'dynamo'\]"):
+        make_ssl_method("simclr", "rgb")
     with pytest.raises(ValueError, match="already registered"):
         register_ssl_method("byol")(BYOL)
+
+
+def test_off_diagonal_covariance_matches_hand_computed_values():
+    a = torch.tensor([1.0, -1.0, 1.0, -1.0])
+    # two identical unit-variance columns: off-diagonal covariances 4/3 each, (2 * (4/3)^2) / 2
+    assert off_diagonal_covariance(torch.stack([a, a], 1)).item() == pytest.approx((4 / 3) ** 2)
+    b = torch.tensor([1.0, 1.0, -1.0, -1.0])  # uncorrelated with a
+    assert off_diagonal_covariance(torch.stack([a, b], 1)).item() == pytest.approx(0.0, abs=1e-12)
+
+
+TINY_DYNAMO = {"dim": 24, "n_layers": 2, "n_heads": 2, "latent_action_dim": 8}
+
+
+def test_dynamo_inverse_model_is_causal_and_the_target_is_not_trained_through():
+    torch.manual_seed(0)
+    dynamo = make_ssl_method("dynamo", "rgb", window=3, **TINY_DYNAMO)
+    assert isinstance(dynamo, DynaMo) and dynamo.window == 3 and dynamo.grad_clip_norm == 0.1
+    e = torch.randn(2, 3, 512)
+    z = dynamo.inverse_dynamics(e)
+    later = e.clone()
+    later[:, 2] += 1.0
+    z_later = dynamo.inverse_dynamics(later)
+    assert torch.allclose(z[:, :2], z_later[:, :2], atol=1e-6) and not torch.allclose(z[:, 2], z_later[:, 2])
+
+    frames = torch.rand(4, 3, 3, 32, 32)
+    loss = dynamo.loss(frames)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    assert dynamo.encoder.conv1.weight.grad is not None
+    assert dynamo.forward_dynamics.out.weight.grad is not None and dynamo.inverse_dynamics.inp.weight.grad is not None
+
+
+def test_dynamo_refuses_single_frames_and_a_window_of_one():
+    dynamo = make_ssl_method("dynamo", "normal", **TINY_DYNAMO)
+    with pytest.raises(ValueError, match=r"expected windows \(B, 2, 3, H, W\), got \(4, 3, 16, 16\)"):
+        dynamo.loss(torch.rand(4, 3, 16, 16))
+    with pytest.raises(ValueError, match="needs >= 2 frames"):
+        make_ssl_method("dynamo", "rgb", window=1)
+
+
+def test_dynamo_green_screen_gives_one_background_per_window():
+    torch.manual_seed(0)
+    dynamo = make_ssl_method("dynamo", "early", greenscreen_p=1.0, **TINY_DYNAMO)
+    frames = torch.zeros(3, 2, 6, 16, 16)
+    frames[:, :, :3] = torch.tensor([0.1, 0.8, 0.1])[:, None, None]  # all key green
+    frames[:, :, 5] = -1.0  # normals facing the camera
+    seen = {}
+    dynamo.encoder.register_forward_pre_hook(lambda module, args: seen.setdefault("x", args[0].detach().clone()))
+    dynamo.loss(frames)
+    x = seen["x"].view(3, 2, 6, 16, 16)
+    assert torch.allclose(x[:, 0, :3], x[:, 1, :3]) and not torch.allclose(x[0, 0, :3], x[1, 0, :3])
+    assert torch.equal(x[:, :, 3:], frames[:, :, 3:])
+    with pytest.raises(ValueError, match="has no RGB channels"):
+        make_ssl_method("dynamo", "normal", greenscreen_p=0.5, **TINY_DYNAMO)

@@ -10,7 +10,7 @@ import torch
 
 from lerobot_normals.normals import decode_normals
 from lerobot_normals.scripts import pretrain as cli
-from lerobot_normals.ssl.frames import load_frames
+from lerobot_normals.ssl.frames import FrameSet, load_frames, select_frames
 from lerobot_normals.ssl.methods import BYOL
 from lerobot_normals.ssl.pretrain import CHECKPOINT_FILE, ENCODER_FILE, read_encoder_metadata
 
@@ -153,8 +153,10 @@ def test_cli_refusals(tmp_path, data_root, capsys):
     assert "--output_dir is required" in capsys.readouterr().err
     assert cli.main([*base, "--modality=depth", f"--output_dir={tmp_path / 'a'}"]) == 2
     assert "--modality=depth: unknown" in capsys.readouterr().err
-    assert cli.main([*base, "--method=dynamo", f"--output_dir={tmp_path / 'a'}"]) == 2
-    assert "registered methods are ['byol']" in capsys.readouterr().err
+    assert cli.main([*base, "--method=simclr", f"--output_dir={tmp_path / 'a'}"]) == 2
+    assert "registered methods are ['byol', 'dynamo']" in capsys.readouterr().err
+    assert cli.main([*base, "--method_options={depth: 3}", f"--output_dir={tmp_path / 'a'}"]) == 2
+    assert "not options of 'byol'" in capsys.readouterr().err
     assert cli.main(["--dataset.root=" + str(tmp_path / "nowhere"), f"--output_dir={tmp_path / 'a'}"]) == 2
     assert "no LeRobot dataset there" in capsys.readouterr().err
     assert cli.main([*base, "--batch_size=1", f"--output_dir={tmp_path / 'a'}"]) == 2
@@ -166,3 +168,36 @@ def test_cli_refusals(tmp_path, data_root, capsys):
     (tmp_path / "c" / ENCODER_FILE).unlink()
     assert cli.main([*base, f"--output_dir={tmp_path / 'c'}", "--steps=5", "--resume=true"]) == 2
     assert "started with other settings" in capsys.readouterr().err
+
+
+def test_windows_are_consecutive_frames_of_one_episode():
+    indices = torch.tensor([0, 1, 2, 3, 5, 6, 7, 8])
+    episodes = torch.tensor([0, 0, 1, 1, 1, 1, 2, 2])
+    frames = FrameSet("rgb", torch.zeros(8, 3, 2, 2, dtype=torch.uint8), None, indices, episodes)
+    assert frames.window_starts(2).tolist() == [0, 2, 4, 6]  # not 1-2 (episodes), 3-4 (a gap), 5-6 (episodes)
+    assert frames.window_starts(3).tolist() == []
+    idx = frames.sample(50, 2, torch.Generator().manual_seed(0))
+    assert idx.shape == (50, 2) and set(idx[:, 0].tolist()) == {0, 2, 4, 6} and (idx[:, 1] == idx[:, 0] + 1).all()
+    assert frames.batch(idx).shape == (50, 2, 3, 2, 2)
+    with pytest.raises(ValueError, match="no 3 consecutive frames of one episode"):
+        frames.sample(4, 3)
+    # subsampling for windows keeps runs of consecutive frames, spread over the dataset
+    picked = select_frames(1000, 128, window=2)
+    assert len(picked) == 128 and picked[0] == 0 and picked[-1] == 999
+    assert ((picked[1:] - picked[:-1]) == 1).float().mean() > 0.9
+    assert select_frames(1000, 100).diff().min() > 1  # single frames: evenly spread
+
+
+def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
+    from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+    from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalEncoder
+
+    out = tmp_path / "dynamo"
+    options = "--method_options={window: 3, dim: 24, n_layers: 1, n_heads: 2, latent_action_dim: 8}"
+    assert cli.main([f"--dataset.root={data_root}", "--method=dynamo", "--modality=rgb", f"--output_dir={out}",
+                     "--steps=3", "--batch_size=4", "--log_freq=1", options]) == 0
+    meta = read_encoder_metadata(out / ENCODER_FILE)
+    assert meta["method"] == "dynamo" and meta["modality"] == "rgb"
+    assert json.loads((out / "pretrain_config.json").read_text())["method_options"]["window"] == 3
+    cfg = VisuoNormalConfig(fusion="rgb", encoder_init="path", rgb_encoder_path=str(out / ENCODER_FILE))
+    VisuoNormalEncoder(cfg)  # loads

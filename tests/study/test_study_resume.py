@@ -264,7 +264,7 @@ def test_an_interrupted_pretraining_resumes(tmp_path, fake, monkeypatch) -> None
 
 
 def test_unknown_pretraining_method_is_refused(tmp_path) -> None:
-    with pytest.raises(ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol'\]"):
+    with pytest.raises(ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol', 'dynamo'\]"):
         StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(pretrain="simclr"))
 
 
