@@ -1,8 +1,9 @@
 """Self-supervised pretraining of the ``visuo_normal`` encoders (``lerobot-normals pretrain``).
 
 * :mod:`.views`: random views; spatial only for normals (a flip negates n_x), colour too for RGB;
-* :mod:`.methods`: the methods behind a registry (``byol``), each around one ResNet-18;
-* :mod:`.frames`: a dataset camera's frames held in memory (normals stored or estimated);
+* :mod:`.methods`: the methods behind a registry (``byol``, ``dynamo``), each around one ResNet-18;
+* :mod:`.frames`: a dataset camera's frames held in memory (normals stored or estimated), sampled
+  singly or in windows of consecutive frames;
 * :mod:`.pretrain`: the resumable loop that exports ``encoder.safetensors`` for ``--policy.encoder_init=path``.
 """
 
@@ -10,6 +11,7 @@ from lerobot_normals.ssl.frames import FrameSet, load_frames
 from lerobot_normals.ssl.methods import (
     BYOL,
     SSL_METHODS,
+    DynaMo,
     SSLMethod,
     make_ssl_method,
     register_ssl_method,
@@ -19,7 +21,7 @@ from lerobot_normals.ssl.pretrain import ENCODER_FILE, PretrainSettings, pretrai
 from lerobot_normals.ssl.views import MODALITIES, ViewAugmentation, flip_horizontal
 
 __all__ = [
-    "BYOL", "ENCODER_FILE", "FrameSet", "MODALITIES", "PretrainSettings", "SSLMethod", "SSL_METHODS", "ViewAugmentation",
-    "flip_horizontal", "load_frames", "make_ssl_method", "pretrain", "read_encoder_metadata", "register_ssl_method",
-    "target_ema",
+    "BYOL", "DynaMo", "ENCODER_FILE", "FrameSet", "MODALITIES", "PretrainSettings", "SSLMethod", "SSL_METHODS",
+    "ViewAugmentation", "flip_horizontal", "load_frames", "make_ssl_method", "pretrain", "read_encoder_metadata",
+    "register_ssl_method", "target_ema",
 ]
