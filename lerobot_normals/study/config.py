@@ -77,7 +77,7 @@ class TrainOptions:
     # settable with policy_options) instead of the paper's frozen ones; a result setting, as below
     freeze_encoder: bool = True
     # self-supervised pretraining of every cell's encoders on its own demos before BC: "none" (the paper's
-    # random init) or a registered method of `lerobot-normals pretrain` ("byol"), with its steps, batch,
+    # random init) or a registered method of `lerobot-normals pretrain` ("byol", "dynamo"), with its steps, batch,
     # learning rate and method options (e.g. '{augmentation: {crop_scale: [0.5, 1.0]}}'); a result setting
     pretrain: str = "none"
     pretrain_steps: int = 1000

@@ -174,13 +174,21 @@ def _head_text(head: dict | None) -> str:
             f"{head['dim_feedforward']}; ")
 
 
+#: how the report names each pretraining method of ``--train.pretrain``, and what it learns from
+PRETRAIN_TEXT = {
+    "byol": ("BYOL", "two augmented views of a frame, spatial only for normals"),
+    "dynamo": ("DynaMo", "windows of consecutive frames, no augmentation"),
+}
+
+
 def _encoder_text(s: dict[str, Any]) -> str:
     """Frozen unless the study recorded ``freeze_encoder: false`` (older studies were all frozen); randomly
     initialised unless it recorded a ``pretrain`` method."""
     p = s.get("pretrain")
     if p:
-        init = (f"ResNet-18 pretrained with {p['method'].upper()} on each cell's own demos ({p['steps']} steps at "
-                f"batch {p['batch_size']}, seeded by the cell; spatial-only views for normals)")
+        name, how = PRETRAIN_TEXT.get(p["method"], (p["method"], ""))
+        init = (f"ResNet-18 pretrained with {name} on each cell's own demos ({p['steps']} steps at batch "
+                f"{p['batch_size']}, seeded by the cell{'; ' + how if how else ''})")
     else:
         init = "randomly initialised ResNet-18"
     if s.get("freeze_encoder", True):

@@ -125,3 +125,15 @@ def test_plot_marks_each_seed_when_there_are_several(tmp_path) -> None:
 
     assert white_inside_bars(_records()) > 0  # two seeds: dots on the early bar
     assert white_inside_bars([r for r in _records() if r.seed == 0]) == 0  # one seed: bars only
+
+
+def test_policy_line_names_the_pretraining_method() -> None:
+    from lerobot_normals.study.report import _encoder_text
+
+    dynamo = {"method": "dynamo", "steps": 500, "batch_size": 16}
+    assert _encoder_text({"pretrain": dynamo}) == (
+        "frozen ResNet-18 pretrained with DynaMo on each cell's own demos (500 steps at batch 16, seeded by the "
+        "cell; windows of consecutive frames, no augmentation)")
+    assert _encoder_text({"pretrain": dynamo, "freeze_encoder": False}).endswith(
+        "no augmentation), then trained end to end (not frozen, unlike the paper)")
+    assert _encoder_text({}) == "frozen randomly initialised ResNet-18"

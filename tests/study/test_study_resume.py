@@ -229,7 +229,8 @@ def test_a_pretrained_encoder_study_pretrains_each_encoder_once_and_trains_on_it
     assert "greenscreen_p" not in next(a for a in rgb_noaug if a.startswith("--method_options="))
 
     report = out["markdown"].read_text()
-    assert "frozen ResNet-18 pretrained with BYOL on each cell's own demos (7 steps at batch 32" in report
+    assert ("frozen ResNet-18 pretrained with BYOL on each cell's own demos (7 steps at batch 32, seeded by the "
+            "cell; two augmented views of a frame, spatial only for normals)") in report
     assert "encoder pretraining 12.0" in report  # 6 encoders x 120 s
     assert json.loads(out["json"].read_text())["settings"]["pretrain"]["method"] == "byol"
 
