@@ -91,6 +91,12 @@ def _atomic_text(text: str, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _truncate_log(path: Path, step: int) -> None:
+    if path.is_file():
+        kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
+        _atomic_text("".join(line + "\n" for line in kept), path)
+
+
 def read_encoder_metadata(path: str | Path) -> dict[str, str]:
     """The metadata of an exported encoder (modality, in_channels, method, ...)."""
     from safetensors import safe_open
@@ -116,7 +122,7 @@ def _prepare(output_dir: Path, settings: PretrainSettings, resume: bool) -> dict
             raise ValueError(f"--resume=true: {output_dir} was started with other settings ({recorded}) than now "
                              f"({asdict(settings)})")
         ckpt = output_dir / CHECKPOINT_FILE
-        return torch.load(ckpt, map_location="cpu", weights_only=False) if ckpt.is_file() else None
+        return torch.load(ckpt, map_location="cpu", weights_only=True) if ckpt.is_file() else None
     output_dir.mkdir(parents=True, exist_ok=True)
     _atomic_text(json.dumps(asdict(settings), indent=2), config_path)
     return None
@@ -152,8 +158,11 @@ def pretrain(
         scheduler.load_state_dict(state["scheduler"])
         generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
+        if state.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
         step = int(state["step"])
         logger.info("resuming %s pretraining at step %d of %d", settings.method, step, settings.steps)
+    _truncate_log(output_dir / LOG_FILE, step)  # drop what a killed run logged after its last checkpoint
     batch_size = settings.batch_size
     clip = settings.grad_clip_norm if settings.grad_clip_norm is not None else method.grad_clip_norm
     method.train()
@@ -182,7 +191,9 @@ def pretrain(
         if step % save_freq == 0 and step < settings.steps:
             _atomic_save({"method": method.state_dict(), "optimizer": optimizer.state_dict(),
                           "scheduler": scheduler.state_dict(), "generator": generator.get_state(),
-                          "torch_rng": torch.get_rng_state(), "step": step}, output_dir / CHECKPOINT_FILE)
+                          "torch_rng": torch.get_rng_state(),
+                          "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                          "step": step}, output_dir / CHECKPOINT_FILE)
     from safetensors.torch import save_file
 
     encoder_path = output_dir / ENCODER_FILE

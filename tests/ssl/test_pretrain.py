@@ -144,6 +144,10 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path, data_root, monkeypatch
     whole = load_file(str(tmp_path / "whole" / ENCODER_FILE))
     cut = load_file(str(tmp_path / "cut" / ENCODER_FILE))
     assert all(torch.equal(whole[k], cut[k]) for k in whole)
+    steps_and_losses = [
+        [(e["step"], e["loss"]) for e in map(json.loads, (tmp_path / run / "log.jsonl").read_text().splitlines())]
+        for run in ("whole", "cut")]
+    assert steps_and_losses[0] == steps_and_losses[1]  # the steps logged after the checkpoint, once
     assert cli.main([*args, f"--output_dir={tmp_path / 'cut'}", "--resume=true"]) == 2  # finished: refused
 
 
