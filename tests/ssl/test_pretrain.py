@@ -129,12 +129,12 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path, data_root, monkeypatch
 
     original = BYOL.after_step
 
-    def killed_at_step_3(self, step, total):
+    def killed_at_step_4(self, step, total):
         original(self, step, total)
-        if step == 3:
+        if step == 4:  # after step 3 was logged, two steps after the last checkpoint
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(BYOL, "after_step", killed_at_step_3)
+    monkeypatch.setattr(BYOL, "after_step", killed_at_step_4)
     with pytest.raises(KeyboardInterrupt):
         cli.main([*args, f"--output_dir={tmp_path / 'cut'}"])
     monkeypatch.setattr(BYOL, "after_step", original)
