@@ -2,7 +2,8 @@
 
 A behaviour-cloning head can only use what the frozen encoder's pooled 512-d feature carries. This
 fits a ridge regression from those features to the expert's action and to the robot state on the
-dataset's frames, and reports R^2 on held-out episodes (the last ``--holdout`` of them), for each
+dataset's frames (its strength chosen on held-out training episodes), and reports R^2 on held-out
+episodes (the last ``--holdout`` of them), for each
 given encoder and for randomly initialised ResNet-18s (the paper's setting) in the same run. The
 probe sees the image alone; a feature that tells where the target is predicts the action better.
 
@@ -32,6 +33,17 @@ def features(encoder: torch.nn.Module, frames, batch: int = 256) -> np.ndarray:
             idx = torch.arange(start, min(start + batch, len(frames)))
             out.append(encoder(frames.batch(idx)).numpy())
     return np.concatenate(out).astype(np.float64)
+
+
+RIDGE_GRID = (1e0, 1e1, 1e2, 1e3, 1e4, 1e5)
+
+
+def probe_r2(x: np.ndarray, y: np.ndarray, episodes: np.ndarray, train: np.ndarray) -> tuple[float, float]:
+    """(held-out R^2, ridge strength): the strength is chosen on the training episodes' last fifth."""
+    fit_eps = np.unique(episodes[train])
+    val = np.isin(episodes, fit_eps[-max(1, len(fit_eps) // 5):]) & train
+    best = max(RIDGE_GRID, key=lambda lam: ridge_r2(x[train], y[train], ~val[train], lam))
+    return ridge_r2(x, y, train, best), best
 
 
 def ridge_r2(x: np.ndarray, y: np.ndarray, train: np.ndarray, lam: float) -> float:
@@ -67,7 +79,6 @@ def main() -> None:
     p.add_argument("--fisheye_size", type=int, default=None, help="sim wrist camera intrinsics at this size")
     p.add_argument("--fovy_deg", type=float, default=None)
     p.add_argument("--holdout", type=float, default=0.2)
-    p.add_argument("--ridge", type=float, default=10.0)
     p.add_argument("--max_frames", type=int, default=20000)
     args = p.parse_args()
     torch.set_num_threads(max(1, os.cpu_count() or 1))
@@ -102,13 +113,16 @@ def main() -> None:
     results = []
     for label, enc in rows_out:
         x = features(enc, frames)
-        r2 = {k: ridge_r2(x, y, train, args.ridge) for k, y in targets.items()}
-        results.append((label, r2))
-    baseline = {k: np.mean([r[k] for lbl, r in results if lbl.startswith("random")]) for k in targets}
-    print("| encoder | R^2 action | R^2 state | vs random (action, state) |\n| --- | --- | --- | --- |")
-    for label, r2 in results:
+        fits = {k: probe_r2(x, y, episodes, train) for k, y in targets.items()}
+        r2 = {k: v[0] for k, v in fits.items()}
+        results.append((label, r2, {k: v[1] for k, v in fits.items()}))
+    baseline = {k: np.mean([r[k] for lbl, r, _ in results if lbl.startswith("random")]) for k in targets}
+    print("| encoder | R^2 action | R^2 state | minus random init (action, state) | ridge (action, state) |")
+    print("| --- | --- | --- | --- | --- |")
+    for label, r2, lam in results:
         print(f"| {label} | {r2['action']:.3f} | {r2['observation.state']:.3f} | "
-              f"{r2['action'] - baseline['action']:+.3f}, {r2['observation.state'] - baseline['observation.state']:+.3f} |")
+              f"{r2['action'] - baseline['action']:+.3f}, {r2['observation.state'] - baseline['observation.state']:+.3f} | "
+              f"{lam['action']:g}, {lam['observation.state']:g} |")
 
 
 if __name__ == "__main__":
