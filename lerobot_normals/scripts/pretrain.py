@@ -25,6 +25,7 @@ import draccus
 import torch
 
 from lerobot_normals.ssl.methods import SSL_METHODS, make_ssl_method
+from lerobot_normals.ssl.pretrain import PretrainSettings
 from lerobot_normals.ssl.views import MODALITIES
 
 logger = logging.getLogger("lerobot_normals.pretrain")
@@ -48,8 +49,8 @@ class PretrainConfig:
     # New directory for the encoder, its settings and log (see --resume).
     output_dir: str | None = None
     # Registered SSL method (byol | dynamo) and the encoder it pretrains: rgb | normal | early.
-    method: str = "byol"
-    modality: str = "normal"
+    method: str = PretrainSettings.method
+    modality: str = PretrainSettings.modality
     # Camera: the suffix of observation.images.<camera>; default: the dataset's only RGB camera.
     camera: str | None = None
     # Estimator for normals when the dataset stores none (e.g. depth), its options, and the camera model
@@ -60,19 +61,19 @@ class PretrainConfig:
     fovy_deg: float | None = None
     # Estimate normals even where the dataset stores them (as a policy with a live estimator will).
     recompute_normals: bool = False
-    steps: int = 2000
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 1.5e-6
-    warmup_steps: int = 100
-    # Gradient-norm clip; default: the method's own (DynaMo 0.1, BYOL none).
-    grad_clip_norm: float | None = None
+    # The optimisation (defaults: PretrainSettings'); the clip defaults to the method's own (DynaMo 0.1, BYOL none).
+    steps: int = PretrainSettings.steps
+    batch_size: int = PretrainSettings.batch_size
+    lr: float = PretrainSettings.lr
+    weight_decay: float = PretrainSettings.weight_decay
+    warmup_steps: int = PretrainSettings.warmup_steps
+    grad_clip_norm: float | None = PretrainSettings.grad_clip_norm
     # The method's options, e.g. --method_options='{ema_base: 0.99, augmentation: {crop_scale: [0.5, 1.0]}}'.
     method_options: dict[str, Any] = field(default_factory=dict)
     # Frames kept in memory (evenly spaced over the dataset when it has more).
     max_frames: int | None = 50_000
     num_workers: int = 0
-    seed: int = 1000
+    seed: int = PretrainSettings.seed
     # torch device; default: cuda when available, else cpu
     device: str | None = None
     log_freq: int = 50
@@ -108,7 +109,7 @@ def _load_dataset(opts: PretrainDatasetOptions) -> Any:
 def run(cfg: PretrainConfig) -> Path:
     """Check the config, read the frames and pretrain; return the exported encoder's path."""
     from lerobot_normals.ssl.frames import load_frames
-    from lerobot_normals.ssl.pretrain import PretrainSettings, pretrain
+    from lerobot_normals.ssl.pretrain import pretrain
 
     if cfg.output_dir is None:
         raise ValueError("--output_dir is required: the encoder is written to a new directory")
