@@ -81,6 +81,8 @@ def main() -> None:
     p.add_argument("--holdout", type=float, default=0.2)
     p.add_argument("--max_frames", type=int, default=20000)
     args = p.parse_args()
+    if args.random_seeds < 1:
+        p.error("--random_seeds must be >= 1: the randomly initialised encoders are the same-run baseline")
     torch.set_num_threads(max(1, os.cpu_count() or 1))
 
     ds = LeRobotDataset("local/probe", root=args.dataset_root, video_backend="pyav")
