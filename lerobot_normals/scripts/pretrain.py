@@ -24,7 +24,7 @@ from typing import Any
 import draccus
 import torch
 
-from lerobot_normals.ssl.methods import SSL_METHODS, make_ssl_method
+from lerobot_normals.ssl.methods import SSL_METHODS, check_method_options
 from lerobot_normals.ssl.pretrain import PretrainSettings
 from lerobot_normals.ssl.views import MODALITIES
 
@@ -127,10 +127,7 @@ def run(cfg: PretrainConfig) -> Path:
                                 seed=cfg.seed, method_options=dict(cfg.method_options), source=source)
     # build the method once first: its options are checked before the frames are read, and its window
     # (consecutive frames per sample) decides which frames to keep
-    try:
-        window = make_ssl_method(cfg.method, cfg.modality, **cfg.method_options).window
-    except TypeError as err:
-        raise ValueError(f"--method_options={cfg.method_options}: not options of {cfg.method!r} ({err})") from err
+    window = check_method_options(cfg.method, cfg.modality, dict(cfg.method_options)).window
     dataset = _load_dataset(cfg.dataset)
     frames = load_frames(dataset, cfg.modality, cfg.camera, estimator=cfg.normal_estimator,
                          estimator_options=cfg.normal_estimator_options, intrinsics=cfg.intrinsics,

@@ -23,9 +23,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lerobot_normals.registry import Registry
-from lerobot_normals.ssl.views import ViewAugmentation, modality_channels
+from lerobot_normals.ssl.views import RGBGreenScreen, ViewAugmentation, modality_channels
 
-__all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "DynaMo", "register_ssl_method", "make_ssl_method", "target_ema",
+__all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "DynaMo", "register_ssl_method", "make_ssl_method", "check_method_options",
+           "target_ema",
            "off_diagonal_covariance"]
 
 SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
@@ -38,6 +39,14 @@ FEATURE_DIM = 512
 def make_ssl_method(name: str, modality: str, **options: Any) -> SSLMethod:
     """Build the registered method ``name`` for ``modality`` (``rgb`` | ``normal`` | ``early``)."""
     return SSL_METHODS.build(name, modality, **options)
+
+
+def check_method_options(name: str, modality: str, options: dict[str, Any]) -> SSLMethod:
+    """Build the method once, so that bad options fail now, before any data is read; a ValueError names them."""
+    try:
+        return make_ssl_method(name, modality, **options)
+    except TypeError as err:
+        raise ValueError(f"method_options {options}: not options of {name!r} ({err})") from err
 
 
 class SSLMethod(nn.Module, ABC):
@@ -219,14 +228,7 @@ class DynaMo(SSLMethod):
         self.inverse_dynamics = _CausalTransformer(FEATURE_DIM, latent_action_dim, dim, n_layers, n_heads, window)
         self.forward_dynamics = _CausalTransformer(FEATURE_DIM + latent_action_dim, FEATURE_DIM, dim, n_layers,
                                                    n_heads, window - 1)
-        self.n_rgb = modality_channels(modality)[0]
-        self._greenscreen = None
-        if greenscreen_p:
-            if not self.n_rgb:
-                raise ValueError(f"greenscreen_p: modality {modality!r} has no RGB channels to replace the background of")
-            from lerobot_normals.augment.compose import GreenScreenAugmenter
-
-            self._greenscreen = GreenScreenAugmenter(greenscreen_p)
+        self._greenscreen = RGBGreenScreen(modality, greenscreen_p) if greenscreen_p else None
 
     def loss(self, frames: Tensor) -> Tensor:
         if frames.ndim != 5 or frames.shape[1] != self.window or frames.shape[2] != self.in_channels:
@@ -235,9 +237,8 @@ class DynaMo(SSLMethod):
         b, t = frames.shape[:2]
         if b < 2:
             raise ValueError("DynaMo needs a batch of at least 2 windows (the encoder uses batch norm)")
-        if self._greenscreen is not None:  # (B, T, 3, H, W): one decision and one background per window
-            rgb = self._greenscreen(frames[:, :, : self.n_rgb].contiguous()).images
-            frames = torch.cat([rgb, frames[:, :, self.n_rgb :]], dim=2)
+        if self._greenscreen is not None:  # one decision and one background per window
+            frames = self._greenscreen(frames)
         embedding = self.encoder(frames.flatten(0, 1)).view(b, t, -1)
         latent_action = self.inverse_dynamics(embedding)  # step t sees frames <= t
         prediction = self.forward_dynamics(torch.cat([embedding[:, :-1], latent_action[:, 1:]], dim=-1))

@@ -24,7 +24,7 @@ import kornia.augmentation as K
 import torch
 from torch import Tensor
 
-__all__ = ["MODALITIES", "ViewAugmentation", "flip_horizontal", "modality_channels"]
+__all__ = ["MODALITIES", "RGBGreenScreen", "ViewAugmentation", "flip_horizontal", "modality_channels"]
 
 #: modality -> (RGB channels, normal channels) of the encoder input
 MODALITIES: dict[str, tuple[int, int]] = {"rgb": (3, 0), "normal": (0, 3), "early": (3, 3)}
@@ -53,12 +53,37 @@ def flip_horizontal(x: Tensor, modality: str) -> Tensor:
     return out
 
 
+class RGBGreenScreen:
+    """Green-screen background replacement of the RGB channels of a modality's input; other channels
+    (normals) pass through untouched.
+
+    Takes (B, C, H, W) frames or (B, T, C, H, W) windows, whose T frames share one decision and one
+    background (so they still differ by the motion alone). Keying: :class:`GreenScreenAugmenter`.
+    """
+
+    def __init__(self, modality: str, p: float, backgrounds: str = "procedural") -> None:
+        self.n_rgb = modality_channels(modality)[0]
+        if not self.n_rgb:
+            raise ValueError(f"greenscreen_p: modality {modality!r} has no RGB channels to replace the background of")
+        from lerobot_normals.augment.compose import GreenScreenAugmenter
+
+        self.augmenter = GreenScreenAugmenter(p, backgrounds=backgrounds)
+
+    def __call__(self, x: Tensor) -> Tensor:
+        channel_dim = x.ndim - 3
+        rgb = self.augmenter(x.narrow(channel_dim, 0, self.n_rgb).contiguous()).images
+        rest = x.narrow(channel_dim, self.n_rgb, x.shape[channel_dim] - self.n_rgb)
+        return torch.cat([rgb, rest], dim=channel_dim) if rest.shape[channel_dim] else rgb
+
+
 @dataclass
 class ViewAugmentation:
     """Draws one random view per sample of a batch (BYOL's two views are two calls).
 
     Args:
         modality: ``rgb``, ``normal`` or ``early`` (see :data:`MODALITIES`).
+        crop_p: probability of the random resized crop (0: views keep the whole frame, as for RGB views
+            meant to stay aware of where things are).
         crop_scale / crop_ratio: area fraction and aspect range of the random resized crop. Wrist
             images are small and the object fills much of them, so the default keeps at least 60%.
         flip_p: probability of a horizontal flip.
@@ -71,6 +96,7 @@ class ViewAugmentation:
     """
 
     modality: str = "normal"
+    crop_p: float = 1.0
     crop_scale: tuple[float, float] = (0.6, 1.0)
     crop_ratio: tuple[float, float] = (3 / 4, 4 / 3)
     flip_p: float = 0.5
@@ -90,17 +116,12 @@ class ViewAugmentation:
         lo, hi = self.crop_scale
         if not 0.0 < lo <= hi <= 1.0:
             raise ValueError(f"crop_scale: expected 0 < min <= max <= 1, got {self.crop_scale}")
-        for name in ("flip_p", "color_jitter_p", "grayscale_p", "blur_p", "greenscreen_p"):
+        for name in ("crop_p", "flip_p", "color_jitter_p", "grayscale_p", "blur_p", "greenscreen_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: expected a probability in [0, 1], got {getattr(self, name)}")
         self._photometric = self._greenscreen = None
         if self.greenscreen_p > 0:
-            if not self.n_rgb:
-                raise ValueError(f"greenscreen_p: modality {self.modality!r} has no RGB channels to replace "
-                                 "the background of")
-            from lerobot_normals.augment.compose import GreenScreenAugmenter
-
-            self._greenscreen = GreenScreenAugmenter(self.greenscreen_p, backgrounds=self.greenscreen_backgrounds)
+            self._greenscreen = RGBGreenScreen(self.modality, self.greenscreen_p, self.greenscreen_backgrounds)
         if self.n_rgb:
             self._photometric = K.AugmentationSequential(
                 K.ColorJitter(self.brightness, self.contrast, self.saturation, self.hue, p=self.color_jitter_p),
@@ -120,15 +141,15 @@ class ViewAugmentation:
             )
         b, _, h, w = x.shape
         if self._greenscreen is not None:
-            rgb = self._greenscreen(x[:, : self.n_rgb].contiguous()).images
-            x = torch.cat([rgb, x[:, self.n_rgb :]], dim=1) if self.n_normal else rgb
+            x = self._greenscreen(x)
         parts = [x]
         if self.n_normal:  # carry the validity mask through the resampling
             normals = x[:, self.n_rgb:]
             parts.append((normals.abs().sum(1, keepdim=True) > 0).to(x.dtype))
         stacked = torch.cat(parts, dim=1)
-        crop = K.RandomResizedCrop((h, w), scale=self.crop_scale, ratio=self.crop_ratio, p=1.0)
-        stacked = crop(stacked)
+        if self.crop_p > 0:
+            crop = K.RandomResizedCrop((h, w), scale=self.crop_scale, ratio=self.crop_ratio, p=self.crop_p)
+            stacked = crop(stacked)
         if self.flip_p > 0:
             flip = torch.rand(b, device=x.device) < self.flip_p
             if bool(flip.any()):

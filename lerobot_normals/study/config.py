@@ -83,6 +83,11 @@ class TrainOptions:
     pretrain_steps: int = 1000
     pretrain_batch_size: int = 32
     pretrain_lr: float = 3e-4
+    # per-modality methods over `pretrain` (modalities: rgb, normal, early), e.g. the paper's recipe, DynaMo for
+    # RGB and BYOL for normals: --train.pretrain=byol --train.pretrain_by_modality='{rgb: dynamo}'
+    pretrain_by_modality: dict[str, str] = field(default_factory=dict)
+    # method options: keys naming a method hold that method's own, the others go to every method, e.g.
+    # '{byol: {augmentation: {crop_p: 0.0, flip_p: 0.0}}, dynamo: {window: 3}}'
     pretrain_options: dict[str, Any] = field(default_factory=dict)
     # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
     # (a result setting: cells trained with other options are never reused)
@@ -129,6 +134,28 @@ class StudyConfig:
     # others as not run; rerun the same command to go on (finished cells are never redone)
     max_hours: float | None = None
 
+    def _check_pretrain_methods(self) -> None:
+        """Every per-modality method is registered, and every method the grid runs takes its options."""
+        from lerobot_normals.ssl.methods import SSL_METHODS, check_method_options
+        from lerobot_normals.ssl.views import MODALITIES
+        from lerobot_normals.study.pretrain import FUSION_ENCODERS, method_options, modality_method
+        from lerobot_normals.study.runner import pretrain_settings
+
+        for modality, method in self.train.pretrain_by_modality.items():
+            if modality not in MODALITIES:
+                raise ValueError(f"train.pretrain_by_modality: unknown modality {modality!r}; valid: {list(MODALITIES)}")
+            if method not in SSL_METHODS:
+                raise ValueError(f"train.pretrain_by_modality: unknown method {method!r} for {modality!r}; valid: "
+                                 f"{sorted(SSL_METHODS)}")
+        recorded = pretrain_settings(self)
+        encoders = {modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS[fusion]}
+        for modality in sorted(encoders):
+            method = modality_method(recorded, modality)
+            try:
+                check_method_options(method, modality, method_options(recorded, method))
+            except ValueError as err:
+                raise ValueError(f"train.pretrain_options: {err}") from err
+
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; valid presets are {list(PRESETS)}")
@@ -156,6 +183,10 @@ class StudyConfig:
             if self.train.pretrain_steps < 1 or self.train.pretrain_batch_size < 2:
                 raise ValueError("train.pretrain_steps must be >= 1 and train.pretrain_batch_size >= 2, got "
                                  f"{self.train.pretrain_steps} and {self.train.pretrain_batch_size}")
+            self._check_pretrain_methods()
+        elif self.train.pretrain_by_modality:
+            raise ValueError(f"train.pretrain_by_modality={self.train.pretrain_by_modality} needs --train.pretrain "
+                             "(the method of the other encoders), got 'none'")
         if self.estimator not in ESTIMATOR_REGISTRY:
             raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")
         if self.train.policy_options:

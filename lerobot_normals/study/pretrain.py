@@ -20,7 +20,8 @@ from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["FUSION_ENCODERS", "pretrain_dir", "pretrain_argv", "ensure_pretrained", "encoder_flags"]
+__all__ = ["FUSION_ENCODERS", "modality_method", "method_options", "pretrain_dir", "pretrain_argv", "ensure_pretrained",
+           "encoder_flags"]
 
 logger = logging.getLogger(__name__)
 
@@ -31,6 +32,20 @@ FUSION_ENCODERS: dict[str, tuple[tuple[str, str], ...]] = {
     "early": (("rgb_encoder_path", "early"),),
     "late": (("rgb_encoder_path", "rgb"), ("normal_encoder_path", "normal")),
 }
+
+
+def modality_method(pretrain: dict[str, Any], modality: str) -> str:
+    """The method that pretrains ``modality``'s encoders: its entry in ``modality_methods``, else ``method``."""
+    return (pretrain.get("modality_methods") or {}).get(modality, pretrain["method"])
+
+
+def method_options(pretrain: dict[str, Any], method: str) -> dict[str, Any]:
+    """``method``'s options: the recorded ones given to every method, with those under its own name on top."""
+    from lerobot_normals.ssl.methods import SSL_METHODS
+
+    options = json.loads(json.dumps(pretrain.get("method_options") or {}))
+    shared = {k: v for k, v in options.items() if k not in SSL_METHODS}
+    return {**shared, **(options.get(method) or {})}
 
 
 def pretrain_dir(work_dir: str | Path, cell: Cell, modality: str, dataset_root: str | Path, method: str) -> Path:
@@ -44,14 +59,15 @@ def pretrain_argv(cell: Cell, modality: str, dataset_root: str | Path, out_dir: 
     from lerobot_normals.study.train import fisheye_intrinsics
 
     p = settings.pretrain
-    options = json.loads(json.dumps(p.get("method_options") or {}))
+    method = modality_method(p, modality)
+    options = method_options(p, method)
     if cell.aug and modality != "normal":
         options["greenscreen_p"] = settings.greenscreen_p
     argv = [
         f"--dataset.root={Path(dataset_root).resolve()}",
         "--dataset.repo_id=local/study",
         "--dataset.video_backend=pyav",
-        f"--method={p['method']}",
+        f"--method={method}",
         f"--modality={modality}",
         f"--steps={p['steps']}",
         f"--batch_size={p['batch_size']}",
@@ -75,7 +91,7 @@ def ensure_pretrained(cell: Cell, work_dir: str | Path, dataset_root: str | Path
 
     out: dict[str, Path] = {}
     for field_name, modality in FUSION_ENCODERS[cell.fusion]:
-        directory = pretrain_dir(work_dir, cell, modality, dataset_root, settings.pretrain["method"])
+        directory = pretrain_dir(work_dir, cell, modality, dataset_root, modality_method(settings.pretrain, modality))
         argv = pretrain_argv(cell, modality, dataset_root, directory / "run", settings)
         if is_done(directory):
             recorded = read_marker(directory)

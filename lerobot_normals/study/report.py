@@ -181,14 +181,40 @@ PRETRAIN_TEXT = {
 }
 
 
+#: how the report names the encoder of each pretraining modality
+MODALITY_TEXT = {"rgb": "the RGB encoder", "normal": "the normal encoder", "early": "the 6-channel early-fusion one"}
+
+
+def _pretrain_text(p: dict[str, Any], fusions: list[str] | None) -> str:
+    """"ResNet-18 pretrained with BYOL ... (... ; what it learns from)", naming the method of each encoder
+    the study's fusions have when they differ, and any method options."""
+    from lerobot_normals.study.pretrain import FUSION_ENCODERS, modality_method
+
+    modalities = dict.fromkeys(m for f in (fusions or FUSION_ENCODERS) for _, m in FUSION_ENCODERS[f])
+    methods = {m: modality_method(p, m) for m in modalities}
+    if len(set(methods.values())) == 1:
+        method = next(iter(methods.values()))
+        what, how = PRETRAIN_TEXT.get(method, (method, ""))
+    else:
+        parts = []
+        for modality, method in methods.items():
+            name, learns = PRETRAIN_TEXT.get(method, (method, ""))
+            parts.append(f"{name} ({MODALITY_TEXT[modality]}{'; ' + learns if learns else ''})")
+        what, how = ", ".join(parts[:-1]) + " and " + parts[-1], ""
+    details = [f"{p['steps']} steps at batch {p['batch_size']}, seeded by the cell"]
+    if how:
+        details.append(how)
+    if p.get("method_options"):
+        details.append(f"options {json.dumps(p['method_options'], sort_keys=True)}")
+    return f"ResNet-18 pretrained with {what} on each cell's own demos ({'; '.join(details)})"
+
+
 def _encoder_text(s: dict[str, Any]) -> str:
     """Frozen unless the study recorded ``freeze_encoder: false`` (older studies were all frozen); randomly
     initialised unless it recorded a ``pretrain`` method."""
     p = s.get("pretrain")
     if p:
-        name, how = PRETRAIN_TEXT.get(p["method"], (p["method"], ""))
-        init = (f"ResNet-18 pretrained with {name} on each cell's own demos ({p['steps']} steps at batch "
-                f"{p['batch_size']}, seeded by the cell{'; ' + how if how else ''})")
+        init = _pretrain_text(p, s.get("fusions"))
     else:
         init = "randomly initialised ResNet-18"
     if s.get("freeze_encoder", True):

@@ -19,7 +19,7 @@ from lerobot_normals.study.data import ensure_dataset
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
-from lerobot_normals.study.pretrain import FUSION_ENCODERS, pretrain_dir
+from lerobot_normals.study.pretrain import FUSION_ENCODERS, modality_method, pretrain_dir
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed, source_commit
 from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head
@@ -80,8 +80,11 @@ def pretrain_settings(cfg: StudyConfig) -> dict[str, Any] | None:
     t = cfg.train
     if t.pretrain == "none":
         return None
-    return {"method": t.pretrain, "steps": t.pretrain_steps, "batch_size": t.pretrain_batch_size, "lr": t.pretrain_lr,
-            "method_options": dict(t.pretrain_options)}
+    recorded = {"method": t.pretrain, "steps": t.pretrain_steps, "batch_size": t.pretrain_batch_size,
+                "lr": t.pretrain_lr, "method_options": dict(t.pretrain_options)}
+    if t.pretrain_by_modality:  # recorded only when given: studies from before it keep their settings
+        recorded["modality_methods"] = dict(t.pretrain_by_modality)
+    return recorded
 
 
 def run_study(cfg: StudyConfig) -> dict[str, Path]:
@@ -164,7 +167,9 @@ def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
     if cfg.train.pretrain == "none":
         return []
     root = dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement) / "dataset"
-    return [pretrain_dir(work, cell, modality, root, cfg.train.pretrain) for _, modality in FUSION_ENCODERS[cell.fusion]]
+    recorded = pretrain_settings(cfg)
+    return [pretrain_dir(work, cell, modality, root, modality_method(recorded, modality))
+            for _, modality in FUSION_ENCODERS[cell.fusion]]
 
 
 def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:

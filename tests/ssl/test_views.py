@@ -96,6 +96,18 @@ def test_photometric_changes_touch_rgb_only():
     assert out[:, :3].min() >= 0 and out[:, :3].max() <= 1
 
 
+def test_crop_p_zero_keeps_the_whole_frame_where_it_was():
+    """Views without spatial invariance (``crop_p=0, flip_p=0``): the normals, which share every spatial
+    change with the RGB, come out unchanged; the RGB gets its photometric change only."""
+    torch.manual_seed(4)
+    x = _aligned_early_batch(6, SIZE)
+    out = ViewAugmentation("early", crop_p=0.0, flip_p=0.0, color_jitter_p=1.0, grayscale_p=0.0, blur_p=0.0)(x)
+    assert torch.allclose(out[:, 3:], x[:, 3:], atol=1e-6, rtol=0)
+    assert (out[:, :3] - x[:, :3]).abs().amax() > 0.05
+    with pytest.raises(ValueError, match="crop_p"):
+        ViewAugmentation("rgb", crop_p=-0.1)
+
+
 def test_bad_input_is_refused_with_the_expected_shape():
     with pytest.raises(ValueError, match=r"expected \(B, 3, H, W\), got \(2, 6, 8, 8\)"):
         ViewAugmentation("normal")(torch.zeros(2, 6, 8, 8))

@@ -264,6 +264,53 @@ def test_an_interrupted_pretraining_resumes(tmp_path, fake, monkeypatch) -> None
     assert json.loads((encoder_dir / MARKER).read_text())["resumed"] is True
 
 
+#: small networks, so that the config's check (it builds each method once) stays quick
+SMALL_METHODS = {"byol": {"hidden_dim": 64, "projection_dim": 32}, "dynamo": {"dim": 24, "n_layers": 1, "n_heads": 2}}
+
+
+def test_the_papers_recipe_pretrains_rgb_with_dynamo_and_normals_with_byol(tmp_path, fake) -> None:
+    """``--train.pretrain=byol --train.pretrain_by_modality='{rgb: dynamo}'``: each encoder with its own method
+    and only that method's options."""
+    cfg = StudyConfig(preset="quick", work_dir=str(tmp_path / "work"), results_root=str(tmp_path / "results"),
+                      grid=GridOptions(tasks=["plug_in_socket"], fusions=["rgb", "late"], augs=[False], seeds=[0]),
+                      train=TrainOptions(pretrain="byol", pretrain_by_modality={"rgb": "dynamo"},
+                                         pretrain_options={**SMALL_METHODS, "greenscreen_p": 0.0}))
+    out = runner.run_study(cfg)
+    work = Path(cfg.work_dir)
+    markers = {d.parent.name: json.loads((d / MARKER).read_text())["argv"] for d in (work / "pretrain").glob("*/*/seed0")}
+    assert sorted(markers) == ["byol-normal", "dynamo-rgb"]  # rgb and late fusion share the DynaMo RGB encoder
+    options = {k: json.loads(next(a.split("=", 1)[1] for a in v if a.startswith("--method_options=")))
+               for k, v in markers.items()}
+    assert options == {"dynamo-rgb": {**SMALL_METHODS["dynamo"], "greenscreen_p": 0.0},
+                       "byol-normal": {**SMALL_METHODS["byol"], "greenscreen_p": 0.0}}
+    assert "--method=dynamo" in markers["dynamo-rgb"] and "--method=byol" in markers["byol-normal"]
+    late = _train_argv(work, "plug_in_socket/late-noaug/seed0")
+    assert any("dynamo-rgb" in a for a in late if a.startswith("--policy.rgb_encoder_path="))
+    assert any("byol-normal" in a for a in late if a.startswith("--policy.normal_encoder_path="))
+    report = out["markdown"].read_text()
+    assert ("pretrained with DynaMo (the RGB encoder; windows of consecutive frames, no augmentation) and BYOL "
+            "(the normal encoder; two augmented views of a frame, spatial only for normals) on each cell's own demos"
+            ) in report
+    assert "encoder pretraining 4.0" in report  # 2 encoders x 120 s
+    assert json.loads(out["json"].read_text())["settings"]["pretrain"]["modality_methods"] == {"rgb": "dynamo"}
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert fake.calls == []
+
+
+@pytest.mark.parametrize(("train", "message"), [
+    ({"pretrain_by_modality": {"rgb": "dynamo"}}, r"needs --train.pretrain .*got 'none'"),
+    ({"pretrain": "byol", "pretrain_by_modality": {"depth": "dynamo"}}, r"unknown modality 'depth'; valid: \['rgb'"),
+    ({"pretrain": "byol", "pretrain_by_modality": {"rgb": "mae"}}, r"unknown method 'mae' for 'rgb'; valid: \['byol'"),
+    ({"pretrain": "byol", "pretrain_by_modality": {"rgb": "dynamo"}, "pretrain_options": {"dynamo": {"hidden_dim": 8}}},
+     r"train.pretrain_options: .*not options of 'dynamo'"),
+    ({"pretrain": "byol", "pretrain_options": {"byol": {"augmentation": {"crop_p": 2.0}}}}, r"crop_p: expected a probability"),
+])
+def test_bad_per_modality_pretraining_is_refused(tmp_path, train, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(**train))
+
+
 def test_unknown_pretraining_method_is_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol', 'dynamo'\]"):
         StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(pretrain="simclr"))
