@@ -26,8 +26,7 @@ from lerobot_normals.registry import Registry
 from lerobot_normals.ssl.views import RGBGreenScreen, ViewAugmentation, modality_channels
 
 __all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "DynaMo", "register_ssl_method", "make_ssl_method", "check_method_options",
-           "target_ema",
-           "off_diagonal_covariance"]
+           "target_ema", "off_diagonal_covariance"]
 
 SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
 register_ssl_method = SSL_METHODS.register

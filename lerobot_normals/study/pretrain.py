@@ -2,7 +2,9 @@
 
 Each cell's encoders are pretrained on that cell's own training demos with ``lerobot-normals
 pretrain``, one per encoder the fusion has (rgb: RGB; normal: normals; early: the 6-channel one;
-late: an RGB and a normal one), with the cell's seed, so seeds vary the pretraining too. Normals are
+late: an RGB and a normal one), with the cell's seed, so seeds vary the pretraining too. One method
+pretrains them all, or each modality its own (``--train.pretrain_by_modality='{rgb: dynamo}'``: the
+paper's DynaMo for RGB beside BYOL for normals). Normals are
 recomputed with the study's estimator from the wrist depth, as the policy computes its own, and the
 augmented rows replace the green background in every view, as their policy training does. Encoders
 are shared by the cells that need the same one (rgb and late fusion share the RGB encoder), kept in
