@@ -195,18 +195,19 @@ def _pretrain_text(p: dict[str, Any], fusions: list[str] | None) -> str:
     if len(set(methods.values())) == 1:
         method = next(iter(methods.values()))
         what, how = PRETRAIN_TEXT.get(method, (method, ""))
+        trunks = "ResNet-18"
     else:
         parts = []
         for modality, method in methods.items():
             name, learns = PRETRAIN_TEXT.get(method, (method, ""))
             parts.append(f"{name} ({MODALITY_TEXT[modality]}{'; ' + learns if learns else ''})")
-        what, how = ", ".join(parts[:-1]) + " and " + parts[-1], ""
+        what, how, trunks = ", ".join(parts[:-1]) + " and " + parts[-1], "", "ResNet-18s"
     details = [f"{p['steps']} steps at batch {p['batch_size']}, seeded by the cell"]
     if how:
         details.append(how)
     if p.get("method_options"):
         details.append(f"options {json.dumps(p['method_options'], sort_keys=True)}")
-    return f"ResNet-18 pretrained with {what} on each cell's own demos ({'; '.join(details)})"
+    return f"{trunks} pretrained with {what} on each cell's own demos ({'; '.join(details)})"
 
 
 def _encoder_text(s: dict[str, Any]) -> str:

@@ -288,7 +288,7 @@ def test_the_papers_recipe_pretrains_rgb_with_dynamo_and_normals_with_byol(tmp_p
     assert any("dynamo-rgb" in a for a in late if a.startswith("--policy.rgb_encoder_path="))
     assert any("byol-normal" in a for a in late if a.startswith("--policy.normal_encoder_path="))
     report = out["markdown"].read_text()
-    assert ("pretrained with DynaMo (the RGB encoder; windows of consecutive frames, no augmentation) and BYOL "
+    assert ("frozen ResNet-18s pretrained with DynaMo (the RGB encoder; windows of consecutive frames, no augmentation) and BYOL "
             "(the normal encoder; two augmented views of a frame, spatial only for normals) on each cell's own demos"
             ) in report
     assert "encoder pretraining 4.0" in report  # 2 encoders x 120 s
