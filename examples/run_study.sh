@@ -13,7 +13,11 @@ case "${1:-demo}" in
     $LN study --preset=demo ;;
   paper) # the paper's rows only (rgb vs early fusion, with and without aug), all tasks, 3 seeds
     $LN study --preset=full --name=paper --grid.fusions='[rgb,early]' ;;
+  pretrained) # the paper's pretrained encoders (DynaMo for RGB, BYOL for normals) with the fixture's pose varied
+    $LN study --preset=paper --placement=varied --grid.tasks='[plug_in_socket]' --grid.augs='[false]' \
+      --grid.fusions='[rgb,late]' --grid.seeds='[0,1]' --eval.conditions='[train,heldout,geometry_shift,greenscreen]' \
+      --train.pretrain=byol --train.pretrain_by_modality='{rgb: dynamo}' --name=paper_plug_varied_paper_ssl ;;
   full)  # the whole grid: 4 fusions x 2 augs x 3 tasks x 3 seeds, 50 demos, 50 eval episodes per condition
     $LN study --preset=full ;;
-  *) echo "usage: $0 [quick|demo|paper|full]" >&2; exit 2 ;;
+  *) echo "usage: $0 [quick|demo|paper|pretrained|full]" >&2; exit 2 ;;
 esac
