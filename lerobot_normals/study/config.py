@@ -148,7 +148,8 @@ class StudyConfig:
                 raise ValueError(f"train.pretrain_by_modality: unknown method {method!r} for {modality!r}; valid: "
                                  f"{sorted(SSL_METHODS)}")
         recorded = pretrain_settings(self)
-        encoders = {modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS[fusion]}
+        # (an unknown fusion is refused with the grid, by expand_grid)
+        encoders = {modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS.get(fusion, ())}
         for modality in sorted(encoders):
             method = modality_method(recorded, modality)
             try:

@@ -311,6 +311,13 @@ def test_bad_per_modality_pretraining_is_refused(tmp_path, train, message) -> No
         StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(**train))
 
 
+def test_an_unknown_fusion_with_pretraining_is_refused_by_name(tmp_path) -> None:
+    cfg = StudyConfig(preset="quick", work_dir=str(tmp_path), grid=GridOptions(fusions=["rgbd"]),
+                      train=TrainOptions(pretrain="byol", pretrain_options=SMALL_METHODS))
+    with pytest.raises(ValueError, match=r"unknown fusion\(s\) \['rgbd'\]"):
+        runner.run_study(cfg)
+
+
 def test_unknown_pretraining_method_is_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol', 'dynamo'\]"):
         StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(pretrain="simclr"))
