@@ -138,8 +138,12 @@ class StudyConfig:
         """Every per-modality method is registered, and every method the grid runs takes its options."""
         from lerobot_normals.ssl.methods import SSL_METHODS, check_method_options
         from lerobot_normals.ssl.views import MODALITIES
-        from lerobot_normals.study.pretrain import FUSION_ENCODERS, method_options, modality_method
-        from lerobot_normals.study.runner import pretrain_settings
+        from lerobot_normals.study.pretrain import (
+            FUSION_ENCODERS,
+            method_options,
+            modality_method,
+            pretrain_settings,
+        )
 
         for modality, method in self.train.pretrain_by_modality.items():
             if modality not in MODALITIES:
@@ -147,7 +151,7 @@ class StudyConfig:
             if method not in SSL_METHODS:
                 raise ValueError(f"train.pretrain_by_modality: unknown method {method!r} for {modality!r}; valid: "
                                  f"{sorted(SSL_METHODS)}")
-        recorded = pretrain_settings(self)
+        recorded = pretrain_settings(self.train)
         # (an unknown fusion is refused with the grid, by expand_grid)
         encoders = {modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS.get(fusion, ())}
         for modality in sorted(encoders):

@@ -22,8 +22,8 @@ from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["FUSION_ENCODERS", "modality_method", "method_options", "pretrain_dir", "pretrain_argv", "ensure_pretrained",
-           "encoder_flags"]
+__all__ = ["FUSION_ENCODERS", "pretrain_settings", "modality_method", "method_options", "pretrain_dir", "pretrain_argv",
+           "ensure_pretrained", "encoder_flags"]
 
 logger = logging.getLogger(__name__)
 
@@ -34,6 +34,17 @@ FUSION_ENCODERS: dict[str, tuple[tuple[str, str], ...]] = {
     "early": (("rgb_encoder_path", "early"),),
     "late": (("rgb_encoder_path", "rgb"), ("normal_encoder_path", "normal")),
 }
+
+
+def pretrain_settings(train: Any) -> dict[str, Any] | None:
+    """The recorded pretraining of a study's ``TrainOptions``; None for the paper's random init."""
+    if train.pretrain == "none":
+        return None
+    recorded = {"method": train.pretrain, "steps": train.pretrain_steps, "batch_size": train.pretrain_batch_size,
+                "lr": train.pretrain_lr, "method_options": dict(train.pretrain_options)}
+    if train.pretrain_by_modality:  # recorded only when given: studies from before it keep their settings
+        recorded["modality_methods"] = dict(train.pretrain_by_modality)
+    return recorded
 
 
 def modality_method(pretrain: dict[str, Any], modality: str) -> str:

@@ -19,7 +19,7 @@ from lerobot_normals.study.data import ensure_dataset
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
-from lerobot_normals.study.pretrain import FUSION_ENCODERS, modality_method, pretrain_dir
+from lerobot_normals.study.pretrain import FUSION_ENCODERS, modality_method, pretrain_dir, pretrain_settings
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed, source_commit
 from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head
@@ -61,7 +61,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "lr": cfg.train.lr,
         "greenscreen_p": cfg.train.greenscreen_p,
         "freeze_encoder": cfg.train.freeze_encoder,
-        "pretrain": pretrain_settings(cfg),
+        "pretrain": pretrain_settings(cfg.train),
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
         "policy_options": dict(cfg.train.policy_options),
@@ -75,18 +75,6 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
     }
 
 
-def pretrain_settings(cfg: StudyConfig) -> dict[str, Any] | None:
-    """The recorded pretraining of ``cfg``'s encoders; None for the paper's random init."""
-    t = cfg.train
-    if t.pretrain == "none":
-        return None
-    recorded = {"method": t.pretrain, "steps": t.pretrain_steps, "batch_size": t.pretrain_batch_size,
-                "lr": t.pretrain_lr, "method_options": dict(t.pretrain_options)}
-    if t.pretrain_by_modality:  # recorded only when given: studies from before it keep their settings
-        recorded["modality_methods"] = dict(t.pretrain_by_modality)
-    return recorded
-
-
 def run_study(cfg: StudyConfig) -> dict[str, Path]:
     """Run (or resume) the study of ``cfg``; write and return the report files."""
     t0 = time.time()
@@ -98,7 +86,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
                              estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
                              image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None,
                              scene=cfg.scene, placement=cfg.placement, freeze_encoder=cfg.train.freeze_encoder,
-                             pretrain=pretrain_settings(cfg))
+                             pretrain=pretrain_settings(cfg.train))
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []
@@ -167,7 +155,7 @@ def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
     if cfg.train.pretrain == "none":
         return []
     root = dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement) / "dataset"
-    recorded = pretrain_settings(cfg)
+    recorded = pretrain_settings(cfg.train)
     return [pretrain_dir(work, cell, modality, root, modality_method(recorded, modality))
             for _, modality in FUSION_ENCODERS[cell.fusion]]
 
