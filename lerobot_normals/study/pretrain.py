@@ -22,8 +22,8 @@ from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["FUSION_ENCODERS", "pretrain_settings", "modality_method", "method_options", "pretrain_dir", "pretrain_argv",
-           "ensure_pretrained", "encoder_flags"]
+__all__ = ["FUSION_ENCODERS", "pretrain_settings", "modality_method", "method_options", "pretrain_dir", "cell_encoders",
+           "pretrain_argv", "ensure_pretrained", "encoder_flags"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +67,13 @@ def pretrain_dir(work_dir: str | Path, cell: Cell, modality: str, dataset_root: 
     return Path(work_dir) / "pretrain" / data / f"{method}-{modality}" / f"seed{cell.seed}"
 
 
+def cell_encoders(cell: Cell, work_dir: str | Path, dataset_root: str | Path,
+                  pretrain: dict[str, Any]) -> list[tuple[str, str, Path]]:
+    """(policy path field, modality, pretraining directory) of each of ``cell``'s encoders."""
+    return [(field_name, modality, pretrain_dir(work_dir, cell, modality, dataset_root, modality_method(pretrain, modality)))
+            for field_name, modality in FUSION_ENCODERS[cell.fusion]]
+
+
 def pretrain_argv(cell: Cell, modality: str, dataset_root: str | Path, out_dir: str | Path, settings: Any) -> list[str]:
     """The ``lerobot-normals pretrain`` flags of one of ``cell``'s encoders."""
     from lerobot_normals.study.train import fisheye_intrinsics
@@ -103,8 +110,7 @@ def ensure_pretrained(cell: Cell, work_dir: str | Path, dataset_root: str | Path
     from lerobot_normals.ssl.pretrain import ENCODER_FILE
 
     out: dict[str, Path] = {}
-    for field_name, modality in FUSION_ENCODERS[cell.fusion]:
-        directory = pretrain_dir(work_dir, cell, modality, dataset_root, modality_method(settings.pretrain, modality))
+    for field_name, modality, directory in cell_encoders(cell, work_dir, dataset_root, settings.pretrain):
         argv = pretrain_argv(cell, modality, dataset_root, directory / "run", settings)
         if is_done(directory):
             recorded = read_marker(directory)

@@ -19,7 +19,7 @@ from lerobot_normals.study.data import ensure_dataset
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
-from lerobot_normals.study.pretrain import FUSION_ENCODERS, modality_method, pretrain_dir, pretrain_settings
+from lerobot_normals.study.pretrain import cell_encoders, pretrain_settings
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed, source_commit
 from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head
@@ -155,9 +155,7 @@ def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
     if cfg.train.pretrain == "none":
         return []
     root = dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement) / "dataset"
-    recorded = pretrain_settings(cfg.train)
-    return [pretrain_dir(work, cell, modality, root, modality_method(recorded, modality))
-            for _, modality in FUSION_ENCODERS[cell.fusion]]
+    return [directory for _, _, directory in cell_encoders(cell, work, root, pretrain_settings(cfg.train))]
 
 
 def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
