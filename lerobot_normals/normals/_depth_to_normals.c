@@ -117,3 +117,79 @@ int lrn_depth_to_normals(const float *depth, const float *K, int64_t k_stride, i
     free(w);
     return 0;
 }
+
+/* ---- Any camera model: a per-pixel ray map instead of a pinhole's affine rays ----------------------
+ *
+ * The surface point of pixel i is P_i = r_i / w_i (r_i its ray, w_i = 1 / depth along it). Along each
+ * image axis the tangent through the neighbour on the chosen side (the smaller |dw|, ties forward,
+ * as above) is T = w0 * dr - dw * r0, a positive multiple of P_neighbour - P_0 with the sign of the
+ * axis, hence exact on planes for any lens. The normal is T_v x T_u (camera-facing by construction:
+ * its dot with r0 is -w0^2 (dr_u x dr_v) . r0 < 0 for an orientation-preserving lens). A pixel is
+ * invalid when its depth or ray is, when its normal vanishes, or when a tangent is tilted towards the
+ * ray by more than the grazing angle: (T . r0)^2 > sin^2(angle) |T|^2 |r0|^2. */
+static inline void tangent(const float *restrict w, const float *restrict rx, const float *restrict ry,
+                           const float *restrict rz, int64_t i, int64_t step, int mode, float *t) {
+    const float w0 = w[i];
+    int fwd;
+    if (mode == 0)
+        fwd = 1;
+    else if (mode == 2)
+        fwd = 0;
+    else
+        fwd = !(fabsf(w0 - w[i - step]) < fabsf(w[i + step] - w0));
+    const int64_t a = fwd ? i : i - step, b = fwd ? i + step : i;
+    const float dw = w[b] - w[a];
+    t[0] = w0 * (rx[b] - rx[a]) - dw * rx[i];
+    t[1] = w0 * (ry[b] - ry[a]) - dw * ry[i];
+    t[2] = w0 * (rz[b] - rz[a]) - dw * rz[i];
+}
+
+/* Items [b0, b1) of a (B, 1, H, W) batch of depth along the rays (z-depth for rays with z = 1, range
+ * for unit rays) -> normals (B, 3, H, W), valid (B, 1, H, W). rays is (3, H, W) per item
+ * (ray_stride = 3 H W) or shared (ray_stride = 0). Returns 0, or -1 when scratch cannot be allocated. */
+int lrn_depth_to_normals_rays(const float *depth, const float *rays, int64_t ray_stride, int64_t b0, int64_t b1,
+                              int64_t H, int64_t W, float min_depth, float max_depth, float sin2_max,
+                              float *normals, uint8_t *valid) {
+    const int64_t hw = H * W;
+    float *w = (float *)malloc((size_t)hw * sizeof(float));
+    if (w == NULL) return -1;
+    for (int64_t b = b0; b < b1; ++b) {
+        const float *z = depth + b * hw;
+        const float *rx = rays + b * ray_stride, *ry = rx + hw, *rz = ry + hw;
+        uint8_t *ok = valid + b * hw;
+        for (int64_t i = 0; i < hw; ++i) {
+            const float zi = z[i];
+            const uint8_t good = (zi > min_depth) & (zi < max_depth) & ((rx[i] != 0.0f) | (ry[i] != 0.0f) | (rz[i] != 0.0f));
+            ok[i] = good;
+            w[i] = good ? 1.0f / zi : 0.0f;
+        }
+        float *nx = normals + b * 3 * hw, *ny = nx + hw, *nz = ny + hw;
+        for (int64_t y = 0; y < H; ++y) {
+            const int vmode = y == 0 ? 0 : (y == H - 1 ? 2 : 1);
+            for (int64_t x = 0; x < W; ++x) {
+                const int64_t i = y * W + x;
+                const int umode = x == 0 ? 0 : (x == W - 1 ? 2 : 1);
+                float tu[3], tv[3];
+                tangent(w, rx, ry, rz, i, 1, umode, tu);
+                tangent(w, rx, ry, rz, i, W, vmode, tv);
+                const float n0 = tv[1] * tu[2] - tv[2] * tu[1];
+                const float n1 = tv[2] * tu[0] - tv[0] * tu[2];
+                const float n2 = tv[0] * tu[1] - tv[1] * tu[0];
+                const float rr = rx[i] * rx[i] + ry[i] * ry[i] + rz[i] * rz[i];
+                const float du = tu[0] * rx[i] + tu[1] * ry[i] + tu[2] * rz[i];
+                const float dv = tv[0] * rx[i] + tv[1] * ry[i] + tv[2] * rz[i];
+                const float uu = tu[0] * tu[0] + tu[1] * tu[1] + tu[2] * tu[2];
+                const float vv = tv[0] * tv[0] + tv[1] * tv[1] + tv[2] * tv[2];
+                const float nn = n0 * n0 + n1 * n1 + n2 * n2;
+                const uint8_t good = ok[i] & (du * du <= sin2_max * uu * rr) & (dv * dv <= sin2_max * vv * rr) & (nn > 0.0f);
+                const float s = good ? 1.0f / sqrtf(nn) : 0.0f;
+                nx[i] = n0 * s;
+                ny[i] = n1 * s;
+                nz[i] = n2 * s;
+                ok[i] = good;
+            }
+        }
+    }
+    free(w);
+    return 0;
+}

@@ -110,6 +110,9 @@ def _build() -> ctypes.CDLL:
         ptr, i64, f32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float
         fn.argtypes = [ptr, ptr, i64, i64, i64, i64, i64, f32, f32, f32, ptr, ptr]
         fn.restype = ctypes.c_int
+        rays = lib.lrn_depth_to_normals_rays
+        rays.argtypes = [ptr, ptr, i64, i64, i64, i64, i64, f32, f32, f32, ptr, ptr]
+        rays.restype = ctypes.c_int
         return lib
     raise NativeKernelUnavailable("could not build the depth_to_normals kernel: " + "; ".join(errors))
 
@@ -190,6 +193,12 @@ def depth_to_normals_native(
             valid.data_ptr(),
         )
 
+    _run_chunks(run, batch, height, width)
+    return normals, valid
+
+
+def _run_chunks(run, batch: int, height: int, width: int) -> None:
+    """``run(b0, b1)`` over the batch, in one chunk per thread."""
     threads = max(1, min(torch.get_num_threads(), batch))
     if threads == 1:
         codes = [run(0, batch)]
@@ -198,4 +207,30 @@ def depth_to_normals_native(
         codes = list(_executor(threads).map(lambda b0: run(b0, min(batch, b0 + step)), range(0, batch, step)))
     if any(codes):
         raise MemoryError(f"depth_to_normals: could not allocate a {height}x{width} scratch image")
+
+
+def depth_to_normals_rays_native(
+    s: torch.Tensor, rays: torch.Tensor, min_depth: float, max_depth: float | None, max_grazing_angle_deg: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ray-map kernel: s (B, 1, H, W) depth along the rays on the CPU, rays (B or 1, 3, H, W)."""
+    loaded = _load()
+    if isinstance(loaded, NativeKernelUnavailable):
+        raise loaded
+    fn = loaded.lrn_depth_to_normals_rays
+    batch, _, height, width = s.shape
+    s = s.detach().to(torch.float32).contiguous()
+    rays = rays.detach().to(device="cpu", dtype=torch.float32).contiguous()
+    ray_stride = 0 if rays.shape[0] == 1 else 3 * height * width
+    normals = torch.empty((batch, 3, height, width), dtype=torch.float32)
+    valid = torch.empty((batch, 1, height, width), dtype=torch.bool)
+    far = math.inf if max_depth is None else float(max_depth)
+    sin2 = math.sin(math.radians(max_grazing_angle_deg)) ** 2
+
+    def run(b0: int, b1: int) -> int:
+        return fn(
+            s.data_ptr(), rays.data_ptr(), ray_stride, b0, b1, height, width, min_depth, far, sin2,
+            normals.data_ptr(), valid.data_ptr(),
+        )
+
+    _run_chunks(run, batch, height, width)
     return normals, valid

@@ -13,6 +13,16 @@ at the cost of no extra passes. Solving the plane equation for n gives, up to sc
     n ~ -(f_x w_u, f_y w_v, w - (u-c_x) w_u - (v-c_y) w_v),   w = 1/Z,
 
 which satisfies n . ray = -w < 0 by construction: always camera-facing, no sign fix-up needed.
+
+Other lenses (``camera_model="equidistant"`` or ``"opencv_fisheye"``, see :mod:`.cameras`): rays are
+no longer affine in the pixel coordinates, so the derivative of w alone is not enough. With the
+pixel's ray r (a cached ray map) and P = r / w, the tangent through the neighbour on the chosen side is
+T = w dr - dw r, a positive multiple of the chord P_neighbour - P, so n ~ T_v x T_u is exact on planes
+for any lens (same one-sided choice, same camera-facing guarantee). The grazing test there is the exact
+per-axis tilt, (T . r)^2 <= sin^2(angle) |T|^2 |r|^2; for the pinhole it agrees with the form below at
+the principal point. Measured on the sim's 100-degree equidistant wrist camera: mean interior error
+far below 0.5 degrees, where the pinhole back-projection of the same depth costs about 10 degrees
+(tests/normals/test_cameras.py, benchmarks/bench_depth_to_normals.py).
 A pixel is invalid when its depth is invalid, or when both neighbours along an axis are missing or
 jump away (a one-pixel sliver, or a surface seen at a grazing angle beyond ``max_grazing_angle_deg``).
 """
@@ -20,11 +30,13 @@ jump away (a one-pixel sliver, or a surface seen at a grazing angle beyond ``max
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Literal
 
 import torch
 
 from lerobot_normals.normals import _native
+from lerobot_normals.normals.cameras import camera_rays, check_camera_model
 
 __all__ = [
     "depth_to_normals",
@@ -78,6 +90,8 @@ def depth_to_normals(
     max_grazing_angle_deg: float = 87.0,
     depth_is_range: bool = False,
     backend: Literal["auto", "native", "torch"] = "auto",
+    camera_model: str = "pinhole",
+    distortion: Sequence[float] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Unit surface normals from metric depth.
 
@@ -94,6 +108,11 @@ def depth_to_normals(
         backend: ``"native"`` is a fused C kernel built on first use (CPU tensors; ~2.5x faster),
             ``"torch"`` the tensor version below (any device); ``"auto"`` takes the kernel for CPU
             tensors when it builds. Both give the same results; neither is differentiable.
+        camera_model: lens model of the image (:mod:`lerobot_normals.normals.cameras`): ``"pinhole"``,
+            ``"equidistant"`` (r = f theta) or ``"opencv_fisheye"`` (Kannala-Brandt, ``cv2.fisheye``).
+            ``intrinsics`` is then the model's 3x3 matrix. Depth stays z-depth (or range with
+            ``depth_is_range``); pixels 90 degrees or more off-axis have no z-depth and are invalid.
+        distortion: the model's coefficients (``opencv_fisheye``: k1..k4; none for the others).
 
     Returns:
         ``(normals, valid)``: normals (B, 3, H, W) float32, unit length where valid and exactly 0
@@ -114,6 +133,14 @@ def depth_to_normals(
         raise ValueError(f"max_depth must be greater than min_depth={min_depth!r}, got {max_depth!r}")
     if backend not in ("auto", "native", "torch"):
         raise ValueError(f"backend must be 'auto', 'native' or 'torch', got {backend!r}")
+    model = check_camera_model(camera_model)
+    coeffs = model.check_coefficients(distortion)
+    if camera_model != "pinhole":
+        rays = _ray_maps(K, camera_model, coeffs, height, width, "unit" if depth_is_range else "z")
+        s = depth.to(torch.float32)
+        if _use_native(backend, depth):
+            return _native.depth_to_normals_rays_native(s, rays, min_depth, max_depth, max_grazing_angle_deg)
+        return _normals_from_rays(s, rays.to(depth.device), min_depth, max_depth, max_grazing_angle_deg)
 
     z = depth.to(torch.float32)
     K = K.to(device=depth.device, dtype=torch.float32)
@@ -154,6 +181,51 @@ def depth_to_normals(
     scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)  # rsqrt(0) = inf: fill, not multiply
     normals.mul_(scale)
     return normals, valid
+
+
+def _ray_maps(K: torch.Tensor, model: str, coeffs: tuple[float, ...], height: int, width: int, kind: str) -> torch.Tensor:
+    """(1, 3, H, W) when every item shares K, else (B, 3, H, W); each map comes from the camera cache."""
+    K = K.detach().to(device="cpu", dtype=torch.float64)
+    if bool((K == K[:1]).all()):
+        return camera_rays(model, K[0], coeffs, height, width, kind).unsqueeze(0)
+    return torch.stack([camera_rays(model, k, coeffs, height, width, kind) for k in K])
+
+
+def _normals_from_rays(
+    s: torch.Tensor, rays: torch.Tensor, min_depth: float, max_depth: float | None, max_grazing_angle_deg: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The tensor version of the ray-map kernel (see the module docstring); s is depth along the rays."""
+    valid = (s > min_depth) & (s < (math.inf if max_depth is None else max_depth))
+    valid &= (rays != 0).any(dim=1, keepdim=True)
+    w = torch.where(valid, s, math.inf).reciprocal()
+    t_u, t_v = _ray_tangent(w, rays, dim=3), _ray_tangent(w, rays, dim=2)
+    normals = torch.linalg.cross(t_v, t_u, dim=1)
+    sin2 = math.sin(math.radians(max_grazing_angle_deg)) ** 2
+    rr = (rays * rays).sum(dim=1, keepdim=True)
+    for t in (t_u, t_v):
+        dot = (t * rays).sum(dim=1, keepdim=True)
+        valid &= dot * dot <= sin2 * (t * t).sum(dim=1, keepdim=True) * rr
+    nn = (normals * normals).sum(dim=1, keepdim=True)
+    valid &= nn > 0
+    normals = normals * torch.where(valid, nn, 1.0).rsqrt().masked_fill(~valid, 0.0)
+    return normals, valid
+
+
+def _ray_tangent(w: torch.Tensor, rays: torch.Tensor, dim: int) -> torch.Tensor:
+    """T = w dr - dw r along ``dim``, from the side with the smaller |dw| (ties forward; borders: their side)."""
+    n = w.shape[dim]
+    rays = rays.expand(w.shape[0], 3, *w.shape[2:])
+
+    def sides(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d = x.narrow(dim, 1, n - 1) - x.narrow(dim, 0, n - 1)  # d[i] = x[i+1] - x[i]
+        backward = torch.cat([d.narrow(dim, 0, 1), d], dim=dim)  # x[i] - x[i-1]; the first pixel looks forward
+        forward = torch.cat([d, d.narrow(dim, n - 2, 1)], dim=dim)  # the last pixel looks backward
+        return backward, forward
+
+    (wb, wf), (rb, rf) = sides(w), sides(rays)
+    back = wb.abs() < wf.abs()
+    dw, dr = torch.where(back, wb, wf), torch.where(back, rb, rf)
+    return w * dr - dw * rays
 
 
 def _pixel_terms(K: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, ...]:
