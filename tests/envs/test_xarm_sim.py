@@ -180,6 +180,47 @@ def test_observation_layout_and_normals_are_consistent(sim: XArmInsertionSim) ->
     assert top[1].max() / len(heights) > 0.3  # one dominant plane (panel or table), not a smear
 
 
+def _interior(sim: XArmInsertionSim, valid: np.ndarray) -> np.ndarray:
+    """Fisheye pixels whose 3x3 neighbourhood sees one geom and has valid reference normals."""
+    import cv2
+
+    seg = sim.fisheye.remap_nearest(sim._render(segmentation=True).segmentation).astype(np.float32)
+    box = np.ones((3, 3), np.uint8)
+    same = (cv2.dilate(seg, box) == seg) & (cv2.erode(seg, box) == seg)
+    return same & cv2.erode(valid.astype(np.uint8), box).astype(bool)
+
+
+def test_fisheye_depth_gives_exact_normals_with_the_equidistant_model(sim: XArmInsertionSim) -> None:
+    """The fisheye depth lies on each fisheye pixel's own ray, so the exact camera model recovers the normals.
+
+    Reference: normals of the pinhole render (exact on its planes), remapped to the fisheye. Measured on
+    these views: 0.1-0.2 degrees mean interior error with ``camera_model="equidistant"`` (the rare
+    outliers are curved rims, where the nearest-remapped reference is itself up to half a render pixel
+    off); the same depth read as a pinhole errs by about 15 degrees, and nearest-neighbour depth with
+    the exact model by about 6.
+    """
+    import torch
+
+    from lerobot_normals.normals import depth_to_normals
+
+    errors, pinhole_errors = [], []
+    for seed in (1, 2):
+        obs = sim.reset(seed=seed)
+        ref, ref_valid = sim.normals()
+        depth = torch.from_numpy(obs["wrist_depth"][..., 0])[None, None]
+        K = torch.from_numpy(sim.intrinsics).float()
+        inside = _interior(sim, ref_valid)
+        for model, out in (("equidistant", errors), ("pinhole", pinhole_errors)):
+            normals, valid = depth_to_normals(depth, K, camera_model=model)
+            keep = inside & valid[0, 0].numpy()
+            assert keep.sum() > 0.3 * keep.size
+            dot = np.einsum("hwc,hwc->hw", normals[0].permute(1, 2, 0).numpy(), ref)[keep]
+            out.append(np.degrees(np.arccos(np.clip(dot, -1.0, 1.0))))
+    assert sim.camera_model == "equidistant"
+    assert np.concatenate(errors).mean() < 0.5  # the issue's bar; measured 0.1-0.2
+    assert np.concatenate(pinhole_errors).mean() > 5.0
+
+
 def test_action_clipping_and_tool_frame(sim: XArmInsertionSim) -> None:
     sim.reset(seed=2)
     before = sim.tcp_pose

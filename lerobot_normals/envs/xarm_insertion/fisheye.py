@@ -2,15 +2,19 @@
 
 MuJoCo only renders pinhole cameras. The wrist camera of the real xArm setup is a fisheye, so we
 render one wide pinhole image (about twice the output resolution) and remap it to the equidistant
-model r = f * theta (OpenCV's ``cv2.fisheye`` model with k1..k4 = 0). RGB is resampled bilinearly;
-depth, normals and masks with nearest neighbour, so no value is ever blended across a depth edge.
+model r = f * theta (OpenCV's ``cv2.fisheye`` model with k1..k4 = 0; ``camera_model="equidistant"``
+in :mod:`lerobot_normals.normals.cameras`). RGB is resampled bilinearly; normals and masks with nearest
+neighbour, so no value is ever blended across a depth edge.
 
-Depth stays z-depth (distance along the optical axis) of the surface point seen by each fisheye pixel.
-Normals are *not* recomputed from the fisheye depth (``depth_to_normals`` assumes a pinhole): they are
-computed on the pinhole render with its intrinsics and remapped with the same map. The pinhole and
-fisheye share the optical centre and axes, so normal vectors need no rotation. To back-project a
-fisheye pixel (u, v) with depth z: theta = |(u-cx, v-cy)| / f, direction
-d = (sin(theta) cos(phi), sin(theta) sin(phi), cos(theta)), point = z / cos(theta) * d.
+Depth is z-depth (distance along the optical axis) of the surface point on *each fisheye pixel's own
+ray*: :meth:`EquidistantFisheye.remap_depth` interpolates inverse depth bilinearly, which is exact on
+planes (1/z is affine in pinhole pixel coordinates), and falls back to the nearest sample where the four
+taps straddle a depth edge. Nearest-neighbour depth would put each pixel's depth on a ray up to half a
+render pixel away; ``depth_to_normals`` with the exact fisheye model then errs by about 6.4 degrees on
+average on the sim's views, against 0.1-0.2 degrees with this remap (tests/envs/test_xarm_sim.py).
+Normals are computed on the pinhole render with its intrinsics and remapped with the same map (an
+independent reference for the fisheye normals); the pinhole and fisheye share the optical centre and
+axes, so normal vectors need no rotation.
 """
 
 from __future__ import annotations
@@ -38,7 +42,10 @@ class EquidistantFisheye:
     pinhole_fovy_deg: float = field(init=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.size, int | np.integer) or not MIN_IMAGE_SIZE <= int(self.size) <= MAX_IMAGE_SIZE:
+        if (
+            not isinstance(self.size, int | np.integer)
+            or not MIN_IMAGE_SIZE <= int(self.size) <= MAX_IMAGE_SIZE
+        ):
             raise ValueError(
                 f"image_size must be an integer in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}] for the emulated fisheye "
                 f"(it renders a {self.render_scale:g}x pinhole view into a 1024 px buffer); got {self.size!r}"
@@ -94,6 +101,33 @@ class EquidistantFisheye:
 
     def remap_rgb(self, image: np.ndarray) -> np.ndarray:
         return cv2.remap(image, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def remap_depth(self, depth: np.ndarray, max_grazing_angle_deg: float = 87.0) -> np.ndarray:
+        """(H, W) z-depth of the pinhole render (0 = nothing hit) -> the fisheye's (n, n) z-depth.
+
+        Inverse depth is interpolated bilinearly where all four taps are valid and no two differ by
+        more than a surface seen at ``max_grazing_angle_deg`` would between neighbouring render pixels
+        (|dw| <= w tan(angle) / f, ``depth_to_normals``' own continuity test); elsewhere the nearest
+        sample is kept, so no depth is ever blended across an edge.
+        """
+        z = np.asarray(depth, dtype=np.float64)
+        if z.ndim == 3 and z.shape[-1] == 1:
+            z = z[..., 0]
+        m = self.pinhole_size
+        if z.shape != (m, m):
+            raise ValueError(f"depth: expected the ({m}, {m}) pinhole render, got shape {z.shape}")
+        w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), 0.0)
+        x0 = np.clip(np.floor(self.map_x).astype(np.int64), 0, m - 2)
+        y0 = np.clip(np.floor(self.map_y).astype(np.int64), 0, m - 2)
+        fx, fy = self.map_x - x0, self.map_y - y0
+        taps = np.stack([w[y0, x0], w[y0, x0 + 1], w[y0 + 1, x0], w[y0 + 1, x0 + 1]])
+        blend = (1 - fy) * ((1 - fx) * taps[0] + fx * taps[1]) + fy * ((1 - fx) * taps[2] + fx * taps[3])
+        w_min, w_max = taps.min(axis=0), taps.max(axis=0)
+        tan = math.tan(math.radians(max_grazing_angle_deg))
+        smooth = (w_min > 0) & (w_max - w_min <= w_min * tan / self.pinhole_focal)
+        nearest = self.remap_nearest(z.astype(np.float32))
+        out = np.where(smooth, 1.0 / np.where(smooth, blend, 1.0), nearest)
+        return out.astype(np.float32)
 
     def remap_nearest(self, image: np.ndarray) -> np.ndarray:
         """Depth, normals (H, W, 3 float), masks and ids: nearest neighbour, never blended."""

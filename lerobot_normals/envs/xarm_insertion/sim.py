@@ -273,7 +273,7 @@ class XArmInsertionSim:
         frame = self._render(segmentation=green)
         fe = self.fisheye
         rgb = fe.remap_rgb(frame.rgb)
-        depth = fe.remap_nearest(frame.depth)[..., None]
+        depth = fe.remap_depth(frame.depth)[..., None]
         obs = {"wrist": rgb, "wrist_depth": depth.astype(np.float32), "state": self.state()}
         if green:
             mask = self._mask_from(frame)

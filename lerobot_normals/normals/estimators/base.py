@@ -5,17 +5,23 @@ metres and intrinsics (B, 3, 3) where it needs them -- to ``(normals, valid)``: 
 in the canonical frame (OpenCV axes, camera-facing, invalid = 0) and valid (B, 1, H, W) bool.
 Every backend converts its own convention on output, so callers never see it.
 
+Camera models (``camera_model``, ``distortion``; see :mod:`lerobot_normals.normals.cameras`): a backend
+that back-projects through any lens itself (``depth``) sets ``handles_camera_models``; for the others
+(learned estimators trained on perspective images) a non-pinhole frame is rectified to a virtual
+pinhole, estimated there and mapped back (:mod:`lerobot_normals.normals.rectify`).
+
 Backends register by name (diffusers/timm style) so configs can name them as a string.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import ClassVar
 
 import torch
 
+from lerobot_normals.normals.cameras import Camera, check_camera_model
 from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov
 
 __all__ = [
@@ -70,25 +76,47 @@ class NormalEstimator:
     name: ClassVar[str] = ""
     #: whether ``depth`` must be given
     requires_depth: ClassVar[bool] = False
+    #: whether ``_estimate`` takes ``camera_model``/``distortion`` itself (else fisheyes are rectified)
+    handles_camera_models: ClassVar[bool] = False
 
     def __call__(
         self,
         rgb: torch.Tensor | None,
         depth: torch.Tensor | None = None,
         intrinsics: torch.Tensor | None = None,
+        *,
+        camera_model: str = "pinhole",
+        distortion: Sequence[float] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Estimate normals for a batch; see the module docstring for shapes and conventions."""
         ref = self._check_inputs(rgb, depth)
         batch, _, height, width = ref.shape
+        coeffs = check_camera_model(camera_model).check_coefficients(distortion)
+        if camera_model != "pinhole" and intrinsics is None:
+            raise ValueError(
+                f"{self.name}: camera_model={camera_model!r} needs its intrinsics (the 3x3 matrix of that model); "
+                "none were given"
+            )
         intrinsics = self._resolve_intrinsics(intrinsics, batch, height, width)
         if batch == 0:
             empty = torch.zeros((0, 3, height, width), dtype=torch.float32)
             return empty, torch.zeros((0, 1, height, width), dtype=torch.bool)
-        normals, valid = self._estimate(rgb, depth, intrinsics)
-        return normals, valid
+        if self.handles_camera_models:
+            return self._estimate(rgb, depth, intrinsics, camera_model=camera_model, distortion=coeffs)
+        if camera_model == "pinhole":
+            return self._estimate(rgb, depth, intrinsics)
+        from lerobot_normals.normals.rectify import estimate_through_pinhole
+
+        if not bool((intrinsics == intrinsics[:1]).all()):
+            raise ValueError(
+                f"{self.name}: a {camera_model!r} batch must share one camera (one 3x3 intrinsics)"
+            )
+        camera = Camera(camera_model, intrinsics[0], coeffs, height, width)
+        assert rgb is not None  # learned backends read RGB
+        return estimate_through_pinhole(lambda x, K: self._estimate(x, None, K), rgb, camera)
 
     def _estimate(
-        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor, **camera: object
     ) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
@@ -98,17 +126,23 @@ class NormalEstimator:
                 shape = tuple(rgb.shape) if isinstance(rgb, torch.Tensor) else type(rgb).__name__
                 raise ValueError(f"{self.name}: rgb must be a (B, 3, H, W) tensor in [0, 1], got {shape}")
             if not rgb.is_floating_point():
-                raise ValueError(f"{self.name}: rgb must be float in [0, 1], got {rgb.dtype} (divide uint8 by 255)")
+                raise ValueError(
+                    f"{self.name}: rgb must be float in [0, 1], got {rgb.dtype} (divide uint8 by 255)"
+                )
         if depth is not None:
             if not isinstance(depth, torch.Tensor) or depth.ndim != 4 or depth.shape[1] != 1:
                 shape = tuple(depth.shape) if isinstance(depth, torch.Tensor) else type(depth).__name__
                 raise ValueError(f"{self.name}: depth must be a (B, 1, H, W) tensor in metres, got {shape}")
         if self.requires_depth and depth is None:
-            raise ValueError(f"estimator {self.name!r} needs a depth image (B, 1, H, W) in metres; none was given")
+            raise ValueError(
+                f"estimator {self.name!r} needs a depth image (B, 1, H, W) in metres; none was given"
+            )
         if not self.requires_depth and rgb is None:
             raise ValueError(f"estimator {self.name!r} needs an rgb image (B, 3, H, W); none was given")
-        if rgb is not None and depth is not None and (
-            rgb.shape[0] != depth.shape[0] or rgb.shape[-2:] != depth.shape[-2:]
+        if (
+            rgb is not None
+            and depth is not None
+            and (rgb.shape[0] != depth.shape[0] or rgb.shape[-2:] != depth.shape[-2:])
         ):
             raise ValueError(
                 f"{self.name}: rgb {tuple(rgb.shape)} and depth {tuple(depth.shape)} must share batch size and (H, W)"
@@ -121,7 +155,8 @@ class NormalEstimator:
         if intrinsics is None:
             if not getattr(self, "_warned_fov", False):
                 logger.warning(
-                    "%s: no intrinsics given; assuming a 60 degree field of view across the longer side", self.name
+                    "%s: no intrinsics given; assuming a 60 degree field of view across the longer side",
+                    self.name,
                 )
                 self._warned_fov = True
             return intrinsics_from_assumed_fov(height, width).expand(batch, 3, 3).clone()
@@ -131,6 +166,13 @@ class NormalEstimator:
         if intrinsics.ndim != 3 or intrinsics.shape[1:] != (3, 3) or intrinsics.shape[0] not in (1, batch):
             raise ValueError(
                 f"{self.name}: intrinsics must be (3, 3) or ({batch}, 3, 3), got {tuple(intrinsics.shape)}"
+            )
+        cx, cy = intrinsics[:, 0, 2], intrinsics[:, 1, 2]
+        if bool(((cx < -0.5) | (cx > width - 0.5) | (cy < -0.5) | (cy > height - 0.5)).any()):
+            raise ValueError(
+                f"{self.name}: the intrinsics' principal point {[(round(float(a), 2), round(float(b), 2)) for a, b in zip(cx, cy, strict=True)][:3]} "
+                f"lies outside the {width}x{height} image: intrinsics must be given at the image resolution "
+                "(rescale them after a crop or resize with lerobot_normals.normals.cameras.Camera.cropped_resized)"
             )
         return intrinsics.expand(batch, 3, 3).clone()
 
@@ -151,7 +193,9 @@ def resolve_device(device: str | None) -> torch.device:
     return torch.device(device)
 
 
-def finalize_output(normals: torch.Tensor, extra_valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def finalize_output(
+    normals: torch.Tensor, extra_valid: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Renormalise a predicted map, mark non-finite or degenerate pixels invalid and zero them."""
     normals = normals.float()
     finite = torch.isfinite(normals).all(dim=1, keepdim=True)

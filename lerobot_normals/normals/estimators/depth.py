@@ -15,6 +15,7 @@ class DepthNormalEstimator(NormalEstimator):
     """Wraps :func:`lerobot_normals.normals.depth_to_normals`; options are its keyword arguments."""
 
     requires_depth = True
+    handles_camera_models = True
 
     def __init__(
         self,
@@ -31,7 +32,18 @@ class DepthNormalEstimator(NormalEstimator):
         }
 
     def _estimate(
-        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor
+        self,
+        rgb: torch.Tensor | None,
+        depth: torch.Tensor | None,
+        intrinsics: torch.Tensor,
+        camera_model: str = "pinhole",
+        distortion: tuple[float, ...] = (),
     ) -> tuple[torch.Tensor, torch.Tensor]:
         assert depth is not None
-        return depth_to_normals(depth.float(), intrinsics.to(depth.device), **self.options)
+        return depth_to_normals(
+            depth.float(),
+            intrinsics.to(depth.device),
+            camera_model=camera_model,
+            distortion=distortion,
+            **self.options,
+        )
