@@ -5,6 +5,9 @@ Why it looks like this:
   executed, while the *clean* expert action is recorded as the label, so the data shows recoveries
   from off-nominal states with correct actions (``--record_executed_action=true`` stores the executed
   one instead).
+- The wrist camera (equidistant fisheye: model, 3x3 intrinsics, image size) is recorded in the
+  ``info.camera`` of the wrist, depth and normal features, so ``annotate``, the dataset transform and
+  the policy back-project through the right lens (see ``lerobot_normals.normals.cameras``).
 - Depth is LeRobot 0.6's native depth feature, ``observation.images.wrist_depth`` (H,W,1) float32 metres,
   an ``image`` feature (lossless float TIFF) with ``info.is_depth_map`` and ``depth_unit`` = "m"; normals
   are ``depth_to_normals`` of the rendered depth, ``encode_normals``-ed and stored as PNG
@@ -68,23 +71,32 @@ class GenerateConfig:
             raise ValueError(f"need 1 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
 
 
-def dataset_features(image_size: int, video: bool) -> dict:
+def dataset_features(image_size: int, video: bool, camera=None) -> dict:
+    """LeRobot features of a generated dataset; ``camera`` (a ``Camera``) goes into each image's ``info``."""
     from lerobot_normals.envs.xarm_insertion.sim import ACTION_NAMES, STATE_NAMES
+    from lerobot_normals.normals.cameras import CAMERA_INFO_KEY
 
     n = int(image_size)
+    cam = {} if camera is None else {CAMERA_INFO_KEY: camera.to_info()}
     return {
         "observation.images.wrist": {
             "dtype": "video" if video else "image",
             "shape": (n, n, 3),
             "names": ["height", "width", "channels"],
+            **({"info": dict(cam)} if cam else {}),
         },
         "observation.images.wrist_depth": {
             "dtype": "image",
             "shape": (n, n, 1),
             "names": ["height", "width", "channels"],
-            "info": {"is_depth_map": True},
+            "info": {"is_depth_map": True, **cam},
         },
-        "observation.normal": {"dtype": "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]},
+        "observation.normal": {
+            "dtype": "image",
+            "shape": (n, n, 3),
+            "names": ["height", "width", "channels"],
+            **({"info": dict(cam)} if cam else {}),
+        },
         "observation.state": {"dtype": "float32", "shape": (7,), "names": list(STATE_NAMES)},
         "action": {"dtype": "float32", "shape": (7,), "names": list(ACTION_NAMES)},
     }
@@ -166,7 +178,7 @@ def generate(cfg: GenerateConfig) -> Path:
     ds = LeRobotDataset.create(
         repo_id=repo_id,
         fps=sim.control_hz,
-        features=dataset_features(sim.image_size, cfg.video),
+        features=dataset_features(sim.image_size, cfg.video, sim.camera),
         root=partial,
         robot_type="xarm7_sim",
         use_videos=cfg.video,

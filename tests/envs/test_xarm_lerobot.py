@@ -78,6 +78,14 @@ def test_generate_writes_loadable_dataset(tmp_path: Path) -> None:
     assert feats["observation.images.wrist_depth"]["info"]["is_depth_map"] is True
     assert feats["observation.images.wrist_depth"]["info"]["depth_unit"] == "m"
     assert feats["observation.normal"]["dtype"] == "image"
+    # the wrist camera travels with the data: the fisheye's model, matrix and image size
+    from lerobot_normals.normals.cameras import Camera
+
+    cameras = {k: Camera.from_feature(feats[k], k) for k in ("observation.images.wrist", "observation.images.wrist_depth")}
+    assert cameras["observation.images.wrist"] == cameras["observation.images.wrist_depth"]
+    cam = cameras["observation.images.wrist"]
+    assert cam.model == "equidistant" and (cam.height, cam.width) == (128, 128)
+    assert cam.intrinsics[0][0] == pytest.approx(64 / np.radians(50))  # 100 degrees across: f = (n/2) / (fov/2)
     assert feats["action"]["names"][0] == "delta_x.pos" and feats["observation.state"]["names"][6] == "gripper.pos"
     assert ds.meta.fps == 6 and 30 <= ds.meta.total_frames <= 60
     item = ds[0]

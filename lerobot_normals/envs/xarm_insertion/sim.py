@@ -122,6 +122,13 @@ class XArmInsertionSim:
         return "equidistant"
 
     @property
+    def camera(self):
+        """The wrist camera of the emitted images as a :class:`lerobot_normals.normals.cameras.Camera`."""
+        from lerobot_normals.normals.cameras import Camera
+
+        return Camera(self.camera_model, self.intrinsics, (), self.image_size, self.image_size)
+
+    @property
     def fixture_pose(self) -> np.ndarray:
         return pose_matrix(self.data.xmat[self._fix_body].reshape(3, 3), self.data.xpos[self._fix_body])
 
