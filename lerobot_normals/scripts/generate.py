@@ -64,7 +64,9 @@ class GenerateConfig:
         if self.task not in TASK_NAMES:
             raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
         if self.appearance not in APPEARANCE_NAMES:
-            raise ValueError(f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}")
+            raise ValueError(
+                f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}"
+            )
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if not 1 <= self.min_frames <= self.max_frames:
@@ -193,7 +195,9 @@ def generate(cfg: GenerateConfig) -> Path:
                 failures += 1
                 logging.warning("expert failed on seed %d (%d failures so far)", seed - 1, failures)
                 if failures > cfg.max_failures:
-                    raise RuntimeError(f"the expert failed {failures} times; aborting (dataset left at {partial})")
+                    raise RuntimeError(
+                        f"the expert failed {failures} times; aborting (dataset left at {partial})"
+                    )
                 continue
             for frame in frames:
                 ds.add_frame({**frame, "task": sim.task_description})

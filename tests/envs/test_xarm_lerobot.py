@@ -38,7 +38,9 @@ def test_env_factory_and_observation_keys() -> None:
         decoded, valid = decode_normals(stored)
         exact, exact_valid = sim.normals()
         assert torch.equal(valid[0, 0], torch.from_numpy(exact_valid)) and exact_valid.mean() > 0.9
-        err = torch.rad2deg(torch.arccos((decoded[0].permute(1, 2, 0) * torch.from_numpy(exact)).sum(-1).clamp(-1, 1)))
+        err = torch.rad2deg(
+            torch.arccos((decoded[0].permute(1, 2, 0) * torch.from_numpy(exact)).sum(-1).clamp(-1, 1))
+        )
         assert float(err[torch.from_numpy(exact_valid)].max()) < 0.5  # only 8-bit quantisation
         from lerobot.envs.utils import env_to_policy_features
 
@@ -81,12 +83,20 @@ def test_generate_writes_loadable_dataset(tmp_path: Path) -> None:
     # the wrist camera travels with the data: the fisheye's model, matrix and image size
     from lerobot_normals.normals.cameras import Camera
 
-    cameras = {k: Camera.from_feature(feats[k], k) for k in ("observation.images.wrist", "observation.images.wrist_depth")}
+    cameras = {
+        k: Camera.from_feature(feats[k], k)
+        for k in ("observation.images.wrist", "observation.images.wrist_depth")
+    }
     assert cameras["observation.images.wrist"] == cameras["observation.images.wrist_depth"]
     cam = cameras["observation.images.wrist"]
     assert cam.model == "equidistant" and (cam.height, cam.width) == (128, 128)
-    assert cam.intrinsics[0][0] == pytest.approx(64 / np.radians(50))  # 100 degrees across: f = (n/2) / (fov/2)
-    assert feats["action"]["names"][0] == "delta_x.pos" and feats["observation.state"]["names"][6] == "gripper.pos"
+    assert cam.intrinsics[0][0] == pytest.approx(
+        64 / np.radians(50)
+    )  # 100 degrees across: f = (n/2) / (fov/2)
+    assert (
+        feats["action"]["names"][0] == "delta_x.pos"
+        and feats["observation.state"]["names"][6] == "gripper.pos"
+    )
     assert ds.meta.fps == 6 and 30 <= ds.meta.total_frames <= 60
     item = ds[0]
     assert item["observation.images.wrist"].shape == (3, 128, 128)
@@ -97,7 +107,9 @@ def test_generate_writes_loadable_dataset(tmp_path: Path) -> None:
 
     with XArmInsertionSim("usb_insertion") as sim:
         obs = sim.reset(seed=5)
-        np.testing.assert_array_equal(item["observation.images.wrist_depth"][0].numpy(), obs["wrist_depth"][..., 0])
+        np.testing.assert_array_equal(
+            item["observation.images.wrist_depth"][0].numpy(), obs["wrist_depth"][..., 0]
+        )
         n_ref, v_ref = sim.normals()
     n, valid = decode_normals(item["observation.normal"])
     assert (valid[0].numpy() == v_ref).mean() > 0.999

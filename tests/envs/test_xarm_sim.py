@@ -132,7 +132,9 @@ def test_fixed_appearance_is_one_train_draw_in_every_episode() -> None:
             fixed.reset(seed=seed)
             train.reset(seed=seed)
             # appearance only: the same seed gives the same geometry under both sets
-            np.testing.assert_array_equal(fixed.observation()["wrist_depth"], train.observation()["wrist_depth"])
+            np.testing.assert_array_equal(
+                fixed.observation()["wrist_depth"], train.observation()["wrist_depth"]
+            )
             per_seed.append((_appearance_params(fixed.model), _appearance_params(train.model)))
         for f, t in per_seed[1:]:
             for a, b in zip(f, per_seed[0][0], strict=True):
@@ -275,5 +277,7 @@ def test_state_roll_does_not_flip_sign_while_the_tool_points_down(sim: XArmInser
             sim.apply_action(sim.expert_action())
             rolls.append(float(sim.state()[3]))
     rolls = np.array(rolls)
-    assert np.all(np.abs(rolls - math.pi) < 0.6), f"roll left the band around pi: {rolls.min():.3f}..{rolls.max():.3f}"
+    assert np.all(np.abs(rolls - math.pi) < 0.6), (
+        f"roll left the band around pi: {rolls.min():.3f}..{rolls.max():.3f}"
+    )
     assert np.max(np.abs(np.diff(rolls))) < 0.3  # no 2 pi jumps between steps

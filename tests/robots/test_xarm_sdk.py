@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 from fake_xarm_api import FakeXArmAPI
 
 from lerobot_normals.robots.xarm import ACTION_KEYS, XArm, XArmConfig, sdk_backend
@@ -321,7 +322,9 @@ def test_wrist_camera_crop_resize_and_depth_units(fake_sdk, tmp_path, monkeypatc
             return depth
 
     # No pyrealsense2 here: the robot gets a stub camera with the RealSense read API.
-    monkeypatch.setattr(xarm_module, "make_cameras_from_configs", lambda cfgs: {k: StubCamera() for k in cfgs})
+    monkeypatch.setattr(
+        xarm_module, "make_cameras_from_configs", lambda cfgs: {k: StubCamera() for k in cfgs}
+    )
     cam_cfg = RealSenseCameraConfig(serial_number_or_name="1", fps=30, width=160, height=120, use_depth=True)
     robot = make_robot(tmp_path, cameras={"wrist": cam_cfg})
     assert robot.observation_features["wrist"] == (128, 128, 3)
@@ -339,6 +342,51 @@ def test_wrist_camera_crop_resize_and_depth_units(fake_sdk, tmp_path, monkeypatc
     assert not robot.cameras["wrist"].is_connected
 
 
+def test_wrist_camera_info_is_that_of_the_emitted_image(fake_sdk, tmp_path, monkeypatch):
+    """A calibrated fisheye, cropped 20 % on the right and resized to 128 x 128, has non-square pixels."""
+    from lerobot.cameras.opencv import OpenCVCameraConfig
+
+    from lerobot_normals.normals.cameras import Camera
+
+    K = [[300.0, 0.0, 319.5], [0.0, 300.0, 239.5], [0.0, 0.0, 1.0]]
+    D = [0.02, -0.01, 0.001, 0.0]
+    cam_cfg = OpenCVCameraConfig(index_or_path=0, fps=30, width=640, height=480)
+    robot = make_robot(
+        tmp_path,
+        cameras={"wrist": cam_cfg},
+        wrist_camera_model="opencv_fisheye",
+        wrist_intrinsics=K,
+        wrist_distortion=D,
+    )
+    cam = robot.wrist_camera_info
+    assert (
+        cam.model == "opencv_fisheye" and cam.distortion == tuple(D) and (cam.height, cam.width) == (128, 128)
+    )
+    # 640 x 480 -> crop (0, 0, 512, 480) -> 128 x 128: sx = 1/4, sy = 128/480; pixel centres keep their place
+    sx, sy = 128 / 512, 128 / 480
+    assert cam.intrinsics[0][0] == pytest.approx(300 * sx) and cam.intrinsics[1][1] == pytest.approx(300 * sy)
+    assert cam.intrinsics[0][2] == pytest.approx(sx * 320 - 0.5) and cam.intrinsics[1][2] == pytest.approx(
+        sy * 240 - 0.5
+    )
+    # the same ray lands on corresponding pixels of the native frame and of the emitted image
+    native = Camera("opencv_fisheye", K, D, 480, 640)
+    ray = torch.tensor([[0.2, -0.1, 1.0]], dtype=torch.float64)
+    (u, v), (u2, v2) = native.project(ray)[0].tolist(), cam.project(ray)[0].tolist()
+    assert u2 == pytest.approx(sx * (u + 0.5) - 0.5) and v2 == pytest.approx(sy * (v + 0.5) - 0.5)
+    # no calibration, no camera published; a bad calibration is refused when the config is built
+    assert make_robot(tmp_path, cameras={"wrist": cam_cfg}).wrist_camera_info is None
+    with pytest.raises(ValueError, match="wrist_distortion.*takes 4"):
+        make_robot(
+            tmp_path, cameras={"wrist": cam_cfg}, wrist_camera_model="opencv_fisheye", wrist_intrinsics=K
+        )
+    with pytest.raises(ValueError, match="principal point .* outside the 640x480 image"):
+        make_robot(
+            tmp_path,
+            cameras={"wrist": cam_cfg},
+            wrist_intrinsics=[[300, 0, 1279.5], [0, 300, 959.5], [0, 0, 1]],
+        )
+
+
 def test_recover_clears_errors_and_resumes(fake_sdk, tmp_path):
     robot = make_robot(tmp_path)
     robot.connect()
@@ -348,7 +396,11 @@ def test_recover_clears_errors_and_resumes(fake_sdk, tmp_path):
         assert wait_until(lambda: robot.backend._fault is not None)
         n_before = len(api.calls)
         robot.recover()
-        names = [c[0] for c in api.calls[n_before:] if c[0] not in ("set_servo_cartesian", "get_position", "get_gripper_position")]
+        names = [
+            c[0]
+            for c in api.calls[n_before:]
+            if c[0] not in ("set_servo_cartesian", "get_position", "get_gripper_position")
+        ]
         assert names[:5] == ["clean_error", "clean_warn", "motion_enable", "set_mode", "set_state"]
         assert api.error_code == 0
         robot.get_observation()
@@ -404,7 +456,9 @@ def test_fake_matches_the_real_sdk_signatures():
     """The fake is only worth something if the real XArmAPI has the same methods and parameters."""
     import inspect
 
-    xarm_wrapper = pytest.importorskip("xarm.wrapper", reason="xarm-python-sdk not installed (optional extra)")
+    xarm_wrapper = pytest.importorskip(
+        "xarm.wrapper", reason="xarm-python-sdk not installed (optional extra)"
+    )
     helpers = {"script", "names", "calls_to"}
     for name, fn in inspect.getmembers(FakeXArmAPI, inspect.isfunction):
         if name in helpers or (name.startswith("_") and name != "__init__"):

@@ -9,7 +9,7 @@ neighbour, so no value is ever blended across a depth edge.
 Depth is z-depth (distance along the optical axis) of the surface point on *each fisheye pixel's own
 ray*: :meth:`EquidistantFisheye.remap_depth` interpolates inverse depth bilinearly, which is exact on
 planes (1/z is affine in pinhole pixel coordinates), and falls back to the nearest sample where the four
-taps straddle a depth edge. Nearest-neighbour depth would put each pixel's depth on a ray up to half a
+taps straddle a depth edge (:mod:`lerobot_normals.normals.resample`). Nearest-neighbour depth would put each pixel's depth on a ray up to half a
 render pixel away; ``depth_to_normals`` with the exact fisheye model then errs by about 6.4 degrees on
 average on the sim's views, against 0.1-0.2 degrees with this remap (tests/envs/test_xarm_sim.py).
 Normals are computed on the pinhole render with its intrinsics and remapped with the same map (an
@@ -102,32 +102,18 @@ class EquidistantFisheye:
     def remap_rgb(self, image: np.ndarray) -> np.ndarray:
         return cv2.remap(image, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
-    def remap_depth(self, depth: np.ndarray, max_grazing_angle_deg: float = 87.0) -> np.ndarray:
-        """(H, W) z-depth of the pinhole render (0 = nothing hit) -> the fisheye's (n, n) z-depth.
+    def remap_depth(self, depth: np.ndarray) -> np.ndarray:
+        """(m, m) z-depth of the pinhole render (0 = nothing hit) -> the fisheye's (n, n) z-depth.
 
-        Inverse depth is interpolated bilinearly where all four taps are valid and no two differ by
-        more than a surface seen at ``max_grazing_angle_deg`` would between neighbouring render pixels
-        (|dw| <= w tan(angle) / f, ``depth_to_normals``' own continuity test); elsewhere the nearest
-        sample is kept, so no depth is ever blended across an edge.
+        Inverse depth bilinear within a surface, nearest across edges: see
+        :func:`lerobot_normals.normals.resample.resample_depth`.
         """
-        z = np.asarray(depth, dtype=np.float64)
-        if z.ndim == 3 and z.shape[-1] == 1:
-            z = z[..., 0]
+        from lerobot_normals.normals.resample import resample_depth
+
         m = self.pinhole_size
-        if z.shape != (m, m):
-            raise ValueError(f"depth: expected the ({m}, {m}) pinhole render, got shape {z.shape}")
-        w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), 0.0)
-        x0 = np.clip(np.floor(self.map_x).astype(np.int64), 0, m - 2)
-        y0 = np.clip(np.floor(self.map_y).astype(np.int64), 0, m - 2)
-        fx, fy = self.map_x - x0, self.map_y - y0
-        taps = np.stack([w[y0, x0], w[y0, x0 + 1], w[y0 + 1, x0], w[y0 + 1, x0 + 1]])
-        blend = (1 - fy) * ((1 - fx) * taps[0] + fx * taps[1]) + fy * ((1 - fx) * taps[2] + fx * taps[3])
-        w_min, w_max = taps.min(axis=0), taps.max(axis=0)
-        tan = math.tan(math.radians(max_grazing_angle_deg))
-        smooth = (w_min > 0) & (w_max - w_min <= w_min * tan / self.pinhole_focal)
-        nearest = self.remap_nearest(z.astype(np.float32))
-        out = np.where(smooth, 1.0 / np.where(smooth, blend, 1.0), nearest)
-        return out.astype(np.float32)
+        if np.shape(depth)[:2] != (m, m):
+            raise ValueError(f"depth: expected the ({m}, {m}) pinhole render, got shape {np.shape(depth)}")
+        return resample_depth(depth, self.map_x, self.map_y, self.pinhole_focal)
 
     def remap_nearest(self, image: np.ndarray) -> np.ndarray:
         """Depth, normals (H, W, 3 float), masks and ids: nearest neighbour, never blended."""

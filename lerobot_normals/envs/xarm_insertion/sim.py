@@ -44,9 +44,23 @@ from lerobot_normals.robots.xarm.transforms import (
 
 __all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES"]
 
-STATE_NAMES: tuple[str, ...] = ("ee_x.pos", "ee_y.pos", "ee_z.pos", "ee_roll.pos", "ee_pitch.pos", "ee_yaw.pos", "gripper.pos")
+STATE_NAMES: tuple[str, ...] = (
+    "ee_x.pos",
+    "ee_y.pos",
+    "ee_z.pos",
+    "ee_roll.pos",
+    "ee_pitch.pos",
+    "ee_yaw.pos",
+    "gripper.pos",
+)
 ACTION_NAMES: tuple[str, ...] = (
-    "delta_x.pos", "delta_y.pos", "delta_z.pos", "delta_roll.pos", "delta_pitch.pos", "delta_yaw.pos", "gripper.pos",
+    "delta_x.pos",
+    "delta_y.pos",
+    "delta_z.pos",
+    "delta_roll.pos",
+    "delta_pitch.pos",
+    "delta_yaw.pos",
+    "gripper.pos",
 )
 _IK_TICKS = 20  # IK updates per control period (120 Hz)
 _FINGER_OPEN = 0.0425
@@ -94,10 +108,16 @@ class XArmInsertionSim:
         self._obj_body = name(mujoco.mjtObj.mjOBJ_BODY, "object")
         self._fix_body = name(mujoco.mjtObj.mjOBJ_BODY, "fixture")
         self._fix_mocap = int(m.body_mocapid[self._fix_body])
-        self._distractor_mocap = [int(m.body_mocapid[name(mujoco.mjtObj.mjOBJ_BODY, f"distractor{i}")]) for i in range(N_DISTRACTORS)]
+        self._distractor_mocap = [
+            int(m.body_mocapid[name(mujoco.mjtObj.mjOBJ_BODY, f"distractor{i}")])
+            for i in range(N_DISTRACTORS)
+        ]
         self._weld = name(mujoco.mjtObj.mjOBJ_EQUALITY, "grasp")
         self._obj_qadr = int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, "object_free")])
-        self._finger_qadr = [int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, f"{s}_finger_joint")]) for s in ("left", "right")]
+        self._finger_qadr = [
+            int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, f"{s}_finger_joint")])
+            for s in ("left", "right")
+        ]
         self._arm_act = np.arange(7)
         self._finger_act = np.array([7, 8])
         # grasp: object tip at grasp_tip_offset along the tool z, object z pointing back at the gripper
@@ -138,7 +158,9 @@ class XArmInsertionSim:
 
     @property
     def tcp_pose(self) -> np.ndarray:
-        return pose_matrix(self.data.site_xmat[self._tcp_site].reshape(3, 3), self.data.site_xpos[self._tcp_site])
+        return pose_matrix(
+            self.data.site_xmat[self._tcp_site].reshape(3, 3), self.data.site_xpos[self._tcp_site]
+        )
 
     @property
     def grasped(self) -> bool:
@@ -186,7 +208,9 @@ class XArmInsertionSim:
         world_T_tool = world_T_obj @ np.linalg.inv(self.tool_T_obj)
         q, err = self.ik.solve(np.array(HOME_QPOS), world_T_tool[:3, 3], world_T_tool[:3, :3], iters=400)
         if err > 1e-3:
-            raise RuntimeError(f"start pose unreachable (IK error {err * 1000:.1f} mm); check the task's start box")
+            raise RuntimeError(
+                f"start pose unreachable (IK error {err * 1000:.1f} mm); check the task's start box"
+            )
         d.qpos[self.ik.qadr] = q
         d.ctrl[self._arm_act] = q
         hw = t.grasp_half_width
@@ -217,7 +241,9 @@ class XArmInsertionSim:
     def clip_action(self, action: np.ndarray) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (7,):
-            raise ValueError(f"action must have shape (7,) = {list(ACTION_NAMES)}, got {np.asarray(action).shape}")
+            raise ValueError(
+                f"action must have shape (7,) = {list(ACTION_NAMES)}, got {np.asarray(action).shape}"
+            )
         if not np.isfinite(a).all():
             raise ValueError(f"action contains NaN or inf: {a}")
         out = a.copy()
@@ -240,7 +266,11 @@ class XArmInsertionSim:
         if self._gripper_cmd < 0.5 and self.grasped:
             d.eq_active[self._weld] = 0
         hw = self.task.grasp_half_width
-        d.ctrl[self._finger_act] = hw + (_FINGER_OPEN - hw) * (1.0 - self._gripper_cmd) if self.grasped else _FINGER_OPEN * (1.0 - self._gripper_cmd)
+        d.ctrl[self._finger_act] = (
+            hw + (_FINGER_OPEN - hw) * (1.0 - self._gripper_cmd)
+            if self.grasped
+            else _FINGER_OPEN * (1.0 - self._gripper_cmd)
+        )
         per_tick = N_SUBSTEPS // _IK_TICKS
         for k in range(1, _IK_TICKS + 1):
             # the target reaches the goal at 70% of the period; the servos settle in the remainder

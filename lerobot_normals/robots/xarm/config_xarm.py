@@ -16,7 +16,14 @@ from lerobot.robots.config import RobotConfig
 from .transforms import STATE_RPY_CENTER
 
 # Feature names shared with the sim suite's datasets: keep them in sync (see envs/xarm_insertion).
-EE_POSE_KEYS: tuple[str, ...] = ("ee_x.pos", "ee_y.pos", "ee_z.pos", "ee_roll.pos", "ee_pitch.pos", "ee_yaw.pos")
+EE_POSE_KEYS: tuple[str, ...] = (
+    "ee_x.pos",
+    "ee_y.pos",
+    "ee_z.pos",
+    "ee_roll.pos",
+    "ee_pitch.pos",
+    "ee_yaw.pos",
+)
 GRIPPER_KEY = "gripper.pos"
 STATE_KEYS: tuple[str, ...] = (*EE_POSE_KEYS, GRIPPER_KEY)
 DELTA_KEYS: tuple[str, ...] = (
@@ -57,6 +64,14 @@ class XArmConfig(RobotConfig):
     # fisheye setup drops the right 20 %, where the gripper housing fills the view).
     wrist_crop: tuple[float, float, float, float] = (0.0, 0.0, 0.2, 0.0)
     image_size: int = 128
+    # The wrist camera's lens and calibration at its native resolution, before the crop (backend=sdk):
+    # model "pinhole" | "equidistant" | "opencv_fisheye" (cv2.fisheye.calibrate's K, and D = k1..k4 as
+    # wrist_distortion). None: unknown. The robot publishes the camera of the image it actually emits,
+    # after wrist_crop and the resize (`XArm.wrist_camera_info`, logged on connect); in sim it is the
+    # simulator's equidistant fisheye and these are ignored.
+    wrist_camera_model: str = "pinhole"
+    wrist_intrinsics: list[list[float]] | None = None
+    wrist_distortion: list[float] | None = None
     # Publish `wrist_depth` (H, W, 1) metres. None: always in sim; in sdk when the wrist camera has
     # use_depth=True (e.g. an intelrealsense camera).
     use_depth: bool | None = None
@@ -124,7 +139,9 @@ class XArmConfig(RobotConfig):
         if self.fps <= 0:
             raise ValueError(f"robot.fps={self.fps} must be > 0")
         if len(self.state_rpy_center) != 3 or not all(math.isfinite(float(a)) for a in self.state_rpy_center):
-            raise ValueError(f"robot.state_rpy_center={self.state_rpy_center} must be 3 finite angles in radians")
+            raise ValueError(
+                f"robot.state_rpy_center={self.state_rpy_center} must be 3 finite angles in radians"
+            )
         if self.servo_hz < self.fps:
             raise ValueError(f"robot.servo_hz={self.servo_hz} must be >= robot.fps={self.fps}")
         if self.image_size <= 0:
@@ -133,6 +150,7 @@ class XArmConfig(RobotConfig):
             raise ValueError(f"robot.wrist_crop={self.wrist_crop} must be 4 fractions in [0, 1)")
         if self.wrist_crop[0] + self.wrist_crop[2] >= 1.0 or self.wrist_crop[1] + self.wrist_crop[3] >= 1.0:
             raise ValueError(f"robot.wrist_crop={self.wrist_crop} crops the whole image away")
+        self._check_wrist_camera()
         if (self.workspace_min is None) != (self.workspace_max is None):
             raise ValueError("robot.workspace_min and robot.workspace_max must be given together")
         if self.workspace_min is not None:
@@ -157,6 +175,25 @@ class XArmConfig(RobotConfig):
                     f"robot.use_depth=true needs a depth-capable wrist camera robot.cameras.{self.wrist_camera} "
                     "with use_depth=true (e.g. type: intelrealsense)"
                 )
+
+    def _check_wrist_camera(self) -> None:
+        from lerobot_normals.normals.cameras import Camera, check_camera_model
+
+        try:
+            check_camera_model(self.wrist_camera_model).check_coefficients(self.wrist_distortion)
+            if self.wrist_intrinsics is not None:
+                cam = self.cameras.get(self.wrist_camera)
+                size = (getattr(cam, "height", None), getattr(cam, "width", None))
+                Camera(
+                    self.wrist_camera_model,
+                    self.wrist_intrinsics,
+                    tuple(self.wrist_distortion or ()),
+                    *(size if None not in size else (None, None)),
+                )
+        except ValueError as err:
+            raise ValueError(
+                f"robot.wrist_camera_model / wrist_intrinsics / wrist_distortion: {err}"
+            ) from err
 
     @property
     def depth_enabled(self) -> bool:

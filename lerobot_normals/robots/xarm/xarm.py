@@ -51,19 +51,37 @@ def make_backend(config: XArmConfig) -> XArmBackend:
     raise ValueError(f"robot.backend={config.backend!r} is not supported; expected 'sdk' or 'sim'")
 
 
-def crop_and_resize(image: np.ndarray, crop: tuple[float, float, float, float], size: int) -> np.ndarray:
-    """Cut fractions (left, top, right, bottom) off a frame and resize it to size x size."""
+def crop_box(height: int, width: int, crop: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
+    """(left, top, width, height) in pixels of the fractions (left, top, right, bottom) cut off a frame."""
+    x0, y0 = int(round(crop[0] * width)), int(round(crop[1] * height))
+    x1, y1 = width - int(round(crop[2] * width)), height - int(round(crop[3] * height))
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def crop_and_resize(
+    image: np.ndarray, crop: tuple[float, float, float, float], size: int, focal_px: float | None = None
+) -> np.ndarray:
+    """Cut fractions (left, top, right, bottom) off a frame and resize it to size x size.
+
+    Colour frames are resized with ``cv2.resize``; depth (float or one channel) with
+    :func:`lerobot_normals.normals.resample.resample_depth`, so each output pixel's depth lies on that
+    pixel's own ray and no depth is blended across an edge (``focal_px``: the source focal length for its
+    continuity test; None assumes a 60-degree field of view across the width).
+    """
     h, w = image.shape[:2]
-    x0, y0 = int(round(crop[0] * w)), int(round(crop[1] * h))
-    x1, y1 = w - int(round(crop[2] * w)), h - int(round(crop[3] * h))
-    out = image[y0:y1, x0:x1]
+    left, top, cw, ch = crop_box(h, w, crop)
+    out = image[top : top + ch, left : left + cw]
+    if out.ndim == 2 or out.shape[2] == 1:  # depth
+        from lerobot_normals.normals.resample import resample_depth, resize_maps
+
+        focal = focal_px if focal_px is not None else (w / 2) / math.tan(math.radians(30))
+        maps = resize_maps((left, top, cw, ch), (size, size))
+        depth = resample_depth(image.astype(np.float32), *maps, focal_px=focal)
+        return depth[..., None] if image.ndim == 3 else depth
     interp = cv2.INTER_AREA if out.shape[0] >= size else cv2.INTER_LINEAR
-    if out.ndim == 3 and out.shape[2] == 1 or out.dtype != np.uint8:
-        interp = cv2.INTER_NEAREST  # never blend depth across edges
-    resized = cv2.resize(out, (size, size), interpolation=interp)
-    if out.ndim == 3 and resized.ndim == 2:
-        resized = resized[..., None]
-    return resized
+    if out.dtype != np.uint8:
+        interp = cv2.INTER_NEAREST  # float or integer channels: never blended
+    return cv2.resize(out, (size, size), interpolation=interp)
 
 
 class XArm(Robot):
@@ -79,6 +97,7 @@ class XArm(Robot):
         self.cameras = make_cameras_from_configs(config.cameras)
         self._connected = False
         self.last_state: EEState | None = None
+        self._wrist_native_size: tuple[int, int] | None = None
 
     # ------------------------------------------------------------------ features
     @cached_property
@@ -129,6 +148,46 @@ class XArm(Robot):
         self._connected = True
         registry.register(self)
         logger.info("%s connected (backend=%s)", self, self.config.backend)
+        camera = self.wrist_camera_info
+        if camera is not None:
+            logger.info(
+                "%s wrist camera of the emitted %dx%d image: %s",
+                self,
+                camera.width,
+                camera.height,
+                camera.to_info(),
+            )
+
+    @property
+    def wrist_camera_info(self):
+        """The :class:`~lerobot_normals.normals.cameras.Camera` of the wrist image this robot emits, or None.
+
+        sim: the simulator's equidistant fisheye. sdk: ``wrist_camera_model`` / ``wrist_intrinsics`` /
+        ``wrist_distortion`` at the native resolution, carried through ``wrist_crop`` and the resize to
+        ``image_size`` (pixels become non-square when the crop is not square); None when no intrinsics
+        were configured or the native size is not yet known (set the camera's width and height, or read
+        a frame first).
+        """
+        from lerobot_normals.normals.cameras import Camera
+
+        cfg = self.config
+        if cfg.backend == "sim":
+            sim = getattr(self.backend, "sim", None)
+            return None if sim is None else sim.camera
+        if cfg.wrist_intrinsics is None:
+            return None
+        cam_cfg = cfg.cameras.get(cfg.wrist_camera)
+        size = (getattr(cam_cfg, "height", None), getattr(cam_cfg, "width", None))
+        if None in size:
+            size = self._wrist_native_size
+        if size is None or None in size:
+            return None
+        native = Camera(
+            cfg.wrist_camera_model, cfg.wrist_intrinsics, tuple(cfg.wrist_distortion or ()), *size
+        )
+        return native.cropped_resized(
+            crop_box(size[0], size[1], cfg.wrist_crop), (cfg.image_size, cfg.image_size)
+        )
 
     def _disconnect_all(self) -> None:
         """Stop the arm first, then the cameras; every part is attempted whatever fails."""
@@ -176,7 +235,9 @@ class XArm(Robot):
         cfg = self.config
         for name, cam in self.cameras.items():
             if name == cfg.wrist_camera:
-                obs[WRIST_KEY] = crop_and_resize(cam.async_read(), cfg.wrist_crop, cfg.image_size)
+                frame = cam.async_read()
+                self._wrist_native_size = tuple(frame.shape[:2])
+                obs[WRIST_KEY] = crop_and_resize(frame, cfg.wrist_crop, cfg.image_size)
                 if cfg.depth_enabled:
                     raw = np.asarray(cam.read_depth())
                     # LeRobot's RealSense camera returns uint16 millimetres; floats are taken as metres.
@@ -184,7 +245,8 @@ class XArm(Robot):
                     depth = raw.astype(np.float32) * scale
                     if depth.ndim == 2:
                         depth = depth[..., None]
-                    obs[WRIST_DEPTH_KEY] = crop_and_resize(depth, cfg.wrist_crop, cfg.image_size)
+                    focal = None if cfg.wrist_intrinsics is None else float(cfg.wrist_intrinsics[0][0])
+                    obs[WRIST_DEPTH_KEY] = crop_and_resize(depth, cfg.wrist_crop, cfg.image_size, focal)
             else:
                 obs[name] = cam.async_read()
         return obs
@@ -223,7 +285,9 @@ class XArm(Robot):
             f"(or an absolute pose {list(EE_POSE_KEYS)} + {GRIPPER_KEY!r}); got {sorted(keys)}"
         )
 
-    def clip_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def clip_delta(
+        self, dp: np.ndarray, dR: np.ndarray, gripper: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         """Apply the per-step limits (per axis), the workspace box and the gripper range."""
         b = self.backend
         # Per axis, like the simulator (so sim and real data share one action semantics).
