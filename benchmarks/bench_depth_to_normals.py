@@ -4,7 +4,10 @@
 
 Prints frames/s at 128x128 and 224x224, batch 1 and 64, on the CPU, for the default (fused native
 kernel) and the torch implementation, beside kornia, with the ratios; then the accuracy of ours and
-kornia's on the rendered reference scene (interior pixels and pixels near depth edges).
+kornia's on the rendered reference scene (interior pixels and pixels near depth edges). Last, the
+fisheye rows: the sim's 100-degree equidistant wrist camera through the ray-map path
+(``camera_model="equidistant"``) beside the pinhole path on the same depth, in the same run, and the
+accuracy of both against the pinhole render's normals on interior pixels.
 """
 
 from __future__ import annotations
@@ -96,6 +99,55 @@ def main() -> None:
         ke = normal_error_stats(theirs, gt, (truth & edges)[None])["mean"]
         print(f"{camera:<9}{oi:>14.3f}{ki:>16.3f}{oe:>12.2f}{ke:>14.2f}{ke / oe:>6.1f}x")
     scene.close()
+    fisheye(args.seconds)
+
+
+def fisheye(seconds: float) -> None:
+    import numpy as np
+
+    from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+
+    print(
+        "\nfisheye (the sim's equidistant wrist camera): frames/s, ray-map path vs the pinhole path, same depth"
+    )
+    print(f"{'size':>6}{'batch':>7}{'fisheye':>10}{'pinhole':>10}{'fish/pin':>10}{'fish torch':>12}")
+    accuracy = {}
+    for size in (64, 128):
+        sim = XArmInsertionSim("plug_in_socket", image_size=size)
+        depths, errors = [], {"equidistant": [], "pinhole": []}
+        for seed in (1, 2, 3):
+            obs = sim.reset(seed=seed)
+            ref, ref_valid = sim.normals()
+            seg = sim.fisheye.remap_nearest(sim._render(segmentation=True).segmentation).astype(np.float32)
+            import cv2
+
+            box = np.ones((3, 3), np.uint8)
+            inside = (cv2.dilate(seg, box) == seg) & (cv2.erode(seg, box) == seg)
+            inside &= cv2.erode(ref_valid.astype(np.uint8), box).astype(bool)
+            depth = torch.from_numpy(obs["wrist_depth"][..., 0])[None, None]
+            depths.append(depth)
+            K = torch.from_numpy(sim.intrinsics).float()
+            for model in errors:
+                n, v = depth_to_normals(depth, K, camera_model=model)
+                keep = inside & v[0, 0].numpy()
+                dot = np.einsum("hwc,hwc->hw", n[0].permute(1, 2, 0).numpy(), ref)[keep]
+                errors[model].append(np.degrees(np.arccos(np.clip(dot, -1, 1))))
+        accuracy[size] = {m: float(np.concatenate(e).mean()) for m, e in errors.items()}
+        sim.close()
+        for batch in (1, 64):
+            d = torch.cat(depths).repeat(-(-batch // 3), 1, 1, 1)[:batch].contiguous()
+            fish = frames_per_second(
+                lambda: depth_to_normals(d, K, camera_model="equidistant"), batch, seconds
+            )
+            pin = frames_per_second(lambda: depth_to_normals(d, K), batch, seconds)
+            eager = frames_per_second(
+                lambda: depth_to_normals(d, K, camera_model="equidistant", backend="torch"), batch, seconds
+            )
+            print(f"{size:>6}{batch:>7}{fish:>10.0f}{pin:>10.0f}{fish / pin:>9.2f}x{eager:>12.0f}")
+    print("\nfisheye accuracy: mean interior error (deg) against the pinhole render's normals, 3 views")
+    print(f"{'size':>6}{'equidistant model':>19}{'pinhole back-projection':>25}")
+    for size, acc in accuracy.items():
+        print(f"{size:>6}{acc['equidistant']:>19.3f}{acc['pinhole']:>25.2f}")
 
 
 if __name__ == "__main__":
