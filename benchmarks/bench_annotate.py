@@ -46,22 +46,36 @@ def build_source(root: Path, frames: int, episodes: int) -> None:
         views.append(scene.render("front"))
     scene.close()
     features = {
-        "observation.images.front": {"dtype": "image", "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]},
-        "observation.images.front_depth": {"dtype": "image", "shape": (SIZE, SIZE, 1),
-                                           "names": ["height", "width", "channels"], "info": {"is_depth_map": True}},
+        "observation.images.front": {
+            "dtype": "image",
+            "shape": (SIZE, SIZE, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.images.front_depth": {
+            "dtype": "image",
+            "shape": (SIZE, SIZE, 1),
+            "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True},
+        },
         "observation.state": {"dtype": "float32", "shape": (6,), "names": None},
         "action": {"dtype": "float32", "shape": (6,), "names": None},
     }
-    ds = LeRobotDataset.create("bench/src", fps=30, features=features, root=root, use_videos=False,
-                               image_writer_threads=2)
+    ds = LeRobotDataset.create(
+        "bench/src", fps=30, features=features, root=root, use_videos=False, image_writer_threads=2
+    )
     per = frames // episodes
     for ep in range(episodes):
         for i in range(per):
             v = views[(ep * per + i) % len(views)]
-            ds.add_frame({"observation.images.front": v.rgb,
-                          "observation.images.front_depth": v.depth[..., None].astype(np.float32),
-                          "observation.state": np.zeros(6, np.float32), "action": np.zeros(6, np.float32),
-                          "task": "bench"})
+            ds.add_frame(
+                {
+                    "observation.images.front": v.rgb,
+                    "observation.images.front_depth": v.depth[..., None].astype(np.float32),
+                    "observation.state": np.zeros(6, np.float32),
+                    "action": np.zeros(6, np.float32),
+                    "task": "bench",
+                }
+            )
         ds.save_episode()
     ds.finalize()
 
@@ -69,8 +83,16 @@ def build_source(root: Path, frames: int, episodes: int) -> None:
 def run_annotate(src: Path, out: Path, batch_size: int, validate: bool) -> float:
     from lerobot_normals.scripts.annotate import AnnotateConfig, annotate
 
-    cfg = AnnotateConfig(root=str(src), repo_id="bench/src", output_root=str(out), estimator="depth",
-                         camera="front", fovy_deg=FOVY, batch_size=batch_size, skip_validation=not validate)
+    cfg = AnnotateConfig(
+        root=str(src),
+        repo_id="bench/src",
+        output_root=str(out),
+        estimator="depth",
+        camera="front",
+        fovy_deg=FOVY,
+        batch_size=batch_size,
+        skip_validation=not validate,
+    )
     t0 = time.perf_counter()
     annotate(cfg)
     return time.perf_counter() - t0
@@ -86,8 +108,16 @@ def run_naive(src: Path, out: Path, episodes: list[int]) -> tuple[float, int]:
     t0 = time.perf_counter()
     source = LeRobotDataset("bench/src", root=src, depth_output_unit="m", episodes=episodes)
     features = dict(source.meta.features)
-    features = {k: v for k, v in features.items() if k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")}
-    features["observation.normal"] = {"dtype": "image", "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]}
+    features = {
+        k: v
+        for k, v in features.items()
+        if k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+    }
+    features["observation.normal"] = {
+        "dtype": "image",
+        "shape": (SIZE, SIZE, 3),
+        "names": ["height", "width", "channels"],
+    }
     dst = LeRobotDataset.create("bench/naive", fps=source.fps, features=features, root=out, use_videos=False)
     est = make_estimator("depth")
     K = intrinsics_from_fovy(SIZE, SIZE, FOVY)
@@ -101,8 +131,12 @@ def run_naive(src: Path, out: Path, episodes: list[int]) -> tuple[float, int]:
         n, valid = est(None, item["observation.images.front_depth"][None], K)
         q = encode_normals(n, valid)[0].permute(1, 2, 0).numpy()
         frame = {k: item[k] for k in features if k != "observation.normal"}
-        frame["observation.images.front"] = (item["observation.images.front"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-        frame["observation.images.front_depth"] = item["observation.images.front_depth"].permute(1, 2, 0).numpy()
+        frame["observation.images.front"] = (
+            (item["observation.images.front"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        )
+        frame["observation.images.front_depth"] = (
+            item["observation.images.front_depth"].permute(1, 2, 0).numpy()
+        )
         frame["observation.normal"] = q
         frame["task"] = item["task"]
         dst.add_frame(frame)
@@ -124,7 +158,9 @@ def dsine_latency() -> None:
     t0 = time.perf_counter()
     for _ in range(5):
         est(x)
-    print(f"DSINE latency (CPU, {SIZE}x{SIZE}, batch 1): {(time.perf_counter() - t0) / 5 * 1000:.1f} ms/frame")
+    print(
+        f"DSINE latency (CPU, {SIZE}x{SIZE}, batch 1): {(time.perf_counter() - t0) / 5 * 1000:.1f} ms/frame"
+    )
 
 
 def main() -> None:
@@ -132,7 +168,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--batch_size", type=int, default=64)
-    parser.add_argument("--naive_episodes", type=int, default=2, help="episodes the (slow) naive loop processes")
+    parser.add_argument(
+        "--naive_episodes", type=int, default=2, help="episodes the (slow) naive loop processes"
+    )
     args = parser.parse_args()
     torch.set_num_threads(max(1, os.cpu_count() or 1))
     tmp = Path(tempfile.mkdtemp(prefix="bench_annotate_"))
@@ -144,11 +182,19 @@ def main() -> None:
         t_full = run_annotate(src, tmp / "batched", args.batch_size, validate=True)
         t_core = run_annotate(src, tmp / "batched_noval", args.batch_size, validate=False)
         t_naive, n_naive = run_naive(src, tmp / "naive", list(range(min(args.naive_episodes, args.episodes))))
-        print(f"\n=== annotate throughput, depth estimator, {SIZE}x{SIZE}, {n} frames, CPU ({os.cpu_count()} cores) ===")
-        print(f"lerobot-normals annotate (batch {args.batch_size}, incl. validation): {n / t_full:8.0f} frames/s ({t_full:.2f} s)")
-        print(f"lerobot-normals annotate (batch {args.batch_size}, no validation):    {n / t_core:8.0f} frames/s ({t_core:.2f} s)")
+        print(
+            f"\n=== annotate throughput, depth estimator, {SIZE}x{SIZE}, {n} frames, CPU ({os.cpu_count()} cores) ==="
+        )
+        print(
+            f"lerobot-normals annotate (batch {args.batch_size}, incl. validation): {n / t_full:8.0f} frames/s ({t_full:.2f} s)"
+        )
+        print(
+            f"lerobot-normals annotate (batch {args.batch_size}, no validation):    {n / t_core:8.0f} frames/s ({t_core:.2f} s)"
+        )
         naive_fps = n_naive / t_naive
-        print(f"naive one-frame-at-a-time loop (LeRobot add_frame):       {naive_fps:8.0f} frames/s ({t_naive:.2f} s for {n_naive} frames)")
+        print(
+            f"naive one-frame-at-a-time loop (LeRobot add_frame):       {naive_fps:8.0f} frames/s ({t_naive:.2f} s for {n_naive} frames)"
+        )
         print(f"ratio (annotate incl. validation / naive): {n / t_full / naive_fps:.1f}x")
         print(f"ratio (annotate without validation / naive): {n / t_core / naive_fps:.1f}x")
         print(f"load average: {os.getloadavg()[0]:.1f}")

@@ -48,7 +48,9 @@ def build(tmp: Path, fusion: str, n_frames: int):
         **hw_to_dataset_features(robot.action_features, "action", use_video=False),
         **hw_to_dataset_features(robot.observation_features, "observation", use_video=False),
     }
-    ds = LeRobotDataset.create("local/bench_xarm", fps=6, root=tmp / "ds", robot_type="xarm", features=feats, use_videos=False)
+    ds = LeRobotDataset.create(
+        "local/bench_xarm", fps=6, root=tmp / "ds", robot_type="xarm", features=feats, use_videos=False
+    )
     teleop = XArmExpertTeleop(XArmExpertTeleopConfig())
     teleop.connect()
     robot.connect()
@@ -56,7 +58,13 @@ def build(tmp: Path, fusion: str, n_frames: int):
         obs = robot.get_observation()
         act = teleop.get_action()
         robot.send_action(act)
-        ds.add_frame({**build_dataset_frame(ds.features, obs, "observation"), **build_dataset_frame(ds.features, act, "action"), "task": "insert"})
+        ds.add_frame(
+            {
+                **build_dataset_frame(ds.features, obs, "observation"),
+                **build_dataset_frame(ds.features, act, "action"),
+                "task": "insert",
+            }
+        )
     ds.save_episode()
     ds.finalize()
     intrinsics = robot.backend.sim.intrinsics
@@ -93,7 +101,9 @@ def run(robot, ds, policy, pre, post, steps: int, warmup: int, full: bool) -> di
         frame = build_dataset_frame(ds.features, obs, "observation")
         if full:
             policy.reset()
-        action = predict_action(frame, policy, device, pre, post, use_amp=False, task="insert", robot_type="xarm")
+        action = predict_action(
+            frame, policy, device, pre, post, use_amp=False, task="insert", robot_type="xarm"
+        )
         act = make_robot_action(action, ds.features)
         t_pol = time.perf_counter()
         robot.send_action(act)
@@ -151,10 +161,14 @@ def main(argv: list[str] | None = None) -> int:
             teleop.disconnect()
     ref_ms = resnet18_reference_ms()
 
-    print(f"\nxarm sim control loop @ 6 Hz, visuo_normal fusion={args.fusion} + live depth normals, "
-          f"{args.steps} steps, torch threads={torch.get_num_threads()}, cpu count={os.cpu_count()}")
-    print(f"{'regime':<8} {'obs (baseline)':>15} {'policy':>10} {'send':>8} {'e2e':>8} {'e2e-send':>9} "
-          f"{'p90 e2e':>8} {'e2e/budget':>10} {'e2e/obs':>8}   (median ms)")
+    print(
+        f"\nxarm sim control loop @ 6 Hz, visuo_normal fusion={args.fusion} + live depth normals, "
+        f"{args.steps} steps, torch threads={torch.get_num_threads()}, cpu count={os.cpu_count()}"
+    )
+    print(
+        f"{'regime':<8} {'obs (baseline)':>15} {'policy':>10} {'send':>8} {'e2e':>8} {'e2e-send':>9} "
+        f"{'p90 e2e':>8} {'e2e/budget':>10} {'e2e/obs':>8}   (median ms)"
+    )
     for name, r in results.items():
         e2e = [a + b + c for a, b, c in zip(r["obs"], r["policy"], r["send"], strict=True)]
         no_send = [a + b for a, b in zip(r["obs"], r["policy"], strict=True)]
@@ -165,8 +179,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{e2e_m:>8.1f} {statistics.median(no_send):>9.1f} {pct(e2e, 0.9):>8.1f} "
             f"{e2e_m / BUDGET_MS:>10.2f} {e2e_m / obs_m:>8.1f}   (mean e2e {mean_e2e:.1f})"
         )
-    print(f"budget: {BUDGET_MS:.1f} ms per step (6 Hz); load yardstick: one ResNet-18 forward at 128x128 = "
-          f"{ref_ms:.1f} ms (the late-fusion network runs two), load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"budget: {BUDGET_MS:.1f} ms per step (6 Hz); load yardstick: one ResNet-18 forward at 128x128 = "
+        f"{ref_ms:.1f} ms (the late-fusion network runs two), load average {os.getloadavg()[0]:.1f}"
+    )
     return 0
 
 

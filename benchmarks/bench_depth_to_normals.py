@@ -137,11 +137,13 @@ def fisheye(seconds: float) -> None:
         for batch in (1, 64):
             d = torch.cat(depths).repeat(-(-batch // 3), 1, 1, 1)[:batch].contiguous()
             fish = frames_per_second(
-                lambda: depth_to_normals(d, K, camera_model="equidistant"), batch, seconds
+                lambda d=d, K=K: depth_to_normals(d, K, camera_model="equidistant"), batch, seconds
             )
-            pin = frames_per_second(lambda: depth_to_normals(d, K), batch, seconds)
+            pin = frames_per_second(lambda d=d, K=K: depth_to_normals(d, K), batch, seconds)
             eager = frames_per_second(
-                lambda: depth_to_normals(d, K, camera_model="equidistant", backend="torch"), batch, seconds
+                lambda d=d, K=K: depth_to_normals(d, K, camera_model="equidistant", backend="torch"),
+                batch,
+                seconds,
             )
             print(f"{size:>6}{batch:>7}{fish:>10.0f}{pin:>10.0f}{fish / pin:>9.2f}x{eager:>12.0f}")
     print("\nfisheye accuracy: mean interior error (deg) against the pinhole render's normals, 3 views")

@@ -41,7 +41,7 @@ RIDGE_GRID = (1e0, 1e1, 1e2, 1e3, 1e4, 1e5)
 def probe_r2(x: np.ndarray, y: np.ndarray, episodes: np.ndarray, train: np.ndarray) -> tuple[float, float]:
     """(held-out R^2, ridge strength): the strength is chosen on the training episodes' last fifth."""
     fit_eps = np.unique(episodes[train])
-    val = np.isin(episodes, fit_eps[-max(1, len(fit_eps) // 5):]) & train
+    val = np.isin(episodes, fit_eps[-max(1, len(fit_eps) // 5) :]) & train
     best = max(RIDGE_GRID, key=lambda lam: ridge_r2(x[train], y[train], ~val[train], lam))
     return ridge_r2(x, y, train, best), best
 
@@ -92,17 +92,26 @@ def main() -> None:
 
         intrinsics = fisheye_intrinsics(args.fisheye_size)
     needs_normals = modality_channels(args.modality)[1] > 0
-    frames = load_frames(ds, args.modality, estimator="depth" if needs_normals else None, intrinsics=intrinsics,
-                         fovy_deg=args.fovy_deg, recompute_normals=needs_normals, max_frames=args.max_frames,
-                         window=2)
+    frames = load_frames(
+        ds,
+        args.modality,
+        estimator="depth" if needs_normals else None,
+        intrinsics=intrinsics,
+        fovy_deg=args.fovy_deg,
+        recompute_normals=needs_normals,
+        max_frames=args.max_frames,
+        window=2,
+    )
     cols = ds.hf_dataset.select_columns(["action", "observation.state"]).with_format("numpy")
     rows = frames.indices.numpy()
     targets = {k: np.stack(cols[k])[rows].astype(np.float64) for k in ("action", "observation.state")}
     episodes = frames.episodes.numpy()
-    held = np.unique(episodes)[-max(1, int(round(args.holdout * len(np.unique(episodes))))):]
+    held = np.unique(episodes)[-max(1, int(round(args.holdout * len(np.unique(episodes))))) :]
     train = ~np.isin(episodes, held)
-    print(f"{len(frames)} frames, {len(np.unique(episodes))} episodes ({len(held)} held out), "
-          f"modality {args.modality}, {frames.image_size[0]} px")
+    print(
+        f"{len(frames)} frames, {len(np.unique(episodes))} episodes ({len(held)} held out), "
+        f"modality {args.modality}, {frames.image_size[0]} px"
+    )
 
     in_ch = sum(modality_channels(args.modality))
     rows_out = []
@@ -122,9 +131,11 @@ def main() -> None:
     print("| encoder | R^2 action | R^2 state | minus random init (action, state) | ridge (action, state) |")
     print("| --- | --- | --- | --- | --- |")
     for label, r2, lam in results:
-        print(f"| {label} | {r2['action']:.3f} | {r2['observation.state']:.3f} | "
-              f"{r2['action'] - baseline['action']:+.3f}, {r2['observation.state'] - baseline['observation.state']:+.3f} | "
-              f"{lam['action']:g}, {lam['observation.state']:g} |")
+        print(
+            f"| {label} | {r2['action']:.3f} | {r2['observation.state']:.3f} | "
+            f"{r2['action'] - baseline['action']:+.3f}, {r2['observation.state'] - baseline['observation.state']:+.3f} | "
+            f"{lam['action']:g}, {lam['observation.state']:g} |"
+        )
 
 
 if __name__ == "__main__":

@@ -138,7 +138,9 @@ def main() -> None:
     for item in args.head:
         key, sep, value = item.partition("=")
         if not sep or not value.isdigit() or key not in VisuoNormalConfig.__dataclass_fields__:
-            parser.error(f"--head {item!r}: expected FIELD=INT with a VisuoNormalConfig field, e.g. n_layers=2")
+            parser.error(
+                f"--head {item!r}: expected FIELD=INT with a VisuoNormalConfig field, e.g. n_layers=2"
+            )
         head[key] = int(value)
     torch.manual_seed(0)
     if args.threads:

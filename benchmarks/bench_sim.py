@@ -57,12 +57,16 @@ def main() -> None:
     args = parser.parse_args()
     fast = steps_per_second("fast", args.steps)
     default = steps_per_second("default", max(20, args.steps // 4))
-    print(f"env steps/s at 128x128 (RGB + depth): fast {fast:.1f}, default {default:.1f}, ratio {fast / default:.1f}x")
+    print(
+        f"env steps/s at 128x128 (RGB + depth): fast {fast:.1f}, default {default:.1f}, ratio {fast / default:.1f}x"
+    )
     if args.skip_success:
         return
     for task in TASK_NAMES:
         rate, length = expert_success(task, args.seeds, args.noise)
-        print(f"expert success {task}: {rate * 100:.1f}% over {args.seeds} seeds (noise {args.noise}), mean {length:.1f} steps")
+        print(
+            f"expert success {task}: {rate * 100:.1f}% over {args.seeds} seeds (noise {args.noise}), mean {length:.1f} steps"
+        )
 
 
 if __name__ == "__main__":
