@@ -94,13 +94,21 @@ class XArmInsertionEnvConfig(EnvConfig):
         if self.task not in TASK_NAMES:
             raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
         if self.appearance not in APPEARANCE_NAMES:
-            raise ValueError(f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}")
+            raise ValueError(
+                f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}"
+            )
         if not MIN_IMAGE_SIZE <= int(self.image_size) <= MAX_IMAGE_SIZE:
-            raise ValueError(f"image_size must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {self.image_size}")
+            raise ValueError(
+                f"image_size must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {self.image_size}"
+            )
         if self.render_profile not in ("fast", "default"):
-            raise ValueError(f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']")
+            raise ValueError(
+                f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']"
+            )
         if self.fps != 6:
-            raise ValueError(f"the suite runs at 6 Hz (the real robot's policy rate); fps must be 6, got {self.fps}")
+            raise ValueError(
+                f"the suite runs at 6 Hz (the real robot's policy rate); fps must be 6, got {self.fps}"
+            )
         n = int(self.image_size)
         if not self.features:
             self.features = {

@@ -38,7 +38,12 @@ def _dh_flange(q: np.ndarray) -> np.ndarray:
     for (a, alpha, d), th in zip(_DH, q, strict=True):
         ca, sa, ct, st = math.cos(alpha), math.sin(alpha), math.cos(th), math.sin(th)
         out = out @ np.array(
-            [[ct, -st, 0, a], [st * ca, ct * ca, -sa, -sa * d], [st * sa, ct * sa, ca, ca * d], [0, 0, 0, 1.0]]
+            [
+                [ct, -st, 0, a],
+                [st * ca, ct * ca, -sa, -sa * d],
+                [st * sa, ct * sa, ca, ca * d],
+                [0, 0, 0, 1.0],
+            ]
         )
     return out
 
@@ -60,7 +65,9 @@ def model() -> mujoco.MjModel:
 def test_forward_kinematics_matches_published_dh(model: mujoco.MjModel, q: np.ndarray) -> None:
     data = mujoco.MjData(model)
     for i in range(7):
-        data.qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i + 1}")]] = q[i]
+        data.qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i + 1}")]] = (
+            q[i]
+        )
     mujoco.mj_kinematics(model, data)
     flange = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "link7")
     ref = _dh_flange(q)
@@ -80,7 +87,9 @@ def test_published_reference_poses(model: mujoco.MjModel) -> None:
     for i, (lo, hi) in enumerate(JOINT_LIMITS):
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i + 1}")
         np.testing.assert_allclose(model.jnt_range[j], [lo, hi])
-    assert model.jnt_range[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "joint4")][0] == pytest.approx(-0.19198)
+    assert model.jnt_range[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "joint4")][0] == pytest.approx(
+        -0.19198
+    )
 
 
 def test_rpy_roundtrip() -> None:
@@ -96,7 +105,9 @@ def test_ik_reaches_targets(model: mujoco.MjModel) -> None:
     rng = np.random.default_rng(1)
     for _ in range(5):
         pos = np.array([0.45, 0.0, 0.2]) + rng.uniform(-0.1, 0.1, size=3)
-        rot = rpy_to_matrix([math.pi + rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.8, 0.8)])
+        rot = rpy_to_matrix(
+            [math.pi + rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.8, 0.8)]
+        )
         q, err = ik.solve(q0, pos, rot, iters=400)
         p, r = ik.forward(q)
         assert err < 1e-4 and np.linalg.norm(p - pos) < 1e-4
@@ -109,7 +120,9 @@ def test_rotvec_to_matrix_inverts_matrix_to_rotvec() -> None:
     for _ in range(20):
         rot = rpy_to_matrix(rng.uniform(-3.0, 3.0, 3))
         np.testing.assert_allclose(rotvec_to_matrix(matrix_to_rotvec(rot)), rot, atol=1e-9)
-    np.testing.assert_allclose(rotvec_to_matrix(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(
+        rotvec_to_matrix(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12
+    )
     np.testing.assert_array_equal(rotvec_to_matrix(np.zeros(3)), np.eye(3))
 
 
@@ -129,7 +142,9 @@ def test_wrap_angles_moves_into_center_plus_minus_pi() -> None:
     np.testing.assert_allclose(np.cos(out), np.cos(a), atol=1e-12)  # same angles, other branch
     np.testing.assert_allclose(np.sin(out), np.sin(a), atol=1e-12)
     np.testing.assert_allclose(wrap_angles([0.1, -0.1], 0.0), [0.1, -0.1])
-    np.testing.assert_allclose(wrap_angles([math.pi + 0.1, math.pi - 0.1], 0.0), [-math.pi + 0.1, math.pi - 0.1])
+    np.testing.assert_allclose(
+        wrap_angles([math.pi + 0.1, math.pi - 0.1], 0.0), [-math.pi + 0.1, math.pi - 0.1]
+    )
 
 
 @pytest.mark.parametrize("tilt", [-1e-4, 1e-4, -0.2, 0.2])

@@ -42,8 +42,18 @@ KEY_GREEN: tuple[int, int, int] = (0, 177, 64)
 BACKGROUND_SURFACES: tuple[str, ...] = ("table", "panel", "wall", "floor", "distractor")
 
 # Texture bank: (builtin, mark, random) per entry. train and heldout use different builtin patterns.
-_TRAIN_TEXTURES = (("checker", "none", 0.0), ("flat", "edge", 0.0), ("gradient", "none", 0.0), ("flat", "random", 0.08))
-_HELDOUT_TEXTURES = (("checker", "cross", 0.0), ("flat", "random", 0.35), ("gradient", "cross", 0.0), ("checker", "random", 0.2))
+_TRAIN_TEXTURES = (
+    ("checker", "none", 0.0),
+    ("flat", "edge", 0.0),
+    ("gradient", "none", 0.0),
+    ("flat", "random", 0.08),
+)
+_HELDOUT_TEXTURES = (
+    ("checker", "cross", 0.0),
+    ("flat", "random", 0.35),
+    ("gradient", "cross", 0.0),
+    ("checker", "random", 0.2),
+)
 # Disjoint hue intervals (fractions of the colour wheel) and light tints.
 _TRAIN_HUES = ((0.0, 0.12), (0.45, 0.62))
 _HELDOUT_HUES = ((0.18, 0.36), (0.70, 0.92))
@@ -70,7 +80,9 @@ def texture_assets_xml() -> str:
     """The texture bank plus one material per background surface (to be put inside ``<asset>``)."""
     lines = _texture_xml("tex_train_", _TRAIN_TEXTURES) + _texture_xml("tex_heldout_", _HELDOUT_TEXTURES)
     for surface in BACKGROUND_SURFACES:
-        lines.append(f'<material name="mat_{surface}" texture="tex_train_0" texrepeat="4 4" texuniform="true" rgba="0.7 0.7 0.7 1"/>')
+        lines.append(
+            f'<material name="mat_{surface}" texture="tex_train_0" texrepeat="4 4" texuniform="true" rgba="0.7 0.7 0.7 1"/>'
+        )
     return "\n".join(lines)
 
 
@@ -87,7 +99,9 @@ class AppearanceRandomizer:
     def __init__(self, model: mujoco.MjModel, appearance: str) -> None:
         self.appearance = check_appearance(appearance)
         self.model = model
-        mats = {s: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"mat_{s}") for s in BACKGROUND_SURFACES}
+        mats = {
+            s: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"mat_{s}") for s in BACKGROUND_SURFACES
+        }
         texs = {
             split: [
                 mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXTURE, f"tex_{split}_{i}")

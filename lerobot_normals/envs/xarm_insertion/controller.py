@@ -20,7 +20,9 @@ __all__ = ["DLSInverseKinematics"]
 class DLSInverseKinematics:
     """IK on a private kinematics-only ``MjData`` so the simulated state is never touched."""
 
-    def __init__(self, model: mujoco.MjModel, site: str = "tcp", damping: float = 0.02, posture_gain: float = 0.05):
+    def __init__(
+        self, model: mujoco.MjModel, site: str = "tcp", damping: float = 0.02, posture_gain: float = 0.05
+    ):
         self.model = model
         self.data = mujoco.MjData(model)
         self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
@@ -39,7 +41,9 @@ class DLSInverseKinematics:
         """TCP position and rotation matrix (base frame) at joint vector ``q``."""
         self.data.qpos[self.qadr] = q
         mujoco.mj_kinematics(self.model, self.data)
-        return self.data.site_xpos[self.site_id].copy(), self.data.site_xmat[self.site_id].reshape(3, 3).copy()
+        return self.data.site_xpos[self.site_id].copy(), self.data.site_xmat[self.site_id].reshape(
+            3, 3
+        ).copy()
 
     def step(self, q: np.ndarray, pos: np.ndarray, rot: np.ndarray, max_dq: float = 0.2) -> np.ndarray:
         """One DLS iteration from ``q`` towards the TCP pose (pos, rot); returns the new joint vector."""

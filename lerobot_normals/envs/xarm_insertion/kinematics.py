@@ -78,14 +78,6 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-
-
-
-
-
-
-
-
 def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
     """(w, x, y, z) unit quaternion, MuJoCo's order."""
     import mujoco

@@ -45,7 +45,9 @@ def _quat_rot_x(angle: float) -> str:
     return _f((math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0))
 
 
-def _boxes(boxes: tuple[Box, ...] | list[Box], prefix: str, colours: dict[str, str], collide: bool) -> list[str]:
+def _boxes(
+    boxes: tuple[Box, ...] | list[Box], prefix: str, colours: dict[str, str], collide: bool
+) -> list[str]:
     col = f'contype="1" conaffinity="1" {_CONTACT}' if collide else 'contype="0" conaffinity="0"'
     return [
         f'<geom name="{prefix}{i}" type="box" pos="{_f(b.center)}" size="{_f(b.half)}" rgba="{colours[b.role]}" {col}/>'
@@ -120,8 +122,12 @@ def build_scene_xml(task: TaskSpec) -> str:
     ph = task.panel_half
     fixture_bottom = -task.fixture_height
     distractors = []
-    shapes = ('type="box" size="0.025 0.02 0.03"', 'type="cylinder" size="0.025 0.04"', 'type="sphere" size="0.03"',
-              'type="box" size="0.05 0.015 0.012"')
+    shapes = (
+        'type="box" size="0.025 0.02 0.03"',
+        'type="cylinder" size="0.025 0.04"',
+        'type="sphere" size="0.03"',
+        'type="box" size="0.05 0.015 0.012"',
+    )
     for i in range(N_DISTRACTORS):
         distractors.append(
             f'<body name="distractor{i}" mocap="true" pos="0 0 -3"><geom name="distractor{i}" {shapes[i % 4]} '

@@ -74,7 +74,9 @@ def box_with_holes(
     Holes must not overlap in x. Columns between holes are full-height boxes; hole columns get a box
     in front and behind the hole and a floor under it.
     """
-    edges = sorted({-half_x, half_x, *[cx - hx for cx, _, hx, _ in holes], *[cx + hx for cx, _, hx, _ in holes]})
+    edges = sorted(
+        {-half_x, half_x, *[cx - hx for cx, _, hx, _ in holes], *[cx + hx for cx, _, hx, _ in holes]}
+    )
     out: list[Box] = []
     zc, zh = -height / 2, height / 2
     for x0, x1 in zip(edges[:-1], edges[1:], strict=True):
@@ -99,7 +101,9 @@ def _plug_in_socket() -> TaskSpec:
     pin_half, pin_len, pin_dx = 0.002, 0.016, 0.0095
     hole_half = pin_half + 0.0009  # ~0.9 mm clearance per side (1.8 mm total)
     body = Box((0.0, 0.0, pin_len + 0.012), (0.018, 0.008, 0.012), "object")
-    pins = tuple(Box((sx * pin_dx, 0.0, pin_len / 2), (pin_half, pin_half, pin_len / 2), "metal") for sx in (-1, 1))
+    pins = tuple(
+        Box((sx * pin_dx, 0.0, pin_len / 2), (pin_half, pin_half, pin_len / 2), "metal") for sx in (-1, 1)
+    )
     socket = box_with_holes(
         0.026, 0.02, 0.03, [(-pin_dx, 0.0, hole_half, hole_half), (pin_dx, 0.0, hole_half, hole_half)], 0.022
     )
@@ -153,7 +157,11 @@ def _card_swipe() -> TaskSpec:
     card = Box((0.0, 0.0, card_hz), (card_hx, card_hy, card_hz), "object")
     wall_hy = (reader_hy - slot_half) / 2
     reader = [
-        Box((0.0, sy * (slot_half + wall_hy), -slot_depth / 2), (reader_hx, wall_hy, slot_depth / 2), "fixture")
+        Box(
+            (0.0, sy * (slot_half + wall_hy), -slot_depth / 2),
+            (reader_hx, wall_hy, slot_depth / 2),
+            "fixture",
+        )
         for sy in (-1, 1)
     ]
     base_h = (reader_h - slot_depth) / 2
@@ -177,7 +185,12 @@ def _card_swipe() -> TaskSpec:
         kind="swipe",
         shift_tilt=math.radians(5),
         fixture_height=reader_h,
-        extra={"reader_half_x": reader_hx, "card_half_x": card_hx, "swipe_arm_x": -0.04, "swipe_done_x": 0.04},
+        extra={
+            "reader_half_x": reader_hx,
+            "card_half_x": card_hx,
+            "swipe_arm_x": -0.04,
+            "swipe_done_x": 0.04,
+        },
     )
 
 
