@@ -87,8 +87,10 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
             source = obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
             if source is None:
                 cams = sorted(k for k in obs if k.startswith(IMAGE_PREFIX))
-                raise ValueError(f"normal_estimation: camera {cam!r} has no feature {image_key(cam)!r}; "
-                                 f"camera features are {cams}")
+                raise ValueError(
+                    f"normal_estimation: camera {cam!r} has no feature {image_key(cam)!r}; "
+                    f"camera features are {cams}"
+                )
             shape = tuple(source.shape)
             height, width = (shape[1], shape[2]) if len(shape) == 3 and shape[0] in (1, 3) else shape[:2]
             obs[key] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, int(height), int(width)))

@@ -150,7 +150,9 @@ class NormalAnnotator:
         if self.cameras is not None:
             for cam in self.cameras:
                 if cam.startswith(IMAGE_PREFIX):
-                    raise ValueError(f"cameras: give camera names like {cam[len(IMAGE_PREFIX):]!r}, not the key {cam!r}")
+                    raise ValueError(
+                        f"cameras: give camera names like {cam[len(IMAGE_PREFIX) :]!r}, not the key {cam!r}"
+                    )
         self.intrinsics = None
         if intrinsics is not None:
             K = torch.as_tensor(intrinsics, dtype=torch.float32)
@@ -197,7 +199,9 @@ class NormalAnnotator:
             return intrinsics_from_fovy(height, width, self.fovy_deg)
         return intrinsics_from_assumed_fov(height, width)
 
-    def estimate(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def estimate(
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Batched estimation: rgb (B,3,H,W) [0,1] and/or depth (B,1,H,W) metres -> (normals, valid)."""
         ref = depth if depth is not None else rgb
         assert ref is not None

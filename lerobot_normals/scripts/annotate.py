@@ -106,12 +106,16 @@ def _load_source(cfg: AnnotateConfig) -> tuple[Any, Path]:
     from lerobot.datasets import LeRobotDatasetMetadata
 
     if cfg.repo_id is None and cfg.root is None:
-        raise ValueError("give the source dataset with --root=<local dataset dir> and/or --repo_id=<hub repo id>")
+        raise ValueError(
+            "give the source dataset with --root=<local dataset dir> and/or --repo_id=<hub repo id>"
+        )
     repo_id = cfg.repo_id or f"local/{Path(cfg.root).name}"
     if cfg.root is not None:
         root = Path(cfg.root).expanduser().resolve()
         if not (root / "meta" / "info.json").is_file():
-            raise ValueError(f"--root={cfg.root}: no LeRobot dataset there (missing {root / 'meta' / 'info.json'})")
+            raise ValueError(
+                f"--root={cfg.root}: no LeRobot dataset there (missing {root / 'meta' / 'info.json'})"
+            )
         meta = LeRobotDatasetMetadata(repo_id, root=root)
         return meta, root
     # Hub dataset: let LeRobot download it into its cache (read-only for us).
@@ -124,7 +128,10 @@ def _load_source(cfg: AnnotateConfig) -> tuple[Any, Path]:
 def _source_fingerprint(src_root: Path, data_files: list[Path]) -> str:
     """Cheap identity of the source: metadata bytes plus names and sizes of the data files."""
     h = hashlib.sha256()
-    for rel in ["meta/info.json", *sorted(str(p.relative_to(src_root)) for p in (src_root / "meta/episodes").rglob("*.parquet"))]:
+    for rel in [
+        "meta/info.json",
+        *sorted(str(p.relative_to(src_root)) for p in (src_root / "meta/episodes").rglob("*.parquet")),
+    ]:
         h.update(rel.encode())
         h.update((src_root / rel).read_bytes())
     for rel in data_files:
@@ -154,7 +161,9 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
     depth_keys = list(meta.depth_keys)
     out_root = Path(cfg.output_root).expanduser().resolve()
     if out_root == src_root or src_root in out_root.parents or out_root in src_root.parents:
-        raise ValueError(f"--output_root={out_root} overlaps the source dataset at {src_root}; choose a separate directory")
+        raise ValueError(
+            f"--output_root={out_root} overlaps the source dataset at {src_root}; choose a separate directory"
+        )
 
     available = camera_names(list(features), depth_keys)
     if cfg.camera is None:
@@ -162,7 +171,9 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
     else:
         cameras = [c.strip().removeprefix(IMAGE_PREFIX) for c in cfg.camera.split(",") if c.strip()]
     if not cameras:
-        raise ValueError(f"source dataset has no camera feature 'observation.images.<camera>'; features: {sorted(features)}")
+        raise ValueError(
+            f"source dataset has no camera feature 'observation.images.<camera>'; features: {sorted(features)}"
+        )
     multi = len(cameras) > 1
     read_keys, normal_keys = {}, {}
     for cam in cameras:
@@ -201,11 +212,19 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
     data_files = sorted(p.relative_to(src_root) for p in (src_root / "data").glob("*/*.parquet"))
     if not data_files:
         raise ValueError(f"source dataset at {src_root} has no data files under data/*/*.parquet")
-    settings = {k: v for k, v in asdict(cfg).items() if k in ("estimator", "estimator_options", "camera", "intrinsics", "fovy_deg", "png_compress_level")}
+    settings = {
+        k: v
+        for k, v in asdict(cfg).items()
+        if k in ("estimator", "estimator_options", "camera", "intrinsics", "fovy_deg", "png_compress_level")
+    }
     settings["cameras"] = cameras
     fingerprint = hashlib.sha256(
         json.dumps(
-            {"source": _source_fingerprint(src_root, data_files), "settings": settings, "format": FORMAT_VERSION},
+            {
+                "source": _source_fingerprint(src_root, data_files),
+                "settings": settings,
+                "format": FORMAT_VERSION,
+            },
             sort_keys=True,
         ).encode()
     ).hexdigest()
@@ -257,7 +276,9 @@ def _prepare_output(plan: _Plan) -> bool:
     (plan.out_root / PROGRESS_DIR).mkdir(parents=True, exist_ok=True)
     _atomic_write(
         progress,
-        json.dumps({"fingerprint": plan.fingerprint, "source": str(plan.src_root), "command": sys.argv[1:]}).encode(),
+        json.dumps(
+            {"fingerprint": plan.fingerprint, "source": str(plan.src_root), "command": sys.argv[1:]}
+        ).encode(),
         plan,
     )
     return False
@@ -323,7 +344,9 @@ class _FrameSource:
             cells = table.column(key).slice(rows.start, rows.stop - rows.start).to_pylist()
             arrays = [_decode_image_bytes(c["bytes"]) for c in cells]
             if is_depth:
-                unit = (ft.get("info") or {}).get("depth_unit") or ("m" if arrays[0].dtype.kind == "f" else "mm")
+                unit = (ft.get("info") or {}).get("depth_unit") or (
+                    "m" if arrays[0].dtype.kind == "f" else "mm"
+                )
                 depth = np.stack([a.reshape(a.shape[0], a.shape[1]) for a in arrays]).astype(np.float32)
                 if unit == "mm":
                     depth /= 1000.0
@@ -346,7 +369,9 @@ def _encode_png(q: np.ndarray, level: int) -> bytes:
     """(H, W, 3) uint8 RGB -> PNG bytes (lossless, deterministic)."""
     import cv2
 
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(q[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, int(level)])
+    ok, buf = cv2.imencode(
+        ".png", np.ascontiguousarray(q[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, int(level)]
+    )
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
@@ -360,7 +385,9 @@ def _episode_image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
     and ~100x cheaper). Quantiles use the inverted-CDF rule on the discrete values.
     """
     channels = frames.shape[1]
-    hist = np.stack([np.bincount(frames[:, c].reshape(-1), minlength=256) for c in range(channels)]).astype(np.float64)
+    hist = np.stack([np.bincount(frames[:, c].reshape(-1), minlength=256) for c in range(channels)]).astype(
+        np.float64
+    )
     values = np.arange(256, dtype=np.float64)
     total = hist.sum(axis=1)
     mean = (hist * values).sum(axis=1) / total
@@ -420,7 +447,10 @@ def _annotate_file(plan: _Plan, rel: Path, source: _FrameSource, annotator: Any,
         if name in plan.new_features:
             q = np.concatenate(encoded[name])
             cells = [
-                {"bytes": _encode_png(q[i].transpose(1, 2, 0), plan.cfg.png_compress_level), "path": f"frame-{int(frame_index[i]):06d}.png"}
+                {
+                    "bytes": _encode_png(q[i].transpose(1, 2, 0), plan.cfg.png_compress_level),
+                    "path": f"frame-{int(frame_index[i]):06d}.png",
+                }
                 for i in range(n)
             ]
             columns.append(pa.array(cells, type=schema.field(name).type))
@@ -510,7 +540,11 @@ def _write_metadata(plan: _Plan) -> None:
 
 def _video_files(plan: _Plan) -> list[Path]:
     videos = plan.src_root / "videos"
-    return sorted(p.relative_to(plan.src_root) for p in videos.rglob("*") if p.is_file()) if videos.is_dir() else []
+    return (
+        sorted(p.relative_to(plan.src_root) for p in videos.rglob("*") if p.is_file())
+        if videos.is_dir()
+        else []
+    )
 
 
 # |v| of v = 2q/255 - 1 is |2q - 255| / 255, so "unit within tolerance" is a range on the integer sum
@@ -584,11 +618,21 @@ def annotate(cfg: AnnotateConfig) -> Path:
         else:
             todo.append(rel)
     if resumed:
-        logger.info("resuming: %d of %d data files already annotated", len(plan.data_files) - len(todo), len(plan.data_files))
+        logger.info(
+            "resuming: %d of %d data files already annotated",
+            len(plan.data_files) - len(todo),
+            len(plan.data_files),
+        )
     source = _FrameSource(plan)
     start = time.perf_counter()
-    with tqdm(total=plan.total_frames, initial=done_frames, unit="frame", desc=f"annotate ({cfg.estimator})",
-              dynamic_ncols=True, smoothing=0.1) as pbar:
+    with tqdm(
+        total=plan.total_frames,
+        initial=done_frames,
+        unit="frame",
+        desc=f"annotate ({cfg.estimator})",
+        dynamic_ncols=True,
+        smoothing=0.1,
+    ) as pbar:
         delay = float(os.environ.get(FILE_DELAY_ENV, "0") or 0)
         for rel in todo:
             _annotate_file(plan, rel, source, annotator, pbar)

@@ -52,7 +52,9 @@ class FrameSet:
         if window == 1:
             return torch.arange(len(self))
         if self.episodes is None:
-            raise ValueError(f"windows of {window} frames need the frames' episode indices; load them with window={window}")
+            raise ValueError(
+                f"windows of {window} frames need the frames' episode indices; load them with window={window}"
+            )
         n = len(self) - window + 1
         if n <= 0:
             return torch.zeros(0, dtype=torch.long)
@@ -64,7 +66,9 @@ class FrameSet:
         """Random frame positions: (n,) for single frames, (n, window) for windows of consecutive frames."""
         starts = self.window_starts(window)
         if starts.numel() == 0:
-            raise ValueError(f"no {window} consecutive frames of one episode among the {len(self)} frames read")
+            raise ValueError(
+                f"no {window} consecutive frames of one episode among the {len(self)} frames read"
+            )
         pick = starts[torch.randint(starts.numel(), (n,), generator=generator)]
         return pick if window == 1 else pick[:, None] + torch.arange(window)
 
@@ -97,8 +101,10 @@ def resolve_camera(features: dict[str, Any], camera: str | None, depth_keys: lis
     if camera is not None:
         camera = camera.removeprefix(IMAGE_PREFIX)
         if image_key(camera) not in features:
-            raise ValueError(f"camera {camera!r}: the dataset has no feature {image_key(camera)!r}; "
-                             f"its RGB cameras are {cameras}")
+            raise ValueError(
+                f"camera {camera!r}: the dataset has no feature {image_key(camera)!r}; "
+                f"its RGB cameras are {cameras}"
+            )
         return camera
     if len(cameras) != 1:
         raise ValueError(f"the dataset has {len(cameras)} RGB cameras {cameras}; choose one with --camera")
@@ -117,8 +123,10 @@ def _as_uint8(images: Tensor, key: str) -> Tensor:
     if images.dtype == torch.uint8:
         return images
     if not images.is_floating_point() or images.numel() and (images.min() < 0 or images.max() > 1):
-        raise ValueError(f"{key}: expected float images in [0, 1] (LeRobot's layout) or uint8, got {images.dtype} "
-                         f"in [{images.min().item():.3f}, {images.max().item():.3f}]")
+        raise ValueError(
+            f"{key}: expected float images in [0, 1] (LeRobot's layout) or uint8, got {images.dtype} "
+            f"in [{images.min().item():.3f}, {images.max().item():.3f}]"
+        )
     return torch.round(images * 255.0).to(torch.uint8)
 
 
@@ -152,8 +160,12 @@ def load_frames(
     camera = resolve_camera(features, camera, depth_keys)
     n_cameras = len(camera_names(list(features), depth_keys))
     if recompute_normals and estimator is None:
-        raise ValueError("recompute_normals needs an estimator to recompute them with (e.g. --normal_estimator=depth)")
-    stored_normals = normal_feature_key(features, camera, n_cameras) if n_normal and not recompute_normals else None
+        raise ValueError(
+            "recompute_normals needs an estimator to recompute them with (e.g. --normal_estimator=depth)"
+        )
+    stored_normals = (
+        normal_feature_key(features, camera, n_cameras) if n_normal and not recompute_normals else None
+    )
     annotate = None
     if n_normal and stored_normals is None:
         if estimator is None:
@@ -162,9 +174,15 @@ def load_frames(
                 f"camera {camera!r}; add them with `lerobot-normals annotate`, or name an estimator to compute "
                 "them while reading (e.g. --normal_estimator=depth with the camera's --intrinsics)"
             )
-        annotate = NormalEstimationTransform(dataset, estimator=estimator, estimator_options=estimator_options,
-                                             cameras=[camera], intrinsics=intrinsics, fovy_deg=fovy_deg,
-                                             overwrite=True)
+        annotate = NormalEstimationTransform(
+            dataset,
+            estimator=estimator,
+            estimator_options=estimator_options,
+            cameras=[camera],
+            intrinsics=intrinsics,
+            fovy_deg=fovy_deg,
+            overwrite=True,
+        )
         out_key = annotate.normal_keys[0]
     total = len(dataset)
     if total == 0:
@@ -172,15 +190,21 @@ def load_frames(
     if window < 1:
         raise ValueError(f"window: expected >= 1, got {window}")
     indices = select_frames(total, max_frames, window)
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, indices.tolist()), batch_size=batch_size,
-                                         shuffle=False, num_workers=num_workers)
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(dataset, indices.tolist()),
+        batch_size=batch_size,
+        shuffle=False,
+        num_workers=num_workers,
+    )
     rgb_parts, normal_parts, episode_parts = [], [], []
     rgb_key = image_key(camera)
     for batch in loader:
         if window > 1:
             if "episode_index" not in batch:
-                raise ValueError(f"windows of {window} frames need each frame's 'episode_index', which the dataset "
-                                 "items do not have")
+                raise ValueError(
+                    f"windows of {window} frames need each frame's 'episode_index', which the dataset "
+                    "items do not have"
+                )
             episode_parts.append(torch.as_tensor(batch["episode_index"]).flatten())
         if n_rgb:
             rgb_parts.append(_as_uint8(batch[rgb_key], rgb_key))
@@ -192,8 +216,14 @@ def load_frames(
                 normal_parts.append(encode_normals(normals))
             else:
                 normal_parts.append(_as_uint8(batch[stored_normals], stored_normals))
-    frames = FrameSet(modality=modality, rgb=torch.cat(rgb_parts) if rgb_parts else None,
-                      normals=torch.cat(normal_parts) if normal_parts else None, indices=indices,
-                      episodes=torch.cat(episode_parts) if episode_parts else None)
-    logger.info("read %d frames of camera %r (%s) at %dx%d", len(frames), camera, modality, *frames.image_size)
+    frames = FrameSet(
+        modality=modality,
+        rgb=torch.cat(rgb_parts) if rgb_parts else None,
+        normals=torch.cat(normal_parts) if normal_parts else None,
+        indices=indices,
+        episodes=torch.cat(episode_parts) if episode_parts else None,
+    )
+    logger.info(
+        "read %d frames of camera %r (%s) at %dx%d", len(frames), camera, modality, *frames.image_size
+    )
     return frames
