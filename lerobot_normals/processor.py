@@ -14,6 +14,11 @@ Observation layouts accepted per camera ``<cam>``:
 
 Output: ``observation.normal`` (one camera) or ``observation.normal.<cam>`` (several), float32
 (B, 3, H, W) in [-1, 1] for batched input, (3, H, W) for unbatched input; invalid pixels are 0.
+With ``image_keys=True`` also ``observation.images.<cam>_normal`` per camera, float32 in [0, 1] in the
+same layout: the storage encoding round((n + 1) / 2 * 255) / 255 with invalid pixels 0, exactly what
+LeRobot reads from a dataset annotated with ``lerobot-normals annotate --normal_image_keys=true``. It is
+how LeRobot's own image policies (ACT, Diffusion Policy, VQ-BeT, SmolVLA), which take any
+``observation.images.<name>`` as a camera, get normals live (record, rollout, eval) as in training.
 """
 
 from __future__ import annotations
@@ -35,10 +40,12 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
     """Adds surface normals estimated from each configured camera to the observation.
 
     Fields: ``estimator`` (registered name: depth | dsine | marigold), ``estimator_options`` (its
-    keyword options), ``cameras`` (None = every ``observation.images.<cam>`` that is not a depth key),
+    keyword options), ``cameras`` (None = every ``observation.images.<cam>`` that is not a depth key or a
+    ``_normal`` image),
     ``intrinsics`` (3x3 at the image resolution), ``fovy_deg`` (vertical FOV used when
     ``intrinsics`` is None; if both are None a 60 degree FOV across the longer side is assumed),
-    ``overwrite`` (recompute an existing normal key), ``depth_unit`` ("m" | "mm", for float depth).
+    ``overwrite`` (recompute an existing normal key), ``depth_unit`` ("m" | "mm", for float depth),
+    ``image_keys`` (also add ``observation.images.<cam>_normal``, see the module docstring).
     """
 
     estimator: str = "depth"
@@ -48,6 +55,7 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
     fovy_deg: float | None = None
     overwrite: bool = False
     depth_unit: str = "m"
+    image_keys: bool = False
 
     def __post_init__(self) -> None:
         # Validates every field now, so a bad config fails at construction, not at the first frame.
@@ -59,6 +67,7 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
             fovy_deg=self.fovy_deg,
             overwrite=self.overwrite,
             depth_unit=self.depth_unit,
+            image_keys=self.image_keys,
         )
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
@@ -73,16 +82,19 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
             "fovy_deg": self.fovy_deg,
             "overwrite": self.overwrite,
             "depth_unit": self.depth_unit,
+            "image_keys": self.image_keys,
         }
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        """Declare ``observation.normal[.<cam>]`` as VISUAL (3, H, W), H and W taken from the camera."""
+        """Declare ``observation.normal[.<cam>]`` (and, with ``image_keys``, ``observation.images.<cam>_normal``)
+        as VISUAL (3, H, W), H and W taken from the camera."""
         obs = dict(features.get(PipelineFeatureType.OBSERVATION, {}))
         cameras = self.cameras if self.cameras is not None else camera_names(list(obs))
         if not cameras:
             return features
+        image_keys = self._annotator.image_output_keys(cameras)
         for cam, key in self._annotator.output_keys(cameras).items():
             source = obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
             if source is None:
@@ -94,4 +106,8 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
             shape = tuple(source.shape)
             height, width = (shape[1], shape[2]) if len(shape) == 3 and shape[0] in (1, 3) else shape[:2]
             obs[key] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, int(height), int(width)))
+            if cam in image_keys:
+                obs[image_keys[cam]] = PolicyFeature(
+                    type=FeatureType.VISUAL, shape=(3, int(height), int(width))
+                )
         return {**features, PipelineFeatureType.OBSERVATION: obs}

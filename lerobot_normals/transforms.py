@@ -7,7 +7,14 @@ builds the estimator lazily (so it is never pickled into DataLoader workers or s
 knows the key conventions:
 
 * camera ``<cam>`` is ``observation.images.<cam>``; its depth is ``observation.images.<cam>_depth``;
-* one configured camera -> ``observation.normal``; several -> ``observation.normal.<cam>``.
+* one configured camera -> ``observation.normal``; several -> ``observation.normal.<cam>``;
+* with ``image_keys=True``, every camera's normals also as ``observation.images.<cam>_normal``, in the
+  storage encoding as a float image: ``encode_normals(n, valid) / 255`` (channel-first, in [0, 1],
+  invalid pixels 0), exactly what LeRobot returns for a normal stored as a PNG ``image`` feature. LeRobot's
+  image policies (ACT, Diffusion Policy, VQ-BeT, SmolVLA) take any ``observation.images.<name>`` as a
+  camera, so this is how normals reach them, in training from an annotated dataset and live at
+  deployment alike (the same values, bit for bit). Like ``_depth``, the ``_normal`` suffix marks a key
+  that is not an RGB camera: :func:`camera_names` skips it and a camera may not be named ``<x>_normal``.
 
 This module does not import LeRobot, so it stays cheap to import.
 """
@@ -20,6 +27,7 @@ from typing import Any
 
 import torch
 
+from lerobot_normals.normals.codec import encode_normals
 from lerobot_normals.normals.estimators import NormalEstimator, make_estimator
 from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov, intrinsics_from_fovy
 
@@ -27,12 +35,16 @@ __all__ = [
     "IMAGE_PREFIX",
     "NORMAL_KEY",
     "DEPTH_SUFFIX",
+    "NORMAL_IMAGE_SUFFIX",
     "NormalAnnotator",
     "NormalEstimationTransform",
     "normal_key",
     "depth_key",
     "image_key",
     "camera_names",
+    "normal_image_key",
+    "is_normal_image_key",
+    "normals_as_image",
 ]
 
 logger = logging.getLogger(__name__)
@@ -40,6 +52,7 @@ logger = logging.getLogger(__name__)
 IMAGE_PREFIX = "observation.images."
 NORMAL_KEY = "observation.normal"
 DEPTH_SUFFIX = "_depth"
+NORMAL_IMAGE_SUFFIX = "_normal"
 
 
 def image_key(camera: str) -> str:
@@ -55,14 +68,39 @@ def normal_key(camera: str, multi: bool) -> str:
     return f"{NORMAL_KEY}.{camera}" if multi else NORMAL_KEY
 
 
+def normal_image_key(camera: str) -> str:
+    """``observation.images.<cam>_normal``: the camera's normals as a LeRobot image (see the module docstring)."""
+    return f"{IMAGE_PREFIX}{camera}{NORMAL_IMAGE_SUFFIX}"
+
+
+def is_normal_image_key(key: str) -> bool:
+    """``observation.images.<cam>_normal``: normals as an image, never an RGB camera."""
+    return key.startswith(IMAGE_PREFIX) and key.endswith(NORMAL_IMAGE_SUFFIX)
+
+
 def camera_names(keys: Sequence[str], depth_keys: Sequence[str] = ()) -> list[str]:
-    """RGB camera names among ``keys``: every ``observation.images.<cam>`` that is not a depth key."""
+    """RGB camera names among ``keys``: every ``observation.images.<cam>`` that is not a depth key
+    (``_depth`` suffix or listed in ``depth_keys``) and not a normal image (``_normal`` suffix)."""
     depth = set(depth_keys)
     return [
         k[len(IMAGE_PREFIX) :]
         for k in keys
-        if k.startswith(IMAGE_PREFIX) and not k.endswith(DEPTH_SUFFIX) and k not in depth
+        if k.startswith(IMAGE_PREFIX)
+        and not k.endswith(DEPTH_SUFFIX)
+        and not is_normal_image_key(k)
+        and k not in depth
     ]
+
+
+def normals_as_image(normals: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+    """Normals (..., 3, H, W) in [-1, 1] -> float32 image in [0, 1]: ``encode_normals(normals, valid) / 255``.
+
+    The storage encoding round((n + 1) / 2 * 255) / 255, invalid pixels (outside ``valid`` or all-zero)
+    exactly 0: the values LeRobot reads back from a normal stored as a PNG ``image`` feature, so a
+    policy sees the same numbers live as in training. ``decode_normals`` inverts it (within the 8-bit
+    storage error, under 0.4 degrees).
+    """
+    return encode_normals(normals, valid).float() / 255.0
 
 
 def _as_rgb(x: Any, key: str) -> tuple[torch.Tensor, bool]:
@@ -124,12 +162,17 @@ class NormalAnnotator:
     Args:
         estimator: registered estimator name (``depth``, ``dsine``, ``marigold``).
         estimator_options: keyword options for that estimator.
-        cameras: camera names (suffix of ``observation.images.<cam>``); None = every non-depth camera.
+        cameras: camera names (suffix of ``observation.images.<cam>``); None = every RGB camera
+            (:func:`camera_names`: not a depth key, not a ``_normal`` image).
         intrinsics: 3x3 pixel intrinsics at the image resolution, shared by all cameras.
         fovy_deg: vertical field of view to build intrinsics when ``intrinsics`` is None; when both are
             None, a 60 degree field of view across the longer side is assumed.
         overwrite: recompute a normal key that is already present (default: keep it).
         depth_unit: unit of float depth images ("m" or "mm"); integer depth is always millimetres.
+        image_keys: also add ``observation.images.<cam>_normal`` per camera, the normals as a LeRobot
+            image (:func:`normals_as_image`), for LeRobot's own image policies. An image key already
+            present is kept unless ``overwrite``; it is computed from the estimator, never from an
+            existing normal key (whose range, stored [0, 1] or decoded [-1, 1], cannot be told apart).
     """
 
     def __init__(
@@ -141,9 +184,17 @@ class NormalAnnotator:
         fovy_deg: float | None = None,
         overwrite: bool = False,
         depth_unit: str = "m",
+        *,
+        image_keys: bool = False,
     ) -> None:
         if depth_unit not in ("m", "mm"):
             raise ValueError(f"depth_unit must be 'm' or 'mm', got {depth_unit!r}")
+        if not isinstance(image_keys, bool):
+            raise ValueError(
+                f"image_keys: expected True or False, got {image_keys!r} ({type(image_keys).__name__}); "
+                "True also adds observation.images.<camera>_normal for LeRobot's image policies"
+            )
+        self.image_keys = image_keys
         self.estimator_name = estimator
         self.estimator_options = dict(estimator_options or {})
         self.cameras = None if cameras is None else [str(c) for c in cameras]
@@ -152,6 +203,11 @@ class NormalAnnotator:
                 if cam.startswith(IMAGE_PREFIX):
                     raise ValueError(
                         f"cameras: give camera names like {cam[len(IMAGE_PREFIX) :]!r}, not the key {cam!r}"
+                    )
+                if is_normal_image_key(image_key(cam)):
+                    raise ValueError(
+                        f"cameras: {cam!r} names the normal image {image_key(cam)!r}, not an RGB camera; "
+                        f"give the camera it was computed from ({cam.removesuffix(NORMAL_IMAGE_SUFFIX)!r})"
                     )
         self.intrinsics = None
         if intrinsics is not None:
@@ -192,6 +248,10 @@ class NormalAnnotator:
         multi = len(cameras) > 1
         return {cam: normal_key(cam, multi) for cam in cameras}
 
+    def image_output_keys(self, cameras: Sequence[str]) -> dict[str, str]:
+        """camera -> ``observation.images.<cam>_normal`` when ``image_keys`` is set, else empty."""
+        return {cam: normal_image_key(cam) for cam in cameras} if self.image_keys else {}
+
     def camera_intrinsics(self, height: int, width: int) -> torch.Tensor:
         if self.intrinsics is not None:
             return self.intrinsics
@@ -216,12 +276,17 @@ class NormalAnnotator:
         """Return ``observation`` with the normal key(s) added; inputs are left untouched.
 
         Output layout follows the input: batched (B,3,H,W) in, (B,3,H,W) out; unbatched in, (3,H,W) out.
-        Float32 on the input's device, invalid pixels exactly 0.
+        Float32 on the input's device, invalid pixels exactly 0. With ``image_keys``, also
+        ``observation.images.<cam>_normal`` in the same layout, in [0, 1] (:func:`normals_as_image`).
         """
         cameras = self.resolve_cameras(list(observation), depth_keys)
         out = dict(observation)
+        image_keys = self.image_output_keys(cameras)
         for cam, key in self.output_keys(cameras).items():
-            if key in observation and not self.overwrite:
+            img_key = image_keys.get(cam)
+            want_normal = self.overwrite or key not in observation
+            want_image = img_key is not None and (self.overwrite or img_key not in observation)
+            if not (want_normal or want_image):
                 continue
             missing = [k for k in self.needed_keys(cam) if k not in observation]
             if missing:
@@ -245,8 +310,12 @@ class NormalAnnotator:
             else:
                 rgb, batched = _as_rgb(observation[image_key(cam)], image_key(cam))
                 depth = None
-            normals, _ = self.estimate(rgb, depth)
-            out[key] = normals if batched else normals[0]
+            normals, valid = self.estimate(rgb, depth)
+            if want_normal:
+                out[key] = normals if batched else normals[0]
+            if want_image:
+                image = normals_as_image(normals, valid)
+                out[img_key] = image if batched else image[0]
         return out
 
 
@@ -257,6 +326,8 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
     ``dataset[i]`` plus ``observation.normal`` (float (3,H,W) in [-1,1], 0 = invalid), or
     ``observation.normal.<cam>`` per camera when several are configured. Items with a time axis
     (``delta_timestamps``) get (T,3,H,W). Without a dataset, call it on an item dict.
+    ``image_keys=True`` also adds ``observation.images.<cam>_normal`` (float (3,H,W) in [0,1], the
+    storage encoding (n+1)/2 with invalid pixels 0), the form LeRobot's image policies take.
 
     Picklable (the estimator is rebuilt lazily in each DataLoader worker). Depth is read in the
     wrapped dataset's ``depth_output_unit`` (LeRobot's default is millimetres).
@@ -273,13 +344,21 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
         fovy_deg: float | None = None,
         overwrite: bool = False,
         depth_unit: str | None = None,
+        image_keys: bool = False,
     ) -> None:
         self.dataset = dataset
         meta = getattr(dataset, "meta", None)
         if depth_unit is None:
             depth_unit = getattr(dataset, "depth_output_unit", None) or "m"
         self.annotator = NormalAnnotator(
-            estimator, estimator_options, cameras, intrinsics, fovy_deg, overwrite, depth_unit=depth_unit
+            estimator,
+            estimator_options,
+            cameras,
+            intrinsics,
+            fovy_deg,
+            overwrite,
+            depth_unit=depth_unit,
+            image_keys=image_keys,
         )
         self._depth_keys: list[str] = list(getattr(meta, "depth_keys", []) or [])
         self.cameras: list[str] | None = None
@@ -301,13 +380,28 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
             raise ValueError("normal_keys is known only when a dataset is wrapped (or cameras are given)")
         return list(self.annotator.output_keys(self.cameras).values())
 
+    @property
+    def normal_image_keys(self) -> list[str]:
+        """The ``observation.images.<cam>_normal`` keys added (empty without ``image_keys``)."""
+        if self.cameras is None:
+            raise ValueError("normal_image_keys is known only when a dataset is wrapped")
+        return list(self.annotator.image_output_keys(self.cameras).values())
+
     def normal_features(self) -> dict[str, dict]:
-        """LeRobot feature specs of the added keys (HWC shapes, as in ``meta.features``)."""
+        """LeRobot feature specs of the added keys (HWC shapes, as in ``meta.features``).
+
+        Normal image keys are ``image`` features: LeRobot's ``dataset_to_policy_features`` makes only
+        ``image``/``video`` features VISUAL, which is what makes a policy take them as cameras.
+        """
         meta = self.dataset.meta
         specs = {}
+        names = ["height", "width", "channels"]
         for cam, key in self.annotator.output_keys(self.cameras or []).items():
             h, w = meta.features[image_key(cam)]["shape"][:2]
-            specs[key] = {"dtype": "float32", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
+            specs[key] = {"dtype": "float32", "shape": (h, w, 3), "names": names}
+        for cam, key in self.annotator.image_output_keys(self.cameras or []).items():
+            h, w = meta.features[image_key(cam)]["shape"][:2]
+            specs[key] = {"dtype": "image", "shape": (h, w, 3), "names": names}
         return specs
 
     def __call__(self, item: dict[str, Any]) -> dict[str, Any]:

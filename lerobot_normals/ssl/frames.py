@@ -20,7 +20,13 @@ from torch import Tensor
 
 from lerobot_normals.normals import decode_normals, encode_normals
 from lerobot_normals.ssl.views import modality_channels
-from lerobot_normals.transforms import IMAGE_PREFIX, NormalEstimationTransform, camera_names, image_key
+from lerobot_normals.transforms import (
+    IMAGE_PREFIX,
+    NormalEstimationTransform,
+    camera_names,
+    image_key,
+    is_normal_image_key,
+)
 
 __all__ = ["FrameSet", "load_frames", "resolve_camera", "normal_feature_key", "select_frames"]
 
@@ -96,10 +102,18 @@ def select_frames(total: int, max_frames: int | None, window: int = 1) -> Tensor
 
 
 def resolve_camera(features: dict[str, Any], camera: str | None, depth_keys: list[str]) -> str:
-    """The camera name to read: ``camera`` if given (checked), else the dataset's only RGB camera."""
+    """The camera name to read: ``camera`` if given (checked), else the dataset's only RGB camera.
+
+    RGB cameras are :func:`camera_names`: depth keys and ``observation.images.<cam>_normal`` images are not.
+    """
     cameras = camera_names(list(features), depth_keys)
     if camera is not None:
         camera = camera.removeprefix(IMAGE_PREFIX)
+        if is_normal_image_key(image_key(camera)):
+            raise ValueError(
+                f"camera {camera!r}: {image_key(camera)!r} holds normals as an image, not an RGB camera; "
+                f"give the camera they were computed from (the dataset's RGB cameras are {cameras})"
+            )
         if image_key(camera) not in features:
             raise ValueError(
                 f"camera {camera!r}: the dataset has no feature {image_key(camera)!r}; "

@@ -34,13 +34,21 @@ def is_depth_key(key: str) -> bool:
 
 
 def rgb_camera_keys(features: dict[str, PolicyFeature]) -> list[str]:
-    """VISUAL features that are RGB cameras: not depth maps and not normal maps."""
+    """VISUAL features that are RGB cameras: not depth maps and not normal maps.
+
+    Normal maps are ``observation.normal*`` (not under ``observation.images.``) and the normal images
+    ``observation.images.<camera>_normal`` that ``lerobot-normals annotate --normal_image_keys=true`` and
+    ``normal_estimation`` with ``image_keys`` add for LeRobot's own image policies.
+    """
+    from lerobot_normals.transforms import is_normal_image_key  # one definition of the key convention
+
     return [
         key
         for key, ft in features.items()
         if ft.type is FeatureType.VISUAL
         and (key == OBS_IMAGE or key.startswith(OBS_IMAGES_PREFIX))
         and not is_depth_key(key)
+        and not is_normal_image_key(key)
     ]
 
 
