@@ -10,6 +10,22 @@ same episode metadata) plus ``observation.normal`` (one camera) or ``observation
 invalid = 0), never as video, with per-episode and global stats so ``lerobot-train`` (which patches
 ImageNet stats into every camera key) can read it.
 
+Normals for LeRobot's own image policies (``--normal_image_keys=true``): each camera's normals are
+also written as ``observation.images.<cam>_normal``, the same kind of lossless PNG ``image`` feature,
+which LeRobot reads back as a float (3, H, W) image in [0, 1], the storage encoding (n + 1) / 2 with
+invalid pixels 0, as it reads any camera. ACT, Diffusion Policy, VQ-BeT and SmolVLA take any
+``observation.images.<name>`` as a camera, and ``normal_estimation`` with ``image_keys`` gives the same
+values live. The pixels are stored twice, once per key, on purpose: a LeRobot v3 dataset holds one
+parquet column per feature and has no way to let two keys share one, and both keys are needed, because
+``observation.normal*`` is what this project reads (``visuo_normal``, ``pretrain``, the validation
+below) and its meaning stays as it is, while ``observation.images.<cam>_normal`` is the LeRobot camera
+convention (as ``<cam>_depth`` is for depth) that robots, env processors and LeRobot's policies follow.
+The cost is the normal PNG column once more, a copy of the same bytes (encoded once, written twice).
+LeRobot 0.6.1's policies take *every* image feature as a camera, so train them with the
+``--policy.input_features`` the command prints: RGB cameras, normal images and state, without the
+depth cameras (one channel, which ACT's ResNet cannot take) and without ``observation.normal*`` (the
+same pixels a second time).
+
 Why it is resumable: work is done one source data file at a time. Each finished output parquet
 file is moved into place atomically, next to a sidecar with its episodes' stats, and a progress
 file in ``<output_root>/.annotate/`` records the source fingerprint and the settings. After a
@@ -42,6 +58,11 @@ FORMAT_VERSION = 1
 NORMAL_FEATURE_INFO = {
     "normal_frame": "opencv (x right, y down, z forward), camera-facing",
     "encoding": "uint8 round((n + 1) / 2 * 255); (0, 0, 0) = invalid; decode with lerobot_normals.normals.decode_normals",
+}
+# What a user of observation.images.<camera>_normal needs beyond NORMAL_FEATURE_INFO.
+NORMAL_IMAGE_FEATURE_INFO = {
+    "normal_image": "surface normals as a LeRobot camera image: LeRobot reads it as float (3, H, W) in [0, 1] "
+    "= (n + 1) / 2 (8-bit storage), invalid pixels 0; n ~ 2 * image - 1: decode_normals(image) renormalises and gives the validity mask",
 }
 # 8-bit storage moves a unit vector's length by at most ~0.0066; anything further is corrupt.
 UNIT_TOLERANCE = 0.02
@@ -78,6 +99,9 @@ class AnnotateConfig:
     private: bool = False
     # Skip the final read-back validation (not recommended).
     skip_validation: bool = False
+    # Also write each camera's normals as observation.images.<camera>_normal (same PNG pixels as
+    # observation.normal*), the camera key LeRobot's own image policies (ACT, Diffusion, ...) take.
+    normal_image_keys: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -100,6 +124,8 @@ class _Plan:
     total_frames: int
     fingerprint: str
     new_features: dict = field(default_factory=dict)
+    # camera -> observation.images.<camera>_normal (empty without --normal_image_keys)
+    normal_image_keys: dict[str, str] = field(default_factory=dict)
 
 
 def _load_source(cfg: AnnotateConfig) -> tuple[Any, Path]:
@@ -142,7 +168,16 @@ def _source_fingerprint(src_root: Path, data_files: list[Path]) -> str:
 def plan_annotation(cfg: AnnotateConfig) -> _Plan:
     """Resolve and check every input; raises ValueError naming the offending key/path."""
     from lerobot_normals.normals.estimators import make_estimator
-    from lerobot_normals.transforms import IMAGE_PREFIX, camera_names, depth_key, image_key, normal_key
+    from lerobot_normals.transforms import (
+        IMAGE_PREFIX,
+        NORMAL_IMAGE_SUFFIX,
+        camera_names,
+        depth_key,
+        image_key,
+        is_normal_image_key,
+        normal_image_key,
+        normal_key,
+    )
 
     if cfg.output_root is None:
         raise ValueError("--output_root is required: the annotated dataset is written to a new directory")
@@ -154,6 +189,11 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         raise ValueError(f"--intrinsics must be a 3x3 matrix, got {cfg.intrinsics}")
     if cfg.fovy_deg is not None and not 0 < cfg.fovy_deg < 180:
         raise ValueError(f"--fovy_deg must be in (0, 180), got {cfg.fovy_deg}")
+    if not isinstance(cfg.normal_image_keys, bool):
+        raise ValueError(
+            f"--normal_image_keys must be true or false, got {cfg.normal_image_keys!r}; true also writes "
+            "observation.images.<camera>_normal for LeRobot's image policies"
+        )
     estimator = make_estimator(cfg.estimator, **cfg.estimator_options)  # validates name and options
 
     meta, src_root = _load_source(cfg)
@@ -175,8 +215,14 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
             f"source dataset has no camera feature 'observation.images.<camera>'; features: {sorted(features)}"
         )
     multi = len(cameras) > 1
-    read_keys, normal_keys = {}, {}
+    read_keys, normal_keys, image_keys = {}, {}, {}
     for cam in cameras:
+        if is_normal_image_key(image_key(cam)):
+            raise ValueError(
+                f"--camera={cam}: {image_key(cam)!r} holds normals as an image, not an RGB camera; give the "
+                f"camera they were computed from ({cam.removesuffix(NORMAL_IMAGE_SUFFIX)!r}); "
+                f"the source's cameras are {available}"
+            )
         if image_key(cam) not in features:
             raise ValueError(
                 f"--camera={cam}: the source dataset has no feature {image_key(cam)!r}; its cameras are {available} "
@@ -199,6 +245,13 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         if out_key in features:
             raise ValueError(f"the source dataset already has a feature {out_key!r}; nothing to annotate")
         read_keys[cam], normal_keys[cam] = key, out_key
+        if cfg.normal_image_keys:
+            image_keys[cam] = normal_image_key(cam)
+            if image_keys[cam] in features:
+                raise ValueError(
+                    f"the source dataset already has a feature {image_keys[cam]!r}, which "
+                    "--normal_image_keys=true would write; annotate without it or from a source without it"
+                )
     if cfg.intrinsics is not None:
         K = np.asarray(cfg.intrinsics, dtype=float)
         for cam in cameras:
@@ -218,6 +271,8 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         if k in ("estimator", "estimator_options", "camera", "intrinsics", "fovy_deg", "png_compress_level")
     }
     settings["cameras"] = cameras
+    if cfg.normal_image_keys:  # recorded only when set: unfinished runs from before the option still resume
+        settings["normal_image_keys"] = True
     fingerprint = hashlib.sha256(
         json.dumps(
             {
@@ -238,6 +293,12 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
             "names": ["height", "width", "channels"],
             "info": {**NORMAL_FEATURE_INFO, "estimator": cfg.estimator, "source_camera": image_key(cam)},
         }
+    for cam, key in image_keys.items():
+        spec = new_features[normal_keys[cam]]
+        new_features[key] = {
+            **spec,
+            "info": {**spec["info"], **NORMAL_IMAGE_FEATURE_INFO, "same_pixels_as": normal_keys[cam]},
+        }
     repo_id = meta.repo_id
     return _Plan(
         cfg=cfg,
@@ -253,6 +314,7 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         total_frames=int(meta.total_frames),
         fingerprint=fingerprint,
         new_features=new_features,
+        normal_image_keys=image_keys,
     )
 
 
@@ -441,10 +503,21 @@ def _annotate_file(plan: _Plan, rel: Path, source: _FrameSource, annotator: Any,
     for key in plan.new_features:
         hf_features[key] = datasets.Image()
     schema = hf_features.arrow_schema
+    # A normal image key holds its normal key's pixels: the same PNG bytes and stats, encoded once.
+    same_as = {
+        plan.normal_image_keys[cam]: key
+        for cam, key in plan.normal_keys.items()
+        if cam in plan.normal_image_keys
+    }
     columns = []
+    written: dict[str, pa.Array] = {}
     ep_stats: dict[str, dict[str, dict]] = {}
     for name in schema.names:
-        if name in plan.new_features:
+        if name in same_as:
+            columns.append(written[same_as[name]])
+            for stats in ep_stats.values():
+                stats[name] = stats[same_as[name]]
+        elif name in plan.new_features:
             q = np.concatenate(encoded[name])
             cells = [
                 {
@@ -453,7 +526,8 @@ def _annotate_file(plan: _Plan, rel: Path, source: _FrameSource, annotator: Any,
                 }
                 for i in range(n)
             ]
-            columns.append(pa.array(cells, type=schema.field(name).type))
+            written[name] = pa.array(cells, type=schema.field(name).type)
+            columns.append(written[name])
             for ep in np.unique(episode_index):
                 sel = episode_index == ep
                 st = _episode_image_stats(q[sel])
@@ -568,10 +642,13 @@ def _check_unit_normals(cells: list[dict], rel: str, key: str, chunk: int = 256)
 
 
 def validate_output(plan: _Plan) -> None:
-    """Frame counts match the source and every stored normal decodes to unit length or is invalid."""
+    """Frame counts match the source, every stored normal decodes to unit length or is invalid, and
+    every normal image key holds exactly its normal key's pixels."""
     import pyarrow.parquet as pq
+    import torch
     from lerobot.datasets import LeRobotDataset
 
+    same_as = {plan.normal_image_keys[cam]: plan.normal_keys[cam] for cam in plan.normal_image_keys}
     total = 0
     for rel in plan.data_files:
         src_rows = pq.read_metadata(plan.src_root / rel).num_rows
@@ -580,7 +657,18 @@ def validate_output(plan: _Plan) -> None:
             raise RuntimeError(f"validation: {rel} has {table.num_rows} rows, the source has {src_rows}")
         total += table.num_rows
         for key in plan.new_features:
-            _check_unit_normals(table.column(key).to_pylist(), rel, key)
+            if key in same_as:
+                image, normal = table.column(key).to_pylist(), table.column(same_as[key]).to_pylist()
+                bad = [
+                    i for i, (a, b) in enumerate(zip(image, normal, strict=True)) if a["bytes"] != b["bytes"]
+                ]
+                if bad:
+                    raise RuntimeError(
+                        f"validation: {rel} row {bad[0]} key {key}: differs from {same_as[key]} "
+                        f"({len(bad)} rows); both must hold the same normals"
+                    )
+            else:
+                _check_unit_normals(table.column(key).to_pylist(), rel, key)
     if total != plan.total_frames:
         raise RuntimeError(f"validation: output has {total} frames, the source has {plan.total_frames}")
     ds = LeRobotDataset(plan.out_repo_id, root=plan.out_root)
@@ -592,6 +680,36 @@ def validate_output(plan: _Plan) -> None:
             h, w, _ = spec["shape"]
             if key not in item or tuple(item[key].shape) != (3, h, w):
                 raise RuntimeError(f"validation: frame {idx} lacks {key!r} of shape (3, {h}, {w})")
+            if key in same_as and not torch.equal(item[key], item[same_as[key]]):
+                raise RuntimeError(f"validation: frame {idx}: LeRobot reads {key!r} unlike {same_as[key]!r}")
+
+
+def image_policy_input_features(features: dict[str, dict]) -> dict[str, dict]:
+    """``--policy.input_features`` for LeRobot's image policies (ACT, Diffusion, ...) on a dataset.
+
+    LeRobot 0.6.1 gives a policy every feature ``dataset_to_policy_features`` finds, and its image
+    policies take every VISUAL one as a camera. Kept here: the 3-channel cameras that are not
+    ``observation.normal*`` (RGB cameras and ``observation.images.<cam>_normal``) and the state /
+    environment-state vectors, with LeRobot's own types and (C, H, W) shapes, as JSON-ready dicts. Left
+    out: depth cameras (one channel; ACT's ResNet takes three) and ``observation.normal*`` (the same
+    pixels as the normal image keys, which would reach the policy as a second copy of each).
+    """
+    from lerobot.configs import FeatureType
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from lerobot_normals.transforms import DEPTH_SUFFIX, IMAGE_PREFIX, NORMAL_KEY
+
+    selected = {}
+    for key, ft in dataset_to_policy_features(features).items():
+        is_depth = bool((features[key].get("info") or {}).get("is_depth_map")) or (
+            key.startswith(IMAGE_PREFIX) and key.endswith(DEPTH_SUFFIX)
+        )
+        is_normal = key == NORMAL_KEY or key.startswith(NORMAL_KEY + ".")
+        if ft.type is FeatureType.VISUAL and not (is_depth or is_normal) and ft.shape[0] == 3:
+            selected[key] = {"type": ft.type.value, "shape": list(ft.shape)}
+        elif ft.type in (FeatureType.STATE, FeatureType.ENV):
+            selected[key] = {"type": ft.type.value, "shape": list(ft.shape)}
+    return selected
 
 
 def annotate(cfg: AnnotateConfig) -> Path:
@@ -655,6 +773,14 @@ def annotate(cfg: AnnotateConfig) -> Path:
     if frames and elapsed > 0:
         logger.info("annotated %d frames in %.1f s (%.0f frames/s)", frames, elapsed, frames / elapsed)
     print(f"wrote {plan.out_root} ({plan.total_frames} frames, keys {list(plan.new_features)})")
+    if plan.normal_image_keys:
+        info = json.loads((plan.out_root / "meta/info.json").read_text())
+        selected = json.dumps(image_policy_input_features(info["features"]))
+        print(
+            "LeRobot image policies (ACT, Diffusion Policy, VQ-BeT, SmolVLA) take every image feature as a "
+            "camera; train them on RGB, normal images and state (no depth, no second copy of the normals) with\n"
+            f"  --policy.input_features='{selected}'"
+        )
     if cfg.push_to_hub:
         from lerobot.datasets import LeRobotDataset
 
@@ -666,7 +792,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``lerobot-normals annotate``; returns a process exit code."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     argv = list(sys.argv[1:] if argv is None else argv)
-    cfg = draccus.parse(AnnotateConfig, args=argv)
+    try:
+        cfg = draccus.parse(AnnotateConfig, args=argv)
+    except draccus.ParsingError as err:  # e.g. --normal_image_keys=maybe: a usage error, not a crash
+        print(f"lerobot-normals annotate: error: {err}", file=sys.stderr)
+        return 2
     try:
         annotate(cfg)
     except ValueError as err:
