@@ -1,0 +1,269 @@
+"""``lerobot-normals annotate --normal_image_keys=true``, then LeRobot's own ACT trained on RGB + normals.
+
+The annotated dataset gets ``observation.images.<cam>_normal`` beside ``observation.normal``; ACT, through
+the real ``lerobot-train`` CLI, takes it as a camera; the live ``normal_estimation`` step gives the policy
+the very values it was trained on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from test_annotate import FOVY, H, W, args, build_dataset, render_views, tree_hashes
+
+from lerobot_normals.scripts import annotate as annotate_mod
+
+IMG = "observation.images.front_normal"
+NORMAL = "observation.normal"
+OUT_REPO = "test/normals_src_normals"
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+HINT = re.compile(r"--policy\.input_features='(.+)'")
+
+
+def _annotate(src: Path, out: Path, *extra: str) -> str:
+    """Run the CLI entry point in-process; return what it printed."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert annotate_mod.main(args(src, out, *extra)) == 0
+    return buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory) -> Path:
+    # 2 episodes of 3 frames: ACT's chunk of 2 actions fits in every episode
+    views = render_views(6)
+    for v in views:
+        v.depth[:6, :8] = 0.0  # a patch without depth (the scene has none): invalid normals there
+    return build_dataset(tmp_path_factory.mktemp("src") / "ds", views, episodes=2)
+
+
+@pytest.fixture(scope="module")
+def annotated(source: Path, tmp_path_factory) -> tuple[Path, str, dict]:
+    before = tree_hashes(source)
+    out = tmp_path_factory.mktemp("out") / "ds"
+    printed = _annotate(source, out, "--normal_image_keys=true")
+    return out, printed, before
+
+
+def test_annotate_writes_the_normal_image_key(source: Path, annotated) -> None:
+    import pyarrow.parquet as pq
+    from lerobot.datasets import LeRobotDataset
+
+    out, _, before = annotated
+    assert tree_hashes(source) == before, "the source dataset must stay byte-identical"
+    info = json.loads((out / "meta/info.json").read_text())
+    normal, image = info["features"][NORMAL], info["features"][IMG]
+    # the same lossless PNG image feature, the same metadata, plus what a user of the image key needs
+    assert image["dtype"] == "image" and image["shape"] == [H, W, 3] == normal["shape"]
+    assert image["names"] == normal["names"]
+    assert image["info"] == {
+        **normal["info"],
+        **annotate_mod.NORMAL_IMAGE_FEATURE_INFO,
+        "same_pixels_as": NORMAL,
+    }
+    assert "(n + 1) / 2" in image["info"]["normal_image"]
+    stats = json.loads((out / "meta/stats.json").read_text())
+    assert stats[IMG] == stats[NORMAL]
+    # stored twice on purpose (module docstring): the very same PNG bytes in both columns
+    for rel in sorted((out / "data").glob("*/*.parquet")):
+        table = pq.read_table(rel, columns=[NORMAL, IMG])
+        assert table.column(IMG).to_pylist() == table.column(NORMAL).to_pylist()
+    ds = LeRobotDataset(OUT_REPO, root=out)
+    for idx in range(len(ds)):
+        item = ds[idx]
+        img = item[IMG]
+        assert img.shape == (3, H, W) and img.dtype == torch.float32
+        assert img.min() >= 0 and img.max() <= 1
+        assert torch.equal(img, item[NORMAL])
+        # invalid pixels (no depth) are 0 in every channel
+        no_depth = item["observation.images.front_depth"][0] == 0
+        assert no_depth.sum() == 6 * 8 and (img[:, no_depth] == 0).all()
+
+
+def test_the_live_step_gives_the_stored_values(source: Path, annotated) -> None:
+    """A policy trained on the annotated dataset sees the same numbers live, bit for bit."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.processor import NormalEstimationProcessorStep
+
+    out, _, _ = annotated
+    src = LeRobotDataset("test/normals_src", root=source, depth_output_unit="m")
+    stored = LeRobotDataset(OUT_REPO, root=out)
+    step = NormalEstimationProcessorStep(fovy_deg=FOVY, image_keys=True)
+    for idx in (0, len(src) - 1):
+        item = src[idx]
+        live = step.observation(
+            {k: item[k] for k in ("observation.images.front", "observation.images.front_depth")}
+        )
+        assert torch.equal(live[IMG], stored[idx][IMG])
+
+
+def test_printed_input_features_select_rgb_normal_images_and_state(annotated) -> None:
+    out, printed, _ = annotated
+    hint = HINT.search(printed)
+    assert hint, printed
+    expected = {
+        "observation.images.front": {"type": "VISUAL", "shape": [3, H, W]},
+        "observation.state": {"type": "STATE", "shape": [2]},
+        IMG: {"type": "VISUAL", "shape": [3, H, W]},
+    }
+    assert json.loads(hint.group(1)) == expected  # no depth camera, no observation.normal
+    info = json.loads((out / "meta/info.json").read_text())
+    assert annotate_mod.image_policy_input_features(info["features"]) == expected
+
+
+def test_no_hint_and_no_image_key_without_the_option(source: Path, tmp_path: Path) -> None:
+    printed = _annotate(source, tmp_path / "out")
+    assert not HINT.search(printed)
+    assert IMG not in json.loads((tmp_path / "out/meta/info.json").read_text())["features"]
+
+
+def test_resume_refuses_a_changed_option(source: Path, tmp_path: Path) -> None:
+    parse = annotate_mod.draccus.parse
+    for started, resumed in ((), ("--normal_image_keys=true",)), (("--normal_image_keys=true",), ()):
+        out = tmp_path / f"out{len(started)}"
+        plan = annotate_mod.plan_annotation(
+            parse(annotate_mod.AnnotateConfig, args=args(source, out, *started))
+        )
+        annotate_mod._prepare_output(plan)  # an unfinished run, as a kill would leave it
+        with pytest.raises(ValueError, match="different source or with different settings"):
+            annotate_mod.annotate(parse(annotate_mod.AnnotateConfig, args=args(source, out, *resumed)))
+        assert not (out / "data").exists()
+
+
+def test_bad_input_exits_2_or_names_the_problem(source: Path, annotated, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert annotate_mod.main(args(source, out, "--normal_image_keys=maybe")) == 2
+    err = capsys.readouterr().err
+    assert "normal_image_keys" in err and "Traceback" not in err
+    with pytest.raises(ValueError, match=r"--normal_image_keys must be true or false, got 'yes'"):
+        annotate_mod.annotate(
+            annotate_mod.AnnotateConfig(root=str(source), output_root=str(out), normal_image_keys="yes")
+        )
+    # the annotated dataset as a source: its normal image is no camera, neither named nor discovered
+    annotated_root = annotated[0]
+    cfg = annotate_mod.AnnotateConfig(root=str(annotated_root), output_root=str(out), camera="front_normal")
+    with pytest.raises(
+        ValueError, match=r"'observation.images.front_normal' holds normals as an image.*'front'"
+    ):
+        annotate_mod.annotate(cfg)
+    cfg = annotate_mod.AnnotateConfig(root=str(annotated_root), output_root=str(out), normal_image_keys=True)
+    # one camera found (front), so the key is the unsuffixed observation.normal, which exists already
+    with pytest.raises(ValueError, match=r"already has a feature 'observation.normal'; nothing to annotate"):
+        annotate_mod.annotate(cfg)
+    assert not out.exists(), "nothing may be written before the inputs are checked"
+
+
+def test_validation_catches_an_image_key_that_differs(source: Path, annotated, tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "copy"
+    shutil.copytree(annotated[0], out)
+    cfg = annotate_mod.draccus.parse(
+        annotate_mod.AnnotateConfig, args=args(source, tmp_path / "x", "--normal_image_keys=true")
+    )
+    plan = annotate_mod.plan_annotation(cfg)
+    plan.out_root = out
+    annotate_mod.validate_output(plan)  # the real output passes
+    path = out / plan.data_files[0]
+    table = pq.read_table(path)
+    cells = table.column(IMG).to_pylist()
+    # a valid encoding of another normal (a wall facing the camera): only the comparison can catch it
+    wall = np.broadcast_to(np.array([128, 128, 0], np.uint8), (H, W, 3))
+    cells[1] = {"bytes": annotate_mod._encode_png(wall, 1), "path": cells[1]["path"]}
+    i = table.schema.get_field_index(IMG)
+    pq.write_table(
+        table.set_column(i, table.schema.field(i), pa.array(cells, type=table.schema.field(i).type)), path
+    )
+    with pytest.raises(
+        RuntimeError, match=r"row 1 key observation.images.front_normal: differs from observation.normal"
+    ):
+        annotate_mod.validate_output(plan)
+
+
+def test_transform_on_the_annotated_dataset(annotated) -> None:
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals import NormalEstimationTransform
+
+    ds = LeRobotDataset(OUT_REPO, root=annotated[0])
+    tf = NormalEstimationTransform(ds, estimator="depth", fovy_deg=FOVY, image_keys=True)
+    assert tf.cameras == ["front"] and tf.normal_keys == [NORMAL] and tf.normal_image_keys == [IMG]
+    assert tf.normal_features()[IMG] == {
+        "dtype": "image",
+        "shape": (H, W, 3),
+        "names": ["height", "width", "channels"],
+    }
+    assert torch.equal(tf[2][IMG], ds[2][IMG])  # stored keys are kept (overwrite=False)
+
+
+def test_act_trains_on_rgb_and_normal_images(source: Path, annotated, tmp_path: Path) -> None:
+    """LeRobot's ACT, through the real lerobot-train, on RGB + normals; then one live step of it."""
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_normals.processor import NormalEstimationProcessorStep
+
+    data, printed, _ = annotated
+    input_features = HINT.search(printed).group(1)
+    run = tmp_path / "act"
+    cmd = [
+        str(LEROBOT_TRAIN),
+        "--policy.type=act",
+        f"--dataset.repo_id={OUT_REPO}",
+        f"--dataset.root={data}",
+        f"--policy.input_features={input_features}",
+        "--policy.pretrained_backbone_weights=null",  # no ImageNet download offline
+        "--policy.dim_model=32",
+        "--policy.dim_feedforward=64",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1",
+        "--policy.latent_dim=8",
+        "--policy.chunk_size=2",
+        "--policy.n_action_steps=2",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--dataset.video_backend=pyav",
+        "--num_workers=0",
+        "--batch_size=2",
+        "--steps=2",
+        "--save_freq=2",
+        "--log_freq=1",
+        f"--output_dir={run}",
+    ]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
+    ckpt = run / "checkpoints" / "last" / "pretrained_model"
+    assert (ckpt / "model.safetensors").is_file()
+    cfg = ACTConfig.from_pretrained(ckpt)
+    assert cfg.type == "act"
+    assert list(cfg.image_features) == ["observation.images.front", IMG]
+    assert cfg.image_features[IMG].shape == (3, H, W)
+
+    # deploy: the live step makes the normal image from depth, ACT's own processors and policy act on it
+    policy = ACTPolicy.from_pretrained(ckpt)
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
+    item = LeRobotDataset("test/normals_src", root=source, depth_output_unit="m")[0]
+    observation = {
+        k: item[k]
+        for k in ("observation.images.front", "observation.images.front_depth", "observation.state")
+    }
+    observation = NormalEstimationProcessorStep(fovy_deg=FOVY, image_keys=True).observation(observation)
+    with torch.inference_mode():
+        action = post(policy.select_action(pre(observation)))
+    assert action.shape == (1, 2) and torch.isfinite(action).all()
