@@ -210,7 +210,8 @@ def test_transform_on_the_annotated_dataset(annotated) -> None:
 
 
 def test_act_trains_on_rgb_and_normal_images(source: Path, annotated, tmp_path: Path) -> None:
-    """LeRobot's ACT, through the real lerobot-train, on RGB + normals; then one live step of it."""
+    """LeRobot's ACT, through the real lerobot-train, on RGB + normals; then live, with normal_estimation
+    run before its preprocessor and inserted into its saved preprocessor (same action both ways)."""
     from lerobot.datasets import LeRobotDataset
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
@@ -259,11 +260,25 @@ def test_act_trains_on_rgb_and_normal_images(source: Path, annotated, tmp_path: 
     policy = ACTPolicy.from_pretrained(ckpt)
     pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
     item = LeRobotDataset("test/normals_src", root=source, depth_output_unit="m")[0]
-    observation = {
+    raw = {
         k: item[k]
         for k in ("observation.images.front", "observation.images.front_depth", "observation.state")
     }
-    observation = NormalEstimationProcessorStep(fovy_deg=FOVY, image_keys=True).observation(observation)
+    step = NormalEstimationProcessorStep(cameras=["front"], fovy_deg=FOVY, image_keys=True)
     with torch.inference_mode():
-        action = post(policy.select_action(pre(observation)))
+        action = post(policy.select_action(pre(step.observation(dict(raw)))))
     assert action.shape == (1, 2) and torch.isfinite(action).all()
+
+    # the README's recipe for lerobot-rollout / -record / -eval: the step inside the saved preprocessor
+    live = tmp_path / "act_live"
+    shutil.copytree(ckpt, live)
+    pre_json = live / "policy_preprocessor.json"
+    config = json.loads(pre_json.read_text())
+    at = [s["registry_name"] for s in config["steps"]].index("normalizer_processor")
+    config["steps"].insert(at, {"registry_name": "normal_estimation", "config": step.get_config()})
+    pre_json.write_text(json.dumps(config))
+    pre_live, _ = make_pre_post_processors(cfg, pretrained_path=str(live))
+    assert [type(s).__name__ for s in pre_live.steps][at] == "NormalEstimationProcessorStep"
+    policy.reset()
+    with torch.inference_mode():
+        assert torch.equal(post(policy.select_action(pre_live(dict(raw)))), action)
