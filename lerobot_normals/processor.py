@@ -45,7 +45,9 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
     ``intrinsics`` (3x3 at the image resolution), ``fovy_deg`` (vertical FOV used when
     ``intrinsics`` is None; if both are None a 60 degree FOV across the longer side is assumed),
     ``overwrite`` (recompute an existing normal key), ``depth_unit`` ("m" | "mm", for float depth),
-    ``image_keys`` (also add ``observation.images.<cam>_normal``, see the module docstring).
+    ``image_keys`` (also add ``observation.images.<cam>_normal``, see the module docstring),
+    ``camera_model`` / ``distortion`` (the lens of ``intrinsics``: ``pinhole``, ``equidistant`` or
+    ``opencv_fisheye`` with k1..k4; see :mod:`lerobot_normals.normals.cameras`).
     """
 
     estimator: str = "depth"
@@ -56,6 +58,8 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
     overwrite: bool = False
     depth_unit: str = "m"
     image_keys: bool = False
+    camera_model: str = "pinhole"
+    distortion: list[float] | None = None
 
     def __post_init__(self) -> None:
         # Validates every field now, so a bad config fails at construction, not at the first frame.
@@ -68,6 +72,8 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
             overwrite=self.overwrite,
             depth_unit=self.depth_unit,
             image_keys=self.image_keys,
+            camera_model=self.camera_model,
+            distortion=self.distortion,
         )
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
@@ -83,6 +89,8 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
             "overwrite": self.overwrite,
             "depth_unit": self.depth_unit,
             "image_keys": self.image_keys,
+            "camera_model": self.camera_model,
+            "distortion": None if self.distortion is None else [float(c) for c in self.distortion],
         }
 
     def transform_features(

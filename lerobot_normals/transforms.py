@@ -27,6 +27,7 @@ from typing import Any
 
 import torch
 
+from lerobot_normals.normals.cameras import Camera, check_camera_model
 from lerobot_normals.normals.codec import encode_normals
 from lerobot_normals.normals.estimators import NormalEstimator, make_estimator
 from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov, intrinsics_from_fovy
@@ -45,6 +46,7 @@ __all__ = [
     "normal_image_key",
     "is_normal_image_key",
     "normals_as_image",
+    "recorded_cameras",
 ]
 
 logger = logging.getLogger(__name__)
@@ -156,6 +158,19 @@ def _as_depth(x: Any, key: str, unit: str) -> torch.Tensor:
     return t.float()
 
 
+def recorded_cameras(features: Mapping[str, Mapping[str, Any]]) -> dict[str, Camera]:
+    """camera name -> the :class:`Camera` recorded in a dataset's features (RGB key, else its depth key)."""
+    out: dict[str, Camera] = {}
+    for key, feature in features.items():
+        if not key.startswith(IMAGE_PREFIX) or is_normal_image_key(key):
+            continue
+        cam = key[len(IMAGE_PREFIX) :].removesuffix(DEPTH_SUFFIX)
+        found = Camera.from_feature(feature, key)
+        if found is not None and (cam not in out or not key.endswith(DEPTH_SUFFIX)):
+            out[cam] = found
+    return out
+
+
 class NormalAnnotator:
     """Settings + lazily built estimator; adds normal keys to an observation dict.
 
@@ -173,6 +188,15 @@ class NormalAnnotator:
             image (:func:`normals_as_image`), for LeRobot's own image policies. An image key already
             present is kept unless ``overwrite``; it is computed from the estimator, never from an
             existing normal key (whose range, stored [0, 1] or decoded [-1, 1], cannot be told apart).
+        camera_model, distortion: the lens of ``intrinsics`` (:mod:`lerobot_normals.normals.cameras`:
+            ``pinhole``, ``equidistant``, ``opencv_fisheye`` with k1..k4); a non-pinhole model needs
+            ``intrinsics``.
+        camera_info: per camera, the :class:`~lerobot_normals.normals.cameras.Camera` recorded with the
+            data (``features[key]["info"]["camera"]``), used when no ``intrinsics`` are given.
+
+    Which camera a frame is estimated with, first match wins: ``intrinsics`` (+ ``camera_model``,
+    ``distortion``); the recorded ``camera_info``; a pinhole with ``fovy_deg``; a pinhole with a
+    60-degree field of view (the estimator warns once).
     """
 
     def __init__(
@@ -186,6 +210,9 @@ class NormalAnnotator:
         depth_unit: str = "m",
         *,
         image_keys: bool = False,
+        camera_model: str = "pinhole",
+        distortion: Sequence[float] | None = None,
+        camera_info: Mapping[str, Camera | Mapping[str, Any]] | None = None,
     ) -> None:
         if depth_unit not in ("m", "mm"):
             raise ValueError(f"depth_unit must be 'm' or 'mm', got {depth_unit!r}")
@@ -215,6 +242,17 @@ class NormalAnnotator:
             if K.shape != (3, 3):
                 raise ValueError(f"intrinsics: expected a 3x3 matrix, got shape {tuple(K.shape)}")
             self.intrinsics = K
+        self.camera_model = str(camera_model)
+        self.distortion = check_camera_model(self.camera_model).check_coefficients(distortion)
+        if self.camera_model != "pinhole" and self.intrinsics is None:
+            raise ValueError(
+                f"camera_model={self.camera_model!r} needs intrinsics (that model's 3x3 matrix at the image "
+                "resolution); without them the recorded camera of the data, or a pinhole, is used"
+            )
+        self.camera_info: dict[str, Camera] = {
+            str(cam): c if isinstance(c, Camera) else Camera.from_info(c, where=f"camera_info[{cam!r}]")
+            for cam, c in (camera_info or {}).items()
+        }
         self.fovy_deg = None if fovy_deg is None else float(fovy_deg)
         self.overwrite = bool(overwrite)
         self.depth_unit = depth_unit
@@ -252,21 +290,50 @@ class NormalAnnotator:
         """camera -> ``observation.images.<cam>_normal`` when ``image_keys`` is set, else empty."""
         return {cam: normal_image_key(cam) for cam in cameras} if self.image_keys else {}
 
-    def camera_intrinsics(self, height: int, width: int) -> torch.Tensor:
+    def camera_for(self, camera: str | None, height: int, width: int) -> Camera | None:
+        """The camera a ``camera`` frame of (height, width) is estimated with (see the class docstring).
+
+        None: nothing is known, and the estimator assumes a 60-degree pinhole. A recorded camera of
+        another image size is refused (its intrinsics would be wrong by the scale).
+        """
+        where = "image" if camera is None else image_key(camera)
         if self.intrinsics is not None:
-            return self.intrinsics
+            cam = Camera(self.camera_model, self.intrinsics.tolist(), self.distortion)
+            cx, cy = cam.intrinsics[0][2], cam.intrinsics[1][2]
+            if not (-0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
+                raise ValueError(
+                    f"intrinsics: principal point ({cx:g}, {cy:g}) lies outside {where}'s {width}x{height} "
+                    "image; intrinsics must be given at the image resolution"
+                )
+            return cam
+        recorded = self.camera_info.get(camera) if camera is not None else None
+        if recorded is not None:
+            recorded.check_image(height, width, what=where)
+            return recorded
         if self.fovy_deg is not None:
-            return intrinsics_from_fovy(height, width, self.fovy_deg)
-        return intrinsics_from_assumed_fov(height, width)
+            return Camera("pinhole", intrinsics_from_fovy(height, width, self.fovy_deg).tolist())
+        return None
+
+    def camera_intrinsics(self, height: int, width: int, camera: str | None = None) -> torch.Tensor:
+        """The 3x3 matrix of :meth:`camera_for` (a 60-degree pinhole when nothing is known)."""
+        cam = self.camera_for(camera, height, width)
+        return intrinsics_from_assumed_fov(height, width) if cam is None else cam.K()
 
     def estimate(
-        self, rgb: torch.Tensor | None, depth: torch.Tensor | None
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, camera: str | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Batched estimation: rgb (B,3,H,W) [0,1] and/or depth (B,1,H,W) metres -> (normals, valid)."""
+        """Batched estimation: rgb (B,3,H,W) [0,1] and/or depth (B,1,H,W) metres -> (normals, valid).
+
+        ``camera`` (a camera name) selects its recorded lens, see :meth:`camera_for`.
+        """
         ref = depth if depth is not None else rgb
         assert ref is not None
-        K = self.camera_intrinsics(ref.shape[-2], ref.shape[-1]).to(ref.device)
-        return self.estimator(rgb, depth, K)
+        cam = self.camera_for(camera, ref.shape[-2], ref.shape[-1])
+        if cam is None:
+            return self.estimator(rgb, depth, None)
+        return self.estimator(
+            rgb, depth, cam.K().to(ref.device), camera_model=cam.model, distortion=cam.distortion
+        )
 
     def needed_keys(self, camera: str) -> list[str]:
         """The observation keys the estimator reads for ``camera``."""
@@ -310,7 +377,7 @@ class NormalAnnotator:
             else:
                 rgb, batched = _as_rgb(observation[image_key(cam)], image_key(cam))
                 depth = None
-            normals, valid = self.estimate(rgb, depth)
+            normals, valid = self.estimate(rgb, depth, cam)
             if want_normal:
                 out[key] = normals if batched else normals[0]
             if want_image:
@@ -345,6 +412,8 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
         overwrite: bool = False,
         depth_unit: str | None = None,
         image_keys: bool = False,
+        camera_model: str = "pinhole",
+        distortion: Sequence[float] | None = None,
     ) -> None:
         self.dataset = dataset
         meta = getattr(dataset, "meta", None)
@@ -359,6 +428,9 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
             overwrite,
             depth_unit=depth_unit,
             image_keys=image_keys,
+            camera_model=camera_model,
+            distortion=distortion,
+            camera_info=None if meta is None else recorded_cameras(meta.features),
         )
         self._depth_keys: list[str] = list(getattr(meta, "depth_keys", []) or [])
         self.cameras: list[str] | None = None
