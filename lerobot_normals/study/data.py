@@ -10,6 +10,7 @@ import logging
 import shutil
 from pathlib import Path
 
+from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
 from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
 from lerobot_normals.study.grid import PLACEMENTS, dataset_dir
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
@@ -40,6 +41,13 @@ def ensure_dataset(
                 f"{STATE_CONVENTION!r}; use a new --name (or --work_dir) so old and new data are not mixed, or "
                 f"delete {Path(work_dir)} to redo the study"
             )
+        depth_made = read_marker(base).get("depth_convention", LEGACY_DEPTH_CONVENTION)
+        if depth_made != DEPTH_CONVENTION:
+            raise ValueError(
+                f"data {base}: its wrist depth is a {depth_made!r}, the sim now writes a {DEPTH_CONVENTION!r} and "
+                "records the camera with it; use a new --name (or --work_dir) so old and new data are not mixed, or "
+                f"delete {Path(work_dir)} to redo the study"
+            )
         logger.info("data %s: done, reused", base.name)
         return Path(read_marker(base)["root"])
     # Unfinished: remove whatever a killed run left (generate refuses an existing root).
@@ -60,8 +68,20 @@ def ensure_dataset(
         f"--geometry_shift={'true' if PLACEMENTS[placement] else 'false'}",
     )
     wall = run_logged(cmd, base / "generate.log", what=f"generate {task}/{appearance}")
-    write_marker(base, {"root": str(root), "task": task, "appearance": appearance, "episodes": episodes,
-                        "image_size": image_size, "seed": seed, "placement": placement, "wall_s": wall,
-                        "state_convention": STATE_CONVENTION})
+    write_marker(
+        base,
+        {
+            "root": str(root),
+            "task": task,
+            "appearance": appearance,
+            "episodes": episodes,
+            "image_size": image_size,
+            "seed": seed,
+            "placement": placement,
+            "wall_s": wall,
+            "state_convention": STATE_CONVENTION,
+            "depth_convention": DEPTH_CONVENTION,
+        },
+    )
     logger.info("data %s: generated in %.0f s", base.name, wall)
     return root

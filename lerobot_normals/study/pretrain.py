@@ -22,8 +22,17 @@ from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["FUSION_ENCODERS", "pretrain_settings", "modality_method", "method_options", "pretrain_dir", "cell_encoders",
-           "pretrain_argv", "ensure_pretrained", "encoder_flags"]
+__all__ = [
+    "FUSION_ENCODERS",
+    "pretrain_settings",
+    "modality_method",
+    "method_options",
+    "pretrain_dir",
+    "cell_encoders",
+    "pretrain_argv",
+    "ensure_pretrained",
+    "encoder_flags",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -40,8 +49,13 @@ def pretrain_settings(train: Any) -> dict[str, Any] | None:
     """The recorded pretraining of a study's ``TrainOptions``; None for the paper's random init."""
     if train.pretrain == "none":
         return None
-    recorded = {"method": train.pretrain, "steps": train.pretrain_steps, "batch_size": train.pretrain_batch_size,
-                "lr": train.pretrain_lr, "method_options": dict(train.pretrain_options)}
+    recorded = {
+        "method": train.pretrain,
+        "steps": train.pretrain_steps,
+        "batch_size": train.pretrain_batch_size,
+        "lr": train.pretrain_lr,
+        "method_options": dict(train.pretrain_options),
+    }
     if train.pretrain_by_modality:  # recorded only when given: studies from before it keep their settings
         recorded["modality_methods"] = dict(train.pretrain_by_modality)
     return recorded
@@ -61,23 +75,32 @@ def method_options(pretrain: dict[str, Any], method: str) -> dict[str, Any]:
     return {**shared, **(options.get(method) or {})}
 
 
-def pretrain_dir(work_dir: str | Path, cell: Cell, modality: str, dataset_root: str | Path, method: str) -> Path:
+def pretrain_dir(
+    work_dir: str | Path, cell: Cell, modality: str, dataset_root: str | Path, method: str
+) -> Path:
     """``<work_dir>/pretrain/<dataset>/<method>-<modality>/seed<seed>``: one encoder per data, kind and seed."""
     data = Path(dataset_root).resolve().parent.name  # the dataset's directory under <work_dir>/data
     return Path(work_dir) / "pretrain" / data / f"{method}-{modality}" / f"seed{cell.seed}"
 
 
-def cell_encoders(cell: Cell, work_dir: str | Path, dataset_root: str | Path,
-                  pretrain: dict[str, Any]) -> list[tuple[str, str, Path]]:
+def cell_encoders(
+    cell: Cell, work_dir: str | Path, dataset_root: str | Path, pretrain: dict[str, Any]
+) -> list[tuple[str, str, Path]]:
     """(policy path field, modality, pretraining directory) of each of ``cell``'s encoders."""
-    return [(field_name, modality, pretrain_dir(work_dir, cell, modality, dataset_root, modality_method(pretrain, modality)))
-            for field_name, modality in FUSION_ENCODERS[cell.fusion]]
+    return [
+        (
+            field_name,
+            modality,
+            pretrain_dir(work_dir, cell, modality, dataset_root, modality_method(pretrain, modality)),
+        )
+        for field_name, modality in FUSION_ENCODERS[cell.fusion]
+    ]
 
 
-def pretrain_argv(cell: Cell, modality: str, dataset_root: str | Path, out_dir: str | Path, settings: Any) -> list[str]:
+def pretrain_argv(
+    cell: Cell, modality: str, dataset_root: str | Path, out_dir: str | Path, settings: Any
+) -> list[str]:
     """The ``lerobot-normals pretrain`` flags of one of ``cell``'s encoders."""
-    from lerobot_normals.study.train import fisheye_intrinsics
-
     p = settings.pretrain
     method = modality_method(p, modality)
     options = method_options(p, method)
@@ -98,14 +121,16 @@ def pretrain_argv(cell: Cell, modality: str, dataset_root: str | Path, out_dir: 
         "--log_freq=50",
     ]
     if modality != "rgb":
-        argv += [f"--normal_estimator={settings.estimator}", "--recompute_normals=true",
-                 f"--intrinsics={json.dumps(fisheye_intrinsics(settings.image_size))}"]
+        # no intrinsics: the frame reader takes the camera recorded with the data, as the policy does
+        argv += [f"--normal_estimator={settings.estimator}", "--recompute_normals=true"]
         if settings.estimator_options:
             argv.append(f"--normal_estimator_options={json.dumps(settings.estimator_options)}")
     return argv
 
 
-def ensure_pretrained(cell: Cell, work_dir: str | Path, dataset_root: str | Path, settings: Any) -> dict[str, Path]:
+def ensure_pretrained(
+    cell: Cell, work_dir: str | Path, dataset_root: str | Path, settings: Any
+) -> dict[str, Path]:
     """{policy path field: encoder file} for ``cell``, pretraining each encoder unless it is done."""
     from lerobot_normals.ssl.pretrain import ENCODER_FILE
 
@@ -122,16 +147,36 @@ def ensure_pretrained(cell: Cell, work_dir: str | Path, dataset_root: str | Path
             logger.info("pretrain %s: done, reused", directory)
         else:
             resume = (directory / "run").exists()
-            wall = run_logged(python_module_cmd("lerobot_normals.scripts.cli", "pretrain", *argv,
-                                                f"--resume={'true' if resume else 'false'}"),
-                              directory / "pretrain.log", what=f"pretrain {cell.id} {modality}")
-            write_marker(directory, {"argv": argv, "modality": modality, "wall_s": wall, "resumed": resume,
-                                     "encoder": str((directory / "run" / ENCODER_FILE).resolve())})
-            logger.info("pretrain %s %s: %d steps in %.0f s", cell.id, modality, settings.pretrain["steps"], wall)
+            wall = run_logged(
+                python_module_cmd(
+                    "lerobot_normals.scripts.cli",
+                    "pretrain",
+                    *argv,
+                    f"--resume={'true' if resume else 'false'}",
+                ),
+                directory / "pretrain.log",
+                what=f"pretrain {cell.id} {modality}",
+            )
+            write_marker(
+                directory,
+                {
+                    "argv": argv,
+                    "modality": modality,
+                    "wall_s": wall,
+                    "resumed": resume,
+                    "encoder": str((directory / "run" / ENCODER_FILE).resolve()),
+                },
+            )
+            logger.info(
+                "pretrain %s %s: %d steps in %.0f s", cell.id, modality, settings.pretrain["steps"], wall
+            )
         out[field_name] = Path(read_marker(directory)["encoder"])
     return out
 
 
 def encoder_flags(paths: dict[str, Path]) -> list[str]:
     """The ``lerobot-train`` flags that load pretrained encoders."""
-    return ["--policy.encoder_init=path", *(f"--policy.{k}={Path(v).resolve()}" for k, v in sorted(paths.items()))]
+    return [
+        "--policy.encoder_init=path",
+        *(f"--policy.{k}={Path(v).resolve()}" for k, v in sorted(paths.items())),
+    ]

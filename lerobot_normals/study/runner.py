@@ -30,7 +30,8 @@ logger = logging.getLogger(__name__)
 
 ESTIMATOR_NOTES = {
     "depth": "normals from the rendered wrist z-depth, as an RGB-D wrist camera would give (`depth_to_normals` "
-    "with the fisheye's 3x3 intrinsics, pinhole back-projection), computed live by the policy's "
+    "through the equidistant fisheye model recorded with the data: exact back-projection, 0.1-0.2 degrees "
+    "mean interior error against the render's normals), computed live by the policy's "
     "`normal_estimation` step at training and at evaluation alike",
 }
 
@@ -69,7 +70,8 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "estimator": cfg.estimator,
         "estimator_options": dict(cfg.estimator_options),
         "estimator_note": ESTIMATOR_NOTES.get(
-            cfg.estimator, f"learned estimator `{cfg.estimator}` run live on the wrist RGB at training and evaluation"
+            cfg.estimator,
+            f"learned estimator `{cfg.estimator}` run live on the wrist RGB at training and evaluation",
         ),
         "git_commit": source_commit(),
     }
@@ -79,14 +81,30 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     """Run (or resume) the study of ``cfg``; write and return the report files."""
     t0 = time.time()
     work = Path(cfg.work_dir)
-    cells = expand_grid(cfg.grid.tasks, cfg.grid.fusions, cfg.grid.augs, cfg.grid.seeds, scene=cfg.scene,
-                        placement=cfg.placement)
-    settings = TrainSettings(steps=cfg.train.steps, batch_size=cfg.train.batch_size, chunk_size=cfg.train.chunk_size,
-                             log_freq=cfg.train.log_freq, lr=cfg.train.lr, greenscreen_p=cfg.train.greenscreen_p,
-                             estimator=cfg.estimator, estimator_options=dict(cfg.estimator_options),
-                             image_size=cfg.data.image_size, policy_options=dict(cfg.train.policy_options) or None,
-                             scene=cfg.scene, placement=cfg.placement, freeze_encoder=cfg.train.freeze_encoder,
-                             pretrain=pretrain_settings(cfg.train))
+    cells = expand_grid(
+        cfg.grid.tasks,
+        cfg.grid.fusions,
+        cfg.grid.augs,
+        cfg.grid.seeds,
+        scene=cfg.scene,
+        placement=cfg.placement,
+    )
+    settings = TrainSettings(
+        steps=cfg.train.steps,
+        batch_size=cfg.train.batch_size,
+        chunk_size=cfg.train.chunk_size,
+        log_freq=cfg.train.log_freq,
+        lr=cfg.train.lr,
+        greenscreen_p=cfg.train.greenscreen_p,
+        estimator=cfg.estimator,
+        estimator_options=dict(cfg.estimator_options),
+        image_size=cfg.data.image_size,
+        policy_options=dict(cfg.train.policy_options) or None,
+        scene=cfg.scene,
+        placement=cfg.placement,
+        freeze_encoder=cfg.train.freeze_encoder,
+        pretrain=pretrain_settings(cfg.train),
+    )
     records: list[EvalRecord] = []
     finished: list[Cell] = []
     failed: list[str] = []
@@ -106,16 +124,29 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             logger.error("%s", err)
             failed.append(cell.id)
     info = _settings(cfg)
-    info.update({"failed_cells": failed, "not_run_cells": not_run, "n_cells": len(cells),
-                 "wall_s": time.time() - t0, "compute_s": _compute_seconds(cfg, work, finished),
-                 "train_commits": _train_commits(work, finished),
-                 "machine": _machine()})
+    info.update(
+        {
+            "failed_cells": failed,
+            "not_run_cells": not_run,
+            "n_cells": len(cells),
+            "wall_s": time.time() - t0,
+            "compute_s": _compute_seconds(cfg, work, finished),
+            "train_commits": _train_commits(work, finished),
+            "machine": _machine(),
+        }
+    )
     if not_run:
-        logger.info("max_hours=%s reached: %d cell(s) not run yet; rerun the same command to go on",
-                    cfg.max_hours, len(not_run))
-    out = write_report(StudyResults(name=cfg.name, records=records, settings=info),
-                       Path(cfg.results_root) / cfg.name)
-    logger.info("report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"])
+        logger.info(
+            "max_hours=%s reached: %d cell(s) not run yet; rerun the same command to go on",
+            cfg.max_hours,
+            len(not_run),
+        )
+    out = write_report(
+        StudyResults(name=cfg.name, records=records, settings=info), Path(cfg.results_root) / cfg.name
+    )
+    logger.info(
+        "report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"]
+    )
     return out
 
 
@@ -146,15 +177,23 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
         train_s += float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)
         for cond in cfg.eval.conditions:
             eval_s += float((load_eval(cell, work, cond) or {}).get("eval_s") or 0.0)
-    return {"data": data_s, "pretrain": pretrain_s, "train": train_s, "eval": eval_s,
-            "total": data_s + pretrain_s + train_s + eval_s}
+    return {
+        "data": data_s,
+        "pretrain": pretrain_s,
+        "train": train_s,
+        "eval": eval_s,
+        "total": data_s + pretrain_s + train_s + eval_s,
+    }
 
 
 def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
     """The pretraining directories of ``cell``'s encoders (none without ``--train.pretrain``)."""
     if cfg.train.pretrain == "none":
         return []
-    root = dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement) / "dataset"
+    root = (
+        dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement)
+        / "dataset"
+    )
     return [directory for _, _, directory in cell_encoders(cell, work, root, pretrain_settings(cfg.train))]
 
 
@@ -168,17 +207,36 @@ def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
 
 
 def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:
-    root = ensure_dataset(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size,
-                          placement=cell.placement)
+    root = ensure_dataset(
+        work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, placement=cell.placement
+    )
     policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers)
-    results = ensure_evaluated(cell, work, policy_dir, list(cfg.eval.conditions), cfg.eval.n_episodes,
-                               cfg.data.image_size, batch_size=cfg.eval.batch_size,
-                               episode_length=cfg.eval.episode_length)
-    return [EvalRecord(task=cell.task, fusion=cell.fusion, aug=cell.aug, seed=cell.seed, condition=c,
-                       successes=tuple(r["successes"])) for c, r in results.items()]
+    results = ensure_evaluated(
+        cell,
+        work,
+        policy_dir,
+        list(cfg.eval.conditions),
+        cfg.eval.n_episodes,
+        cfg.data.image_size,
+        batch_size=cfg.eval.batch_size,
+        episode_length=cfg.eval.episode_length,
+    )
+    return [
+        EvalRecord(
+            task=cell.task,
+            fusion=cell.fusion,
+            aug=cell.aug,
+            seed=cell.seed,
+            condition=c,
+            successes=tuple(r["successes"]),
+        )
+        for c, r in results.items()
+    ]
 
 
-def run_demo_study(results_root: str = "results", work_dir: str | None = None, **overrides: Any) -> dict[str, Path]:
+def run_demo_study(
+    results_root: str = "results", work_dir: str | None = None, **overrides: Any
+) -> dict[str, Path]:
     """The real `make demo`: rgb vs late fusion, green-screen aug, held-out appearance; prints the table.
 
     ``overrides`` are StudyConfig fields (e.g. ``name="demo2"``).

@@ -18,16 +18,26 @@ from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.pretrain import encoder_flags, ensure_pretrained
 from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
 
-__all__ = ["TrainSettings", "train_argv", "ensure_trained", "fisheye_intrinsics", "policy_head"]
+__all__ = ["TrainSettings", "train_argv", "ensure_trained", "policy_head", "CAMERA_CONVENTION"]
 
 logger = logging.getLogger(__name__)
+
+#: The study's normals: the camera model recorded with the data (generate writes the sim's equidistant
+#: fisheye into info.camera), read by the policy (``set_dataset_feature_metadata``) and saved with it.
+CAMERA_CONVENTION = "the camera recorded with the data (the sim's equidistant fisheye, exact back-projection)"
 
 #: The ``visuo_normal`` fields that size the transformer head.
 HEAD_FIELDS = ("dim_model", "n_heads", "n_layers", "dim_feedforward", "dropout", "action_head_hidden_dim")
 
 #: The head every cell trained before the study recorded it used (the policy's defaults until then).
-LEGACY_HEAD = {"dim_model": 256, "n_heads": 4, "n_layers": 4, "dim_feedforward": 1024, "dropout": 0.1,
-               "action_head_hidden_dim": 256}
+LEGACY_HEAD = {
+    "dim_model": 256,
+    "n_heads": 4,
+    "n_layers": 4,
+    "dim_feedforward": 1024,
+    "dropout": 0.1,
+    "action_head_hidden_dim": 256,
+}
 
 
 def policy_head(policy_options: dict | None = None, defaults: dict | None = None) -> dict:
@@ -58,6 +68,9 @@ class TrainSettings:
     image_size: int = 128
     # the sim's state encoding: cells trained on data with another encoding are never reused
     state_convention: str = STATE_CONVENTION
+    # how the policy's live estimator back-projects the wrist depth (cells that did not record it used
+    # the pinhole approximation)
+    camera_convention: str = CAMERA_CONVENTION
     # extra `--policy.<key>=<value>` flags for lerobot-train (head size, history, ...), e.g. for ablations
     policy_options: dict | None = None
     # the transformer head the cell trains (policy defaults with policy_options on top)
@@ -84,22 +97,48 @@ class TrainSettings:
         behaviour), except the state encoding (a cell that did not record it used the raw angles) and
         the head (one that did not record it used the policy's defaults of the time).
         """
-        filled = {"state_convention": LEGACY_STATE_CONVENTION,
-                  "head": policy_head(recorded.get("policy_options"), LEGACY_HEAD)}
-        filled.update({f.name: f.default for f in fields(self) if f.default is not MISSING and f.name not in filled})
+        filled = {
+            "state_convention": LEGACY_STATE_CONVENTION,
+            "camera_convention": LEGACY_CAMERA_CONVENTION,
+            "head": policy_head(recorded.get("policy_options"), LEGACY_HEAD),
+        }
+        filled.update(
+            {f.name: f.default for f in fields(self) if f.default is not MISSING and f.name not in filled}
+        )
         return {**filled, **recorded} == asdict(self)
 
 
 #: What cells trained before the state encoding was recorded used.
 LEGACY_STATE_CONVENTION = "raw controller rpy in [-pi, pi)"
+#: What cells trained before it used: the fisheye's 3x3 matrix as a pinhole (about 10 degrees off on average).
+LEGACY_CAMERA_CONVENTION = "pinhole back-projection with the fisheye's 3x3 matrix"
 
 #: Policy flags the study sets from the cell itself: ``policy_options`` may not override them.
-STUDY_POLICY_FLAGS = frozenset({
-    "type", "fusion", "device", "push_to_hub", "encoder_init", "freeze_encoder", "chunk_size", "n_action_steps",
-    "optimizer_lr", "feature_cache", "normal_estimator", "normal_estimator_depth_unit",
-    "normal_estimator_intrinsics", "normal_estimator_options", "greenscreen_p", "greenscreen_backgrounds",
-    "rgb_encoder_path", "normal_encoder_path",
-})
+STUDY_POLICY_FLAGS = frozenset(
+    {
+        "type",
+        "fusion",
+        "device",
+        "push_to_hub",
+        "encoder_init",
+        "freeze_encoder",
+        "chunk_size",
+        "n_action_steps",
+        "optimizer_lr",
+        "feature_cache",
+        "normal_estimator",
+        "normal_estimator_depth_unit",
+        "normal_estimator_intrinsics",
+        "normal_estimator_options",
+        "greenscreen_p",
+        "greenscreen_backgrounds",
+        "normal_estimator_camera_model",
+        "normal_estimator_distortion",
+        "normal_estimator_fovy_deg",
+        "rgb_encoder_path",
+        "normal_encoder_path",
+    }
+)
 
 
 def _flag_value(value) -> str:
@@ -110,15 +149,12 @@ def _flag_value(value) -> str:
     return str(value)
 
 
-def fisheye_intrinsics(image_size: int) -> list[list[float]]:
-    """The sim wrist camera's 3x3 (equidistant fisheye) intrinsics, given to the depth estimator."""
-    from lerobot_normals.envs.xarm_insertion.fisheye import EquidistantFisheye
-
-    return [[round(float(v), 6) for v in row] for row in EquidistantFisheye(int(image_size)).intrinsics]
-
-
 def train_argv(
-    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int = 0,
+    cell: Cell,
+    dataset_root: str | Path,
+    out_dir: str | Path,
+    s: TrainSettings,
+    num_workers: int = 0,
     encoder_paths: dict[str, Path] | None = None,
 ) -> list[str]:
     """The ``lerobot-train`` flags of one cell (CPU, offline, no Hub push).
@@ -158,14 +194,16 @@ def train_argv(
         argv += [
             f"--policy.normal_estimator={s.estimator}",
             "--policy.normal_estimator_depth_unit=mm",  # LeRobot datasets read depth in mm
-            f"--policy.normal_estimator_intrinsics={json.dumps(fisheye_intrinsics(s.image_size))}",
+            # no intrinsics: the policy takes the camera recorded with the data (CAMERA_CONVENTION)
         ]
         if s.estimator_options:
             argv.append(f"--policy.normal_estimator_options={json.dumps(s.estimator_options)}")
     for key, value in (s.policy_options or {}).items():
         if key in STUDY_POLICY_FLAGS:
-            raise ValueError(f"train.policy_options: --policy.{key} is set by the study itself (from the cell or "
-                             f"another --train/--estimator option); the options it takes are any others")
+            raise ValueError(
+                f"train.policy_options: --policy.{key} is set by the study itself (from the cell or "
+                f"another --train/--estimator option); the options it takes are any others"
+            )
         argv.append(f"--policy.{key}={_flag_value(value)}")
     if cell.aug and cell.fusion != "normal":
         # the policy's greenscreen_augment step: chroma-keys the green background of training frames.
@@ -205,12 +243,24 @@ def ensure_trained(
     spec_path = cell_dir / "train_spec.json"
     spec_path.write_text(json.dumps(spec, indent=2))
     commit = source_commit()  # the code the cell trains with, before it runs (the tree may change later)
-    wall = run_logged(python_module_cmd("lerobot_normals.study.worker", "train", str(spec_path)),
-                      cell_dir / "train.log", what=f"train {cell.id}")
+    wall = run_logged(
+        python_module_cmd("lerobot_normals.study.worker", "train", str(spec_path)),
+        cell_dir / "train.log",
+        what=f"train {cell.id}",
+    )
     policy_dir = (run_dir / "checkpoints" / "last" / "pretrained_model").resolve()
     if not (policy_dir / "model.safetensors").is_file():
         raise RuntimeError(f"train {cell.id}: no checkpoint at {policy_dir}; see {cell_dir / 'train.log'}")
-    write_marker(cell_dir, {"policy_dir": str(policy_dir), "steps": s.steps, "wall_s": wall,
-                            "cell": cell.id, "settings": asdict(s), "git_commit": commit})
+    write_marker(
+        cell_dir,
+        {
+            "policy_dir": str(policy_dir),
+            "steps": s.steps,
+            "wall_s": wall,
+            "cell": cell.id,
+            "settings": asdict(s),
+            "git_commit": commit,
+        },
+    )
     logger.info("train %s: %d steps in %.0f s", cell.id, s.steps, wall)
     return policy_dir

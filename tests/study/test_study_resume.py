@@ -40,7 +40,9 @@ class FakeSteps:
         elif cmd[-2] == "train":
             spec = json.loads(Path(cmd[-1]).read_text())
             if any(a.startswith("--resume=true") for a in spec["argv"]):
-                out = Path(next(a.split("=", 1)[1] for a in spec["argv"] if a.startswith("--config_path="))).parents[3]
+                out = Path(
+                    next(a.split("=", 1)[1] for a in spec["argv"] if a.startswith("--config_path="))
+                ).parents[3]
             else:
                 out = Path(next(a.split("=", 1)[1] for a in spec["argv"] if a.startswith("--output_dir=")))
             ckpt = out / "checkpoints" / "000004" / "pretrained_model"
@@ -53,8 +55,11 @@ class FakeSteps:
         else:
             spec = json.loads(Path(cmd[-1]).read_text())
             for job in spec["jobs"]:
-                Path(job["output"]).write_text(json.dumps({"successes": [True] * job["n_episodes"],
-                                                           "eval_s": self.SECONDS["eval_rollouts"]}))
+                Path(job["output"]).write_text(
+                    json.dumps(
+                        {"successes": [True] * job["n_episodes"], "eval_s": self.SECONDS["eval_rollouts"]}
+                    )
+                )
             return self.SECONDS["eval_rollouts"] * len(spec["jobs"]) + 5.0
         return self.SECONDS["generate" if "generate" in cmd else "train"]
 
@@ -68,10 +73,13 @@ def fake(monkeypatch) -> FakeSteps:
 
 
 def _cfg(tmp_path: Path) -> StudyConfig:
-    return StudyConfig(preset="quick", work_dir=str(tmp_path / "work"), results_root=str(tmp_path / "results"),
-                       grid=GridOptions(tasks=["plug_in_socket"], fusions=["rgb", "late"], augs=[False, True],
-                                        seeds=[0]),
-                       eval=EvalOptions(conditions=["train", "heldout"]))
+    return StudyConfig(
+        preset="quick",
+        work_dir=str(tmp_path / "work"),
+        results_root=str(tmp_path / "results"),
+        grid=GridOptions(tasks=["plug_in_socket"], fusions=["rgb", "late"], augs=[False, True], seeds=[0]),
+        eval=EvalOptions(conditions=["train", "heldout"]),
+    )
 
 
 def _markers(root: Path) -> dict[str, int]:
@@ -101,10 +109,12 @@ def test_only_unfinished_steps_are_redone(tmp_path, fake) -> None:
     os.remove(work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "heldout" / MARKER)
     fake.calls.clear()
     runner.run_study(cfg)
-    assert sorted(fake.calls) == sorted([
-        "train plug_in_socket/late-aug/seed0",
-        "eval plug_in_socket/rgb-noaug/seed0 on ['heldout']",
-    ])
+    assert sorted(fake.calls) == sorted(
+        [
+            "train plug_in_socket/late-aug/seed0",
+            "eval plug_in_socket/rgb-noaug/seed0 on ['heldout']",
+        ]
+    )
     spec = json.loads((late_aug / "train_spec.json").read_text())
     assert "--resume=true" in spec["argv"]  # resumed from the checkpoint, not restarted
 
@@ -137,7 +147,9 @@ def test_changed_settings_are_refused_not_silently_reused(tmp_path, fake) -> Non
         runner.run_study(cfg)
 
 
-def test_a_fixed_scene_study_uses_one_scene_for_demos_and_training_scene_and_is_not_mixed(tmp_path, fake) -> None:
+def test_a_fixed_scene_study_uses_one_scene_for_demos_and_training_scene_and_is_not_mixed(
+    tmp_path, fake
+) -> None:
     cfg = _cfg(tmp_path)
     cfg.scene = "fixed"
     cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
@@ -145,7 +157,9 @@ def test_a_fixed_scene_study_uses_one_scene_for_demos_and_training_scene_and_is_
     out = runner.run_study(cfg)
     work = tmp_path / "work"
     assert [d.name.split("_ep")[0] for d in (work / "data").iterdir()] == ["plug_in_socket_fixed"]
-    spec = json.loads((work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text())
+    spec = json.loads(
+        (work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text()
+    )
     assert [j["env"]["appearance"] for j in spec["jobs"]] == ["fixed", "heldout", "fixed"]
     assert "Training scene: `fixed`" in out["markdown"].read_text()
     cfg.scene, cfg.fail_fast = "randomized", True
@@ -171,9 +185,13 @@ def test_a_varied_placement_study_generates_shifted_demos_evaluates_shifted_and_
     work = tmp_path / "work"
     assert [d.name.split("_ep")[0] for d in (work / "data").iterdir()] == ["plug_in_socket_train_varied"]
     assert "--geometry_shift=true" in commands[0]
-    spec = json.loads((work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text())
+    spec = json.loads(
+        (work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text()
+    )
     assert [(j["env"]["appearance"], j["env"]["geometry_shift"]) for j in spec["jobs"]] == [
-        ("train", True), ("heldout", True)]
+        ("train", True),
+        ("heldout", True),
+    ]
     assert "Fixture placement: `varied`" in out["markdown"].read_text()
     assert "frozen randomly initialised ResNet-18" in out["markdown"].read_text()
     assert json.loads(out["json"].read_text())["settings"]["placement"] == "varied"
@@ -207,30 +225,51 @@ def test_a_pretrained_encoder_study_pretrains_each_encoder_once_and_trains_on_it
     pretrains = [c for c in fake.calls if c.startswith("pretrain")]
     # per data (noaug, aug): rgb (shared by rgb and late fusion), normal (late), early
     assert len(pretrains) == 6 and len(set(pretrains)) == 6
-    encoders = sorted(p.parent.relative_to(work / "pretrain").as_posix() for p in work.rglob("encoder.safetensors"))
-    assert [e.split("/", 1)[1] for e in encoders] == ["byol-early/seed0/run", "byol-normal/seed0/run",
-                                                       "byol-rgb/seed0/run"] * 2
+    encoders = sorted(
+        p.parent.relative_to(work / "pretrain").as_posix() for p in work.rglob("encoder.safetensors")
+    )
+    assert [e.split("/", 1)[1] for e in encoders] == [
+        "byol-early/seed0/run",
+        "byol-normal/seed0/run",
+        "byol-rgb/seed0/run",
+    ] * 2
     late = _train_argv(work, "plug_in_socket/late-noaug/seed0")
     assert "--policy.encoder_init=path" in late and "--policy.encoder_init=random" not in late
     rgb_path = next(a.split("=", 1)[1] for a in late if a.startswith("--policy.rgb_encoder_path="))
-    assert rgb_path == next(a.split("=", 1)[1] for a in _train_argv(work, "plug_in_socket/rgb-noaug/seed0")
-                            if a.startswith("--policy.rgb_encoder_path="))
-    assert "byol-rgb" in rgb_path and any("byol-normal" in a for a in late if a.startswith("--policy.normal_encoder_path="))
-    assert any("byol-early" in a for a in _train_argv(work, "plug_in_socket/early-aug/seed0")
-               if a.startswith("--policy.rgb_encoder_path="))
+    assert rgb_path == next(
+        a.split("=", 1)[1]
+        for a in _train_argv(work, "plug_in_socket/rgb-noaug/seed0")
+        if a.startswith("--policy.rgb_encoder_path=")
+    )
+    assert "byol-rgb" in rgb_path and any(
+        "byol-normal" in a for a in late if a.startswith("--policy.normal_encoder_path=")
+    )
+    assert any(
+        "byol-early" in a
+        for a in _train_argv(work, "plug_in_socket/early-aug/seed0")
+        if a.startswith("--policy.rgb_encoder_path=")
+    )
     # the pretraining flags: normals recomputed as the policy computes them; aug rows key out the green
-    markers = {d.relative_to(work / "pretrain").as_posix(): json.loads((d / MARKER).read_text())
-               for d in (work / "pretrain").glob("*/*/seed0")}
-    early_aug = next(m["argv"] for k, m in markers.items() if "greenscreen" in k and k.endswith("byol-early/seed0"))
+    markers = {
+        d.relative_to(work / "pretrain").as_posix(): json.loads((d / MARKER).read_text())
+        for d in (work / "pretrain").glob("*/*/seed0")
+    }
+    early_aug = next(
+        m["argv"] for k, m in markers.items() if "greenscreen" in k and k.endswith("byol-early/seed0")
+    )
     assert "--recompute_normals=true" in early_aug and "--steps=7" in early_aug and "--seed=1000" in early_aug
     assert '"greenscreen_p": 0.5' in next(a for a in early_aug if a.startswith("--method_options="))
-    rgb_noaug = next(m["argv"] for k, m in markers.items() if "greenscreen" not in k and k.endswith("byol-rgb/seed0"))
+    rgb_noaug = next(
+        m["argv"] for k, m in markers.items() if "greenscreen" not in k and k.endswith("byol-rgb/seed0")
+    )
     assert not any(a.startswith(("--normal_estimator", "--intrinsics")) for a in rgb_noaug)
     assert "greenscreen_p" not in next(a for a in rgb_noaug if a.startswith("--method_options="))
 
     report = out["markdown"].read_text()
-    assert ("frozen ResNet-18 pretrained with BYOL on each cell's own demos (7 steps at batch 32, seeded by the "
-            "cell; two augmented views of a frame, spatial only for normals)") in report
+    assert (
+        "frozen ResNet-18 pretrained with BYOL on each cell's own demos (7 steps at batch 32, seeded by the "
+        "cell; two augmented views of a frame, spatial only for normals)"
+    ) in report
     assert "encoder pretraining 12.0" in report  # 6 encoders x 120 s
     assert json.loads(out["json"].read_text())["settings"]["pretrain"]["method"] == "byol"
 
@@ -265,61 +304,108 @@ def test_an_interrupted_pretraining_resumes(tmp_path, fake, monkeypatch) -> None
 
 
 #: small networks, so that the config's check (it builds each method once) stays quick
-SMALL_METHODS = {"byol": {"hidden_dim": 64, "projection_dim": 32}, "dynamo": {"dim": 24, "n_layers": 1, "n_heads": 2}}
+SMALL_METHODS = {
+    "byol": {"hidden_dim": 64, "projection_dim": 32},
+    "dynamo": {"dim": 24, "n_layers": 1, "n_heads": 2},
+}
 
 
 def test_the_papers_recipe_pretrains_rgb_with_dynamo_and_normals_with_byol(tmp_path, fake) -> None:
     """``--train.pretrain=byol --train.pretrain_by_modality='{rgb: dynamo}'``: each encoder with its own method
     and only that method's options."""
-    cfg = StudyConfig(preset="quick", work_dir=str(tmp_path / "work"), results_root=str(tmp_path / "results"),
-                      grid=GridOptions(tasks=["plug_in_socket"], fusions=["rgb", "late"], augs=[False], seeds=[0]),
-                      train=TrainOptions(pretrain="byol", pretrain_by_modality={"rgb": "dynamo"},
-                                         pretrain_options={**SMALL_METHODS, "greenscreen_p": 0.0}))
+    cfg = StudyConfig(
+        preset="quick",
+        work_dir=str(tmp_path / "work"),
+        results_root=str(tmp_path / "results"),
+        grid=GridOptions(tasks=["plug_in_socket"], fusions=["rgb", "late"], augs=[False], seeds=[0]),
+        train=TrainOptions(
+            pretrain="byol",
+            pretrain_by_modality={"rgb": "dynamo"},
+            pretrain_options={**SMALL_METHODS, "greenscreen_p": 0.0},
+        ),
+    )
     out = runner.run_study(cfg)
     work = Path(cfg.work_dir)
-    markers = {d.parent.name: json.loads((d / MARKER).read_text())["argv"] for d in (work / "pretrain").glob("*/*/seed0")}
-    assert sorted(markers) == ["byol-normal", "dynamo-rgb"]  # rgb and late fusion share the DynaMo RGB encoder
-    options = {k: json.loads(next(a.split("=", 1)[1] for a in v if a.startswith("--method_options=")))
-               for k, v in markers.items()}
-    assert options == {"dynamo-rgb": {**SMALL_METHODS["dynamo"], "greenscreen_p": 0.0},
-                       "byol-normal": {**SMALL_METHODS["byol"], "greenscreen_p": 0.0}}
+    markers = {
+        d.parent.name: json.loads((d / MARKER).read_text())["argv"]
+        for d in (work / "pretrain").glob("*/*/seed0")
+    }
+    assert sorted(markers) == [
+        "byol-normal",
+        "dynamo-rgb",
+    ]  # rgb and late fusion share the DynaMo RGB encoder
+    options = {
+        k: json.loads(next(a.split("=", 1)[1] for a in v if a.startswith("--method_options=")))
+        for k, v in markers.items()
+    }
+    assert options == {
+        "dynamo-rgb": {**SMALL_METHODS["dynamo"], "greenscreen_p": 0.0},
+        "byol-normal": {**SMALL_METHODS["byol"], "greenscreen_p": 0.0},
+    }
     assert "--method=dynamo" in markers["dynamo-rgb"] and "--method=byol" in markers["byol-normal"]
     late = _train_argv(work, "plug_in_socket/late-noaug/seed0")
     assert any("dynamo-rgb" in a for a in late if a.startswith("--policy.rgb_encoder_path="))
     assert any("byol-normal" in a for a in late if a.startswith("--policy.normal_encoder_path="))
     report = out["markdown"].read_text()
-    assert ("frozen ResNet-18s pretrained with DynaMo (the RGB encoder; windows of consecutive frames, no augmentation) and BYOL "
-            "(the normal encoder; two augmented views of a frame, spatial only for normals) on each cell's own demos"
-            ) in report
+    assert (
+        "frozen ResNet-18s pretrained with DynaMo (the RGB encoder; windows of consecutive frames, no augmentation) and BYOL "
+        "(the normal encoder; two augmented views of a frame, spatial only for normals) on each cell's own demos"
+    ) in report
     assert "encoder pretraining 4.0" in report  # 2 encoders x 120 s
-    assert json.loads(out["json"].read_text())["settings"]["pretrain"]["modality_methods"] == {"rgb": "dynamo"}
+    assert json.loads(out["json"].read_text())["settings"]["pretrain"]["modality_methods"] == {
+        "rgb": "dynamo"
+    }
     fake.calls.clear()
     runner.run_study(cfg)
     assert fake.calls == []
 
 
-@pytest.mark.parametrize(("train", "message"), [
-    ({"pretrain_by_modality": {"rgb": "dynamo"}}, r"needs --train.pretrain .*got 'none'"),
-    ({"pretrain": "byol", "pretrain_by_modality": {"depth": "dynamo"}}, r"unknown modality 'depth'; valid: \['rgb'"),
-    ({"pretrain": "byol", "pretrain_by_modality": {"rgb": "mae"}}, r"unknown method 'mae' for 'rgb'; valid: \['byol'"),
-    ({"pretrain": "byol", "pretrain_by_modality": {"rgb": "dynamo"}, "pretrain_options": {"dynamo": {"hidden_dim": 8}}},
-     r"train.pretrain_options: .*not options of 'dynamo'"),
-    ({"pretrain": "byol", "pretrain_options": {"byol": {"augmentation": {"crop_p": 2.0}}}}, r"crop_p: expected a probability"),
-])
+@pytest.mark.parametrize(
+    ("train", "message"),
+    [
+        ({"pretrain_by_modality": {"rgb": "dynamo"}}, r"needs --train.pretrain .*got 'none'"),
+        (
+            {"pretrain": "byol", "pretrain_by_modality": {"depth": "dynamo"}},
+            r"unknown modality 'depth'; valid: \['rgb'",
+        ),
+        (
+            {"pretrain": "byol", "pretrain_by_modality": {"rgb": "mae"}},
+            r"unknown method 'mae' for 'rgb'; valid: \['byol'",
+        ),
+        (
+            {
+                "pretrain": "byol",
+                "pretrain_by_modality": {"rgb": "dynamo"},
+                "pretrain_options": {"dynamo": {"hidden_dim": 8}},
+            },
+            r"train.pretrain_options: .*not options of 'dynamo'",
+        ),
+        (
+            {"pretrain": "byol", "pretrain_options": {"byol": {"augmentation": {"crop_p": 2.0}}}},
+            r"crop_p: expected a probability",
+        ),
+    ],
+)
 def test_bad_per_modality_pretraining_is_refused(tmp_path, train, message) -> None:
     with pytest.raises(ValueError, match=message):
         StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(**train))
 
 
 def test_an_unknown_fusion_with_pretraining_is_refused_by_name(tmp_path) -> None:
-    cfg = StudyConfig(preset="quick", work_dir=str(tmp_path), grid=GridOptions(fusions=["rgbd"]),
-                      train=TrainOptions(pretrain="byol", pretrain_options=SMALL_METHODS))
+    cfg = StudyConfig(
+        preset="quick",
+        work_dir=str(tmp_path),
+        grid=GridOptions(fusions=["rgbd"]),
+        train=TrainOptions(pretrain="byol", pretrain_options=SMALL_METHODS),
+    )
     with pytest.raises(ValueError, match=r"unknown fusion\(s\) \['rgbd'\]"):
         runner.run_study(cfg)
 
 
 def test_unknown_pretraining_method_is_refused(tmp_path) -> None:
-    with pytest.raises(ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol', 'dynamo'\]"):
+    with pytest.raises(
+        ValueError, match=r"train.pretrain: unknown method 'simclr'; valid: \['none', 'byol', 'dynamo'\]"
+    ):
         StudyConfig(preset="quick", work_dir=str(tmp_path), train=TrainOptions(pretrain="simclr"))
 
 
@@ -374,7 +460,10 @@ def test_report_names_the_code_each_cell_was_trained_with(tmp_path, fake, monkey
     monkeypatch.setattr(train, "source_commit", lambda: "def5678")
     out = runner.run_study(cfg)
     commits = json.loads(out["json"].read_text())["settings"]["train_commits"]
-    assert commits == {"abc1234-dirty": ["plug_in_socket/rgb-noaug/seed0"], "def5678": ["plug_in_socket/late-noaug/seed0"]}
+    assert commits == {
+        "abc1234-dirty": ["plug_in_socket/rgb-noaug/seed0"],
+        "def5678": ["plug_in_socket/late-noaug/seed0"],
+    }
     md = out["markdown"].read_text()
     assert "`abc1234-dirty` (1 cell); `def5678` (1 cell)" in md
 
@@ -401,6 +490,31 @@ def test_data_and_cells_made_with_an_older_state_encoding_are_not_reused(tmp_pat
     runner.run_study(cfg)  # both markers restored: reused again
 
 
+def test_data_and_cells_from_before_the_fisheye_camera_model_are_not_reused(tmp_path, fake) -> None:
+    """Old data: nearest-remapped depth and no recorded camera; old cells: pinhole back-projection."""
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["late"]
+    cfg.fail_fast = True
+    runner.run_study(cfg)
+    work = tmp_path / "work"
+    data_marker = next((work / "data").iterdir()) / MARKER
+    train_marker = work / "train" / "plug_in_socket" / "late-noaug" / "seed0" / MARKER
+    for marker, match in (
+        (data_marker, "wrist depth is a .nearest-neighbour remap"),
+        (train_marker, "other settings"),
+    ):
+        original = marker.read_text()
+        payload = json.loads(original)
+        (payload["settings"] if marker == train_marker else payload).pop(
+            "camera_convention" if marker == train_marker else "depth_convention"
+        )
+        marker.write_text(json.dumps(payload))
+        with pytest.raises(ValueError, match=match):
+            runner.run_study(cfg)
+        marker.write_text(original)
+    runner.run_study(cfg)  # both markers restored: reused again
+
+
 def test_source_commit_is_dirty_only_for_changes_to_the_package(monkeypatch) -> None:
     import subprocess
 
@@ -419,4 +533,7 @@ def test_source_commit_is_dirty_only_for_changes_to_the_package(monkeypatch) -> 
     status = " M lerobot_normals/study/grid.py\n"
     assert subproc.source_commit() == "abc1234-dirty"
     package = Path(subproc.__file__).resolve().parents[1]
-    assert all(cwd == package for _, cwd in calls) and calls[-1][0][-2:] == ["--", "."]  # scoped to the package
+    assert all(cwd == package for _, cwd in calls) and calls[-1][0][-2:] == [
+        "--",
+        ".",
+    ]  # scoped to the package

@@ -12,7 +12,14 @@ from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import Vis
 from lerobot_normals.policies.visuo_normal.processor_visuo_normal import make_visuo_normal_pre_post_processors
 from lerobot_normals.processor import NormalEstimationProcessorStep
 from lerobot_normals.study.grid import Cell
-from lerobot_normals.study.train import HEAD_FIELDS, LEGACY_HEAD, TrainSettings, policy_head, train_argv
+from lerobot_normals.study.train import (
+    CAMERA_CONVENTION,
+    HEAD_FIELDS,
+    LEGACY_HEAD,
+    TrainSettings,
+    policy_head,
+    train_argv,
+)
 from lerobot_normals.study.worker import _patch_processor_factory, _set_depth_unit
 
 
@@ -37,7 +44,9 @@ def _estimator(pipeline) -> NormalEstimationProcessorStep:
 
 
 def test_hook_makes_training_recompute_normals_from_depth() -> None:
-    module = types.SimpleNamespace(make_pre_post_processors=lambda cfg: make_visuo_normal_pre_post_processors(cfg))
+    module = types.SimpleNamespace(
+        make_pre_post_processors=lambda cfg: make_visuo_normal_pre_post_processors(cfg)
+    )
     plain, _ = module.make_pre_post_processors(_config())
     assert _estimator(plain).overwrite is False
     _patch_processor_factory(module, normals_from_depth=True)
@@ -69,17 +78,29 @@ def test_train_flags_per_cell(tmp_path) -> None:
     assert f"--policy.greenscreen_p={s.greenscreen_p}" in late_aug and "--seed=1001" in late_aug
     normal_aug = train_argv(Cell("plug_in_socket", "normal", True, 0), tmp_path, tmp_path / "o", s)
     assert not any("greenscreen_p" in a for a in normal_aug)  # visuo_normal rejects it without RGB
-    K = next(a for a in late_aug if a.startswith("--policy.normal_estimator_intrinsics="))
-    assert "31.5" in K  # principal point of a 64 px camera, 0-based pixel centres
+    # no camera flags: the policy takes the camera that generate recorded with the data (CAMERA_CONVENTION)
+    assert not any(
+        a.startswith(("--policy.normal_estimator_intrinsics", "--policy.normal_estimator_camera"))
+        for a in late_aug
+    )
+    assert s.camera_convention == CAMERA_CONVENTION
     assert "--num_workers=0" in rgb
-    assert "--num_workers=2" in train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o", s, 2)
+    assert "--num_workers=2" in train_argv(
+        Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o", s, 2
+    )
 
 
 def test_policy_options_become_lerobot_train_flags_and_the_study_s_own_flags_are_refused(tmp_path) -> None:
-    s = TrainSettings(steps=5, batch_size=2, image_size=64,
-                      policy_options={"n_layers": 2, "use_state": False, "late_fusion_hidden_dim": 256})
+    s = TrainSettings(
+        steps=5,
+        batch_size=2,
+        image_size=64,
+        policy_options={"n_layers": 2, "use_state": False, "late_fusion_hidden_dim": 256},
+    )
     argv = train_argv(Cell("plug_in_socket", "late", False, 0), tmp_path, tmp_path / "o", s)
-    assert {"--policy.n_layers=2", "--policy.use_state=false", "--policy.late_fusion_hidden_dim=256"} <= set(argv)
+    assert {"--policy.n_layers=2", "--policy.use_state=false", "--policy.late_fusion_hidden_dim=256"} <= set(
+        argv
+    )
     s.policy_options = {"fusion": "rgb"}
     with pytest.raises(ValueError, match="--policy.fusion is set by the study"):
         train_argv(Cell("plug_in_socket", "late", False, 0), tmp_path, tmp_path / "o", s)
@@ -92,6 +113,7 @@ def test_recorded_settings_match_when_only_newer_fields_are_missing() -> None:
     older = {k: v for k, v in recorded.items() if k != "policy_options"}  # made before the field existed
     assert s.matches(older)
     assert not s.matches({k: v for k, v in older.items() if k != "state_convention"})  # raw angles back then
+    assert not s.matches({k: v for k, v in older.items() if k != "camera_convention"})  # pinhole back then
     assert not s.matches({**recorded, "policy_options": {"n_layers": 2}})
     assert not s.matches({**recorded, "steps": 6})
 
@@ -107,7 +129,9 @@ def test_each_cell_records_its_head_so_a_change_of_the_policy_defaults_is_never_
     assert TrainSettings(steps=5, batch_size=2, image_size=64, head=dict(LEGACY_HEAD)).matches(unrecorded)
 
     # an ablation's options are part of the head, recorded or not
-    small = TrainSettings(steps=5, batch_size=2, image_size=64, policy_options={"n_layers": 2, "dim_feedforward": 512})
+    small = TrainSettings(
+        steps=5, batch_size=2, image_size=64, policy_options={"n_layers": 2, "dim_feedforward": 512}
+    )
     assert (small.head["n_layers"], small.head["dim_feedforward"]) == (2, 512)
     assert small.matches({k: v for k, v in asdict(small).items() if k != "head"})
     assert not small.matches({**asdict(small), "head": dict(LEGACY_HEAD)})
@@ -135,21 +159,36 @@ def test_a_trained_encoder_is_a_setting_and_never_uses_the_feature_cache(tmp_pat
     unrecorded = {k: v for k, v in asdict(frozen).items() if k != "freeze_encoder"}
     assert frozen.matches(unrecorded) and not trained.matches(unrecorded)
     with pytest.raises(ValueError, match="freeze_encoder is set by the study"):
-        train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o",
-                   TrainSettings(steps=5, batch_size=2, policy_options={"freeze_encoder": False}))
+        train_argv(
+            Cell("plug_in_socket", "rgb", False, 0),
+            tmp_path,
+            tmp_path / "o",
+            TrainSettings(steps=5, batch_size=2, policy_options={"freeze_encoder": False}),
+        )
 
 
 def test_pretrained_encoders_are_a_setting_and_load_through_encoder_init_path(tmp_path) -> None:
     random_init = TrainSettings(steps=5, batch_size=2, image_size=64)
-    byol = TrainSettings(steps=5, batch_size=2, image_size=64,
-                         pretrain={"method": "byol", "steps": 10, "batch_size": 4, "lr": 3e-4, "method_options": {}})
+    byol = TrainSettings(
+        steps=5,
+        batch_size=2,
+        image_size=64,
+        pretrain={"method": "byol", "steps": 10, "batch_size": 4, "lr": 3e-4, "method_options": {}},
+    )
     unrecorded = {k: v for k, v in asdict(random_init).items() if k != "pretrain"}
     assert random_init.matches(unrecorded) and not byol.matches(unrecorded)
-    paths = {"rgb_encoder_path": tmp_path / "rgb.safetensors", "normal_encoder_path": tmp_path / "n.safetensors"}
+    paths = {
+        "rgb_encoder_path": tmp_path / "rgb.safetensors",
+        "normal_encoder_path": tmp_path / "n.safetensors",
+    }
     argv = train_argv(Cell("plug_in_socket", "late", False, 0), tmp_path, tmp_path / "o", byol, 0, paths)
     assert "--policy.encoder_init=path" in argv and "--policy.encoder_init=random" not in argv
     assert f"--policy.rgb_encoder_path={paths['rgb_encoder_path']}" in argv
     assert f"--policy.normal_encoder_path={paths['normal_encoder_path']}" in argv
     with pytest.raises(ValueError, match="rgb_encoder_path is set by the study"):
-        train_argv(Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o",
-                   TrainSettings(steps=5, batch_size=2, policy_options={"rgb_encoder_path": "x"}))
+        train_argv(
+            Cell("plug_in_socket", "rgb", False, 0),
+            tmp_path,
+            tmp_path / "o",
+            TrainSettings(steps=5, batch_size=2, policy_options={"rgb_encoder_path": "x"}),
+        )

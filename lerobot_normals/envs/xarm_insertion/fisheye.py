@@ -25,7 +25,18 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-__all__ = ["EquidistantFisheye", "MIN_IMAGE_SIZE", "MAX_IMAGE_SIZE"]
+__all__ = [
+    "EquidistantFisheye",
+    "MIN_IMAGE_SIZE",
+    "MAX_IMAGE_SIZE",
+    "DEPTH_CONVENTION",
+    "LEGACY_DEPTH_CONVENTION",
+]
+
+#: How the fisheye's depth is made; recorded with generated data, so data of another kind is never mixed in.
+DEPTH_CONVENTION = "z-depth on each fisheye pixel's own ray (inverse depth resampled within surfaces)"
+#: What data generated before the convention was recorded holds.
+LEGACY_DEPTH_CONVENTION = "nearest-neighbour remap of the pinhole render's z-depth"
 
 MIN_IMAGE_SIZE = 32
 MAX_IMAGE_SIZE = 512  # the pinhole render (2x) must fit the model's 1024 px offscreen buffer
