@@ -12,6 +12,7 @@ time), ``marigold`` (diffusers, optional extra). Importing this package imports 
 from lerobot_normals.normals.estimators import depth as _depth  # noqa: F401  (registers "depth")
 from lerobot_normals.normals.estimators import dsine as _dsine  # noqa: F401  (registers "dsine")
 from lerobot_normals.normals.estimators import marigold as _marigold  # noqa: F401  (registers "marigold")
+from lerobot_normals.normals.estimators._loading import WeightsDownloadError
 from lerobot_normals.normals.estimators.base import (
     ESTIMATOR_REGISTRY,
     NormalEstimator,
@@ -29,6 +30,7 @@ __all__ = [
     "DepthNormalEstimator",
     "MarigoldEstimator",
     "NormalEstimator",
+    "WeightsDownloadError",
     "available_estimators",
     "make_estimator",
     "register_estimator",

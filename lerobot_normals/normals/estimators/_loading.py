@@ -1,4 +1,10 @@
-"""Helpers shared by learned backends: one clear error when weights cannot be fetched offline."""
+"""Helpers shared by learned backends: one clear error when weights cannot be fetched offline.
+
+Every learned backend turns "could not download" (no network, ``HF_HUB_OFFLINE=1``, a cache miss)
+into one :class:`WeightsDownloadError` whose message says what failed, what to download and where it
+goes. It is a ``RuntimeError`` (what callers caught before it had its own type); its own type lets
+the CLIs (``annotate``, ``pretrain``) print the message alone instead of a traceback.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,11 @@ from collections.abc import Iterator
 
 import torch
 
-__all__ = ["offline_errors", "download_error", "cuda_to_device"]
+__all__ = ["WeightsDownloadError", "offline_errors", "download_error", "cuda_to_device"]
+
+
+class WeightsDownloadError(RuntimeError):
+    """A learned estimator's weights (or code) could not be fetched; the message says how to get them."""
 
 
 def offline_errors() -> tuple[type[BaseException], ...]:
@@ -32,9 +42,9 @@ def offline_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
-def download_error(what: str, instructions: str, err: BaseException) -> RuntimeError:
+def download_error(what: str, instructions: str, err: BaseException) -> WeightsDownloadError:
     """The single error an offline user sees: what failed, what to download and where it goes."""
-    return RuntimeError(
+    return WeightsDownloadError(
         f"could not load {what}: the download failed ({type(err).__name__}: {err}).\n{instructions}"
     )
 

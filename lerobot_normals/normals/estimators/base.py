@@ -87,6 +87,14 @@ class NormalEstimator:
         normals, valid = self._estimate(rgb, depth, intrinsics)
         return normals, valid
 
+    def load(self) -> NormalEstimator:
+        """Fetch and build the weights now rather than on the first call; returns ``self``.
+
+        Learned backends override it (a missing download raises ``WeightsDownloadError`` here), so a
+        batch job can fail before it writes anything; backends without weights have nothing to load.
+        """
+        return self
+
     def _estimate(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -87,6 +87,11 @@ class DSINEEstimator(NormalEstimator):
             self._model = self._load()
         return self._model
 
+    def load(self) -> DSINEEstimator:
+        """Fetch (torch.hub) and build the model now; offline without a cache: ``WeightsDownloadError``."""
+        _ = self.model
+        return self
+
     def _load(self) -> torch.nn.Module:
         kwargs: dict = {}
         if self.checkpoint is not None:

@@ -69,6 +69,11 @@ class MarigoldEstimator(NormalEstimator):
             self._pipe = self._load()
         return self._pipe
 
+    def load(self) -> MarigoldEstimator:
+        """Fetch and build the pipeline now; offline without a cache: ``WeightsDownloadError``."""
+        _ = self.pipeline
+        return self
+
     def _load(self):  # type: ignore[no-untyped-def]
         try:
             from diffusers import MarigoldNormalsPipeline

@@ -1,15 +1,15 @@
-"""DSINE backend: the real torch.hub loading path, on a tiny random-weight hub repo built here.
+"""DSINE backend: the real torch.hub loading path, on the tiny random-weight hub repo of tests/conftest.py.
 
-The tiny model mimics DSINE's interface and quirks: a hubconf entry point ``DSINE(local_file_path)``
-returning a predictor with ``.model``, moves to CUDA hard-coded in the entry point, inputs that must
-be multiples of 32, intrinsics shifted by 0.5 *in place*, a list of refinement outputs, a 4th
-(uncertainty) channel from random convolution weights, and output in DSINE's LUB convention. Its
-normals are the viewing rays, so the exact canonical answer is known: -normalize((u-cx)/fx, (v-cy)/fy, 1).
+The tiny model (``TINY_DSINE_HUBCONF``) mimics DSINE's interface and quirks: a hubconf entry point
+``DSINE(local_file_path)`` returning a predictor with ``.model``, moves to CUDA hard-coded in the entry
+point, inputs that must be multiples of 32, intrinsics shifted by 0.5 *in place*, a list of refinement
+outputs, a 4th (uncertainty) channel from random convolution weights, and output in DSINE's LUB
+convention. Its normals are the viewing rays, so the exact canonical answer is known:
+-normalize((u-cx)/fx, (v-cy)/fy, 1).
 """
 
 from __future__ import annotations
 
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -18,61 +18,6 @@ import torch
 from lerobot_normals.normals import make_estimator
 from lerobot_normals.normals.estimators.dsine import IMAGENET_MEAN, IMAGENET_STD, pad_to_multiple
 from lerobot_normals.normals.geometry import intrinsics_from_fovy
-
-HUBCONF = textwrap.dedent(
-    '''
-    import urllib.request
-    import torch
-    import torch.nn as nn
-
-    dependencies = ["torch"]
-
-
-    class TinyDSINE(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.kappa = nn.Conv2d(3, 1, 3, padding=1)  # random weights: the uncertainty channel
-            ys, xs = torch.meshgrid(torch.arange(256.0), torch.arange(256.0), indexing="ij")
-            self.pixel_coords = torch.stack([xs + 0.5, ys + 0.5, torch.ones_like(xs)]).unsqueeze(0)
-            self.last_input = None
-
-        def forward(self, img, intrins=None):
-            b, _, h, w = img.shape
-            assert h % 32 == 0 and w % 32 == 0, "DSINE needs multiples of 32"
-            assert img.device == self.pixel_coords.device
-            self.last_input = img.detach().clone()
-            intrins[:, 0, 2] += 0.5  # in place, as DSINE does
-            intrins[:, 1, 2] += 0.5
-            fx, fy = intrins[:, 0, 0].view(b, 1, 1), intrins[:, 1, 1].view(b, 1, 1)
-            cx, cy = intrins[:, 0, 2].view(b, 1, 1), intrins[:, 1, 2].view(b, 1, 1)
-            pc = self.pixel_coords[0, :, :h, :w]
-            ray = torch.stack([(pc[0] - cx) / fx, (pc[1] - cy) / fy, torch.ones(b, h, w, device=img.device)], 1)
-            lub = ray / ray.norm(dim=1, keepdim=True)  # DSINE's camera-facing normal in LUB is +ray
-            out = torch.cat([lub, self.kappa(img)], 1)
-            return [out * 0.5, out]
-
-
-    class Predictor:
-        def __init__(self, model):
-            self.device = torch.device("cuda")
-            self.model = model
-
-
-    def DSINE(local_file_path=None, fail_download=False):
-        if fail_download:  # what the real entry point does when the weights are not cached and there is no network
-            torch.hub.load_state_dict_from_url("http://127.0.0.1:9/dsine.pt", file_name="dsine.pt")
-        model = TinyDSINE().eval()
-        model = model.to(torch.device("cuda"))
-        model.pixel_coords = model.pixel_coords.to(torch.device("cuda"))
-        return Predictor(model)
-    '''
-)
-
-
-@pytest.fixture()
-def hub_dir(tmp_path: Path) -> Path:
-    (tmp_path / "hubconf.py").write_text(HUBCONF)
-    return tmp_path
 
 
 def expected_canonical(K: torch.Tensor, h: int, w: int) -> torch.Tensor:
@@ -87,9 +32,9 @@ def test_pad_to_multiple_is_centred() -> None:
     assert pad_to_multiple(64, 32) == (0, 0, 0, 0)
 
 
-def test_dsine_intrinsics_padding_convention_and_batching(hub_dir: Path) -> None:
+def test_dsine_intrinsics_padding_convention_and_batching(tiny_dsine_hub_dir: Path) -> None:
     h, w = 45, 70  # neither a multiple of 32
-    est = make_estimator("dsine", repo=str(hub_dir), source="local", device="cpu", batch_size=2)
+    est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu", batch_size=2)
     K = torch.stack([intrinsics_from_fovy(h, w, 60.0), intrinsics_from_fovy(h, w, 40.0),
                      intrinsics_from_fovy(h, w, 75.0)])
     K_before = K.clone()
@@ -111,29 +56,29 @@ def test_dsine_intrinsics_padding_convention_and_batching(hub_dir: Path) -> None
     torch.testing.assert_close(est.model.last_input, (padded - mean) / std)
 
 
-def test_dsine_without_intrinsics_uses_the_60_degree_assumption(hub_dir: Path) -> None:
+def test_dsine_without_intrinsics_uses_the_60_degree_assumption(tiny_dsine_hub_dir: Path) -> None:
     from lerobot_normals.normals import intrinsics_from_assumed_fov
 
-    est = make_estimator("dsine", repo=str(hub_dir), source="local", device="cpu")
+    est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu")
     normals, _ = est(torch.rand(1, 3, 32, 40))
     torch.testing.assert_close(normals[0], expected_canonical(intrinsics_from_assumed_fov(32, 40), 32, 40), atol=1e-5, rtol=0)
 
 
-def test_dsine_is_lazy_and_picklable(hub_dir: Path) -> None:
+def test_dsine_is_lazy_and_picklable(tiny_dsine_hub_dir: Path) -> None:
     import pickle
 
-    est = make_estimator("dsine", repo=str(hub_dir), source="local", device="cpu")
+    est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu")
     assert est._model is None  # nothing loaded until the first call
     est(torch.rand(1, 3, 32, 32))
     clone = pickle.loads(pickle.dumps(est))
     assert clone._model is None and est._model is not None
 
 
-def test_dsine_offline_gives_one_clear_error(hub_dir: Path, monkeypatch) -> None:
+def test_dsine_offline_gives_one_clear_error(tiny_dsine_hub_dir: Path, monkeypatch) -> None:
     import lerobot_normals.normals.estimators.dsine as dsine_mod
 
     # weights download fails (connection refused), through the real hub entry point
-    est = dsine_mod.DSINEEstimator(repo=str(hub_dir), source="local", device="cpu")
+    est = dsine_mod.DSINEEstimator(repo=str(tiny_dsine_hub_dir), source="local", device="cpu")
     monkeypatch.setattr(torch.hub, "load", _with_kwarg(torch.hub.load, fail_download=True))
     with pytest.raises(RuntimeError, match=r"(?s)could not load DSINE.*dsine\.pt.*checkpoints"):
         est(torch.rand(1, 3, 32, 32))
@@ -147,8 +92,8 @@ def test_dsine_github_repo_offline(monkeypatch, tmp_path: Path) -> None:
         est(torch.rand(1, 3, 32, 32))
 
 
-def test_bad_inputs_name_the_problem(hub_dir: Path) -> None:
-    est = make_estimator("dsine", repo=str(hub_dir), source="local", device="cpu")
+def test_bad_inputs_name_the_problem(tiny_dsine_hub_dir: Path) -> None:
+    est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu")
     with pytest.raises(ValueError, match=r"rgb must be a \(B, 3, H, W\)"):
         est(torch.rand(3, 32, 32))
     with pytest.raises(ValueError, match=r"intrinsics must be \(3, 3\) or \(2, 3, 3\)"):
@@ -162,3 +107,17 @@ def _with_kwarg(fn, **extra):
         return fn(*args, **{**kwargs, **extra})
 
     return wrapper
+
+
+def test_load_builds_the_model_now_and_offline_raises_the_download_error(
+    tiny_dsine_hub_dir: Path, monkeypatch, tmp_path: Path
+) -> None:
+    from lerobot_normals.normals.estimators import WeightsDownloadError
+
+    est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu")
+    assert est.load() is est and est._model is not None  # loaded before any frame
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
+    offline = make_estimator("dsine", device="cpu")
+    with pytest.raises(WeightsDownloadError, match=r"(?s)could not load DSINE.*torch\.hub\.load\('hugoycj/DSINE-hub'"):
+        offline.load()
+    assert offline._model is None
