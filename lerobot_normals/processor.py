@@ -78,13 +78,16 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        """Declare ``observation.normal[.<cam>]`` as VISUAL (3, H, W), H and W taken from the camera."""
+        """Declare ``observation.normal[.<cam>]`` as VISUAL (3, H, W), H and W taken from the key the
+        estimator reads (RGB for RGB estimators, depth for ``depth``)."""
         obs = dict(features.get(PipelineFeatureType.OBSERVATION, {}))
         cameras = self.cameras if self.cameras is not None else camera_names(list(obs))
         if not cameras:
             return features
         for cam, key in self._annotator.output_keys(cameras).items():
-            source = obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
+            # the key the estimator reads (RGB or depth) gives the size; the camera's other image otherwise
+            reads = self._annotator.needed_keys(cam)[0]
+            source = obs.get(reads) or obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
             if source is None:
                 cams = sorted(k for k in obs if k.startswith(IMAGE_PREFIX))
                 raise ValueError(f"normal_estimation: camera {cam!r} has no feature {image_key(cam)!r}; "

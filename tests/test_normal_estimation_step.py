@@ -136,6 +136,19 @@ def test_transform_features_adds_visual_normal() -> None:
         NormalEstimationProcessorStep(cameras=["wrist"]).transform_features(features)
 
 
+def test_transform_features_sizes_the_normals_from_the_key_the_estimator_reads() -> None:
+    """RGB estimators size the normals like the RGB, ``depth`` like the depth (here at half resolution)."""
+    features = {
+        PipelineFeatureType.OBSERVATION: {
+            "observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, H, W)),
+            "observation.images.front_depth": PolicyFeature(FeatureType.VISUAL, (1, H // 2, W // 2)),
+        }
+    }
+    for estimator, shape in (("marigold", (3, H, W)), ("dsine", (3, H, W)), ("depth", (3, H // 2, W // 2))):
+        out = NormalEstimationProcessorStep(estimator=estimator, cameras=["front"]).transform_features(features)
+        assert out[PipelineFeatureType.OBSERVATION]["observation.normal"].shape == shape, estimator
+
+
 def test_save_and_reload_in_a_policy_pipeline(view, tmp_path: Path) -> None:
     step = NormalEstimationProcessorStep(estimator="depth", estimator_options={"max_grazing_angle_deg": 80.0},
                                          cameras=["front"], intrinsics=intrinsics_from_fovy(H, W, 50.0).tolist())

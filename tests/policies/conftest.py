@@ -70,8 +70,13 @@ def make_dataset(
     with_depth: bool = False,
     n_episodes: int = N_EPISODES,
     n_frames: int = N_FRAMES,
+    extra_cameras: dict[str, int] | None = None,
 ):
-    """Write and finalize a small image-only LeRobotDataset at ``root`` (which must not exist)."""
+    """Write and finalize a small image-only LeRobotDataset at ``root`` (which must not exist).
+
+    ``extra_cameras`` ({name: size}) adds more RGB cameras (no depth, no normals), each showing the
+    main camera's frame resampled to its own size.
+    """
     from lerobot.datasets import LeRobotDataset
 
     image = {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]}
@@ -88,6 +93,9 @@ def make_dataset(
             "shape": (size, size, 1),
             "names": ["height", "width", "channels"],
         }
+    extra_cameras = dict(extra_cameras or {})
+    for name, extra_size in extra_cameras.items():
+        features[f"observation.images.{name}"] = {**image, "shape": (extra_size, extra_size, 3)}
     ds = LeRobotDataset.create(
         repo_id="local/visuo_normal_test", fps=10, features=features, root=root, use_videos=False
     )
@@ -104,6 +112,9 @@ def make_dataset(
                 frame[normal_key] = enc
             if with_depth:
                 frame[f"observation.images.{camera}_depth"] = depth_mm(size, t)
+            for name, extra_size in extra_cameras.items():
+                pick = np.arange(extra_size) * size // extra_size  # nearest-neighbour resampling
+                frame[f"observation.images.{name}"] = np.ascontiguousarray(rgb[pick][:, pick])
             ds.add_frame(frame)
         ds.save_episode()
     ds.finalize()

@@ -2,6 +2,14 @@
 
 ResNet-18 encoders over RGB and/or surface normals (fusion ``rgb`` | ``normal`` | ``early`` | ``late``),
 features fed to a BAKU-style causal transformer that predicts action chunks, trained with MSE.
+
+Live normals: when the inputs lack the normal key and ``normal_estimator`` is set, the policy's
+``normal_estimation`` step makes the normals from one camera, and the key it reads is whatever the
+registered estimator class needs (``ESTIMATOR_REGISTRY[name].requires_depth``): the camera's depth
+``observation.images.<camera>_depth`` for ``depth``, its RGB ``observation.images.<camera>`` for the
+learned RGB estimators (``dsine``, ``marigold``, any registered later). The derived normal feature
+takes its (H, W) from that key (:attr:`VisuoNormalConfig.normal_source_key`), so RGB-only datasets
+work with RGB estimators, and a missing input is refused up front naming the key and the fix.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from typing import Any
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY, NormalEstimator, available_estimators
 from lerobot_normals.optim import FusedAdamWConfig
 
 FUSION_MODES = ("rgb", "normal", "early", "late")
@@ -62,9 +71,10 @@ class VisuoNormalConfig(PreTrainedConfig):
         freeze_encoder: keep encoders frozen and in eval mode (BatchNorm statistics frozen too).
         channels_last: run frozen encoders in channels-last memory format (faster on a CPU); trained
             encoders stay contiguous, since LeRobot saves their optimizer state with safetensors.
-        normal_estimator: estimator run live when a frame arrives without normals (e.g. ``"depth"``, which
-            needs ``observation.images.<camera>_depth``); None turns live estimation off. The
-            ``normal_estimator_*`` fields configure it (depth unit "mm" | "m", vertical FOV, 3x3 intrinsics).
+        normal_estimator: registered estimator run live when a frame arrives without normals: ``"depth"``
+            reads ``observation.images.<camera>_depth``, RGB estimators (``"dsine"``, ``"marigold"``) read
+            ``observation.images.<camera>``; None turns live estimation off. The ``normal_estimator_*``
+            fields configure it (its options, depth unit "mm" | "m", vertical FOV, 3x3 intrinsics).
         feature_cache: cache frozen-encoder features by dataset frame ``index`` during training.
         random_shift_pad: DrQ/BAKU-style random shift (pixels of replicate padding) applied identically to
             RGB and normals during training; 0 = off. Turns the feature cache off.
@@ -207,6 +217,37 @@ class VisuoNormalConfig(PreTrainedConfig):
         return None if cam is None else OBS_IMAGES_PREFIX + cam + DEPTH_SUFFIX
 
     @property
+    def normal_estimator_class(self) -> type[NormalEstimator] | None:
+        """The registered class of ``normal_estimator`` (None when live estimation is off).
+
+        Raises a ValueError naming the registered estimators when the name is unknown.
+        """
+        if self.normal_estimator is None:
+            return None
+        cls = ESTIMATOR_REGISTRY.get(self.normal_estimator)
+        if cls is None:
+            raise ValueError(
+                f"normal_estimator={self.normal_estimator!r} is not a registered normal estimator; registered: "
+                f"{available_estimators()} (register your own with lerobot_normals.normals.estimators."
+                "register_estimator before building the policy)"
+            )
+        return cls
+
+    @property
+    def normal_source_key(self) -> str | None:
+        """The observation key the live ``normal_estimator`` reads for the policy's camera.
+
+        The camera's depth (``observation.images.<camera>_depth``) when the estimator class says
+        ``requires_depth``, its RGB (``observation.images.<camera>``) otherwise. None when live
+        estimation is off or the camera is the legacy ``observation.image`` (no camera name).
+        """
+        cls = self.normal_estimator_class
+        cam = self.camera_name
+        if cls is None or cam is None:
+            return None
+        return self.depth_key if cls.requires_depth else OBS_IMAGES_PREFIX + cam
+
+    @property
     def normal_key(self) -> str:
         """``observation.normal.<camera>`` if declared, else ``observation.normal``."""
         cam = self.camera_name
@@ -232,14 +273,12 @@ class VisuoNormalConfig(PreTrainedConfig):
                 raise ValueError(
                     f"visuo_normal fusion={self.fusion!r} needs normals '{self.normal_key}' "
                     f"(or '{OBS_NORMAL}.<camera>'), which the inputs lack; annotate the dataset with "
-                    "`lerobot-normals annotate` or set --policy.normal_estimator=depth. "
+                    "`lerobot-normals annotate` or estimate them live with --policy.normal_estimator=<name> "
+                    f"(registered: {available_estimators()}; 'depth' needs "
+                    f"'{OBS_IMAGES_PREFIX}<camera>{DEPTH_SUFFIX}', the others read the RGB camera). "
                     f"Input features: {have}"
                 )
-            if self.normal_estimator == "depth" and self.depth_key not in self.input_features:
-                raise ValueError(
-                    f"normal_estimator='depth' needs the depth camera '{self.depth_key}' to estimate "
-                    f"'{self.normal_key}'; input features: {have}"
-                )
+            self._validate_normal_source(have)
         if self.action_feature is None:
             raise ValueError(
                 f"visuo_normal needs an 'action' output feature; outputs: {sorted(self.output_features)}"
@@ -250,6 +289,48 @@ class VisuoNormalConfig(PreTrainedConfig):
             shape = tuple(self.input_features[key].shape)
             if len(shape) != 3 or shape[0] != 3:
                 raise ValueError(f"{key}: expected a (3, H, W) visual feature, got shape {shape}")
+
+    def _validate_normal_source(self, have: list[str]) -> None:
+        """The live estimator's input is declared, is the right kind of image and fits the RGB camera."""
+        cls = self.normal_estimator_class
+        source = self.normal_source_key
+        if source is None:
+            raise ValueError(
+                f"normal_estimator={self.normal_estimator!r}: live normal estimation needs a camera named "
+                f"'{OBS_IMAGES_PREFIX}<camera>', but the policy's camera is {self.rgb_key!r}; rename it with "
+                f'--rename_map=\'{{"{self.rgb_key}": "{OBS_IMAGES_PREFIX}{self.camera}"}}\'. '
+                f"Input features: {have}"
+            )
+        if source not in self.input_features:
+            if cls.requires_depth:
+                fix = (
+                    "record the camera's depth (LeRobot 0.6 depth feature), or estimate normals from RGB "
+                    f"with an estimator that needs none (--policy.normal_estimator=<one of "
+                    f"{[n for n, c in sorted(ESTIMATOR_REGISTRY.items()) if not c.requires_depth]}>)"
+                )
+                what = "the depth camera"
+            else:
+                fix = f"choose the camera with --policy.camera=<name>; RGB cameras: {rgb_camera_keys(self.input_features)}"
+                what = "the RGB camera"
+            raise ValueError(
+                f"normal_estimator={self.normal_estimator!r} reads {what} '{source}' to estimate "
+                f"'{self.normal_key}', which the inputs lack; {fix}. Input features: {have}"
+            )
+        shape = tuple(self.input_features[source].shape)
+        channels = 1 if cls.requires_depth else 3
+        if len(shape) != 3 or shape[0] != channels:
+            raise ValueError(
+                f"{source}: normal_estimator={self.normal_estimator!r} expected a ({channels}, H, W) "
+                f"{'depth' if cls.requires_depth else 'RGB'} feature, got shape {shape}"
+            )
+        if self.uses_rgb and self.rgb_key is not None and self.rgb_key != source:
+            rgb_hw = tuple(self.input_features[self.rgb_key].shape[-2:])
+            if rgb_hw != shape[-2:]:
+                raise ValueError(
+                    f"fusion={self.fusion!r} pairs each RGB frame with its normals, but {self.rgb_key} is "
+                    f"{rgb_hw} (H, W) and {source}, which normal_estimator={self.normal_estimator!r} reads, "
+                    f"is {shape[-2:]}; give them the same resolution, or use an RGB estimator"
+                )
 
     # ---- presets -------------------------------------------------------------------------------------
 

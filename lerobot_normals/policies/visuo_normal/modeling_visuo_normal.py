@@ -403,10 +403,11 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         if config.uses_normals and config.normal_key not in config.input_features:
-            # Derived key produced live by the normal-estimation processor step (same shape as the RGB).
+            # Derived key produced live by the normal-estimation processor step, at the resolution of the
+            # key its estimator reads (RGB for RGB estimators, depth for "depth"; validated above).
             from lerobot.configs import FeatureType, PolicyFeature
 
-            shape = tuple(config.input_features[config.depth_key].shape[-2:])
+            shape = tuple(config.input_features[config.normal_source_key].shape[-2:])
             config.input_features[config.normal_key] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(3, *shape)
             )
