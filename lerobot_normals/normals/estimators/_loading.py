@@ -21,6 +21,9 @@ __all__ = ["WeightsDownloadError", "offline_errors", "download_error", "cuda_to_
 class WeightsDownloadError(RuntimeError):
     """A learned estimator's weights (or code) could not be fetched; the message says how to get them."""
 
+    # tracebacks name it by its public import path, not this private module
+    __module__ = "lerobot_normals.normals.estimators"
+
 
 def offline_errors() -> tuple[type[BaseException], ...]:
     """Exception types that mean "could not download" (network down, offline mode, missing cache)."""

@@ -1,0 +1,145 @@
+"""The real ``lerobot-train`` CLI on an RGB-only dataset with a live learned (RGB) normal estimator.
+
+An RGB-only dataset (one camera ``high``, no depth, no stored normals) is what a learned estimator is
+for. Trained with the tiny random-weight Marigold pipeline behind the real ``marigold`` estimator
+(tests/conftest.py), saved, then reloaded through LeRobot's ``from_pretrained`` and its saved
+processors: the reloaded preprocessor must make the normals from the RGB exactly as the estimator
+does, and the policy must act on them. Offline, DSINE (fetched by torch.hub) must fail with its
+download instructions, and the ``depth`` estimator must name the missing depth key; neither may end
+in a KeyError.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import ACTION_DIM, make_dataset
+from visuo_normal_helpers import first_frames
+
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+SIZE = 32
+SMALL = [
+    "--policy.dim_model=64",
+    "--policy.n_layers=1",
+    "--policy.dim_feedforward=128",
+    "--policy.late_fusion_hidden_dim=64",
+    "--policy.action_head_hidden_dim=64",
+]
+
+
+def _train(data_root: Path, out: Path, *flags: str, torch_home: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "TORCH_HOME": str(torch_home)}
+    argv = [
+        str(LEROBOT_TRAIN),
+        "--policy.type=visuo_normal",
+        "--policy.fusion=late",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--dataset.repo_id=local/visuo_normal_test",
+        f"--dataset.root={data_root}",
+        "--dataset.video_backend=pyav",
+        "--num_workers=0",
+        "--batch_size=2",
+        "--steps=2",
+        "--save_freq=2",
+        "--log_freq=1",
+        "--wandb.enable=false",
+        f"--output_dir={out}",
+        *SMALL,
+        *flags,
+    ]
+    return subprocess.run(argv, cwd=out.parent, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def rgb_only(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("vn_rgb_only") / "data"
+    make_dataset(root, camera="high", size=SIZE, with_normals=False, n_episodes=1, n_frames=6)
+    return root
+
+
+def test_lerobot_train_with_a_learned_estimator_on_rgb_only_data_then_reload(
+    rgb_only, tmp_path, tiny_marigold_options
+):
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_normals.normals import intrinsics_from_assumed_fov, make_estimator
+    from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalPolicy
+
+    out = tmp_path / "run"
+    proc = _train(
+        rgb_only,
+        out,
+        "--policy.normal_estimator=marigold",
+        f"--policy.normal_estimator_options={json.dumps(tiny_marigold_options)}",
+        torch_home=tmp_path / "torch",
+    )
+    assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    saved = json.loads((ckpt / "config.json").read_text())
+    assert saved["normal_estimator"] == "marigold"
+    assert saved["input_features"]["observation.normal"]["shape"] == [3, SIZE, SIZE]
+    steps = json.loads((ckpt / "policy_preprocessor.json").read_text())["steps"]
+    step = next(s for s in steps if s.get("registry_name") == "normal_estimation")
+    assert step["config"]["estimator"] == "marigold" and step["config"]["cameras"] == ["high"]
+    assert step["config"]["estimator_options"] == tiny_marigold_options
+
+    # reload the way lerobot-eval / lerobot-rollout do: the plugin registers its steps when LeRobot imports
+    # it, then the policy and its saved processors are loaded
+    import lerobot_policy_normals  # noqa: F401
+
+    policy = VisuoNormalPolicy.from_pretrained(ckpt)
+    policy.eval()
+    pre, post = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(ckpt),
+        preprocessor_overrides={"device_processor": {"device": "cpu"}},
+    )
+    assert policy.config.normal_source_key == "observation.images.high"
+    raw = first_frames(LeRobotDataset("local/visuo_normal_test", root=rgb_only), n=2)
+    batch = pre(dict(raw))
+    est = make_estimator("marigold", **tiny_marigold_options)
+    expected, _ = est(raw["observation.images.high"].float(), None, intrinsics_from_assumed_fov(SIZE, SIZE))
+    torch.testing.assert_close(batch["observation.normal"], expected, atol=1e-5, rtol=0)
+    assert torch.linalg.vector_norm(batch["observation.normal"], dim=1).sub(1).abs().max() < 1e-4
+    action = post(policy.select_action(batch))
+    assert action.shape == (2, ACTION_DIM) and torch.isfinite(action).all()
+
+
+@pytest.mark.parametrize(
+    ("estimator", "message"),
+    [
+        (
+            "dsine",
+            r"could not load DSINE from torch\.hub repo 'hugoycj/DSINE-hub': the download failed.*\n"
+            r".*\n  python -c \"import torch; torch\.hub\.load\('hugoycj/DSINE-hub', 'DSINE', trust_repo=True\)\"",
+        ),
+        pytest.param(
+            "depth",
+            r"ValueError: normal_estimator='depth' reads the depth camera 'observation\.images\.high_depth' "
+            r"to estimate 'observation\.normal', which the inputs lack; record the camera's depth",
+            marks=pytest.mark.slow,  # the same refusal is checked in-process by test_visuo_normal_live_estimators
+        ),
+    ],
+)
+def test_lerobot_train_offline_or_without_depth_fails_with_a_clear_message(
+    rgb_only, tmp_path, estimator, message
+):
+    import re
+
+    proc = _train(
+        rgb_only, tmp_path / "run", f"--policy.normal_estimator={estimator}", torch_home=tmp_path / "torch"
+    )
+    assert proc.returncode != 0
+    assert "KeyError" not in proc.stderr, proc.stderr[-4000:]
+    # the message is the error the run ends with (after the traceback), not buried in it
+    tail = proc.stderr[proc.stderr.rfind("Traceback (most recent call last)") :]
+    assert re.search(message, tail), proc.stderr[-4000:]
+    assert not (tmp_path / "run" / "checkpoints").exists()
