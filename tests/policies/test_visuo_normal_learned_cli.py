@@ -6,7 +6,8 @@ for. Trained with the tiny random-weight Marigold pipeline behind the real ``mar
 processors: the reloaded preprocessor must make the normals from the RGB exactly as the estimator
 does, and the policy must act on them. Offline, DSINE (fetched by torch.hub) must fail with its
 download instructions, and the ``depth`` estimator must name the missing depth key; neither may end
-in a KeyError.
+in a KeyError. ``lerobot-eval`` runs a saved policy whose only source of normals is its learned
+estimator, in the sim suite with the env's rendered normals turned off.
 """
 
 from __future__ import annotations
@@ -143,3 +144,55 @@ def test_lerobot_train_offline_or_without_depth_fails_with_a_clear_message(
     tail = proc.stderr[proc.stderr.rfind("Traceback (most recent call last)") :]
     assert re.search(message, tail), proc.stderr[-4000:]
     assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("estimator", ["marigold", pytest.param("dsine", marks=pytest.mark.slow)])
+def test_lerobot_eval_in_sim_with_a_learned_estimator(tmp_path, request, estimator):
+    """lerobot-eval on xarm_insertion with its rendered normals off (``--env.normals=false``): the policy
+    needs ``observation.normal``, which only the saved learned estimator can then make, from the RGB."""
+    env_configs = pytest.importorskip("lerobot_normals.envs.configs")
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+    options = request.getfixturevalue(f"tiny_{estimator}_options")
+    cfg = VisuoNormalConfig(
+        fusion="late",
+        normal_estimator=estimator,
+        normal_estimator_options=options,
+        device="cpu",
+        push_to_hub=False,
+        dim_model=64,
+        n_layers=1,
+        dim_feedforward=128,
+        late_fusion_hidden_dim=64,
+    )
+    env_cfg = env_configs.XArmInsertionEnvConfig(episode_length=3, normals=False)
+    assert "normal" not in env_cfg.features  # the env gives RGB and depth only
+    policy = make_policy(cfg, env_cfg=env_cfg)
+    assert cfg.normal_source_key == "observation.images.wrist"
+    pre, post = make_pre_post_processors(cfg)
+    for obj in (policy, pre, post):
+        obj.save_pretrained(tmp_path / "model")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+    proc = subprocess.run(
+        [
+            str(LEROBOT_TRAIN.with_name("lerobot-eval")),
+            f"--policy.path={tmp_path / 'model'}",
+            "--env.type=xarm_insertion",
+            "--env.episode_length=3",
+            "--env.normals=false",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            "--policy.device=cpu",
+            f"--output_dir={tmp_path / 'eval'}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-6000:]
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
