@@ -14,13 +14,20 @@ from lerobot_normals.robots.xarm import XArm, XArmConfig
 from lerobot_normals.teleoperators import XArmExpertTeleop, XArmExpertTeleopConfig
 
 
-def record_sim_dataset(root: Path, n_frames: int = 24, seed: int = 0) -> LeRobotDataset:
-    robot = XArm(XArmConfig(backend="sim", sim_seed=seed, calibration_dir=root.parent / "calib"))
+def record_sim_dataset(
+    root: Path, n_frames: int = 24, seed: int = 0, use_depth: bool | None = None
+) -> LeRobotDataset:
+    """``use_depth=False`` records an RGB-only wrist camera (the robot's ``--robot.use_depth=false``)."""
+    robot = XArm(
+        XArmConfig(backend="sim", sim_seed=seed, calibration_dir=root.parent / "calib", use_depth=use_depth)
+    )
     features = {
         **hw_to_dataset_features(robot.action_features, "action", use_video=False),
         **hw_to_dataset_features(robot.observation_features, "observation", use_video=False),
     }
-    ds = LeRobotDataset.create("local/xarm_sim_tiny", fps=6, root=root, robot_type="xarm", features=features, use_videos=False)
+    ds = LeRobotDataset.create(
+        "local/xarm_sim_tiny", fps=6, root=root, robot_type="xarm", features=features, use_videos=False
+    )
     teleop = XArmExpertTeleop(XArmExpertTeleopConfig())
     teleop.connect()
     robot.connect()
@@ -43,12 +50,13 @@ def record_sim_dataset(root: Path, n_frames: int = 24, seed: int = 0) -> LeRobot
     return LeRobotDataset("local/xarm_sim_tiny", root=root)
 
 
-def tiny_policy_kwargs(intrinsics) -> dict:
-    """visuo_normal, late fusion, live normals from the sim's metric depth; small transformer."""
+def tiny_policy_kwargs(intrinsics, estimator: str = "depth", estimator_options: dict | None = None) -> dict:
+    """visuo_normal, late fusion, live normals (default: from the sim's metric depth); small transformer."""
     return dict(
         fusion="late",
         camera="wrist",
-        normal_estimator="depth",
+        normal_estimator=estimator,
+        normal_estimator_options=dict(estimator_options or {}),
         normal_estimator_depth_unit="m",
         normal_estimator_intrinsics=[[float(v) for v in row] for row in intrinsics],
         dim_model=64,
@@ -64,13 +72,16 @@ def tiny_policy_kwargs(intrinsics) -> dict:
     )
 
 
-def make_policy_dir(dataset: LeRobotDataset, out: Path, intrinsics) -> Path:
-    """Save an (untrained) visuo_normal policy + its processors the way lerobot-train would."""
+def make_policy_dir(dataset: LeRobotDataset, out: Path, intrinsics, **estimator) -> Path:
+    """Save an (untrained) visuo_normal policy + its processors the way lerobot-train would.
+
+    ``estimator`` (``estimator=``, ``estimator_options=``) picks the live normal estimator (default depth).
+    """
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 
-    cfg = VisuoNormalConfig(**tiny_policy_kwargs(intrinsics))
+    cfg = VisuoNormalConfig(**tiny_policy_kwargs(intrinsics, **estimator))
     policy = make_policy(cfg, ds_meta=dataset.meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
     out.mkdir(parents=True, exist_ok=True)
