@@ -567,7 +567,6 @@ def annotate(cfg: AnnotateConfig) -> Path:
     from lerobot_normals.transforms import NormalAnnotator
 
     plan = plan_annotation(cfg)
-    resumed = _prepare_output(plan)
     annotator = NormalAnnotator(
         estimator=cfg.estimator,
         estimator_options=cfg.estimator_options,
@@ -575,6 +574,8 @@ def annotate(cfg: AnnotateConfig) -> Path:
         intrinsics=cfg.intrinsics,
         fovy_deg=cfg.fovy_deg,
     )
+    annotator.estimator.load()  # a learned estimator's missing weights fail here, before any output
+    resumed = _prepare_output(plan)
     import pyarrow.parquet as pq
 
     todo, done_frames = [], 0
@@ -623,9 +624,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     argv = list(sys.argv[1:] if argv is None else argv)
     cfg = draccus.parse(AnnotateConfig, args=argv)
+    from lerobot_normals.normals.estimators import WeightsDownloadError
+
     try:
         annotate(cfg)
-    except ValueError as err:
+    except (ValueError, WeightsDownloadError) as err:  # bad input, or a learned estimator's weights offline
         print(f"lerobot-normals annotate: error: {err}", file=sys.stderr)
         return 2
     return 0

@@ -298,3 +298,46 @@ def test_rgb_estimator_reads_video_frames(video_source: Path, tmp_path: Path) ->
             assert angular_error_deg(stored, expected).max() < 0.5  # 8-bit PNG quantisation only
     finally:
         ESTIMATOR_REGISTRY.pop("test_colour", None)
+
+
+@pytest.fixture(scope="module")
+def rgb_only_source(tmp_path_factory, views) -> Path:
+    """An RGB-only dataset (no depth): what a learned estimator annotates."""
+    return build_dataset(tmp_path_factory.mktemp("rgb_only") / "ds", views[:4], episodes=2, depth=False)
+
+
+def test_learned_estimator_annotates_an_rgb_only_dataset(rgb_only_source: Path, tmp_path: Path,
+                                                         tiny_marigold_options) -> None:
+    """The real ``marigold`` estimator (tiny random weights): the stored normals are its output on each frame."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.normals import make_estimator
+
+    out = tmp_path / "out"
+    argv = [a for a in args(rgb_only_source, out) if not a.startswith(("--estimator", "--fovy_deg", "--batch_size"))]
+    # one frame per estimator call, so each frame gets the noise a single call gives it (seeded per call)
+    assert annotate_mod.main([*argv, "--estimator=marigold", f"--estimator_options={json.dumps(tiny_marigold_options)}",
+                              "--batch_size=1"]) == 0
+    ds = LeRobotDataset("test/normals_src_normals", root=out)
+    assert ds.meta.features["observation.normal"]["info"]["estimator"] == "marigold"
+    assert ds.meta.features["observation.normal"]["info"]["source_camera"] == "observation.images.front"
+    src = LeRobotDataset("test/normals_src", root=rgb_only_source)
+    est = make_estimator("marigold", **tiny_marigold_options)
+    for i in range(len(ds)):
+        expected, _ = est(src[i]["observation.images.front"][None].float())
+        stored, valid = decode_normals(ds[i]["observation.normal"][None])
+        assert stored.shape == (1, 3, H, W) and valid.all()
+        assert angular_error_deg(stored, expected).max() < PNG_BOUND_DEG  # 8-bit PNG storage only
+
+
+def test_learned_estimator_offline_is_one_clear_error_before_any_output(rgb_only_source: Path, tmp_path: Path,
+                                                                        monkeypatch, capsys) -> None:
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))  # an empty torch.hub cache
+    out = tmp_path / "out"
+    argv = [a for a in args(rgb_only_source, out) if not a.startswith(("--estimator", "--fovy_deg"))]
+    assert annotate_mod.main([*argv, "--estimator=dsine", "--estimator_options={device: cpu}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lerobot-normals annotate: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'")
+    assert "torch.hub.load('hugoycj/DSINE-hub', 'DSINE', trust_repo=True)" in err
+    assert "Traceback" not in err and "KeyError" not in err
+    assert not out.exists(), "a missing download must fail before anything is written"
