@@ -143,9 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     argv = list(sys.argv[1:] if argv is None else argv)
     cfg = draccus.parse(PretrainConfig, args=argv)
+    from lerobot_normals.normals.estimators import WeightsDownloadError
+
     try:
         path = run(cfg)
-    except (ValueError, FileExistsError, FileNotFoundError) as err:
+    except (ValueError, FileExistsError, FileNotFoundError, WeightsDownloadError) as err:
         print(f"lerobot-normals pretrain: error: {err}", file=sys.stderr)
         return 2
     print(path)

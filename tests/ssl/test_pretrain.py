@@ -205,3 +205,46 @@ def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
     assert json.loads((out / "pretrain_config.json").read_text())["method_options"]["window"] == 3
     cfg = VisuoNormalConfig(fusion="rgb", encoder_init="path", rgb_encoder_path=str(out / ENCODER_FILE))
     VisuoNormalEncoder(cfg)  # loads
+
+
+@pytest.fixture(scope="module")
+def rgb_only_root(tmp_path_factory, make_dataset):
+    """One RGB camera ``high``, no depth, no stored normals: normals can only come from an RGB estimator."""
+    root = tmp_path_factory.mktemp("ssl_rgb") / "data"
+    make_dataset(root, camera="high", with_normals=False, n_episodes=2, n_frames=6, size=32)
+    return root
+
+
+def test_learned_estimator_gives_the_normals_of_an_rgb_only_dataset(rgb_only_root, tiny_marigold_options):
+    from lerobot_normals.normals import encode_normals, make_estimator
+
+    ds = _dataset(rgb_only_root)
+    frames = load_frames(ds, "early", estimator="marigold", estimator_options=tiny_marigold_options)
+    assert len(frames) == 12 and frames.image_size == (32, 32)
+    # one estimator call over every frame (the loader's batch holds them all), as load_frames makes it
+    rgb = torch.stack([ds[i]["observation.images.high"] for i in range(len(ds))])
+    expected, valid = make_estimator("marigold", **tiny_marigold_options)(rgb)
+    assert valid.all()
+    assert torch.equal(frames.normals, encode_normals(expected))
+    with pytest.raises(ValueError, match=r"no feature \['observation.images.high_depth'\] needed by the 'depth' "
+                                         r"estimator for camera 'high'"):
+        load_frames(ds, "normal", estimator="depth")
+
+
+def test_cli_pretrains_on_learned_normals_and_offline_is_one_clear_error(tmp_path, rgb_only_root, capsys,
+                                                                       monkeypatch, tiny_marigold_options):
+    base = [f"--dataset.root={rgb_only_root}", "--modality=normal", *TINY]
+    out = tmp_path / "marigold"
+    assert cli.main([*base, "--normal_estimator=marigold",
+                     f"--normal_estimator_options={json.dumps(tiny_marigold_options)}", f"--output_dir={out}"]) == 0
+    assert read_encoder_metadata(out / ENCODER_FILE)["modality"] == "normal"
+    capsys.readouterr()
+
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))  # an empty torch.hub cache
+    offline = tmp_path / "dsine"
+    assert cli.main([*base, "--normal_estimator=dsine", "--normal_estimator_options={device: cpu}",
+                     f"--output_dir={offline}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lerobot-normals pretrain: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'")
+    assert "torch.hub.load('hugoycj/DSINE-hub', 'DSINE', trust_repo=True)" in err and "Traceback" not in err
+    assert not offline.exists()
