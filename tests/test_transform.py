@@ -138,3 +138,20 @@ def test_item_transform_without_dataset() -> None:
     depth = torch.full((1, 8, 10), 2.0)  # fronto-parallel wall, metres
     out = tf({"observation.images.cam": torch.rand(3, 8, 10), "observation.images.cam_depth": depth})
     torch.testing.assert_close(out["observation.normal"], torch.tensor([0.0, 0.0, -1.0]).view(3, 1, 1).expand(3, 8, 10))
+
+
+def test_normal_features_take_their_size_from_the_key_the_estimator_reads() -> None:
+    """A depth-only camera (no RGB key) is sized from its depth, an RGB estimator from the RGB."""
+    from types import SimpleNamespace
+
+    features = {
+        "observation.images.tof_depth": {"dtype": "image", "shape": (20, 28, 1)},
+        "observation.images.front": {"dtype": "image", "shape": (H, W, 3)},
+    }
+    meta = SimpleNamespace(features=features, depth_keys=["observation.images.tof_depth"],
+                           camera_keys=sorted(features))
+    dataset = SimpleNamespace(meta=meta, repo_id="test/fake", depth_output_unit="m")
+    depth = NormalEstimationTransform(dataset, estimator="depth", cameras=["tof"])
+    assert depth.normal_features()["observation.normal"]["shape"] == (20, 28, 3)
+    rgb = NormalEstimationTransform(dataset, estimator="marigold", cameras=["front"])
+    assert rgb.normal_features()["observation.normal"]["shape"] == (H, W, 3)
