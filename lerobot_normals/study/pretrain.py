@@ -5,7 +5,8 @@ pretrain``, one per encoder the fusion has (rgb: RGB; normal: normals; early: th
 late: an RGB and a normal one), with the cell's seed, so seeds vary the pretraining too. One method
 pretrains them all, or each modality its own (``--train.pretrain_by_modality='{rgb: dynamo}'``: the
 paper's DynaMo for RGB beside BYOL for normals). Normals are
-recomputed with the study's estimator from the wrist depth, as the policy computes its own, and the
+recomputed with the study's estimator (from the wrist depth for ``depth``, from the wrist RGB for a
+learned one), as the policy computes its own, and the
 augmented rows replace the green background in every view, as their policy training does. Encoders
 are shared by the cells that need the same one (rgb and late fusion share the RGB encoder), kept in
 ``<work_dir>/pretrain/`` and reused when their settings match; a killed pretraining resumes.

@@ -200,7 +200,7 @@ def ensure_trained(
             shutil.rmtree(run_dir)
         encoders = ensure_pretrained(cell, work_dir, dataset_root, s) if s.pretrain else None
         argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders)
-    spec = {"argv": argv, "normals_from_depth": cell.fusion != "rgb"}
+    spec = {"argv": argv, "recompute_normals": cell.fusion != "rgb"}
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"
     spec_path.write_text(json.dumps(spec, indent=2))

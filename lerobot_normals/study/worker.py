@@ -9,11 +9,13 @@ augmentation is the policy's own ``--policy.greenscreen_p``), with one study hoo
 processor factory (``make_pre_post_processors``), which no CLI flag of the ``visuo_normal`` policy
 offers yet:
 
-- ``normals_from_depth``: make the live ``normal_estimation`` step *recompute* the normals from the
-  wrist depth (``overwrite=True``) during training too, so train and eval normals come from the same
-  estimator on the same (fisheye) depth. The env gives only RGB + depth, so at eval the normals are
-  necessarily estimated live; the normals stored by ``generate`` come from the pinhole render and
-  differ from those by ~10 deg on average.
+- ``recompute_normals``: make the live ``normal_estimation`` step *recompute* the normals
+  (``overwrite=True``) during training too, with the cell's estimator on what it reads (the wrist
+  depth for ``depth``, the wrist RGB for a learned estimator such as ``dsine`` or ``marigold``), so
+  train and eval normals come from the same estimator on the same input. At eval the normals are
+  estimated live; the normals stored by ``generate`` come from the pinhole render and differ from
+  the ``depth`` estimate on the (fisheye) depth by ~10 deg on average.
+  (Spec files written before the rename call it ``normals_from_depth``; both are read.)
 
 Evaluation uses LeRobot's eval loop (``lerobot_eval.eval_policy_all``) on the ``xarm_insertion``
 env with the checkpoint's saved processors; only the depth unit of the live estimator is switched to
@@ -30,14 +32,14 @@ from typing import Any
 __all__ = ["main", "run_train", "run_eval"]
 
 
-def _patch_processor_factory(module: Any, normals_from_depth: bool) -> None:
+def _patch_processor_factory(module: Any, recompute_normals: bool) -> None:
     original = module.make_pre_post_processors
 
     def make_pre_post_processors(*args: Any, **kwargs: Any):
         pre, post = original(*args, **kwargs)
         from lerobot_normals.processor import NormalEstimationProcessorStep
 
-        if normals_from_depth:
+        if recompute_normals:
             for step in pre.steps:
                 if isinstance(step, NormalEstimationProcessorStep) and not step.overwrite:
                     step.overwrite = True
@@ -54,7 +56,9 @@ def run_train(spec: dict[str, Any]) -> None:
     lerobot_normals.register_all()
     from lerobot.scripts import lerobot_train
 
-    _patch_processor_factory(lerobot_train, bool(spec.get("normals_from_depth")))
+    _patch_processor_factory(
+        lerobot_train, bool(spec.get("recompute_normals", spec.get("normals_from_depth")))
+    )
     sys.argv = ["lerobot-train", *spec["argv"]]
     lerobot_train.main()
 

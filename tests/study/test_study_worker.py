@@ -40,7 +40,7 @@ def test_hook_makes_training_recompute_normals_from_depth() -> None:
     module = types.SimpleNamespace(make_pre_post_processors=lambda cfg: make_visuo_normal_pre_post_processors(cfg))
     plain, _ = module.make_pre_post_processors(_config())
     assert _estimator(plain).overwrite is False
-    _patch_processor_factory(module, normals_from_depth=True)
+    _patch_processor_factory(module, recompute_normals=True)
     pre, _ = module.make_pre_post_processors(_config())
     assert _estimator(pre).overwrite is True and _estimator(pre).get_config()["overwrite"] is True
     # the rebuilt step still estimates: a frame with stored normals gets them replaced
@@ -50,6 +50,43 @@ def test_hook_makes_training_recompute_normals_from_depth() -> None:
     obs = {"observation.images.wrist_depth": depth, "observation.normal": torch.zeros(1, 3, 32, 32)}
     out = _estimator(pre).observation(obs)
     assert out["observation.normal"][0, 2, 16, 16] < -0.99  # faces the camera: n_z = -1
+
+
+def test_hook_makes_training_recompute_normals_with_a_learned_estimator_from_rgb(
+    tiny_marigold_options,
+) -> None:
+    import torch
+
+    from lerobot_normals.normals import make_estimator
+
+    cfg = _config()
+    cfg.normal_estimator, cfg.normal_estimator_options = "marigold", dict(tiny_marigold_options)
+    module = types.SimpleNamespace(make_pre_post_processors=make_visuo_normal_pre_post_processors)
+    _patch_processor_factory(module, recompute_normals=True)
+    step = _estimator(module.make_pre_post_processors(cfg)[0])
+    assert step.overwrite is True and step.estimator == "marigold"
+    rgb = torch.rand(1, 3, 32, 32)
+    obs = {
+        "observation.images.wrist": rgb,
+        "observation.images.wrist_depth": torch.full((1, 1, 32, 32), 500.0),
+        "observation.normal": torch.zeros(1, 3, 32, 32),
+    }
+    expected, _ = make_estimator("marigold", **tiny_marigold_options)(rgb)
+    torch.testing.assert_close(step.observation(obs)["observation.normal"], expected, atol=1e-5, rtol=0)
+
+
+def test_train_spec_names_the_recompute_hook_and_old_specs_still_work(tmp_path, monkeypatch) -> None:
+    import lerobot_normals.study.worker as worker
+
+    seen = []
+    monkeypatch.setattr(worker, "_patch_processor_factory", lambda module, recompute: seen.append(recompute))
+    import lerobot.scripts.lerobot_train as lerobot_train
+
+    monkeypatch.setattr(lerobot_train, "main", lambda: None)
+    worker.run_train({"argv": [], "recompute_normals": True})
+    worker.run_train({"argv": [], "normals_from_depth": True})  # a spec written before the rename
+    worker.run_train({"argv": []})
+    assert seen == [True, True, False]
 
 
 def test_eval_switches_the_live_estimator_to_metres() -> None:
