@@ -341,3 +341,60 @@ def test_learned_estimator_offline_is_one_clear_error_before_any_output(rgb_only
     assert "torch.hub.load('hugoycj/DSINE-hub', 'DSINE', trust_repo=True)" in err
     assert "Traceback" not in err and "KeyError" not in err
     assert not out.exists(), "a missing download must fail before anything is written"
+
+
+@pytest.fixture(scope="module")
+def two_camera_source(tmp_path_factory, views) -> Path:
+    """``front`` (48x64, with depth) and ``side`` (24x32, RGB only): an RGB-D and an RGB camera."""
+    from lerobot.datasets import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("two_cams") / "ds"
+    image = {"dtype": "image", "names": ["height", "width", "channels"]}
+    features = {
+        "observation.images.front": {**image, "shape": (H, W, 3)},
+        "observation.images.front_depth": {**image, "shape": (H, W, 1), "info": {"is_depth_map": True}},
+        "observation.images.side": {**image, "shape": (H // 2, W // 2, 3)},
+        "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
+        "action": {"dtype": "float32", "shape": (2,), "names": None},
+    }
+    ds = LeRobotDataset.create("test/normals_src", fps=10, features=features, root=root, use_videos=False)
+    for i, v in enumerate(views[:3]):
+        ds.add_frame({"observation.images.front": v.rgb, "observation.images.front_depth": v.depth[..., None],
+                      "observation.images.side": np.ascontiguousarray(v.rgb[::2, ::2]),
+                      "observation.state": np.array([0, i], np.float32), "action": np.zeros(2, np.float32),
+                      "task": "look"})
+    ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def test_learned_estimator_annotates_every_camera_from_its_own_rgb(two_camera_source: Path, tmp_path: Path,
+                                                                    tiny_marigold_options) -> None:
+    """Several cameras, one with depth: each normal key is the estimator on that camera's RGB, at its size."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.normals import make_estimator
+
+    out = tmp_path / "out"
+    argv = [f"--root={two_camera_source}", f"--output_root={out}", "--camera=front,side", "--batch_size=1",
+            "--estimator=marigold", f"--estimator_options={json.dumps(tiny_marigold_options)}"]
+    assert annotate_mod.main(argv) == 0
+    ds = LeRobotDataset("test/normals_src_normals", root=out)
+    src = LeRobotDataset("test/normals_src", root=two_camera_source)
+    est = make_estimator("marigold", **tiny_marigold_options)
+    for cam, hw in (("front", (H, W)), ("side", (H // 2, W // 2))):
+        assert tuple(ds.meta.features[f"observation.normal.{cam}"]["shape"]) == (*hw, 3)
+        for i in range(len(ds)):
+            expected, _ = est(src[i][f"observation.images.{cam}"][None].float())
+            stored, _ = decode_normals(ds[i][f"observation.normal.{cam}"][None])
+            assert angular_error_deg(stored, expected).max() < PNG_BOUND_DEG
+
+
+def test_depth_estimator_on_a_camera_without_depth_names_the_key(two_camera_source: Path, tmp_path: Path,
+                                                                 capsys) -> None:
+    out = tmp_path / "out"
+    argv = [f"--root={two_camera_source}", f"--output_root={out}", "--camera=front,side", "--estimator=depth"]
+    assert annotate_mod.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "needs the depth feature 'observation.images.side_depth' for camera 'side'" in err
+    assert not out.exists()

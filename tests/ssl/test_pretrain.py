@@ -248,3 +248,22 @@ def test_cli_pretrains_on_learned_normals_and_offline_is_one_clear_error(tmp_pat
     assert err.startswith("lerobot-normals pretrain: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'")
     assert "torch.hub.load('hugoycj/DSINE-hub', 'DSINE', trust_repo=True)" in err and "Traceback" not in err
     assert not offline.exists()
+
+
+def test_learned_estimator_reads_the_chosen_camera_s_rgb(tmp_path, make_dataset, tiny_marigold_options):
+    """Two cameras: ``high`` (32 px, RGB-D) and ``wrist`` (48 px, RGB only); normals from the chosen one's RGB."""
+    from lerobot_normals.normals import encode_normals, make_estimator
+
+    root = tmp_path / "multi"
+    make_dataset(root, camera="high", size=32, with_depth=True, with_normals=False, extra_cameras={"wrist": 48},
+                 n_episodes=1, n_frames=4)
+    ds = _dataset(root)
+    options = {"estimator": "marigold", "estimator_options": tiny_marigold_options}
+    with pytest.raises(ValueError, match=r"the dataset has 2 RGB cameras \['high', 'wrist'\]; choose one"):
+        load_frames(ds, "normal", **options)
+    est = make_estimator("marigold", **tiny_marigold_options)
+    for cam, size in (("high", 32), ("wrist", 48)):
+        frames = load_frames(ds, "normal", camera=cam, **options)
+        assert frames.image_size == (size, size)
+        rgb = torch.stack([ds[i][f"observation.images.{cam}"] for i in range(len(ds))])
+        assert torch.equal(frames.normals, encode_normals(est(rgb)[0])), cam
