@@ -302,7 +302,7 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
         meta = self.dataset.meta
         specs = {}
         for cam, key in self.annotator.output_keys(self.cameras or []).items():
-            h, w = meta.features[self.annotator.needed_keys(cam)[0]]["shape"][:2]  # the key the estimator reads
+            h, w = meta.features[self.annotator.needed_keys(cam)[0]]["shape"][:2]  # the key it reads
             specs[key] = {"dtype": "float32", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
         return specs
 

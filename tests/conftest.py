@@ -114,7 +114,7 @@ def build_tiny_marigold(root: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_marigold_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Directory of a tiny random-weight Marigold pipeline: ``make_estimator("marigold", model_id=str(dir))``."""
+    """Directory of a tiny random-weight Marigold normals pipeline (see ``build_tiny_marigold``)."""
     pytest.importorskip("diffusers")
     pytest.importorskip("transformers")
     return build_tiny_marigold(tmp_path_factory.mktemp("marigold"))
@@ -178,7 +178,10 @@ TINY_DSINE_HUBCONF = textwrap.dedent(
 
 @pytest.fixture(scope="session")
 def tiny_dsine_hub_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A local torch.hub repo holding ``TINY_DSINE_HUBCONF``: ``make_estimator("dsine", repo=str(dir), source="local")``."""
+    """A local torch.hub repo holding ``TINY_DSINE_HUBCONF``.
+
+    ``make_estimator("dsine", repo=str(dir), source="local")`` loads it through the real torch.hub path.
+    """
     root = tmp_path_factory.mktemp("dsine_hub")
     (root / "hubconf.py").write_text(TINY_DSINE_HUBCONF)
     return root

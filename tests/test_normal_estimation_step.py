@@ -145,7 +145,9 @@ def test_transform_features_sizes_the_normals_from_the_key_the_estimator_reads()
         }
     }
     for estimator, shape in (("marigold", (3, H, W)), ("dsine", (3, H, W)), ("depth", (3, H // 2, W // 2))):
-        out = NormalEstimationProcessorStep(estimator=estimator, cameras=["front"]).transform_features(features)
+        out = NormalEstimationProcessorStep(estimator=estimator, cameras=["front"]).transform_features(
+            features
+        )
         assert out[PipelineFeatureType.OBSERVATION]["observation.normal"].shape == shape, estimator
 
 

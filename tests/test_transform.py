@@ -148,8 +148,9 @@ def test_normal_features_take_their_size_from_the_key_the_estimator_reads() -> N
         "observation.images.tof_depth": {"dtype": "image", "shape": (20, 28, 1)},
         "observation.images.front": {"dtype": "image", "shape": (H, W, 3)},
     }
-    meta = SimpleNamespace(features=features, depth_keys=["observation.images.tof_depth"],
-                           camera_keys=sorted(features))
+    meta = SimpleNamespace(
+        features=features, depth_keys=["observation.images.tof_depth"], camera_keys=sorted(features)
+    )
     dataset = SimpleNamespace(meta=meta, repo_id="test/fake", depth_output_unit="m")
     depth = NormalEstimationTransform(dataset, estimator="depth", cameras=["tof"])
     assert depth.normal_features()["observation.normal"]["shape"] == (20, 28, 3)

@@ -165,7 +165,7 @@ def load_frames(
         annotate = NormalEstimationTransform(dataset, estimator=estimator, estimator_options=estimator_options,
                                              cameras=[camera], intrinsics=intrinsics, fovy_deg=fovy_deg,
                                              overwrite=True)
-        annotate.annotator.estimator.load()  # a learned estimator's missing weights fail before any frame is read
+        annotate.annotator.estimator.load()  # missing learned weights fail before any frame is read
         out_key = annotate.normal_keys[0]
     total = len(dataset)
     if total == 0:

@@ -120,13 +120,14 @@ def test_lerobot_train_with_a_learned_estimator_on_rgb_only_data_then_reload(
         (
             "dsine",
             r"could not load DSINE from torch\.hub repo 'hugoycj/DSINE-hub': the download failed.*\n"
-            r".*\n  python -c \"import torch; torch\.hub\.load\('hugoycj/DSINE-hub', 'DSINE', trust_repo=True\)\"",
+            r".*\n  python -c \"import torch; "
+            r"torch\.hub\.load\('hugoycj/DSINE-hub', 'DSINE', trust_repo=True\)\"",
         ),
         pytest.param(
             "depth",
             r"ValueError: normal_estimator='depth' reads the depth camera 'observation\.images\.high_depth' "
             r"to estimate 'observation\.normal', which the inputs lack; record the camera's depth",
-            marks=pytest.mark.slow,  # the same refusal is checked in-process by test_visuo_normal_live_estimators
+            marks=pytest.mark.slow,  # checked in-process too, by test_visuo_normal_live_estimators
         ),
     ],
 )

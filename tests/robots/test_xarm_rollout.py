@@ -63,7 +63,7 @@ def test_lerobot_rollout_runs_visuo_normal_on_sim(tmp_path):
 
 @pytest.mark.slow
 def test_lerobot_rollout_with_a_learned_estimator_on_an_rgb_only_robot(tmp_path, tiny_marigold_options):
-    """An RGB-only wrist camera (``--robot.use_depth=false``): the tiny Marigold makes the normals from RGB."""
+    """RGB-only wrist camera (``--robot.use_depth=false``): the tiny Marigold makes the normals from RGB."""
     log = _rollout(tmp_path, use_depth=False, estimator="marigold", estimator_options=tiny_marigold_options)
     inputs = json.loads((tmp_path / "policy" / "config.json").read_text())["input_features"]
     assert "observation.images.wrist_depth" not in inputs and inputs["observation.normal"]["shape"][0] == 3

@@ -306,18 +306,32 @@ def rgb_only_source(tmp_path_factory, views) -> Path:
     return build_dataset(tmp_path_factory.mktemp("rgb_only") / "ds", views[:4], episodes=2, depth=False)
 
 
-def test_learned_estimator_annotates_an_rgb_only_dataset(rgb_only_source: Path, tmp_path: Path,
-                                                         tiny_marigold_options) -> None:
-    """The real ``marigold`` estimator (tiny random weights): the stored normals are its output on each frame."""
+def test_learned_estimator_annotates_an_rgb_only_dataset(
+    rgb_only_source: Path, tmp_path: Path, tiny_marigold_options
+) -> None:
+    """The real ``marigold`` estimator (tiny random weights): the stored normals are its output per frame."""
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_normals.normals import make_estimator
 
     out = tmp_path / "out"
-    argv = [a for a in args(rgb_only_source, out) if not a.startswith(("--estimator", "--fovy_deg", "--batch_size"))]
+    argv = [
+        a
+        for a in args(rgb_only_source, out)
+        if not a.startswith(("--estimator", "--fovy_deg", "--batch_size"))
+    ]
     # one frame per estimator call, so each frame gets the noise a single call gives it (seeded per call)
-    assert annotate_mod.main([*argv, "--estimator=marigold", f"--estimator_options={json.dumps(tiny_marigold_options)}",
-                              "--batch_size=1"]) == 0
+    assert (
+        annotate_mod.main(
+            [
+                *argv,
+                "--estimator=marigold",
+                f"--estimator_options={json.dumps(tiny_marigold_options)}",
+                "--batch_size=1",
+            ]
+        )
+        == 0
+    )
     ds = LeRobotDataset("test/normals_src_normals", root=out)
     assert ds.meta.features["observation.normal"]["info"]["estimator"] == "marigold"
     assert ds.meta.features["observation.normal"]["info"]["source_camera"] == "observation.images.front"
@@ -330,14 +344,17 @@ def test_learned_estimator_annotates_an_rgb_only_dataset(rgb_only_source: Path, 
         assert angular_error_deg(stored, expected).max() < PNG_BOUND_DEG  # 8-bit PNG storage only
 
 
-def test_learned_estimator_offline_is_one_clear_error_before_any_output(rgb_only_source: Path, tmp_path: Path,
-                                                                        monkeypatch, capsys) -> None:
+def test_learned_estimator_offline_is_one_clear_error_before_any_output(
+    rgb_only_source: Path, tmp_path: Path, monkeypatch, capsys
+) -> None:
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))  # an empty torch.hub cache
     out = tmp_path / "out"
     argv = [a for a in args(rgb_only_source, out) if not a.startswith(("--estimator", "--fovy_deg"))]
     assert annotate_mod.main([*argv, "--estimator=dsine", "--estimator_options={device: cpu}"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("lerobot-normals annotate: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'")
+    assert err.startswith(
+        "lerobot-normals annotate: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'"
+    )
     assert "torch.hub.load('hugoycj/DSINE-hub', 'DSINE', trust_repo=True)" in err
     assert "Traceback" not in err and "KeyError" not in err
     assert not out.exists(), "a missing download must fail before anything is written"
@@ -359,25 +376,38 @@ def two_camera_source(tmp_path_factory, views) -> Path:
     }
     ds = LeRobotDataset.create("test/normals_src", fps=10, features=features, root=root, use_videos=False)
     for i, v in enumerate(views[:3]):
-        ds.add_frame({"observation.images.front": v.rgb, "observation.images.front_depth": v.depth[..., None],
-                      "observation.images.side": np.ascontiguousarray(v.rgb[::2, ::2]),
-                      "observation.state": np.array([0, i], np.float32), "action": np.zeros(2, np.float32),
-                      "task": "look"})
+        ds.add_frame(
+            {
+                "observation.images.front": v.rgb,
+                "observation.images.front_depth": v.depth[..., None],
+                "observation.images.side": np.ascontiguousarray(v.rgb[::2, ::2]),
+                "observation.state": np.array([0, i], np.float32),
+                "action": np.zeros(2, np.float32),
+                "task": "look",
+            }
+        )
     ds.save_episode()
     ds.finalize()
     return root
 
 
-def test_learned_estimator_annotates_every_camera_from_its_own_rgb(two_camera_source: Path, tmp_path: Path,
-                                                                    tiny_marigold_options) -> None:
+def test_learned_estimator_annotates_every_camera_from_its_own_rgb(
+    two_camera_source: Path, tmp_path: Path, tiny_marigold_options
+) -> None:
     """Several cameras, one with depth: each normal key is the estimator on that camera's RGB, at its size."""
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_normals.normals import make_estimator
 
     out = tmp_path / "out"
-    argv = [f"--root={two_camera_source}", f"--output_root={out}", "--camera=front,side", "--batch_size=1",
-            "--estimator=marigold", f"--estimator_options={json.dumps(tiny_marigold_options)}"]
+    argv = [
+        f"--root={two_camera_source}",
+        f"--output_root={out}",
+        "--camera=front,side",
+        "--batch_size=1",
+        "--estimator=marigold",
+        f"--estimator_options={json.dumps(tiny_marigold_options)}",
+    ]
     assert annotate_mod.main(argv) == 0
     ds = LeRobotDataset("test/normals_src_normals", root=out)
     src = LeRobotDataset("test/normals_src", root=two_camera_source)
@@ -390,8 +420,9 @@ def test_learned_estimator_annotates_every_camera_from_its_own_rgb(two_camera_so
             assert angular_error_deg(stored, expected).max() < PNG_BOUND_DEG
 
 
-def test_depth_estimator_on_a_camera_without_depth_names_the_key(two_camera_source: Path, tmp_path: Path,
-                                                                 capsys) -> None:
+def test_depth_estimator_on_a_camera_without_depth_names_the_key(
+    two_camera_source: Path, tmp_path: Path, capsys
+) -> None:
     out = tmp_path / "out"
     argv = [f"--root={two_camera_source}", f"--output_root={out}", "--camera=front,side", "--estimator=depth"]
     assert annotate_mod.main(argv) == 2

@@ -226,37 +226,69 @@ def test_learned_estimator_gives_the_normals_of_an_rgb_only_dataset(rgb_only_roo
     expected, valid = make_estimator("marigold", **tiny_marigold_options)(rgb)
     assert valid.all()
     assert torch.equal(frames.normals, encode_normals(expected))
-    with pytest.raises(ValueError, match=r"no feature \['observation.images.high_depth'\] needed by the 'depth' "
-                                         r"estimator for camera 'high'"):
+    with pytest.raises(
+        ValueError,
+        match=r"no feature \['observation.images.high_depth'\] needed by the 'depth' "
+        r"estimator for camera 'high'",
+    ):
         load_frames(ds, "normal", estimator="depth")
 
 
-def test_cli_pretrains_on_learned_normals_and_offline_is_one_clear_error(tmp_path, rgb_only_root, capsys,
-                                                                       monkeypatch, tiny_marigold_options):
+def test_cli_pretrains_on_learned_normals_and_offline_is_one_clear_error(
+    tmp_path, rgb_only_root, capsys, monkeypatch, tiny_marigold_options
+):
     base = [f"--dataset.root={rgb_only_root}", "--modality=normal", *TINY]
     out = tmp_path / "marigold"
-    assert cli.main([*base, "--normal_estimator=marigold",
-                     f"--normal_estimator_options={json.dumps(tiny_marigold_options)}", f"--output_dir={out}"]) == 0
+    assert (
+        cli.main(
+            [
+                *base,
+                "--normal_estimator=marigold",
+                f"--normal_estimator_options={json.dumps(tiny_marigold_options)}",
+                f"--output_dir={out}",
+            ]
+        )
+        == 0
+    )
     assert read_encoder_metadata(out / ENCODER_FILE)["modality"] == "normal"
     capsys.readouterr()
 
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))  # an empty torch.hub cache
     offline = tmp_path / "dsine"
-    assert cli.main([*base, "--normal_estimator=dsine", "--normal_estimator_options={device: cpu}",
-                     f"--output_dir={offline}"]) == 2
+    assert (
+        cli.main(
+            [
+                *base,
+                "--normal_estimator=dsine",
+                "--normal_estimator_options={device: cpu}",
+                f"--output_dir={offline}",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
-    assert err.startswith("lerobot-normals pretrain: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'")
+    assert err.startswith(
+        "lerobot-normals pretrain: error: could not load DSINE from torch.hub repo 'hugoycj/DSINE-hub'"
+    )
     assert "torch.hub.load('hugoycj/DSINE-hub', 'DSINE', trust_repo=True)" in err and "Traceback" not in err
     assert not offline.exists()
 
 
 def test_learned_estimator_reads_the_chosen_camera_s_rgb(tmp_path, make_dataset, tiny_marigold_options):
-    """Two cameras: ``high`` (32 px, RGB-D) and ``wrist`` (48 px, RGB only); normals from the chosen one's RGB."""
+    """``high`` (32 px, RGB-D) and ``wrist`` (48 px, RGB only): normals from the chosen camera's RGB."""
     from lerobot_normals.normals import encode_normals, make_estimator
 
     root = tmp_path / "multi"
-    make_dataset(root, camera="high", size=32, with_depth=True, with_normals=False, extra_cameras={"wrist": 48},
-                 n_episodes=1, n_frames=4)
+    make_dataset(
+        root,
+        camera="high",
+        size=32,
+        with_depth=True,
+        with_normals=False,
+        extra_cameras={"wrist": 48},
+        n_episodes=1,
+        n_frames=4,
+    )
     ds = _dataset(root)
     options = {"estimator": "marigold", "estimator_options": tiny_marigold_options}
     with pytest.raises(ValueError, match=r"the dataset has 2 RGB cameras \['high', 'wrist'\]; choose one"):

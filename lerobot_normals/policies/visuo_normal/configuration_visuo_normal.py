@@ -227,9 +227,9 @@ class VisuoNormalConfig(PreTrainedConfig):
         cls = ESTIMATOR_REGISTRY.get(self.normal_estimator)
         if cls is None:
             raise ValueError(
-                f"normal_estimator={self.normal_estimator!r} is not a registered normal estimator; registered: "
-                f"{available_estimators()} (register your own with lerobot_normals.normals.estimators."
-                "register_estimator before building the policy)"
+                f"normal_estimator={self.normal_estimator!r} is not a registered normal estimator; "
+                f"registered: {available_estimators()} (register your own with "
+                "lerobot_normals.normals.estimators.register_estimator before building the policy)"
             )
         return cls
 
@@ -310,7 +310,8 @@ class VisuoNormalConfig(PreTrainedConfig):
                 )
                 what = "the depth camera"
             else:
-                fix = f"choose the camera with --policy.camera=<name>; RGB cameras: {rgb_camera_keys(self.input_features)}"
+                cams = rgb_camera_keys(self.input_features)
+                fix = f"choose the camera with --policy.camera=<name>; RGB cameras: {cams}"
                 what = "the RGB camera"
             raise ValueError(
                 f"normal_estimator={self.normal_estimator!r} reads {what} '{source}' to estimate "

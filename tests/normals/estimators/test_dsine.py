@@ -118,6 +118,7 @@ def test_load_builds_the_model_now_and_offline_raises_the_download_error(
     assert est.load() is est and est._model is not None  # loaded before any frame
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
     offline = make_estimator("dsine", device="cpu")
-    with pytest.raises(WeightsDownloadError, match=r"(?s)could not load DSINE.*torch\.hub\.load\('hugoycj/DSINE-hub'"):
+    message = r"(?s)could not load DSINE.*torch\.hub\.load\('hugoycj/DSINE-hub'"
+    with pytest.raises(WeightsDownloadError, match=message):
         offline.load()
     assert offline._model is None

@@ -54,5 +54,7 @@ def test_load_builds_the_pipeline_now_and_offline_raises_the_download_error(tiny
     assert est._pipe is None
     assert est.load() is est and est._pipe is not None
     offline = make_estimator("marigold", model_id="prs-eth/marigold-normals-v1-1", device="cpu")
-    with pytest.raises(WeightsDownloadError, match=r"(?s)prs-eth/marigold-normals-v1-1.*huggingface-cli download"):
+    with pytest.raises(
+        WeightsDownloadError, match=r"(?s)prs-eth/marigold-normals-v1-1.*huggingface-cli download"
+    ):
         offline.load()
