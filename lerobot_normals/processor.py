@@ -97,14 +97,17 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
         """Declare ``observation.normal[.<cam>]`` (and, with ``image_keys``, ``observation.images.<cam>_normal``)
-        as VISUAL (3, H, W), H and W taken from the camera."""
+        as VISUAL (3, H, W), H and W taken from the key the estimator reads (RGB for RGB estimators, depth
+        for ``depth``)."""
         obs = dict(features.get(PipelineFeatureType.OBSERVATION, {}))
         cameras = self.cameras if self.cameras is not None else camera_names(list(obs))
         if not cameras:
             return features
         image_keys = self._annotator.image_output_keys(cameras)
         for cam, key in self._annotator.output_keys(cameras).items():
-            source = obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
+            # the key the estimator reads (RGB or depth) gives the size; the camera's other image otherwise
+            reads = self._annotator.needed_keys(cam)[0]
+            source = obs.get(reads) or obs.get(image_key(cam)) or obs.get(image_key(cam) + "_depth")
             if source is None:
                 cams = sorted(k for k in obs if k.startswith(IMAGE_PREFIX))
                 raise ValueError(

@@ -469,10 +469,10 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
         specs = {}
         names = ["height", "width", "channels"]
         for cam, key in self.annotator.output_keys(self.cameras or []).items():
-            h, w = meta.features[image_key(cam)]["shape"][:2]
+            h, w = meta.features[self.annotator.needed_keys(cam)[0]]["shape"][:2]  # the key it reads
             specs[key] = {"dtype": "float32", "shape": (h, w, 3), "names": names}
         for cam, key in self.annotator.image_output_keys(self.cameras or []).items():
-            h, w = meta.features[image_key(cam)]["shape"][:2]
+            h, w = meta.features[self.annotator.needed_keys(cam)[0]]["shape"][:2]
             specs[key] = {"dtype": "image", "shape": (h, w, 3), "names": names}
         return specs
 

@@ -719,7 +719,6 @@ def annotate(cfg: AnnotateConfig) -> Path:
     from lerobot_normals.transforms import NormalAnnotator
 
     plan = plan_annotation(cfg)
-    resumed = _prepare_output(plan)
     annotator = NormalAnnotator(
         estimator=cfg.estimator,
         estimator_options=cfg.estimator_options,
@@ -727,6 +726,8 @@ def annotate(cfg: AnnotateConfig) -> Path:
         intrinsics=cfg.intrinsics,
         fovy_deg=cfg.fovy_deg,
     )
+    annotator.estimator.load()  # a learned estimator's missing weights fail here, before any output
+    resumed = _prepare_output(plan)
     import pyarrow.parquet as pq
 
     todo, done_frames = [], 0
@@ -797,9 +798,11 @@ def main(argv: list[str] | None = None) -> int:
     except draccus.ParsingError as err:  # e.g. --normal_image_keys=maybe: a usage error, not a crash
         print(f"lerobot-normals annotate: error: {err}", file=sys.stderr)
         return 2
+    from lerobot_normals.normals.estimators import WeightsDownloadError
+
     try:
         annotate(cfg)
-    except ValueError as err:
+    except (ValueError, WeightsDownloadError) as err:  # bad input, or a learned estimator's weights offline
         print(f"lerobot-normals annotate: error: {err}", file=sys.stderr)
         return 2
     return 0

@@ -197,6 +197,7 @@ def load_frames(
             fovy_deg=fovy_deg,
             overwrite=True,
         )
+        annotate.annotator.estimator.load()  # missing learned weights fail before any frame is read
         out_key = annotate.normal_keys[0]
     total = len(dataset)
     if total == 0:

@@ -115,6 +115,14 @@ class NormalEstimator:
         assert rgb is not None  # learned backends read RGB
         return estimate_through_pinhole(lambda x, K: self._estimate(x, None, K), rgb, camera)
 
+    def load(self) -> NormalEstimator:
+        """Fetch and build the weights now rather than on the first call; returns ``self``.
+
+        Learned backends override it (a missing download raises ``WeightsDownloadError`` here), so a
+        batch job can fail before it writes anything; backends without weights have nothing to load.
+        """
+        return self
+
     def _estimate(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor, **camera: object
     ) -> tuple[torch.Tensor, torch.Tensor]:
