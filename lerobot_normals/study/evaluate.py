@@ -47,31 +47,54 @@ def ensure_evaluated(
     for c in set(conditions) - set(todo):
         done_n = read_marker(cell.eval_dir(work_dir, c)).get("n_episodes")
         if done_n != n_episodes:
-            raise ValueError(f"eval {cell.id}/{c}: finished with {done_n} episodes, now {n_episodes} are asked; "
-                             "use a new --name (or --work_dir) for a study with other settings, or delete "
-                             f"{Path(work_dir)} to redo the study")
+            raise ValueError(
+                f"eval {cell.id}/{c}: finished with {done_n} episodes, now {n_episodes} are asked; "
+                "use a new --name (or --work_dir) for a study with other settings, or delete "
+                f"{Path(work_dir)} to redo the study"
+            )
     jobs = []
     for cond in todo:
-        env = {"task": cell.task, "image_size": int(image_size), **condition_env_kwargs(cond, cell.scene, cell.placement)}
+        # normals=False: the env then gives RGB + depth only, as an RGB-D camera does, and the policy
+        # estimates its normals live with its saved estimator and camera, exactly as in training (the
+        # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them)
+        env = {
+            "task": cell.task,
+            "image_size": int(image_size),
+            "normals": False,
+            **condition_env_kwargs(cond, cell.scene, cell.placement),
+        }
         if episode_length is not None:
             env["episode_length"] = int(episode_length)
         out = cell.eval_dir(work_dir, cond)
         out.mkdir(parents=True, exist_ok=True)
-        jobs.append({"env": env, "n_episodes": int(n_episodes), "seed": eval_seed(cond, cell.seed),
-                     "batch_size": int(batch_size), "output": str(out / "result.json")})
+        jobs.append(
+            {
+                "env": env,
+                "n_episodes": int(n_episodes),
+                "seed": eval_seed(cond, cell.seed),
+                "batch_size": int(batch_size),
+                "output": str(out / "result.json"),
+            }
+        )
     if jobs:
         spec_dir = cell.eval_dir(work_dir, "_spec")
         spec_dir.mkdir(parents=True, exist_ok=True)
         spec_path = spec_dir / "eval_spec.json"
         spec_path.write_text(json.dumps({"policy_dir": str(policy_dir), "jobs": jobs}, indent=2))
-        wall = run_logged(python_module_cmd("lerobot_normals.study.worker", "eval", str(spec_path)),
-                          spec_dir / "eval.log", what=f"eval {cell.id} on {todo}")
+        wall = run_logged(
+            python_module_cmd("lerobot_normals.study.worker", "eval", str(spec_path)),
+            spec_dir / "eval.log",
+            what=f"eval {cell.id} on {todo}",
+        )
         for cond, job in zip(todo, jobs, strict=True):
             result = json.loads(Path(job["output"]).read_text())
             if len(result["successes"]) != n_episodes:
-                raise RuntimeError(f"eval {cell.id}/{cond}: expected {n_episodes} episodes, got {len(result['successes'])}")
-            write_marker(cell.eval_dir(work_dir, cond), {"cell": cell.id, "condition": cond,
-                                                         "n_episodes": n_episodes})
+                raise RuntimeError(
+                    f"eval {cell.id}/{cond}: expected {n_episodes} episodes, got {len(result['successes'])}"
+                )
+            write_marker(
+                cell.eval_dir(work_dir, cond), {"cell": cell.id, "condition": cond, "n_episodes": n_episodes}
+            )
         logger.info("eval %s on %s: %.0f s", cell.id, todo, wall)
     else:
         logger.info("eval %s: done, reused", cell.id)

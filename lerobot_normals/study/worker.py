@@ -12,9 +12,11 @@ offers yet:
 - ``recompute_normals``: make the live ``normal_estimation`` step *recompute* the normals
   (``overwrite=True``) during training too, with the cell's estimator on what it reads (the wrist
   depth for ``depth``, the wrist RGB for a learned estimator such as ``dsine`` or ``marigold``), so
-  train and eval normals come from the same estimator on the same input. At eval the normals are
-  estimated live; the normals stored by ``generate`` come from the pinhole render and differ from
-  the ``depth`` estimate on the (fisheye) depth by ~10 deg on average.
+  train and eval normals come from the same estimator on the same input. At eval the env runs with
+  ``normals=False`` (RGB + depth only, set by :mod:`.evaluate`), so the normals are estimated live
+  there too. (Studies before 2026-12-17 evaluated on the env's rendered normals while training on
+  pinhole-approximated estimates, about 10 degrees apart; with the exact fisheye model the two agree to
+  0.1-0.2 degrees.)
   (Spec files written before the rename call it ``normals_from_depth``; both are read.)
 
 Evaluation uses LeRobot's eval loop (``lerobot_eval.eval_policy_all``) on the ``xarm_insertion``

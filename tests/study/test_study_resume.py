@@ -161,6 +161,7 @@ def test_a_fixed_scene_study_uses_one_scene_for_demos_and_training_scene_and_is_
         (work / "eval" / "plug_in_socket" / "rgb-noaug" / "seed0" / "_spec" / "eval_spec.json").read_text()
     )
     assert [j["env"]["appearance"] for j in spec["jobs"]] == ["fixed", "heldout", "fixed"]
+    assert all(j["env"]["normals"] is False for j in spec["jobs"])  # normals estimated live, as in training
     assert "Training scene: `fixed`" in out["markdown"].read_text()
     cfg.scene, cfg.fail_fast = "randomized", True
     with pytest.raises(ValueError, match="other settings"):

@@ -82,7 +82,10 @@ class VisuoNormalConfig(PreTrainedConfig):
         normal_estimator: registered estimator run live when a frame arrives without normals: ``"depth"``
             reads ``observation.images.<camera>_depth``, RGB estimators (``"dsine"``, ``"marigold"``) read
             ``observation.images.<camera>``; None turns live estimation off. The ``normal_estimator_*``
-            fields configure it (its options, depth unit "mm" | "m", vertical FOV, 3x3 intrinsics).
+            fields configure it (its options, depth unit "mm" | "m", vertical FOV, 3x3 intrinsics, and the
+            lens: ``normal_estimator_camera_model`` / ``normal_estimator_distortion``). With no intrinsics
+            and no FOV, the camera recorded with the training dataset (``info.camera``, which
+            ``lerobot-normals generate`` writes) is taken at training time and saved with the policy.
         feature_cache: cache frozen-encoder features by dataset frame ``index`` during training.
         random_shift_pad: DrQ/BAKU-style random shift (pixels of replicate padding) applied identically to
             RGB and normals during training; 0 = off. Turns the feature cache off.
@@ -121,6 +124,11 @@ class VisuoNormalConfig(PreTrainedConfig):
     normal_estimator_depth_unit: str = "m"
     normal_estimator_fovy_deg: float | None = None
     normal_estimator_intrinsics: list[list[float]] | None = None
+    # The lens of normal_estimator_intrinsics: "pinhole" | "equidistant" | "opencv_fisheye" (k1..k4 in
+    # normal_estimator_distortion); see lerobot_normals.normals.cameras. None = pinhole, or the camera
+    # recorded with the dataset when no intrinsics are given.
+    normal_estimator_camera_model: str | None = None
+    normal_estimator_distortion: list[float] | None = None
 
     # Augmentation (spatial only; applied to RGB and normals alike).
     random_shift_pad: int = 0
@@ -185,11 +193,54 @@ class VisuoNormalConfig(PreTrainedConfig):
             raise ValueError(f"greenscreen_p: expected a probability in [0, 1], got {self.greenscreen_p}")
         if self.random_shift_pad < 0:
             raise ValueError(f"random_shift_pad: expected >= 0, got {self.random_shift_pad}")
+        if self.normal_estimator_camera_model is not None or self.normal_estimator_distortion:
+            from lerobot_normals.normals.cameras import check_camera_model
+
+            model = self.normal_estimator_camera_model or "pinhole"
+            try:
+                check_camera_model(model).check_coefficients(self.normal_estimator_distortion)
+            except ValueError as err:
+                raise ValueError(
+                    f"normal_estimator_camera_model / normal_estimator_distortion: {err}"
+                ) from err
+            if model != "pinhole" and self.normal_estimator_intrinsics is None:
+                raise ValueError(
+                    f"normal_estimator_camera_model={model!r} needs --policy.normal_estimator_intrinsics (that "
+                    "model's 3x3 matrix at the image resolution); leave both unset to use the camera recorded "
+                    "with the dataset"
+                )
         visual = self.normalization_mapping.get("VISUAL", NormalizationMode.IDENTITY)
         if visual not in (NormalizationMode.IDENTITY, NormalizationMode.MEAN_STD):
             raise ValueError(
                 f"normalization_mapping['VISUAL'] must be IDENTITY or MEAN_STD (RGB only), got {visual}"
             )
+
+    def set_dataset_feature_metadata(self, features: dict[str, dict]) -> None:
+        """LeRobot's hook (``make_policy``, before the processors are built): adopt the recorded camera.
+
+        When live estimation is on and neither intrinsics nor a FOV were given, the camera recorded in
+        the dataset's feature info for the policy's camera becomes ``normal_estimator_intrinsics`` /
+        ``_camera_model`` / ``_distortion``, so the config saved with the checkpoint carries it to
+        ``lerobot-eval`` and ``lerobot-rollout``, where no dataset is at hand.
+        """
+        if self.normal_estimator is None or self.normal_estimator_intrinsics is not None:
+            return
+        if self.normal_estimator_fovy_deg is not None:
+            return
+        from lerobot_normals.transforms import recorded_cameras
+
+        camera = recorded_cameras(features).get(self.camera_name or "")
+        if camera is None:
+            return
+        if self.normal_estimator_camera_model not in (None, camera.model):
+            raise ValueError(
+                f"normal_estimator_camera_model={self.normal_estimator_camera_model!r}, but the dataset records "
+                f"camera {self.camera_name!r} as {camera.model!r}; give --policy.normal_estimator_intrinsics too, "
+                "or leave the model unset to use the recorded camera"
+            )
+        self.normal_estimator_intrinsics = [list(row) for row in camera.intrinsics]
+        self.normal_estimator_camera_model = camera.model
+        self.normal_estimator_distortion = list(camera.distortion) or None
 
     # ---- feature keys -------------------------------------------------------------------------------
 

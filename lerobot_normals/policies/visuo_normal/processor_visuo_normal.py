@@ -98,6 +98,8 @@ def _make_normal_estimation_step(config: VisuoNormalConfig):
         fovy_deg=config.normal_estimator_fovy_deg,
         overwrite=False,
         depth_unit=config.normal_estimator_depth_unit,
+        camera_model=config.normal_estimator_camera_model or "pinhole",
+        distortion=config.normal_estimator_distortion,
     )
 
 
