@@ -87,10 +87,14 @@ class AnnotateConfig:
     # Camera name(s), the suffix of observation.images.<camera>; comma separated for several.
     # None = every RGB camera. One camera -> observation.normal, several -> observation.normal.<camera>.
     camera: str | None = None
-    # Camera model: a 3x3 pixel matrix at the image resolution, or a vertical FOV in degrees;
-    # neither -> a 60 degree FOV across the longer side is assumed.
+    # Camera: a 3x3 pixel matrix at the image resolution (with its lens, --camera_model = pinhole |
+    # equidistant | opencv_fisheye, and --distortion = k1..k4 for opencv_fisheye), or a vertical FOV in
+    # degrees (pinhole). Neither: the camera recorded in the source's feature info (info.camera, which
+    # `lerobot-normals generate` writes), else a 60 degree FOV across the longer side is assumed.
     intrinsics: list[list[float]] | None = None
     fovy_deg: float | None = None
+    camera_model: str = "pinhole"
+    distortion: list[float] | None = None
     # Frames per estimator call.
     batch_size: int = 64
     # zlib level of the PNG frames (lossless at every level; 1 is fastest).
@@ -126,6 +130,8 @@ class _Plan:
     new_features: dict = field(default_factory=dict)
     # camera -> observation.images.<camera>_normal (empty without --normal_image_keys)
     normal_image_keys: dict[str, str] = field(default_factory=dict)
+    # camera -> the Camera its frames are estimated with (None: a 60 degree pinhole is assumed)
+    cameras_used: dict = field(default_factory=dict)
 
 
 def _load_source(cfg: AnnotateConfig) -> tuple[Any, Path]:
@@ -167,6 +173,7 @@ def _source_fingerprint(src_root: Path, data_files: list[Path]) -> str:
 
 def plan_annotation(cfg: AnnotateConfig) -> _Plan:
     """Resolve and check every input; raises ValueError naming the offending key/path."""
+    from lerobot_normals.normals.cameras import Camera, check_camera_model
     from lerobot_normals.normals.estimators import make_estimator
     from lerobot_normals.transforms import (
         IMAGE_PREFIX,
@@ -177,6 +184,7 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         is_normal_image_key,
         normal_image_key,
         normal_key,
+        recorded_cameras,
     )
 
     if cfg.output_root is None:
@@ -189,6 +197,15 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         raise ValueError(f"--intrinsics must be a 3x3 matrix, got {cfg.intrinsics}")
     if cfg.fovy_deg is not None and not 0 < cfg.fovy_deg < 180:
         raise ValueError(f"--fovy_deg must be in (0, 180), got {cfg.fovy_deg}")
+    try:
+        check_camera_model(cfg.camera_model).check_coefficients(cfg.distortion)
+    except ValueError as err:
+        raise ValueError(f"--camera_model={cfg.camera_model} / --distortion: {err}") from err
+    if cfg.camera_model != "pinhole" and cfg.intrinsics is None:
+        raise ValueError(
+            f"--camera_model={cfg.camera_model} needs --intrinsics (that model's 3x3 matrix at the image "
+            "resolution); leave both unset to use the camera recorded in the source dataset"
+        )
     if not isinstance(cfg.normal_image_keys, bool):
         raise ValueError(
             f"--normal_image_keys must be true or false, got {cfg.normal_image_keys!r}; true also writes "
@@ -262,6 +279,39 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
                     f"{w}x{h}; intrinsics must be given at the image resolution"
                 )
 
+    # The camera each frame is estimated with (NormalAnnotator.camera_for's order), recorded with its normals.
+    recorded = recorded_cameras(features)
+    cameras_used: dict[str, Camera | None] = {}
+    for cam in cameras:
+        h, w = (int(v) for v in features[image_key(cam)]["shape"][:2])
+        if cfg.intrinsics is not None:
+            try:
+                used = Camera(cfg.camera_model, cfg.intrinsics, tuple(cfg.distortion or ()), h, w)
+            except ValueError as err:
+                raise ValueError(f"--intrinsics for camera {cam!r}: {err}") from err
+        elif cam in recorded:
+            used = recorded[cam]
+            try:
+                used.check_image(h, w, what=image_key(cam))
+            except ValueError as err:
+                raise ValueError(f"the camera recorded in the source's info.camera: {err}") from err
+        elif cfg.fovy_deg is not None:
+            from lerobot_normals.normals.geometry import intrinsics_from_fovy
+
+            used = Camera("pinhole", intrinsics_from_fovy(h, w, cfg.fovy_deg).tolist(), (), h, w)
+        else:
+            used = None
+            logger.warning(
+                "camera %r: no intrinsics, no recorded camera and no FOV; assuming a 60 degree pinhole (give "
+                "--intrinsics or --fovy_deg for exact normals)",
+                cam,
+            )
+        cameras_used[cam] = used
+        if used is not None:
+            logger.info(
+                "camera %r: %s camera, intrinsics %s", cam, used.model, [list(r) for r in used.intrinsics]
+            )
+
     data_files = sorted(p.relative_to(src_root) for p in (src_root / "data").glob("*/*.parquet"))
     if not data_files:
         raise ValueError(f"source dataset at {src_root} has no data files under data/*/*.parquet")
@@ -271,6 +321,11 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         if k in ("estimator", "estimator_options", "camera", "intrinsics", "fovy_deg", "png_compress_level")
     }
     settings["cameras"] = cameras
+    # recorded only when not the defaults: unfinished runs from before camera models still resume
+    if cfg.camera_model != "pinhole" or cfg.distortion:
+        settings["camera_model"], settings["distortion"] = cfg.camera_model, cfg.distortion
+    if any(cam in recorded for cam in cameras) and cfg.intrinsics is None:
+        settings["recorded_cameras"] = {c: recorded[c].to_info() for c in cameras if c in recorded}
     if cfg.normal_image_keys:  # recorded only when set: unfinished runs from before the option still resume
         settings["normal_image_keys"] = True
     fingerprint = hashlib.sha256(
@@ -291,7 +346,12 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
             "dtype": "image",
             "shape": (int(h), int(w), 3),
             "names": ["height", "width", "channels"],
-            "info": {**NORMAL_FEATURE_INFO, "estimator": cfg.estimator, "source_camera": image_key(cam)},
+            "info": {
+                **NORMAL_FEATURE_INFO,
+                "estimator": cfg.estimator,
+                "source_camera": image_key(cam),
+                **({} if cameras_used[cam] is None else {"camera": cameras_used[cam].to_info()}),
+            },
         }
     for cam, key in image_keys.items():
         spec = new_features[normal_keys[cam]]
@@ -315,6 +375,7 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
         fingerprint=fingerprint,
         new_features=new_features,
         normal_image_keys=image_keys,
+        cameras_used=cameras_used,
     )
 
 
@@ -491,9 +552,9 @@ def _annotate_file(plan: _Plan, rel: Path, source: _FrameSource, annotator: Any,
         for cam, out_key in plan.normal_keys.items():
             x = source.read(plan.read_keys[cam], table, rows)
             if annotator.estimator.requires_depth:
-                normals, valid = annotator.estimate(None, x)
+                normals, valid = annotator.estimate(None, x, cam)
             else:
-                normals, valid = annotator.estimate(x, None)
+                normals, valid = annotator.estimate(x, None, cam)
             q = encode_normals(normals, valid)  # (B, 3, H, W) uint8
             encoded[out_key].append(q.numpy() if isinstance(q, torch.Tensor) else q)
         pbar.update(rows.stop - rows.start)
@@ -725,6 +786,9 @@ def annotate(cfg: AnnotateConfig) -> Path:
         cameras=plan.cameras,
         intrinsics=cfg.intrinsics,
         fovy_deg=cfg.fovy_deg,
+        camera_model=cfg.camera_model,
+        distortion=cfg.distortion,
+        camera_info={cam: c for cam, c in plan.cameras_used.items() if c is not None},
     )
     annotator.estimator.load()  # a learned estimator's missing weights fail here, before any output
     resumed = _prepare_output(plan)

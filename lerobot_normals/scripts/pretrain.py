@@ -54,11 +54,15 @@ class PretrainConfig:
     # Camera: the suffix of observation.images.<camera>; default: the dataset's only RGB camera.
     camera: str | None = None
     # Estimator for normals when the dataset stores none (e.g. depth), its options, and the camera model
-    # (3x3 intrinsics at the image resolution, or a vertical FOV; neither: 60 degrees is assumed).
+    # (3x3 intrinsics at the image resolution with their lens, --camera_model = pinhole | equidistant |
+    # opencv_fisheye and --distortion = k1..k4, or a vertical FOV; neither: the camera recorded in the
+    # dataset's info.camera, else a 60-degree pinhole is assumed).
     normal_estimator: str | None = None
     normal_estimator_options: dict[str, Any] = field(default_factory=dict)
     intrinsics: list[list[float]] | None = None
     fovy_deg: float | None = None
+    camera_model: str = "pinhole"
+    distortion: list[float] | None = None
     # Estimate normals even where the dataset stores them (as a policy with a live estimator will).
     recompute_normals: bool = False
     # The optimisation (defaults: PretrainSettings'); the clip defaults to the method's own (DynaMo 0.1, BYOL none).
@@ -86,7 +90,9 @@ def _load_dataset(opts: PretrainDatasetOptions) -> Any:
     from lerobot.datasets import LeRobotDataset
 
     if opts.repo_id is None and opts.root is None:
-        raise ValueError("give the dataset with --dataset.root=<local dataset dir> and/or --dataset.repo_id=<hub repo id>")
+        raise ValueError(
+            "give the dataset with --dataset.root=<local dataset dir> and/or --dataset.repo_id=<hub repo id>"
+        )
     repo_id = opts.repo_id or f"local/{Path(opts.root).name}"
     kwargs: dict[str, Any] = {"episodes": opts.episodes}
     if opts.video_backend:
@@ -94,7 +100,9 @@ def _load_dataset(opts: PretrainDatasetOptions) -> Any:
     if opts.root is not None:
         root = Path(opts.root).expanduser().resolve()
         if not (root / "meta" / "info.json").is_file():
-            raise ValueError(f"--dataset.root={opts.root}: no LeRobot dataset there (missing {root / 'meta' / 'info.json'})")
+            raise ValueError(
+                f"--dataset.root={opts.root}: no LeRobot dataset there (missing {root / 'meta' / 'info.json'})"
+            )
         return LeRobotDataset(repo_id, root=root, **kwargs)
     try:
         return LeRobotDataset(repo_id, **kwargs)
@@ -117,25 +125,62 @@ def run(cfg: PretrainConfig) -> Path:
         raise ValueError(f"--method={cfg.method}: unknown; registered methods are {sorted(SSL_METHODS)}")
     if cfg.modality not in MODALITIES:
         raise ValueError(f"--modality={cfg.modality}: unknown; valid modalities are {list(MODALITIES)}")
-    source = {"repo_id": cfg.dataset.repo_id, "root": None if cfg.dataset.root is None else str(Path(cfg.dataset.root).resolve()),
-              "episodes": cfg.dataset.episodes, "camera": cfg.camera, "normal_estimator": cfg.normal_estimator,
-              "normal_estimator_options": cfg.normal_estimator_options, "intrinsics": cfg.intrinsics,
-              "fovy_deg": cfg.fovy_deg, "recompute_normals": cfg.recompute_normals, "max_frames": cfg.max_frames}
-    settings = PretrainSettings(method=cfg.method, modality=cfg.modality, steps=cfg.steps, batch_size=cfg.batch_size,
-                                lr=cfg.lr, weight_decay=cfg.weight_decay, warmup_steps=cfg.warmup_steps,
-                                grad_clip_norm=cfg.grad_clip_norm,
-                                seed=cfg.seed, method_options=dict(cfg.method_options), source=source)
+    source = {
+        "repo_id": cfg.dataset.repo_id,
+        "root": None if cfg.dataset.root is None else str(Path(cfg.dataset.root).resolve()),
+        "episodes": cfg.dataset.episodes,
+        "camera": cfg.camera,
+        "normal_estimator": cfg.normal_estimator,
+        "normal_estimator_options": cfg.normal_estimator_options,
+        "intrinsics": cfg.intrinsics,
+        "fovy_deg": cfg.fovy_deg,
+        "recompute_normals": cfg.recompute_normals,
+        "max_frames": cfg.max_frames,
+    }
+    if cfg.camera_model != "pinhole" or cfg.distortion:  # recorded only when set: older runs still resume
+        source.update(camera_model=cfg.camera_model, distortion=cfg.distortion)
+    settings = PretrainSettings(
+        method=cfg.method,
+        modality=cfg.modality,
+        steps=cfg.steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.lr,
+        weight_decay=cfg.weight_decay,
+        warmup_steps=cfg.warmup_steps,
+        grad_clip_norm=cfg.grad_clip_norm,
+        seed=cfg.seed,
+        method_options=dict(cfg.method_options),
+        source=source,
+    )
     # build the method once first: its options are checked before the frames are read, and its window
     # (consecutive frames per sample) decides which frames to keep
     window = check_method_options(cfg.method, cfg.modality, dict(cfg.method_options)).window
     dataset = _load_dataset(cfg.dataset)
-    frames = load_frames(dataset, cfg.modality, cfg.camera, estimator=cfg.normal_estimator,
-                         estimator_options=cfg.normal_estimator_options, intrinsics=cfg.intrinsics,
-                         fovy_deg=cfg.fovy_deg, recompute_normals=cfg.recompute_normals, max_frames=cfg.max_frames,
-                         window=window, num_workers=cfg.num_workers)
+    frames = load_frames(
+        dataset,
+        cfg.modality,
+        cfg.camera,
+        estimator=cfg.normal_estimator,
+        estimator_options=cfg.normal_estimator_options,
+        intrinsics=cfg.intrinsics,
+        fovy_deg=cfg.fovy_deg,
+        camera_model=cfg.camera_model,
+        distortion=cfg.distortion,
+        recompute_normals=cfg.recompute_normals,
+        max_frames=cfg.max_frames,
+        window=window,
+        num_workers=cfg.num_workers,
+    )
     device = cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    return pretrain(frames, settings, cfg.output_dir, device=device, log_freq=cfg.log_freq,
-                    save_freq=cfg.save_freq, resume=cfg.resume)
+    return pretrain(
+        frames,
+        settings,
+        cfg.output_dir,
+        device=device,
+        log_freq=cfg.log_freq,
+        save_freq=cfg.save_freq,
+        resume=cfg.resume,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

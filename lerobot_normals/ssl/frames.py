@@ -153,6 +153,8 @@ def load_frames(
     estimator_options: dict[str, Any] | None = None,
     intrinsics: list[list[float]] | None = None,
     fovy_deg: float | None = None,
+    camera_model: str = "pinhole",
+    distortion: list[float] | None = None,
     recompute_normals: bool = False,
     max_frames: int | None = None,
     window: int = 1,
@@ -162,7 +164,8 @@ def load_frames(
     """Read the frames ``modality`` needs from a ``LeRobotDataset`` (or anything with its ``meta`` and items).
 
     Normals: the stored feature if there is one (unless ``recompute_normals``); otherwise ``estimator``
-    (e.g. ``depth``, with the camera's ``intrinsics`` or ``fovy_deg``) is required and run on each batch of
+    (e.g. ``depth``, with the camera's ``intrinsics`` (+ ``camera_model``, ``distortion``) or ``fovy_deg``;
+    neither: the camera recorded in the dataset's feature info) is required and run on each batch of
     frames. Recompute them when the policy will estimate its own live, so both see the same normals.
     ``window`` > 1 (methods that learn from consecutive frames) keeps runs of consecutive frames when
     subsampling to ``max_frames`` and reads each frame's episode.
@@ -195,6 +198,8 @@ def load_frames(
             cameras=[camera],
             intrinsics=intrinsics,
             fovy_deg=fovy_deg,
+            camera_model=camera_model,
+            distortion=distortion,
             overwrite=True,
         )
         annotate.annotator.estimator.load()  # missing learned weights fail before any frame is read

@@ -39,11 +39,23 @@ def render_views(n: int) -> list:
     return views
 
 
-def build_dataset(root: Path, views: list, episodes: int, *, rgb_video: bool = False, depth: bool = True,
-                  depth_hw: tuple[int, int] | None = None, one_file_per_episode: bool = False) -> Path:
+def build_dataset(
+    root: Path,
+    views: list,
+    episodes: int,
+    *,
+    rgb_video: bool = False,
+    depth: bool = True,
+    depth_hw: tuple[int, int] | None = None,
+    one_file_per_episode: bool = False,
+) -> Path:
     from lerobot.datasets import LeRobotDataset
 
-    img = {"dtype": "video" if rgb_video else "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
+    img = {
+        "dtype": "video" if rgb_video else "image",
+        "shape": (H, W, 3),
+        "names": ["height", "width", "channels"],
+    }
     features = {
         "observation.images.front": img,
         "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
@@ -52,11 +64,15 @@ def build_dataset(root: Path, views: list, episodes: int, *, rgb_video: bool = F
     dh, dw = depth_hw or (H, W)
     if depth:
         features["observation.images.front_depth"] = {
-            "dtype": "image", "shape": (dh, dw, 1), "names": ["height", "width", "channels"],
+            "dtype": "image",
+            "shape": (dh, dw, 1),
+            "names": ["height", "width", "channels"],
             "info": {"is_depth_map": True},
         }
     kwargs = {"data_files_size_in_mb": 1e-6} if one_file_per_episode else {}
-    ds = LeRobotDataset.create("test/normals_src", fps=10, features=features, root=root, use_videos=rgb_video, **kwargs)
+    ds = LeRobotDataset.create(
+        "test/normals_src", fps=10, features=features, root=root, use_videos=rgb_video, **kwargs
+    )
     per_ep = len(views) // episodes
     for ep in range(episodes):
         for i, v in enumerate(views[ep * per_ep : (ep + 1) * per_ep]):
@@ -78,7 +94,8 @@ def build_dataset(root: Path, views: list, episodes: int, *, rgb_video: bool = F
 def tree_hashes(root: Path) -> dict[str, str]:
     return {
         str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*")) if p.is_file()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
     }
 
 
@@ -97,8 +114,16 @@ def interior_mask(view) -> np.ndarray:
 
 
 def args(src: Path, out: Path, *extra: str) -> list[str]:
-    return [f"--root={src}", "--repo_id=test/normals_src", f"--output_root={out}", "--estimator=depth",
-            "--camera=front", f"--fovy_deg={FOVY}", "--batch_size=3", *extra]
+    return [
+        f"--root={src}",
+        "--repo_id=test/normals_src",
+        f"--output_root={out}",
+        "--estimator=depth",
+        "--camera=front",
+        f"--fovy_deg={FOVY}",
+        "--batch_size=3",
+        *extra,
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +160,16 @@ def test_annotate_writes_exact_normals_and_keeps_source(video_source: Path, view
     assert torch.allclose(K.double(), torch.from_numpy(views[0].intrinsics))
     for idx in range(len(ds)):
         item, ref = ds[idx], src[idx]
-        assert item["observation.normal"].shape == (3, H, W) and item["observation.normal"].dtype == torch.float32
-        for key in ("observation.state", "action", "observation.images.front_depth", "observation.images.front"):
+        assert (
+            item["observation.normal"].shape == (3, H, W)
+            and item["observation.normal"].dtype == torch.float32
+        )
+        for key in (
+            "observation.state",
+            "action",
+            "observation.images.front_depth",
+            "observation.images.front",
+        ):
             assert torch.equal(item[key], ref[key]), key
         normals, valid = decode_normals(item["observation.normal"])
         view = views[idx]
@@ -155,7 +188,9 @@ def test_rerun_on_finished_output_is_refused(video_source: Path, tmp_path: Path)
     out.mkdir()
     (out / "something.txt").write_text("x")
     with pytest.raises(ValueError, match="already exists and is not an unfinished annotation"):
-        annotate_mod.annotate(annotate_mod.AnnotateConfig(root=str(video_source), output_root=str(out), camera="front"))
+        annotate_mod.annotate(
+            annotate_mod.AnnotateConfig(root=str(video_source), output_root=str(out), camera="front")
+        )
     assert annotate_mod.main(args(video_source, out)) == 2
 
 
@@ -165,6 +200,16 @@ def test_rerun_on_finished_output_is_refused(video_source: Path, tmp_path: Path)
         (["--camera=wrist"], r"no feature 'observation.images.wrist'.*\['front'\]"),
         (["--estimator=nope"], r"unknown normal estimator 'nope'"),
         (["--intrinsics=[[50,0,400],[0,50,20],[0,0,1]]"], r"principal point .* outside"),
+        (["--camera_model=fish"], r"--camera_model=fish .*unknown camera model 'fish'; available"),
+        (["--camera_model=equidistant"], r"--camera_model=equidistant needs --intrinsics"),
+        (
+            [
+                "--camera_model=opencv_fisheye",
+                "--distortion=[0.1,0.2]",
+                "--intrinsics=[[40,0,31.5],[0,40,23.5],[0,0,1]]",
+            ],
+            r"'opencv_fisheye' takes 4 \(k1..k4\) distortion coefficients, got 2",
+        ),
     ],
 )
 def test_bad_input_fails_before_any_work(video_source: Path, tmp_path: Path, extra, message) -> None:
@@ -178,7 +223,10 @@ def test_bad_input_fails_before_any_work(video_source: Path, tmp_path: Path, ext
 def test_missing_depth_and_resolution_mismatch(tmp_path: Path, views) -> None:
     no_depth = build_dataset(tmp_path / "nodepth", views[:2], episodes=1, depth=False)
     cfg = annotate_mod.AnnotateConfig(root=str(no_depth), output_root=str(tmp_path / "o1"), camera="front")
-    with pytest.raises(ValueError, match=r"needs the depth feature 'observation.images.front_depth'.*observation.images.front"):
+    with pytest.raises(
+        ValueError,
+        match=r"needs the depth feature 'observation.images.front_depth'.*observation.images.front",
+    ):
         annotate_mod.annotate(cfg)
     mismatch = build_dataset(tmp_path / "mismatch", views[:2], episodes=1, depth_hw=(24, 32))
     cfg = annotate_mod.AnnotateConfig(root=str(mismatch), output_root=str(tmp_path / "o2"), camera="front")
@@ -216,7 +264,9 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path: Path, views) -> None:
 
     # a different setting must not silently continue someone else's run
     with pytest.raises(ValueError, match="different source or with different settings"):
-        annotate_mod.annotate(annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, killed, "--fovy_deg=50")))
+        annotate_mod.annotate(
+            annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, killed, "--fovy_deg=50"))
+        )
 
     assert annotate_mod.main(args(src, killed)) == 0
     assert tree_hashes(killed) == tree_hashes(clean)
@@ -227,7 +277,9 @@ def test_validation_catches_corrupt_normals(tmp_path: Path, views) -> None:
     src = build_dataset(tmp_path / "src", views[:2], episodes=1)
     out = tmp_path / "out"
     assert annotate_mod.main(args(src, out)) == 0
-    plan = annotate_mod.plan_annotation(annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, tmp_path / "x")))
+    plan = annotate_mod.plan_annotation(
+        annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, tmp_path / "x"))
+    )
     plan.out_root = out
     annotate_mod.validate_output(plan)  # the real output passes
     # overwrite one stored normal with a non-unit colour and check the validator objects
@@ -237,7 +289,10 @@ def test_validation_catches_corrupt_normals(tmp_path: Path, views) -> None:
     path = out / plan.data_files[0]
     table = pq.read_table(path)
     cells = table.column("observation.normal").to_pylist()
-    cells[1] = {"bytes": annotate_mod._encode_png(np.full((H, W, 3), 128, np.uint8), 1), "path": cells[1]["path"]}
+    cells[1] = {
+        "bytes": annotate_mod._encode_png(np.full((H, W, 3), 128, np.uint8), 1),
+        "path": cells[1]["path"],
+    }
     i = table.schema.get_field_index("observation.normal")
     table = table.set_column(i, table.schema.field(i), pa.array(cells, type=table.schema.field(i).type))
     pq.write_table(table, path)
@@ -429,3 +484,55 @@ def test_depth_estimator_on_a_camera_without_depth_names_the_key(
     err = capsys.readouterr().err
     assert "needs the depth feature 'observation.images.side_depth' for camera 'side'" in err
     assert not out.exists()
+
+
+def test_fisheye_dataset_is_annotated_through_its_recorded_camera(tmp_path: Path) -> None:
+    """generate records the sim's equidistant fisheye; annotate uses it with no camera flag at all."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+    from lerobot_normals.normals import depth_to_normals
+    from lerobot_normals.normals.cameras import Camera
+    from lerobot_normals.scripts.generate import dataset_features
+
+    src, out = tmp_path / "sim", tmp_path / "sim_normals"
+    with XArmInsertionSim("usb_insertion", image_size=48) as sim:
+        features = dataset_features(48, video=False, camera=sim.camera)  # generate's own features ...
+        del features["observation.normal"]  # ... without the normals, as an RGB-D recording has them
+        ds = LeRobotDataset.create("local/sim", fps=6, features=features, root=src, use_videos=False)
+        obs = sim.reset(seed=3)
+        for _ in range(3):
+            ds.add_frame(
+                {
+                    "observation.images.wrist": obs["wrist"],
+                    "observation.images.wrist_depth": obs["wrist_depth"],
+                    "observation.state": obs["state"],
+                    "action": sim.expert_action().astype(np.float32),
+                    "task": "t",
+                }
+            )
+            sim.apply_action(sim.expert_action())
+            obs = sim.observation()
+        ds.save_episode()
+        ds.finalize()
+    argv = [
+        f"--root={src}",
+        "--repo_id=local/sim",
+        f"--output_root={out}",
+        "--estimator=depth",
+        "--camera=wrist",
+    ]
+    assert annotate_mod.main(argv) == 0
+    ds = LeRobotDataset("local/sim_normals", root=out, depth_output_unit="m")
+    recorded = Camera.from_feature(ds.meta.features["observation.images.wrist"], "wrist")
+    assert recorded.model == "equidistant"
+    assert Camera.from_feature(ds.meta.features["observation.normal"], "observation.normal") == recorded
+    for idx in (0, len(ds) - 1):
+        item = ds[idx]
+        depth = item["observation.images.wrist_depth"][None]
+        exact, exact_valid = depth_to_normals(depth, recorded.K(), camera_model="equidistant")
+        stored, valid = decode_normals(item["observation.normal"])
+        assert torch.equal(valid[0], exact_valid[0, 0])
+        assert angular_error_deg(stored, exact[0])[valid[0]].max() < PNG_BOUND_DEG  # storage alone
+        pinhole, _ = depth_to_normals(depth, recorded.K())
+        assert angular_error_deg(pinhole[0], exact[0])[valid[0]].mean() > 5.0  # what a pinhole reading costs
