@@ -9,7 +9,7 @@ import torch
 
 from lerobot_normals.normals import make_estimator
 from lerobot_normals.normals.cameras import camera_rays
-from lerobot_normals.normals.estimators.base import NormalEstimator, register_estimator
+from lerobot_normals.normals.estimators.base import ESTIMATOR_REGISTRY, NormalEstimator, register_estimator
 from lerobot_normals.normals.rectify import virtual_pinhole
 
 H, W = 40, 48
@@ -17,7 +17,6 @@ F = (W / 2) / math.radians(50)
 K = torch.tensor([[F, 0.0, (W - 1) / 2], [0.0, F, (H - 1) / 2], [0.0, 0.0, 1.0]])
 
 
-@register_estimator("_test_ray_echo")
 class RayEcho(NormalEstimator):
     """Answers each pixel's own negated pinhole ray: a learned model's output depends on where it looks."""
 
@@ -33,6 +32,14 @@ class RayEcho(NormalEstimator):
         ray = torch.stack([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], torch.ones_like(u)])
         n = -ray / ray.norm(dim=0, keepdim=True)
         return n.expand(rgb.shape[0], 3, H, W).clone(), torch.ones(rgb.shape[0], 1, H, W, dtype=torch.bool)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _ray_echo():
+    """Registered for this module only: the registry is global and other tests list it."""
+    register_estimator("_test_ray_echo")(RayEcho)
+    yield
+    ESTIMATOR_REGISTRY.pop("_test_ray_echo", None)
 
 
 def test_learned_estimator_on_a_fisheye_sees_a_pinhole_and_answers_for_fisheye_pixels() -> None:
