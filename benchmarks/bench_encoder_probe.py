@@ -64,10 +64,7 @@ def ridge_r2(x: np.ndarray, y: np.ndarray, train: np.ndarray, lam: float) -> flo
 def main() -> None:
     from lerobot.datasets import LeRobotDataset
 
-    from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import (
-        _load_checkpoint_state_dict,
-        build_resnet18,
-    )
+    from lerobot_normals.policies.visuo_normal.encoders import _load_checkpoint_state_dict, build_resnet18
     from lerobot_normals.ssl.frames import load_frames
     from lerobot_normals.ssl.views import modality_channels
 

@@ -113,7 +113,7 @@ class BYOL(SSLMethod):
         super().__init__(modality)
         if not 0.0 <= ema_base < 1.0:
             raise ValueError(f"ema_base: expected a decay in [0, 1), got {ema_base}")
-        from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import build_resnet18
+        from lerobot_normals.policies.visuo_normal.encoders import build_resnet18
 
         aug = dict(augmentation or {})
         if greenscreen_p:
@@ -219,7 +219,7 @@ class DynaMo(SSLMethod):
             raise ValueError(f"window: DynaMo predicts the next frame, so it needs >= 2 frames, got {window}")
         if dim % n_heads:
             raise ValueError(f"dim={dim} must be divisible by n_heads={n_heads}")
-        from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import build_resnet18
+        from lerobot_normals.policies.visuo_normal.encoders import build_resnet18
 
         self.window = int(window)
         self.covariance_weight = float(covariance_weight)

@@ -24,6 +24,8 @@ import kornia.augmentation as K
 import torch
 from torch import Tensor
 
+from lerobot_normals.normals.spatial import hflip_normals
+
 __all__ = ["MODALITIES", "RGBGreenScreen", "ViewAugmentation", "flip_horizontal", "modality_channels"]
 
 #: modality -> (RGB channels, normal channels) of the encoder input
@@ -46,11 +48,11 @@ def flip_horizontal(x: Tensor, modality: str) -> Tensor:
     Channels past the modality's own (a mask, say) are mirrored and left otherwise unchanged.
     """
     n_rgb, n_normal = modality_channels(modality)
-    out = x.flip(-1)
-    if n_normal:
-        out = out.clone()
-        out[:, n_rgb] = -out[:, n_rgb]
-    return out
+    if not n_normal:
+        return x.flip(-1)
+    # the normals' flip (n_x negated) is the one in lerobot_normals.normals.spatial, shared with the policy
+    parts = [x[:, :n_rgb].flip(-1), hflip_normals(x[:, n_rgb : n_rgb + 3]), x[:, n_rgb + 3 :].flip(-1)]
+    return torch.cat(parts, dim=1)
 
 
 class RGBGreenScreen:
@@ -64,7 +66,9 @@ class RGBGreenScreen:
     def __init__(self, modality: str, p: float, backgrounds: str = "procedural") -> None:
         self.n_rgb = modality_channels(modality)[0]
         if not self.n_rgb:
-            raise ValueError(f"greenscreen_p: modality {modality!r} has no RGB channels to replace the background of")
+            raise ValueError(
+                f"greenscreen_p: modality {modality!r} has no RGB channels to replace the background of"
+            )
         from lerobot_normals.augment.compose import GreenScreenAugmenter
 
         self.augmenter = GreenScreenAugmenter(p, backgrounds=backgrounds)
@@ -121,10 +125,14 @@ class ViewAugmentation:
                 raise ValueError(f"{name}: expected a probability in [0, 1], got {getattr(self, name)}")
         self._photometric = self._greenscreen = None
         if self.greenscreen_p > 0:
-            self._greenscreen = RGBGreenScreen(self.modality, self.greenscreen_p, self.greenscreen_backgrounds)
+            self._greenscreen = RGBGreenScreen(
+                self.modality, self.greenscreen_p, self.greenscreen_backgrounds
+            )
         if self.n_rgb:
             self._photometric = K.AugmentationSequential(
-                K.ColorJitter(self.brightness, self.contrast, self.saturation, self.hue, p=self.color_jitter_p),
+                K.ColorJitter(
+                    self.brightness, self.contrast, self.saturation, self.hue, p=self.color_jitter_p
+                ),
                 K.RandomGrayscale(p=self.grayscale_p),
                 K.RandomGaussianBlur((3, 3), self.blur_sigma, p=self.blur_p),
             )
@@ -144,7 +152,7 @@ class ViewAugmentation:
             x = self._greenscreen(x)
         parts = [x]
         if self.n_normal:  # carry the validity mask through the resampling
-            normals = x[:, self.n_rgb:]
+            normals = x[:, self.n_rgb :]
             parts.append((normals.abs().sum(1, keepdim=True) > 0).to(x.dtype))
         stacked = torch.cat(parts, dim=1)
         if self.crop_p > 0:

@@ -19,13 +19,10 @@ from visuo_normal_helpers import build, first_frames, train, with_deltas
 
 import lerobot_policy_normals  # noqa: F401  (registers visuo_normal like the CLIs do)
 from lerobot_normals.normals import decode_normals
+from lerobot_normals.normals.spatial import hflip_normals, hflip_visual
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
-from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import (
-    VisuoNormalPolicy,
-    hflip_normals,
-    hflip_visual,
-    random_shift,
-)
+from lerobot_normals.policies.visuo_normal.encoders import random_shift
+from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalPolicy
 from lerobot_normals.policies.visuo_normal.processor_visuo_normal import NormalDecodeProcessorStep
 
 FUSIONS = ["rgb", "normal", "early", "late"]

@@ -98,7 +98,7 @@ def test_missing_normals_need_an_estimator(data_root):
                                                            ("normal", "normal", "normal_encoder_path")])
 def test_cli_writes_an_encoder_the_policy_loads(tmp_path, data_root, modality, fusion, path_field):
     from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
-    from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalEncoder
+    from lerobot_normals.policies.visuo_normal.encoders import VisuoNormalEncoder
 
     out = tmp_path / "byol"
     assert cli.main([f"--dataset.root={data_root}", f"--modality={modality}", f"--output_dir={out}", *TINY]) == 0
@@ -194,7 +194,7 @@ def test_windows_are_consecutive_frames_of_one_episode():
 
 def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
     from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
-    from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalEncoder
+    from lerobot_normals.policies.visuo_normal.encoders import VisuoNormalEncoder
 
     out = tmp_path / "dynamo"
     options = "--method_options={window: 3, dim: 24, n_layers: 1, n_heads: 2, latent_action_dim: 8}"

@@ -1,6 +1,6 @@
 """The visuo-normal policy: ResNet-18 encoders over RGB and/or surface normals + a BAKU-style head.
 
-Encoders (torchvision ResNet-18, global average pooled to 512-d):
+Encoders (:mod:`.encoders`; torchvision ResNet-18, global average pooled to 512-d):
 - ``rgb`` / ``normal``: one encoder on one modality;
 - ``early``: one encoder whose first conv takes RGB and normals stacked into 6 channels;
 - ``late``: one encoder per modality; the two features are joined by a 2-layer MLP.
@@ -9,358 +9,33 @@ Head: per observation step the tokens [visual, state?, action] go through a caus
 action token is decoded by an MLP into a chunk of ``chunk_size`` actions, trained with masked MSE.
 
 Frozen encoders make the same computation every epoch, so their features are cached by dataset frame
-``index`` during training (see :class:`FrozenFeatureCache`).
+``index`` during training (:class:`.feature_cache.FrozenFeatureCache`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 from collections import deque
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
 import torch
-import torch.nn.functional as F  # noqa: N812
-import torchvision
 from lerobot.configs import NormalizationMode
 from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
-from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import (
-    OBS_NORMAL,
-    VisuoNormalConfig,
+from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+from lerobot_normals.policies.visuo_normal.encoders import FEATURE_DIM, VisuoNormalEncoder, random_shift
+from lerobot_normals.policies.visuo_normal.feature_cache import (
+    FrozenFeatureCache,
+    dataset_fingerprint,
+    input_signature,
 )
 
 logger = logging.getLogger(__name__)
-
-FEATURE_DIM = 512  # ResNet-18 after global average pooling
-RESNET18_IMAGENET_URL = "https://download.pytorch.org/models/resnet18-f37072fd.pth"
-
-
-# ---------------------------------------------------------------------------------------------------
-# Spatial augmentation (normals: spatial only; a horizontal flip negates n_x)
-# ---------------------------------------------------------------------------------------------------
-
-
-def hflip_normals(normals: Tensor) -> Tensor:
-    """Mirror a normal map left-right: flip the width axis and negate n_x (channel 0 of ``(..., 3, H, W)``)."""
-    if normals.ndim < 3 or normals.shape[-3] != 3:
-        raise ValueError(f"normals: expected shape (..., 3, H, W), got {tuple(normals.shape)}")
-    flipped = normals.flip(-1).clone()
-    flipped[..., 0, :, :] = -flipped[..., 0, :, :]
-    return flipped
-
-
-def hflip_visual(rgb: Tensor | None, normals: Tensor | None) -> tuple[Tensor | None, Tensor | None]:
-    """Mirror RGB and normals together (RGB: flip only; normals: flip and negate n_x)."""
-    return (None if rgb is None else rgb.flip(-1)), (None if normals is None else hflip_normals(normals))
-
-
-def random_shift(images: list[Tensor], pad: int, generator: torch.Generator | None = None) -> list[Tensor]:
-    """DrQ-style random shift: the same per-sample integer shift for every tensor in ``images``.
-
-    Each tensor is ``(B, ..., C, H, W)`` with the same B, H, W; replicate padding keeps normals unit length.
-    """
-    if pad <= 0 or not images:
-        return images
-    b, h, w = images[0].shape[0], images[0].shape[-2], images[0].shape[-1]
-    dx = torch.randint(0, 2 * pad + 1, (b,), generator=generator).tolist()
-    dy = torch.randint(0, 2 * pad + 1, (b,), generator=generator).tolist()
-    out = []
-    for img in images:
-        lead = img.shape[:-3]
-        flat = img.reshape(-1, *img.shape[-3:])
-        padded = F.pad(flat, (pad, pad, pad, pad), mode="replicate")
-        padded = padded.reshape(*lead, img.shape[-3], h + 2 * pad, w + 2 * pad)
-        out.append(torch.stack([padded[i, ..., dy[i] : dy[i] + h, dx[i] : dx[i] + w] for i in range(b)]))
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------
-# Encoders
-# ---------------------------------------------------------------------------------------------------
-
-
-def _imagenet_state_dict() -> dict[str, Tensor]:
-    """torchvision's ImageNet ResNet-18 weights, with an actionable error when offline."""
-    weights = torchvision.models.ResNet18_Weights.IMAGENET1K_V1
-    cache = Path(torch.hub.get_dir()) / "checkpoints" / Path(weights.url).name
-    try:
-        return weights.get_state_dict(progress=False)
-    except Exception as err:  # URLError, HTTPError, OSError: all mean "could not fetch"
-        raise RuntimeError(
-            f"encoder_init='imagenet' needs torchvision's ResNet-18 ImageNet weights, which could not be "
-            f"downloaded ({type(err).__name__}: {err}). Download {weights.url} on a machine with network "
-            f"access and copy it to {cache} (torch hub cache; set TORCH_HOME to move it), or use "
-            "--policy.encoder_init=random."
-        ) from err
-
-
-def _load_checkpoint_state_dict(path: str | Path) -> dict[str, Tensor]:
-    """Read an encoder checkpoint: a ``.safetensors`` file or a torch file holding a (nested) state dict."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"encoder checkpoint not found: {path}")
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        state = load_file(str(path))
-    else:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    if isinstance(state, nn.Module):
-        state = state.state_dict()
-    for key in ("state_dict", "encoder", "model"):
-        if isinstance(state, dict) and key in state and isinstance(state[key], dict):
-            state = state[key]
-    if not isinstance(state, dict):
-        raise ValueError(f"{path}: expected a state dict, got {type(state).__name__}")
-    # Strip wrappers such as "module.", "encoder.", "backbone." so keys read like torchvision's resnet18.
-    out = {}
-    for key, value in state.items():
-        while key.split(".", 1)[0] in ("module", "encoder", "backbone", "net", "online_encoder", "resnet"):
-            if "." not in key:
-                break
-            key = key.split(".", 1)[1]
-        out[key] = value
-    return out
-
-
-def build_resnet18(
-    in_channels: int, state_dict: dict[str, Tensor] | None = None, *, source: str = ""
-) -> nn.Module:
-    """torchvision ResNet-18 trunk returning the 512-d average-pooled feature.
-
-    For ``in_channels=6`` the first conv is widened; 3-channel weights (ImageNet, an RGB checkpoint) go
-    into channels 0-2 and channels 3-5 are Kaiming-initialised.
-    """
-    net = torchvision.models.resnet18(weights=None)
-    net.fc = nn.Identity()
-    if in_channels != 3:
-        net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
-    if state_dict is not None:
-        state = {k: v for k, v in state_dict.items() if not k.startswith("fc.")}
-        w = state.get("conv1.weight")
-        if w is not None and w.shape[1] != in_channels:
-            if w.shape[1] == 3 and in_channels == 6:
-                new = net.conv1.weight.detach().clone()
-                new[:, :3] = w
-                state["conv1.weight"] = new
-            else:
-                raise ValueError(
-                    f"{source}: conv1.weight has {w.shape[1]} input channels, the encoder needs {in_channels}"
-                )
-        missing, unexpected = net.load_state_dict(state, strict=False)
-        if missing:
-            raise ValueError(
-                f"{source}: checkpoint is not a ResNet-18; missing keys {missing[:8]}"
-                f"{' ...' if len(missing) > 8 else ''}; unexpected keys {unexpected[:8]}"
-            )
-    return net
-
-
-class VisuoNormalEncoder(nn.Module):
-    """The fusion modes: maps (rgb, normals) to one 512-d feature per frame.
-
-    ``encode_frozen`` runs the (possibly frozen, cacheable) ResNets; ``fuse`` runs the trainable late-fusion
-    MLP (identity for the other modes).
-    """
-
-    def __init__(self, config: VisuoNormalConfig, *, load_weights: bool = True):
-        super().__init__()
-        self.fusion = config.fusion
-
-        def weights(path: str | None, source: str) -> dict[str, Tensor] | None:
-            if not load_weights or config.encoder_init == "random":
-                return None
-            if config.encoder_init == "imagenet":
-                return _imagenet_state_dict()
-            return _load_checkpoint_state_dict(path)
-
-        self.rgb_encoder = self.normal_encoder = self.fused_encoder = None
-        if self.fusion in ("rgb", "late"):
-            self.rgb_encoder = build_resnet18(
-                3, weights(config.rgb_encoder_path, "rgb"), source=str(config.rgb_encoder_path)
-            )
-        if self.fusion in ("normal", "late"):
-            self.normal_encoder = build_resnet18(
-                3, weights(config.normal_encoder_path, "normal"), source=str(config.normal_encoder_path)
-            )
-        if self.fusion == "early":
-            self.fused_encoder = build_resnet18(
-                6, weights(config.rgb_encoder_path, "early"), source=str(config.rgb_encoder_path)
-            )
-        if self.fusion == "late":
-            self.fusion_mlp = nn.Sequential(
-                nn.Linear(2 * FEATURE_DIM, config.late_fusion_hidden_dim),
-                nn.GELU(),
-                nn.Linear(config.late_fusion_hidden_dim, FEATURE_DIM),
-            )
-        else:
-            self.fusion_mlp = nn.Identity()
-        # Channels-last convolutions are faster on a CPU, but only for frozen trunks: a trained trunk's
-        # optimizer state inherits the weights' strides and LeRobot checkpoints it with safetensors,
-        # which refuses non-contiguous tensors.
-        self.channels_last = config.channels_last and config.freeze_encoder
-        if self.channels_last:
-            for enc in self.trunks():
-                enc.to(memory_format=torch.channels_last)
-
-    def trunks(self) -> list[nn.Module]:
-        return [m for m in (self.rgb_encoder, self.normal_encoder, self.fused_encoder) if m is not None]
-
-    @property
-    def raw_dim(self) -> int:
-        return 2 * FEATURE_DIM if self.fusion == "late" else FEATURE_DIM
-
-    def _run(self, net: nn.Module, x: Tensor) -> Tensor:
-        if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        return net(x)
-
-    def encode_frozen(self, rgb: Tensor | None, normals: Tensor | None) -> Tensor:
-        """(N, 3, H, W) inputs -> (N, raw_dim) ResNet features (concatenated for late fusion)."""
-        if self.fusion == "rgb":
-            return self._run(self.rgb_encoder, rgb)
-        if self.fusion == "normal":
-            return self._run(self.normal_encoder, normals)
-        if self.fusion == "early":
-            return self._run(self.fused_encoder, torch.cat([rgb, normals], dim=1))
-        return torch.cat([self._run(self.rgb_encoder, rgb), self._run(self.normal_encoder, normals)], dim=-1)
-
-    def fuse(self, raw: Tensor) -> Tensor:
-        return self.fusion_mlp(raw)
-
-
-# ---------------------------------------------------------------------------------------------------
-# Feature cache for frozen encoders
-# ---------------------------------------------------------------------------------------------------
-
-
-def input_signature(inputs: list[Tensor]) -> Tensor:
-    """Per-sample checksum of the encoder inputs, (B, 2) float64: catches data changes and augmentation.
-
-    A plain and a ramp-weighted sum in float64, where a one-pixel change of 1/255 still shows.
-    """
-    flat = torch.cat([x.reshape(x.shape[0], -1) for x in inputs], dim=1).double()
-    ramp = torch.linspace(0.5, 1.5, flat.shape[1], dtype=torch.float64, device=flat.device)
-    return torch.stack([flat.sum(1), flat @ ramp], dim=1).cpu()
-
-
-def module_fingerprint(modules: list[nn.Module]) -> str:
-    """Hash of the weights and buffers of ``modules`` (invalidates cached features when they change)."""
-    h = hashlib.blake2b(digest_size=16)
-    for module in modules:
-        for name, tensor in list(module.state_dict().items()):
-            h.update(name.encode())
-            h.update(tensor.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
-    return h.hexdigest()
-
-
-def dataset_fingerprint(dataset_meta: Any) -> str:
-    """Identify the dataset the ``index`` keys refer to (repo, root, size, features, image stats)."""
-    if dataset_meta is None:
-        return "unknown"
-    h = hashlib.blake2b(digest_size=16)
-    for attr in ("repo_id", "root", "total_frames", "total_episodes", "fps"):
-        h.update(repr(getattr(dataset_meta, attr, None)).encode())
-    h.update(repr(sorted((getattr(dataset_meta, "features", None) or {}).keys())).encode())
-    stats = getattr(dataset_meta, "stats", None) or {}
-    for key in sorted(stats):
-        mean = stats[key].get("mean") if isinstance(stats[key], dict) else None
-        if mean is not None:
-            h.update(torch.as_tensor(mean).double().cpu().numpy().tobytes())
-    return h.hexdigest()
-
-
-class FrozenFeatureCache:
-    """Frozen-encoder features by dataset frame ``index`` (CPU memory, about 2 KiB per frame and encoder).
-
-    Valid for one (encoder weights hash, dataset fingerprint) pair. Each entry also stores a checksum of
-    its input pixels: an entry whose inputs changed is recomputed, and if that keeps happening (image
-    augmentation in the dataset) the cache switches itself off. Every ``verify_every`` hits one cached
-    feature is recomputed and compared; a mismatch clears the cache.
-    """
-
-    MAX_SIGNATURE_MISMATCHES = 16
-
-    def __init__(self, verify_every: int = 200):
-        self.verify_every = verify_every
-        self.store: dict[int, tuple[Tensor, Tensor]] = {}
-        self.key: tuple[str, str] | None = None
-        self.enabled = True
-        self.hits = self.misses = self.signature_mismatches = 0
-        self._hits_since_verify = 0
-        self._weights_token: tuple | None = None
-
-    def clear(self) -> None:
-        self.store.clear()
-        self._weights_token = None
-
-    def __len__(self) -> int:
-        return len(self.store)
-
-    def check_key(self, modules: list[nn.Module], data_fp: str) -> None:
-        """Clear the cache if the encoder weights (or the dataset) changed since it was filled."""
-        # Cheap change detector: storage pointer + in-place version counter of every weight and buffer
-        # (optimizer steps, load_state_dict and .to() all change it); the full hash runs only then.
-        token = tuple((t.data_ptr(), t._version) for m in modules for t in (*m.parameters(), *m.buffers()))
-        if token == self._weights_token and self.key is not None and self.key[1] == data_fp:
-            return
-        key = (module_fingerprint(modules), data_fp)
-        if key != self.key:
-            if self.store:
-                logger.info("visuo_normal: encoder weights or dataset changed; feature cache cleared")
-            self.store.clear()
-            self.key = key
-        self._weights_token = token
-
-    def lookup(self, index: list[int], signature: Tensor) -> tuple[list[Tensor | None], list[int]]:
-        """Cached features (or None) per sample, and the positions that need encoding."""
-        entries = [self.store.get(idx) for idx in index]
-        present = [pos for pos, entry in enumerate(entries) if entry is not None]
-        same = torch.zeros(len(index), dtype=torch.bool)
-        if present:  # one vectorised comparison for the whole batch
-            stored = torch.stack([entries[pos][1] for pos in present])
-            same[present] = torch.isclose(stored, signature[present], rtol=1e-9, atol=1e-6).all(1)
-        found: list[Tensor | None] = []
-        todo = []
-        for pos, entry in enumerate(entries):
-            if entry is not None and same[pos]:
-                found.append(entry[0])
-                self.hits += 1
-                self._hits_since_verify += 1
-                continue
-            if entry is not None:
-                self.signature_mismatches += 1
-                if self.signature_mismatches >= self.MAX_SIGNATURE_MISMATCHES and self.enabled:
-                    logger.warning(
-                        "visuo_normal: inputs for the same frame index keep changing (image augmentation?); "
-                        "frozen-feature cache disabled"
-                    )
-                    self.enabled = False
-                    self.clear()
-            found.append(None)
-            todo.append(pos)
-            self.misses += 1
-        return found, todo
-
-    def insert(self, index: list[int], signature: Tensor, features: Tensor) -> None:
-        if not self.enabled:
-            return
-        feats = features.detach().cpu()
-        for i, idx in enumerate(index):
-            self.store[idx] = (feats[i].clone(), signature[i].clone())
-
-    def due_for_verification(self) -> bool:
-        if self.verify_every > 0 and self._hits_since_verify >= self.verify_every:
-            self._hits_since_verify = 0
-            return True
-        return False
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -693,13 +368,4 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         return out
 
 
-__all__ = [
-    "FrozenFeatureCache",
-    "OBS_NORMAL",
-    "VisuoNormalEncoder",
-    "VisuoNormalPolicy",
-    "build_resnet18",
-    "hflip_normals",
-    "hflip_visual",
-    "random_shift",
-]
+__all__ = ["VisuoNormalPolicy"]

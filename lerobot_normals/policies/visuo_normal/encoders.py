@@ -1,0 +1,197 @@
+"""The visuo_normal encoders: torchvision ResNet-18 trunks and the fusion modes over them.
+
+- ``rgb`` / ``normal``: one trunk on one modality;
+- ``early``: one trunk whose first conv takes RGB and normals stacked into 6 channels;
+- ``late``: one trunk per modality; the two features are joined by a 2-layer MLP.
+
+Weights: random (the paper's real-world setting), torchvision's ImageNet ones, or a checkpoint with
+torchvision ResNet-18 keys (``lerobot-normals pretrain`` exports one). Used by the policy and by
+``ssl/`` (which builds its encoders exactly as the policy does), so it imports no policy code.
+``random_shift`` is the DrQ/BAKU spatial augmentation applied to RGB and normals alike.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+import torchvision
+from torch import Tensor, nn
+
+from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+__all__ = ["FEATURE_DIM", "RESNET18_IMAGENET_URL", "VisuoNormalEncoder", "build_resnet18", "random_shift"]
+
+FEATURE_DIM = 512  # ResNet-18 after global average pooling
+RESNET18_IMAGENET_URL = "https://download.pytorch.org/models/resnet18-f37072fd.pth"
+
+
+def random_shift(images: list[Tensor], pad: int, generator: torch.Generator | None = None) -> list[Tensor]:
+    """DrQ-style random shift: the same per-sample integer shift for every tensor in ``images``.
+
+    Each tensor is ``(B, ..., C, H, W)`` with the same B, H, W; replicate padding keeps normals unit length.
+    """
+    if pad <= 0 or not images:
+        return images
+    b, h, w = images[0].shape[0], images[0].shape[-2], images[0].shape[-1]
+    dx = torch.randint(0, 2 * pad + 1, (b,), generator=generator).tolist()
+    dy = torch.randint(0, 2 * pad + 1, (b,), generator=generator).tolist()
+    out = []
+    for img in images:
+        lead = img.shape[:-3]
+        flat = img.reshape(-1, *img.shape[-3:])
+        padded = F.pad(flat, (pad, pad, pad, pad), mode="replicate")
+        padded = padded.reshape(*lead, img.shape[-3], h + 2 * pad, w + 2 * pad)
+        out.append(torch.stack([padded[i, ..., dy[i] : dy[i] + h, dx[i] : dx[i] + w] for i in range(b)]))
+    return out
+
+
+def _imagenet_state_dict() -> dict[str, Tensor]:
+    """torchvision's ImageNet ResNet-18 weights, with an actionable error when offline."""
+    weights = torchvision.models.ResNet18_Weights.IMAGENET1K_V1
+    cache = Path(torch.hub.get_dir()) / "checkpoints" / Path(weights.url).name
+    try:
+        return weights.get_state_dict(progress=False)
+    except Exception as err:  # URLError, HTTPError, OSError: all mean "could not fetch"
+        raise RuntimeError(
+            f"encoder_init='imagenet' needs torchvision's ResNet-18 ImageNet weights, which could not be "
+            f"downloaded ({type(err).__name__}: {err}). Download {weights.url} on a machine with network "
+            f"access and copy it to {cache} (torch hub cache; set TORCH_HOME to move it), or use "
+            "--policy.encoder_init=random."
+        ) from err
+
+
+def _load_checkpoint_state_dict(path: str | Path) -> dict[str, Tensor]:
+    """Read an encoder checkpoint: a ``.safetensors`` file or a torch file holding a (nested) state dict."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"encoder checkpoint not found: {path}")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        state = load_file(str(path))
+    else:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, nn.Module):
+        state = state.state_dict()
+    for key in ("state_dict", "encoder", "model"):
+        if isinstance(state, dict) and key in state and isinstance(state[key], dict):
+            state = state[key]
+    if not isinstance(state, dict):
+        raise ValueError(f"{path}: expected a state dict, got {type(state).__name__}")
+    # Strip wrappers such as "module.", "encoder.", "backbone." so keys read like torchvision's resnet18.
+    out = {}
+    for key, value in state.items():
+        while key.split(".", 1)[0] in ("module", "encoder", "backbone", "net", "online_encoder", "resnet"):
+            if "." not in key:
+                break
+            key = key.split(".", 1)[1]
+        out[key] = value
+    return out
+
+
+def build_resnet18(
+    in_channels: int, state_dict: dict[str, Tensor] | None = None, *, source: str = ""
+) -> nn.Module:
+    """torchvision ResNet-18 trunk returning the 512-d average-pooled feature.
+
+    For ``in_channels=6`` the first conv is widened; 3-channel weights (ImageNet, an RGB checkpoint) go
+    into channels 0-2 and channels 3-5 are Kaiming-initialised.
+    """
+    net = torchvision.models.resnet18(weights=None)
+    net.fc = nn.Identity()
+    if in_channels != 3:
+        net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+    if state_dict is not None:
+        state = {k: v for k, v in state_dict.items() if not k.startswith("fc.")}
+        w = state.get("conv1.weight")
+        if w is not None and w.shape[1] != in_channels:
+            if w.shape[1] == 3 and in_channels == 6:
+                new = net.conv1.weight.detach().clone()
+                new[:, :3] = w
+                state["conv1.weight"] = new
+            else:
+                raise ValueError(
+                    f"{source}: conv1.weight has {w.shape[1]} input channels, the encoder needs {in_channels}"
+                )
+        missing, unexpected = net.load_state_dict(state, strict=False)
+        if missing:
+            raise ValueError(
+                f"{source}: checkpoint is not a ResNet-18; missing keys {missing[:8]}"
+                f"{' ...' if len(missing) > 8 else ''}; unexpected keys {unexpected[:8]}"
+            )
+    return net
+
+
+class VisuoNormalEncoder(nn.Module):
+    """The fusion modes: maps (rgb, normals) to one 512-d feature per frame.
+
+    ``encode_frozen`` runs the (possibly frozen, cacheable) ResNets; ``fuse`` runs the trainable late-fusion
+    MLP (identity for the other modes).
+    """
+
+    def __init__(self, config: VisuoNormalConfig, *, load_weights: bool = True):
+        super().__init__()
+        self.fusion = config.fusion
+
+        def weights(path: str | None, source: str) -> dict[str, Tensor] | None:
+            if not load_weights or config.encoder_init == "random":
+                return None
+            if config.encoder_init == "imagenet":
+                return _imagenet_state_dict()
+            return _load_checkpoint_state_dict(path)
+
+        self.rgb_encoder = self.normal_encoder = self.fused_encoder = None
+        if self.fusion in ("rgb", "late"):
+            self.rgb_encoder = build_resnet18(
+                3, weights(config.rgb_encoder_path, "rgb"), source=str(config.rgb_encoder_path)
+            )
+        if self.fusion in ("normal", "late"):
+            self.normal_encoder = build_resnet18(
+                3, weights(config.normal_encoder_path, "normal"), source=str(config.normal_encoder_path)
+            )
+        if self.fusion == "early":
+            self.fused_encoder = build_resnet18(
+                6, weights(config.rgb_encoder_path, "early"), source=str(config.rgb_encoder_path)
+            )
+        if self.fusion == "late":
+            self.fusion_mlp = nn.Sequential(
+                nn.Linear(2 * FEATURE_DIM, config.late_fusion_hidden_dim),
+                nn.GELU(),
+                nn.Linear(config.late_fusion_hidden_dim, FEATURE_DIM),
+            )
+        else:
+            self.fusion_mlp = nn.Identity()
+        # Channels-last convolutions are faster on a CPU, but only for frozen trunks: a trained trunk's
+        # optimizer state inherits the weights' strides and LeRobot checkpoints it with safetensors,
+        # which refuses non-contiguous tensors.
+        self.channels_last = config.channels_last and config.freeze_encoder
+        if self.channels_last:
+            for enc in self.trunks():
+                enc.to(memory_format=torch.channels_last)
+
+    def trunks(self) -> list[nn.Module]:
+        return [m for m in (self.rgb_encoder, self.normal_encoder, self.fused_encoder) if m is not None]
+
+    @property
+    def raw_dim(self) -> int:
+        return 2 * FEATURE_DIM if self.fusion == "late" else FEATURE_DIM
+
+    def _run(self, net: nn.Module, x: Tensor) -> Tensor:
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return net(x)
+
+    def encode_frozen(self, rgb: Tensor | None, normals: Tensor | None) -> Tensor:
+        """(N, 3, H, W) inputs -> (N, raw_dim) ResNet features (concatenated for late fusion)."""
+        if self.fusion == "rgb":
+            return self._run(self.rgb_encoder, rgb)
+        if self.fusion == "normal":
+            return self._run(self.normal_encoder, normals)
+        if self.fusion == "early":
+            return self._run(self.fused_encoder, torch.cat([rgb, normals], dim=1))
+        return torch.cat([self._run(self.rgb_encoder, rgb), self._run(self.normal_encoder, normals)], dim=-1)
+
+    def fuse(self, raw: Tensor) -> Tensor:
+        return self.fusion_mlp(raw)
