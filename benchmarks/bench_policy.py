@@ -8,6 +8,9 @@
 2. Training steps/s (forward + backward + gradient clipping + the policy's optimizer preset, as
    lerobot-train's update_policy does; in-memory batches) with frozen encoders, with and without the
    frozen-feature cache (warm), and the ratio. Target: >= 10x.
+3. Spatial features (``--policy.pooling=spatial_softmax``, stages 3 and 4) against pooled ones, late
+   fusion, warm cache: training steps/s and the cache's memory per frame (float16 maps against float32
+   vectors), in the same run. ``--skip-spatial`` leaves it out.
 
 The machine is shared and noisy, so the minimum over many calls is the figure compared (median shown).
 """
@@ -133,6 +136,7 @@ def main() -> None:
         metavar="FIELD=INT",
         help="transformer head fields for every visuo_normal policy, e.g. n_layers=2 dim_feedforward=512",
     )
+    parser.add_argument("--skip-spatial", action="store_true", help="leave out section 3")
     args = parser.parse_args()
     head = {}
     for item in args.head:
@@ -185,6 +189,20 @@ def main() -> None:
         print(f"{'re-encode every step':<24}{no_cache:>9.2f} steps/s")
         print(f"{'feature cache (warm)':<24}{cached:>9.2f} steps/s")
         print(f"{'ratio':<24}{cached / no_cache:>9.1f}x")
+        if args.skip_spatial:
+            continue
+        print(
+            f"\n3) spatial features vs pooled, late fusion, warm cache, batch {batch_size}, {args.size}x{args.size}"
+        )
+        print(f"{'pooling':<30}{'steps/s':>9}{'vs avg':>9}{'cache KiB/frame':>17}")
+        per_frame = cached_policy.feature_cache.bytes_per_frame() / 1024
+        print(f"{'avg (paper)':<30}{cached:>9.2f}{1.0:>8.2f}x{per_frame:>17.1f}")
+        for layer in (4, 3):
+            spatial = visuo_normal("late", args.size, pooling="spatial_softmax", spatial_layer=layer, **head)
+            rate = train_steps_per_s(spatial, batches, args.seconds)
+            kib = spatial.feature_cache.bytes_per_frame() / 1024
+            label = f"spatial_softmax, stage {layer} {spatial.encoder.raw_shape}"
+            print(f"{label:<30}{rate:>9.2f}{rate / cached:>8.2f}x{kib:>17.1f}")
 
 
 if __name__ == "__main__":

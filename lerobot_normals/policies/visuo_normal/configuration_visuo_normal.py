@@ -24,6 +24,7 @@ from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY, NormalEstimat
 from lerobot_normals.optim import FusedAdamWConfig
 
 FUSION_MODES = ("rgb", "normal", "early", "late")
+POOLINGS = ("avg", "spatial_softmax")
 ENCODER_INITS = ("random", "imagenet", "path")
 
 OBS_IMAGE = "observation.image"
@@ -86,6 +87,12 @@ class VisuoNormalConfig(PreTrainedConfig):
             lens: ``normal_estimator_camera_model`` / ``normal_estimator_distortion``). With no intrinsics
             and no FOV, the camera recorded with the training dataset (``info.camera``, which
             ``lerobot-normals generate`` writes) is taken at training time and saved with the policy.
+        pooling: how a trunk's last feature map becomes its 512-d feature. ``avg`` (default, the paper's):
+            global average pooling, which tells the head little about *where* things are. ``spatial_softmax``
+            (robomimic, Diffusion Policy): a learnable 1x1 conv to ``spatial_keypoints`` maps, their
+            soft-argmax image coordinates (LeRobot's ``SpatialSoftmax``), then Linear + ReLU to 512, on the
+            output of ResNet stage ``spatial_layer`` (3: stride 16, 4: stride 32). The pooling is trained
+            while the trunk stays frozen, so the feature cache stores the frozen feature *maps* (float16).
         feature_cache: cache frozen-encoder features by dataset frame ``index`` during training.
         random_shift_pad: DrQ/BAKU-style random shift (pixels of replicate padding) applied identically to
             RGB and normals during training; 0 = off. Turns the feature cache off.
@@ -115,6 +122,9 @@ class VisuoNormalConfig(PreTrainedConfig):
     late_fusion_hidden_dim: int = 512
     use_state: bool = True
     channels_last: bool = True
+    pooling: str = "avg"
+    spatial_layer: int = 4
+    spatial_keypoints: int = 32
 
     # Live normal estimation (processor step inserted when set).
     normal_estimator: str | None = None
@@ -166,6 +176,15 @@ class VisuoNormalConfig(PreTrainedConfig):
         super().__post_init__()
         if self.fusion not in FUSION_MODES:
             raise ValueError(f"fusion: expected one of {FUSION_MODES}, got {self.fusion!r}")
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"pooling: expected one of {POOLINGS}, got {self.pooling!r}")
+        if self.spatial_layer not in (3, 4):
+            raise ValueError(
+                f"spatial_layer: expected 3 or 4 (the ResNet-18 stage whose feature map is pooled), "
+                f"got {self.spatial_layer!r}"
+            )
+        if self.spatial_keypoints < 1:
+            raise ValueError(f"spatial_keypoints: expected >= 1, got {self.spatial_keypoints}")
         if self.encoder_init not in ENCODER_INITS:
             raise ValueError(f"encoder_init: expected one of {ENCODER_INITS}, got {self.encoder_init!r}")
         if self.encoder_init == "path":

@@ -124,16 +124,47 @@ def build_resnet18(
     return net
 
 
+def feature_map(net: nn.Module, x: Tensor, layer: int) -> Tensor:
+    """The output of torchvision ResNet stage ``layer`` (1-4) of ``net``: (N, C, H/2^(layer+1), W/...)."""
+    x = net.maxpool(net.relu(net.bn1(net.conv1(x))))
+    for stage in (net.layer1, net.layer2, net.layer3, net.layer4)[:layer]:
+        x = stage(x)
+    return x
+
+
+class SpatialPool(nn.Module):
+    """Spatial-softmax keypoints of one trunk's feature map, projected to the 512-d feature.
+
+    LeRobot's own ``SpatialSoftmax`` (a learnable 1x1 conv to ``keypoints`` maps, then the expected image
+    coordinates of each), flattened to 2K values, then Linear + ReLU to ``FEATURE_DIM``, as Diffusion
+    Policy's image encoder does. All of it trains; the trunk underneath may stay frozen.
+    """
+
+    def __init__(self, map_shape: tuple[int, int, int], keypoints: int):
+        super().__init__()
+        from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
+
+        self.softmax = SpatialSoftmax(list(map_shape), num_kp=keypoints)
+        self.proj = nn.Sequential(nn.Flatten(), nn.Linear(2 * keypoints, FEATURE_DIM), nn.ReLU())
+
+    def forward(self, maps: Tensor) -> Tensor:
+        return self.proj(self.softmax(maps))
+
+
 class VisuoNormalEncoder(nn.Module):
     """The fusion modes: maps (rgb, normals) to one 512-d feature per frame.
 
-    ``encode_frozen`` runs the (possibly frozen, cacheable) ResNets; ``fuse`` runs the trainable late-fusion
-    MLP (identity for the other modes).
+    ``encode_frozen`` runs the (possibly frozen, cacheable) ResNets: pooled (N, raw_dim) features for
+    ``pooling="avg"``, the (N, C, h, w) maps of stage ``spatial_layer`` (channels of both trunks stacked
+    for late fusion) for ``spatial_softmax``. ``fuse`` runs the trainable rest: the spatial pools, then
+    the late-fusion MLP (identity for the other modes).
     """
 
     def __init__(self, config: VisuoNormalConfig, *, load_weights: bool = True):
         super().__init__()
         self.fusion = config.fusion
+        self.pooling = config.pooling
+        self.spatial_layer = config.spatial_layer
 
         def weights(path: str | None, source: str) -> dict[str, Tensor] | None:
             if not load_weights or config.encoder_init == "random":
@@ -170,6 +201,18 @@ class VisuoNormalEncoder(nn.Module):
         if self.channels_last:
             for enc in self.trunks():
                 enc.to(memory_format=torch.channels_last)
+        self.pools = nn.ModuleList()
+        self._map_channels: list[int] = []
+        if self.pooling == "spatial_softmax":
+            height, width = _image_size(config)
+            for trunk in self.trunks():
+                with torch.no_grad():
+                    probe = feature_map(
+                        trunk, torch.zeros(1, trunk.conv1.in_channels, height, width), self.spatial_layer
+                    )
+                self._map_channels.append(int(probe.shape[1]))
+                self.pools.append(SpatialPool(tuple(probe.shape[1:]), config.spatial_keypoints))
+            self._map_hw = tuple(probe.shape[2:])
 
     def trunks(self) -> list[nn.Module]:
         return [m for m in (self.rgb_encoder, self.normal_encoder, self.fused_encoder) if m is not None]
@@ -178,10 +221,19 @@ class VisuoNormalEncoder(nn.Module):
     def raw_dim(self) -> int:
         return 2 * FEATURE_DIM if self.fusion == "late" else FEATURE_DIM
 
+    @property
+    def raw_shape(self) -> tuple[int, ...]:
+        """Shape of one frame's :meth:`encode_frozen` output (what the feature cache stores)."""
+        if self.pooling == "avg":
+            return (self.raw_dim,)
+        return (sum(self._map_channels), *self._map_hw)
+
     def _run(self, net: nn.Module, x: Tensor) -> Tensor:
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return net(x)
+        if self.pooling == "avg":
+            return net(x)
+        return feature_map(net, x, self.spatial_layer).contiguous()
 
     def encode_frozen(self, rgb: Tensor | None, normals: Tensor | None) -> Tensor:
         """(N, 3, H, W) inputs -> (N, raw_dim) ResNet features (concatenated for late fusion)."""
@@ -191,7 +243,34 @@ class VisuoNormalEncoder(nn.Module):
             return self._run(self.normal_encoder, normals)
         if self.fusion == "early":
             return self._run(self.fused_encoder, torch.cat([rgb, normals], dim=1))
-        return torch.cat([self._run(self.rgb_encoder, rgb), self._run(self.normal_encoder, normals)], dim=-1)
+        dim = -1 if self.pooling == "avg" else 1  # vectors side by side, or maps channel-stacked
+        return torch.cat([self._run(self.rgb_encoder, rgb), self._run(self.normal_encoder, normals)], dim=dim)
 
     def fuse(self, raw: Tensor) -> Tensor:
+        """(..., *raw_shape) frozen features -> (..., FEATURE_DIM): the trainable part of the encoder."""
+        if self.pooling != "avg":
+            lead = raw.shape[: raw.ndim - 3]
+            maps = raw.reshape(-1, *raw.shape[-3:]).float()
+            parts = torch.split(maps, self._map_channels, dim=1)
+            pooled = torch.cat([pool(part) for pool, part in zip(self.pools, parts, strict=True)], dim=-1)
+            raw = pooled.reshape(*lead, pooled.shape[-1])
         return self.fusion_mlp(raw)
+
+
+def _image_size(config: VisuoNormalConfig) -> tuple[int, int]:
+    """(H, W) of the policy's visual inputs (they share one size; validate_features checks it)."""
+    keys = [
+        k
+        for k in (
+            config.rgb_key if config.uses_rgb else None,
+            config.normal_key if config.uses_normals else None,
+        )
+        if k
+    ]
+    for key in keys:
+        if key in config.input_features:
+            return tuple(int(v) for v in config.input_features[key].shape[-2:])
+    raise ValueError(
+        f"pooling={config.pooling!r} needs the image size of {keys}; input features: "
+        f"{sorted(config.input_features)}"
+    )

@@ -57,7 +57,8 @@ def dataset_fingerprint(dataset_meta: Any) -> str:
 
 
 class FrozenFeatureCache:
-    """Frozen-encoder features by dataset frame ``index`` (CPU memory, about 2 KiB per frame and encoder).
+    """Frozen-encoder features by dataset frame ``index`` (CPU memory: about 2 KiB per frame and encoder
+    for pooled features; a float16 feature map of ResNet stage 4 at 128 px, 512 x 4 x 4, 16 KiB).
 
     Valid for one (encoder weights hash, dataset fingerprint) pair. Each entry also stores a checksum of
     its input pixels: an entry whose inputs changed is recomputed, and if that keeps happening (image
@@ -67,8 +68,12 @@ class FrozenFeatureCache:
 
     MAX_SIGNATURE_MISMATCHES = 16
 
-    def __init__(self, verify_every: int = 200):
+    def __init__(self, verify_every: int = 200, store_dtype: torch.dtype = torch.float32):
         self.verify_every = verify_every
+        #: float32 for pooled vectors (exact); float16 halves the memory of feature maps, whose relative
+        #: rounding (4.9e-4) is below the verification tolerance (1e-3). Values beyond float16's range
+        #: are kept in float32.
+        self.store_dtype = store_dtype
         self.store: dict[int, tuple[Tensor, Tensor]] = {}
         self.key: tuple[str, str] | None = None
         self.enabled = True
@@ -132,8 +137,17 @@ class FrozenFeatureCache:
         if not self.enabled:
             return
         feats = features.detach().cpu()
+        if self.store_dtype != feats.dtype and bool((feats.abs() < torch.finfo(self.store_dtype).max).all()):
+            feats = feats.to(self.store_dtype)
         for i, idx in enumerate(index):
             self.store[idx] = (feats[i].clone(), signature[i].clone())
+
+    def bytes_per_frame(self) -> float:
+        """Memory of one cached entry (features + input checksum), from the entries stored."""
+        if not self.store:
+            return 0.0
+        feat, sig = next(iter(self.store.values()))
+        return float(feat.numel() * feat.element_size() + sig.numel() * sig.element_size())
 
     def due_for_verification(self) -> bool:
         if self.verify_every > 0 and self._hits_since_verify >= self.verify_every:

@@ -137,7 +137,9 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 "visuo_normal: ImageNet encoders expect ImageNet-normalised RGB; set normalization_mapping "
                 "VISUAL=MEAN_STD and keep --dataset.use_imagenet_stats=true (normals are never normalised)"
             )
-        self.feature_cache = FrozenFeatureCache(config.feature_cache_verify_every)
+        # feature maps (spatial pooling) are 8-32x larger than pooled vectors: kept in float16
+        store = torch.float32 if config.pooling == "avg" else torch.float16
+        self.feature_cache = FrozenFeatureCache(config.feature_cache_verify_every, store_dtype=store)
         self._data_fingerprint = dataset_fingerprint(kwargs.get("dataset_meta"))
         self.reset()
 
@@ -290,7 +292,7 @@ class VisuoNormalPolicy(PreTrainedPolicy):
     def _encode(self, batch: dict[str, Tensor], use_cache: bool) -> tuple[Tensor, int, int]:
         rgb, normals, b, t = self._visual_inputs(batch)
         if not (use_cache and self._cache_active()):
-            return self._encode_raw(rgb, normals).reshape(b, t, -1), b, t
+            return self._encode_raw(rgb, normals).reshape(b, t, *self.encoder.raw_shape), b, t
         cache = self.feature_cache
         cache.check_key(self.encoder.trunks(), self._data_fingerprint)
         index = [int(i) for i in batch["index"].reshape(-1).tolist()]
@@ -300,16 +302,16 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         signature = input_signature(per_sample)
         found, todo = cache.lookup(index, signature)
         device = (rgb if rgb is not None else normals).device
-        raw = torch.empty(b, t, self.encoder.raw_dim, device=device)
+        raw = torch.empty(b, t, *self.encoder.raw_shape, device=device)
         if todo:
             sel = torch.tensor(todo, device=device)
             fresh = self._encode_raw(_rows(rgb, b, t, sel), _rows(normals, b, t, sel))
-            fresh = fresh.reshape(len(todo), t, -1)
+            fresh = fresh.reshape(len(todo), t, *self.encoder.raw_shape)
             raw[sel] = fresh
             cache.insert([index[i] for i in todo], signature[todo], fresh)
         hits = [i for i, f in enumerate(found) if f is not None]
         if hits:
-            raw[torch.tensor(hits, device=device)] = torch.stack([found[i] for i in hits]).to(device)
+            raw[torch.tensor(hits, device=device)] = torch.stack([found[i] for i in hits]).to(device, raw.dtype)
             if cache.due_for_verification():
                 i = hits[0]
                 one = torch.tensor([i], device=device)
