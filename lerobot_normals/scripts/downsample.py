@@ -96,6 +96,11 @@ def downsample_dataset(
     if mode not in ("composed", "states"):
         raise ValueError(f"--actions={mode!r} must be 'composed' or 'states'")
     root, out_root = Path(root), Path(out_root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(
+            f"--root={root} is not a local LeRobotDataset folder (no meta/info.json); give the folder a dataset "
+            "was recorded or downloaded to"
+        )
     if out_root.exists():
         raise FileExistsError(f"{out_root} already exists; refusing to overwrite it")
     repo_id = repo_id or f"local/{root.name}"

@@ -14,6 +14,7 @@ work with RGB estimators, and a missing input is refused up front naming the key
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -174,6 +175,16 @@ class VisuoNormalConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        try:
+            self._validate()
+        except ValueError as err:
+            # lerobot-train's draccus parser replaces this error by "Couldn't instantiate class
+            # VisuoNormalConfig using the given arguments"; logged here, the user sees which field and why.
+            logging.getLogger(__name__).error("--policy.type=visuo_normal: %s", err)
+            raise
+
+    def _validate(self) -> None:
+        """Every field's check, each error naming the field and the valid values."""
         if self.fusion not in FUSION_MODES:
             raise ValueError(f"fusion: expected one of {FUSION_MODES}, got {self.fusion!r}")
         if self.pooling not in POOLINGS:
