@@ -2,6 +2,7 @@
 # Add surface normals to a LeRobot dataset, then train on them.
 #
 #   examples/annotate_dataset.sh /path/to/dataset local/my_dataset front 60
+#   examples/annotate_dataset.sh /path/to/dataset local/my_dataset wrist recorded   # the camera in info.camera
 #
 # Writes <dataset>_normals next to the source (the source is never modified). Safe to interrupt:
 # rerun the same command and it continues where it stopped.
@@ -13,10 +14,15 @@ CAMERA=${3:-front}
 FOVY=${4:-60}
 OUT="${SRC%/}_normals"
 
-# 1. Normals from the dataset's native depth feature (observation.images.${CAMERA}_depth).
+# 1. Normals from the dataset's native depth feature (observation.images.${CAMERA}_depth), through a
+#    pinhole of vertical FOV $FOVY, or ("recorded") the camera the dataset records (lerobot-normals generate
+#    writes its fisheye there). A calibrated fisheye instead:
+#      --intrinsics='[[fx,0,cx],[0,fy,cy],[0,0,1]]' --camera_model=opencv_fisheye --distortion='[k1,k2,k3,k4]'
+CAMERA_FLAGS=()
+[[ "$FOVY" != recorded ]] && CAMERA_FLAGS=(--fovy_deg="$FOVY")
 lerobot-normals annotate \
   --root="$SRC" --repo_id="$REPO" --output_root="$OUT" \
-  --estimator=depth --camera="$CAMERA" --fovy_deg="$FOVY" --batch_size=64
+  --estimator=depth --camera="$CAMERA" "${CAMERA_FLAGS[@]}" --batch_size=64
 
 # RGB-only datasets: a learned estimator instead, e.g.
 #   --estimator=marigold --estimator_options='{device: cuda}'   (pip install 'lerobot_policy_normals[marigold]')
