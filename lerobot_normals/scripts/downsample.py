@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS, STATE_KEYS
-from lerobot_normals.robots.xarm.transforms import (
+from lerobot_normals.geometry.pose import (
     compose_ee_delta,
     matrix_to_rpy,
     relative_ee_delta,
     rpy_to_matrix,
 )
+from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS, STATE_KEYS
 
 logger = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ import shutil
 from pathlib import Path
 
 from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
-from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
+from lerobot_normals.geometry.pose import STATE_CONVENTION
 from lerobot_normals.study.grid import PLACEMENTS, dataset_dir
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged

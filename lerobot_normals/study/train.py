@@ -12,7 +12,7 @@ import shutil
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
-from lerobot_normals.robots.xarm.transforms import STATE_CONVENTION
+from lerobot_normals.geometry.pose import STATE_CONVENTION
 from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.pretrain import encoder_flags, ensure_pretrained

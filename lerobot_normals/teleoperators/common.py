@@ -7,9 +7,9 @@ from functools import cached_property
 import numpy as np
 from lerobot.teleoperators.teleoperator import Teleoperator
 
+from lerobot_normals.geometry.pose import matrix_to_rpy
 from lerobot_normals.robots.xarm import registry
 from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS
-from lerobot_normals.robots.xarm.transforms import matrix_to_rpy
 
 __all__ = ["ACTION_KEYS", "XArmActionTeleoperator", "delta_to_action", "zero_action", "lookup_robot"]
 

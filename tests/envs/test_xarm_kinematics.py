@@ -1,4 +1,8 @@
-"""The simulated arm matches UFACTORY's published xArm 7 kinematics, and the IK reaches targets."""
+"""The simulated arm matches UFACTORY's published xArm 7 kinematics, and the IK reaches targets.
+
+The pose maths the sim uses (roll/pitch/yaw, axis-angle, state wrapping) is tested beside it, in
+tests/geometry/test_pose.py.
+"""
 
 from __future__ import annotations
 
@@ -12,14 +16,7 @@ from lerobot_normals.envs.xarm_insertion.controller import DLSInverseKinematics
 from lerobot_normals.envs.xarm_insertion.kinematics import JOINT_LIMITS
 from lerobot_normals.envs.xarm_insertion.scene import build_scene_xml
 from lerobot_normals.envs.xarm_insertion.tasks import get_task
-from lerobot_normals.robots.xarm.transforms import (
-    matrix_to_rotvec,
-    matrix_to_rpy,
-    rotvec_to_matrix,
-    rpy_to_matrix,
-    state_rpy,
-    wrap_angles,
-)
+from lerobot_normals.geometry.pose import matrix_to_rotvec, rpy_to_matrix
 
 # UFACTORY xArm 7 modified-DH table (Craig convention): (a_{i-1} [m], alpha_{i-1} [rad], d_i [m]).
 _DH = [
@@ -92,13 +89,6 @@ def test_published_reference_poses(model: mujoco.MjModel) -> None:
     )
 
 
-def test_rpy_roundtrip() -> None:
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        rpy = rng.uniform([-3, -1.4, -3], [3, 1.4, 3])
-        np.testing.assert_allclose(matrix_to_rpy(rpy_to_matrix(rpy)), rpy, atol=1e-9)
-
-
 def test_ik_reaches_targets(model: mujoco.MjModel) -> None:
     ik = DLSInverseKinematics(model)
     q0 = np.array([0.0, -0.247, 0.0, 0.909, 0.0, 1.15644, 0.0])
@@ -113,55 +103,3 @@ def test_ik_reaches_targets(model: mujoco.MjModel) -> None:
         assert err < 1e-4 and np.linalg.norm(p - pos) < 1e-4
         assert np.linalg.norm(matrix_to_rotvec(rot @ r.T)) < 1e-3
         assert np.all(q >= ik.lower - 1e-9) and np.all(q <= ik.upper + 1e-9)
-
-
-def test_rotvec_to_matrix_inverts_matrix_to_rotvec() -> None:
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        rot = rpy_to_matrix(rng.uniform(-3.0, 3.0, 3))
-        np.testing.assert_allclose(rotvec_to_matrix(matrix_to_rotvec(rot)), rot, atol=1e-9)
-    np.testing.assert_allclose(
-        rotvec_to_matrix(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12
-    )
-    np.testing.assert_array_equal(rotvec_to_matrix(np.zeros(3)), np.eye(3))
-
-
-@pytest.mark.parametrize("angle", [1e-9, 1e-5, 0.7, math.pi - 1e-5, math.pi - 1e-8])
-def test_matrix_to_rotvec_near_zero_and_pi(angle: float) -> None:
-    """The axis keeps its sign just below 180 degrees, where the antisymmetric part nearly vanishes."""
-    axis = np.array([0.36, -0.48, 0.8])
-    rotvec = angle * axis
-    got = matrix_to_rotvec(rotvec_to_matrix(rotvec))
-    np.testing.assert_allclose(got, rotvec, atol=1e-7)
-
-
-def test_wrap_angles_moves_into_center_plus_minus_pi() -> None:
-    a = np.array([-math.pi, -3.0, 0.0, 3.0, math.pi, 7.0])
-    out = wrap_angles(a, math.pi)
-    assert np.all(out >= 0.0) and np.all(out < 2 * math.pi)
-    np.testing.assert_allclose(np.cos(out), np.cos(a), atol=1e-12)  # same angles, other branch
-    np.testing.assert_allclose(np.sin(out), np.sin(a), atol=1e-12)
-    np.testing.assert_allclose(wrap_angles([0.1, -0.1], 0.0), [0.1, -0.1])
-    np.testing.assert_allclose(
-        wrap_angles([math.pi + 0.1, math.pi - 0.1], 0.0), [-math.pi + 0.1, math.pi - 0.1]
-    )
-
-
-@pytest.mark.parametrize("tilt", [-1e-4, 1e-4, -0.2, 0.2])
-def test_state_rpy_is_continuous_through_the_tool_pointing_down(tilt: float) -> None:
-    """matrix_to_rpy flips between roll +pi and -pi around the downward pose; state_rpy does not."""
-    R = rpy_to_matrix([math.pi + tilt, 0.05, -0.3])
-    assert abs(matrix_to_rpy(R)[0]) == pytest.approx(math.pi - abs(tilt), abs=1e-9)  # sign flips with tilt
-    rpy = state_rpy(R)
-    np.testing.assert_allclose(rpy, [math.pi + tilt, 0.05, -0.3], atol=1e-9)
-    np.testing.assert_allclose(rpy_to_matrix(rpy), R, atol=1e-12)  # the same rotation
-
-
-def test_state_rpy_round_trips_any_rotation_for_any_center() -> None:
-    rng = np.random.default_rng(4)
-    for _ in range(200):
-        R = rpy_to_matrix(rng.uniform([-3.1, -1.5, -3.1], [3.1, 1.5, 3.1]))
-        center = rng.uniform(-4.0, 4.0, 3)
-        rpy = state_rpy(R, center)
-        np.testing.assert_allclose(rpy_to_matrix(rpy), R, atol=1e-9)
-        assert np.all(rpy >= center - math.pi - 1e-12) and np.all(rpy < center + math.pi + 1e-12)

@@ -18,7 +18,7 @@ from lerobot_normals.envs.xarm_insertion.appearance import (
 from lerobot_normals.envs.xarm_insertion.kinematics import pose_matrix, rot_z
 from lerobot_normals.envs.xarm_insertion.scene import build_scene_xml
 from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
-from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec, matrix_to_rpy
+from lerobot_normals.geometry.pose import matrix_to_rotvec, matrix_to_rpy
 
 TASKS = ("plug_in_socket", "usb_insertion", "card_swipe")
 

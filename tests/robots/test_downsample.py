@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS, STATE_KEYS
-from lerobot_normals.robots.xarm.transforms import (
+from lerobot_normals.geometry.pose import (
     compose_ee_delta,
     matrix_to_rpy,
     relative_ee_delta,
     rpy_to_matrix,
 )
+from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS, STATE_KEYS
 from lerobot_normals.scripts.downsample import compose_actions, downsample_episode, main
 
 FEATURES = {

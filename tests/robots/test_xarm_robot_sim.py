@@ -13,8 +13,8 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from lerobot_normals.geometry.pose import rpy_to_matrix  # noqa: E402
 from lerobot_normals.robots.xarm import ACTION_KEYS, STATE_KEYS, XArm, XArmConfig  # noqa: E402
-from lerobot_normals.robots.xarm.transforms import rpy_to_matrix  # noqa: E402
 from lerobot_normals.teleoperators import XArmExpertTeleop, XArmExpertTeleopConfig  # noqa: E402
 
 VENV_BIN = Path(sys.executable).parent

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 
 from lerobot_normals.envs.xarm_insertion.kinematics import HOME_QPOS, JOINT_LIMITS
-from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec
+from lerobot_normals.geometry.pose import matrix_to_rotvec
 
 __all__ = ["DLSInverseKinematics"]
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from lerobot_normals.envs.xarm_insertion.kinematics import pose_matrix, rot_z
-from lerobot_normals.robots.xarm.transforms import matrix_to_rotvec, matrix_to_rpy, rotvec_to_matrix
+from lerobot_normals.geometry.pose import matrix_to_rotvec, matrix_to_rpy, rotvec_to_matrix
 
 if TYPE_CHECKING:
     from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim

@@ -1,6 +1,6 @@
 """xArm 7 kinematic data (UFACTORY's published link offsets) and the elementary rotations the suite uses.
 
-Roll/pitch/yaw and axis-angle conversions live in :mod:`lerobot_normals.robots.xarm.transforms`, one
+Roll/pitch/yaw and axis-angle conversions live in :mod:`lerobot_normals.geometry.pose`, one
 implementation for the sim and the real robot.
 
 The joint origins below are the xArm 7 link offsets as UFACTORY publishes them (the xarm_ros URDF joint

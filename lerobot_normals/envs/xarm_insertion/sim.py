@@ -35,7 +35,7 @@ from lerobot_normals.envs.xarm_insertion.kinematics import (
 )
 from lerobot_normals.envs.xarm_insertion.scene import CONTROL_HZ, N_DISTRACTORS, N_SUBSTEPS, build_scene_xml
 from lerobot_normals.envs.xarm_insertion.tasks import TaskSpec, get_task, tip_in_fixture
-from lerobot_normals.robots.xarm.transforms import (
+from lerobot_normals.geometry.pose import (
     matrix_to_rotvec,
     rotvec_to_matrix,
     rpy_to_matrix,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from lerobot.cameras import CameraConfig
 from lerobot.robots.config import RobotConfig
 
-from .transforms import STATE_RPY_CENTER
+from lerobot_normals.geometry.pose import STATE_RPY_CENTER
 
 # Feature names shared with the sim suite's datasets: keep them in sync (see envs/xarm_insertion).
 EE_POSE_KEYS: tuple[str, ...] = (

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_normals.geometry.pose import compose_ee_delta, interpolate_pose, matrix_to_rpy, rpy_to_matrix
+
 from .backend import EEState
 from .config_xarm import (
     SDK_DEFAULT_MAX_ROTATION,
@@ -28,7 +30,6 @@ from .config_xarm import (
     XArmConfig,
 )
 from .errors import XArmError, XArmSDKError, XArmSDKNotInstalledError, split_return
-from .transforms import compose_ee_delta, interpolate_pose, matrix_to_rpy, rpy_to_matrix
 
 logger = logging.getLogger(__name__)
 

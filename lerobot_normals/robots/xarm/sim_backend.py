@@ -12,9 +12,10 @@ import time
 
 import numpy as np
 
+from lerobot_normals.geometry.pose import matrix_to_rpy, rpy_to_matrix
+
 from .backend import EEState
 from .config_xarm import WRIST_DEPTH_KEY, WRIST_KEY, XArmConfig
-from .transforms import matrix_to_rpy, rpy_to_matrix
 
 logger = logging.getLogger(__name__)
 

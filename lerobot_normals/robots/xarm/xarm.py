@@ -23,6 +23,8 @@ from lerobot.cameras.utils import make_cameras_from_configs
 from lerobot.robots.robot import Robot
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
+from lerobot_normals.geometry.pose import matrix_to_rpy, relative_ee_delta, rpy_to_matrix, state_rpy
+
 from . import registry
 from .backend import EEState, XArmBackend
 from .config_xarm import (
@@ -34,7 +36,6 @@ from .config_xarm import (
     WRIST_KEY,
     XArmConfig,
 )
-from .transforms import matrix_to_rpy, relative_ee_delta, rpy_to_matrix, state_rpy
 
 logger = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
-from lerobot_normals.robots.xarm.transforms import (
+from lerobot_normals.geometry.pose import (
     compose_ee_delta,
     matrix_to_rotvec,
     matrix_to_rpy,

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
+from lerobot_normals.geometry.pose import rpy_to_matrix
 from lerobot_normals.robots.xarm import registry
-from lerobot_normals.robots.xarm.transforms import rpy_to_matrix
 
 from ..common import ACTION_KEYS, XArmActionTeleoperator, delta_to_action, lookup_robot
 from .config_xarm_expert import XArmExpertTeleopConfig

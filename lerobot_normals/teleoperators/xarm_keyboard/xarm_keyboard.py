@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
-from lerobot_normals.robots.xarm.transforms import rpy_to_matrix
+from lerobot_normals.geometry.pose import rpy_to_matrix
 
 from ..common import XArmActionTeleoperator, delta_to_action
 from .config_xarm_keyboard import XArmKeyboardTeleopConfig
