@@ -34,7 +34,7 @@ SIZE, FOVY = 128, 60.0
 def build_source(root: Path, frames: int, episodes: int) -> None:
     from lerobot.datasets import LeRobotDataset
 
-    from lerobot_normals.normals.reference_scene import ReferenceScene
+    from lerobot_normals.envs.reference_scene import ReferenceScene
 
     scene = ReferenceScene(SIZE, SIZE)
     cid = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA, "front")

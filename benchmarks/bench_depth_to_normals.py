@@ -20,8 +20,8 @@ import time
 import kornia
 import torch
 
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import _native, depth_to_normals, intrinsics_from_fovy, normal_error_stats
-from lerobot_normals.normals.reference_scene import ReferenceScene
 
 
 def frames_per_second(fn, batch: int, seconds: float) -> float:

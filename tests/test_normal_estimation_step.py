@@ -10,8 +10,8 @@ import torch
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import PolicyProcessorPipeline, ProcessorStepRegistry
 
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import depth_to_normals, intrinsics_from_assumed_fov, intrinsics_from_fovy
-from lerobot_normals.normals.reference_scene import ReferenceScene
 from lerobot_normals.processor import NormalEstimationProcessorStep
 
 H, W = 36, 48

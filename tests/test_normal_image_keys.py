@@ -15,9 +15,9 @@ from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import PolicyProcessorPipeline
 
 from lerobot_normals import NormalEstimationTransform
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import decode_normals, encode_normals
 from lerobot_normals.normals.metrics import angular_error_deg
-from lerobot_normals.normals.reference_scene import ReferenceScene
 from lerobot_normals.processor import NormalEstimationProcessorStep
 from lerobot_normals.transforms import (
     NormalAnnotator,

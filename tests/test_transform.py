@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from lerobot_normals import NormalEstimationTransform
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals.metrics import angular_error_deg
-from lerobot_normals.normals.reference_scene import ReferenceScene
 
 H, W, FOVY = 40, 56, 60.0
 

@@ -44,7 +44,7 @@ def normals_to_rgb(normals: np.ndarray) -> np.ndarray:
 def run_demo(cfg: DemoConfig) -> dict[str, dict[str, float]]:
     from PIL import Image
 
-    from lerobot_normals.normals.reference_scene import ReferenceScene
+    from lerobot_normals.envs.reference_scene import ReferenceScene
 
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     scene = ReferenceScene(cfg.image_size, cfg.image_size, profile=cfg.render_profile)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.envs.rendering import CameraRenderer
 from lerobot_normals.normals import (
     _native,
@@ -23,7 +24,6 @@ from lerobot_normals.normals import (
     intrinsics_from_fovy,
     normal_error_stats,
 )
-from lerobot_normals.normals.reference_scene import ReferenceScene
 
 H = W = 96
 

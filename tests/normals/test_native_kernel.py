@@ -8,8 +8,8 @@ import multiprocessing as mp
 import pytest
 import torch
 
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import _native, depth_to_normals, intrinsics_from_fovy
-from lerobot_normals.normals.reference_scene import ReferenceScene
 
 pytestmark = pytest.mark.skipif(
     _native._compiler() is None, reason="no C compiler: the kernel cannot be built"

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import torch
 
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import decode_normals, intrinsics_from_fovy
 from lerobot_normals.normals.metrics import angular_error_deg
-from lerobot_normals.normals.reference_scene import ReferenceScene
 from lerobot_normals.scripts import annotate as annotate_mod
 
 H, W, FOVY = 48, 64, 60.0  # non-square on purpose: catches H/W swaps

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import make_estimator
 from lerobot_normals.normals.estimators import NormalEstimator, available_estimators, register_estimator
 from lerobot_normals.normals.metrics import angular_error_deg
-from lerobot_normals.normals.reference_scene import ReferenceScene
 
 
 def test_registry_lists_backends_and_rejects_unknown_names() -> None:

@@ -4,6 +4,10 @@ The scene holds a floor, a back wall, a side wall, a tilted panel, a sphere and 
 Ground-truth normals come from geometry, not from depth: each pixel's geom id (segmentation pass)
 and its back-projected world point give the true normal of the primitive it hit (plane: its z axis;
 sphere: radial; box: the face the point lies on), rotated into the OpenCV camera frame.
+
+It lives in ``envs/`` beside the renderer it uses (``envs/rendering.py``), not in ``normals/``: it is a
+rendered fixture for the demo, the tests and the benchmarks, and the geometry core imports no
+consumer of itself (``envs/rendering.py`` imports ``normals.geometry``; ``tests/test_layering.py``).
 """
 
 from __future__ import annotations
