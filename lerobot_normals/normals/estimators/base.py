@@ -10,7 +10,8 @@ that back-projects through any lens itself (``depth``) sets ``handles_camera_mod
 (learned estimators trained on perspective images) a non-pinhole frame is rectified to a virtual
 pinhole, estimated there and mapped back (:mod:`lerobot_normals.normals.rectify`).
 
-Backends register by name (diffusers/timm style) so configs can name them as a string.
+Backends register by name (diffusers/timm style) so configs can name them as a string, in
+``ESTIMATOR_REGISTRY``, a :class:`lerobot_normals.registry.Registry` like every other registry here.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import torch
 
 from lerobot_normals.normals.cameras import Camera, check_camera_model
 from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov
+from lerobot_normals.registry import Registry
 
 __all__ = [
     "NormalEstimator",
@@ -34,20 +36,17 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-ESTIMATOR_REGISTRY: dict[str, type[NormalEstimator]] = {}
+#: ``name -> estimator class``: the project's one registry type (a dict). Idempotent, as
+#: ``register_estimator`` always was: the same class registered again under its name is a no-op.
+ESTIMATOR_REGISTRY: Registry[NormalEstimator] = Registry("normal estimator", idempotent=True)
 
 
 def register_estimator(name: str) -> Callable[[type[NormalEstimator]], type[NormalEstimator]]:
-    """Class decorator: make a backend constructible with ``make_estimator(name, ...)``."""
+    """Class decorator: make a backend constructible with ``make_estimator(name, ...)``.
 
-    def decorator(cls: type[NormalEstimator]) -> type[NormalEstimator]:
-        if name in ESTIMATOR_REGISTRY and ESTIMATOR_REGISTRY[name] is not cls:
-            raise ValueError(f"normal estimator {name!r} is already registered by {ESTIMATOR_REGISTRY[name]}")
-        cls.name = name
-        ESTIMATOR_REGISTRY[name] = cls
-        return cls
-
-    return decorator
+    Sets the class's ``name``; another class under a taken name is refused, the same class again is a no-op.
+    """
+    return ESTIMATOR_REGISTRY.register(name)
 
 
 def available_estimators() -> list[str]:
@@ -61,9 +60,7 @@ def make_estimator(name: str, **options: object) -> NormalEstimator:
     Learned backends load their weights lazily, on the first call, so building one is cheap and
     never touches the network.
     """
-    if name not in ESTIMATOR_REGISTRY:
-        raise ValueError(f"unknown normal estimator {name!r}; available: {available_estimators()}")
-    cls = ESTIMATOR_REGISTRY[name]
+    cls = ESTIMATOR_REGISTRY.get_class(name)  # "unknown normal estimator 'x'; available: [...]"
     try:
         return cls(**options)
     except TypeError as err:

@@ -8,8 +8,15 @@ import torch
 
 from lerobot_normals.envs.reference_scene import ReferenceScene
 from lerobot_normals.normals import make_estimator
-from lerobot_normals.normals.estimators import NormalEstimator, available_estimators, register_estimator
+from lerobot_normals.normals.estimators import (
+    ESTIMATOR_REGISTRY,
+    DepthNormalEstimator,
+    NormalEstimator,
+    available_estimators,
+    register_estimator,
+)
 from lerobot_normals.normals.metrics import angular_error_deg
+from lerobot_normals.registry import Registry
 
 
 def test_registry_lists_backends_and_rejects_unknown_names() -> None:
@@ -21,11 +28,19 @@ def test_registry_lists_backends_and_rejects_unknown_names() -> None:
 
 
 def test_duplicate_registration_is_refused() -> None:
-    with pytest.raises(ValueError, match="already registered"):
+    with pytest.raises(ValueError, match="normal estimator 'depth' is already registered"):
 
         @register_estimator("depth")
         class Other(NormalEstimator):
             pass
+
+
+def test_the_estimator_registry_is_the_shared_registry() -> None:
+    """One registry type for the project; re-registering the same class stays harmless, as before."""
+    assert isinstance(ESTIMATOR_REGISTRY, Registry) and ESTIMATOR_REGISTRY.kind == "normal estimator"
+    assert register_estimator("depth")(DepthNormalEstimator) is DepthNormalEstimator
+    assert ESTIMATOR_REGISTRY["depth"] is DepthNormalEstimator and DepthNormalEstimator.name == "depth"
+    assert available_estimators() == sorted(ESTIMATOR_REGISTRY)
 
 
 @pytest.fixture(scope="module")
