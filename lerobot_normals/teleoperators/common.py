@@ -8,7 +8,7 @@ import numpy as np
 from lerobot.teleoperators.teleoperator import Teleoperator
 
 from lerobot_normals.geometry.pose import matrix_to_rpy
-from lerobot_normals.robots.xarm import registry
+from lerobot_normals.robots.xarm import live_robots
 from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS
 
 __all__ = ["ACTION_KEYS", "XArmActionTeleoperator", "delta_to_action", "zero_action", "lookup_robot"]
@@ -53,4 +53,4 @@ def zero_action(gripper: float) -> dict[str, float]:
 
 def lookup_robot(robot_id: str | None):
     """The connected ``XArm`` with this id (or the only one); None when there is none in this process."""
-    return registry.lookup(robot_id)
+    return live_robots.lookup(robot_id)

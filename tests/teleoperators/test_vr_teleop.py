@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from lerobot_normals.geometry.pose import matrix_to_rpy, rpy_to_matrix
-from lerobot_normals.robots.xarm import ACTION_KEYS, registry
+from lerobot_normals.robots.xarm import ACTION_KEYS
+from lerobot_normals.robots.xarm import live_robots as registry
 from lerobot_normals.teleoperators import VRTeleop, VRTeleopConfig
 from lerobot_normals.teleoperators.vr.config_vr import axis_map_matrix
 from lerobot_normals.teleoperators.vr.protocol import encode_message, parse_message

@@ -25,7 +25,7 @@ from lerobot.utils.decorators import check_if_already_connected, check_if_not_co
 
 from lerobot_normals.geometry.pose import matrix_to_rpy, relative_ee_delta, rpy_to_matrix, state_rpy
 
-from . import registry
+from . import live_robots
 from .backend import EEState, XArmBackend
 from .config_xarm import (
     ACTION_KEYS,
@@ -147,7 +147,7 @@ class XArm(Robot):
             self._disconnect_all()
             raise
         self._connected = True
-        registry.register(self)
+        live_robots.register(self)
         logger.info("%s connected (backend=%s)", self, self.config.backend)
         camera = self.wrist_camera_info
         if camera is not None:
@@ -209,7 +209,7 @@ class XArm(Robot):
     @check_if_not_connected
     def disconnect(self) -> None:
         self._connected = False
-        registry.unregister(self)
+        live_robots.unregister(self)
         self._disconnect_all()
         logger.info("%s disconnected", self)
 

@@ -1,9 +1,10 @@
 """``XArmExpertTeleop``: demonstrations from the sim's ``expert_action()``, through LeRobot's own loops.
 
 The expert needs the robot's simulator, which LeRobot never passes to a teleoperator; the robot puts
-itself in a process-wide registry on connect (keyed by ``--robot.id``) and the teleop looks it up on
-every ``get_action`` (lerobot-record connects the teleop *before* the robot). The expert's action is
-clipped with the robot's own limits, so what lerobot-record stores is what the robot executes.
+itself in the process-wide table of live robots (``robots/xarm/live_robots.py``, keyed by
+``--robot.id``) on connect and the teleop looks it up on every ``get_action`` (lerobot-record connects
+the teleop *before* the robot). The expert's action is clipped with the robot's own limits, so what
+lerobot-record stores is what the robot executes.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
 from lerobot_normals.geometry.pose import rpy_to_matrix
-from lerobot_normals.robots.xarm import registry
+from lerobot_normals.robots.xarm import live_robots
 
 from ..common import ACTION_KEYS, XArmActionTeleoperator, delta_to_action, lookup_robot
 from .config_xarm_expert import XArmExpertTeleopConfig
@@ -47,7 +48,7 @@ class XArmExpertTeleop(XArmActionTeleoperator):
             raise RuntimeError(
                 "teleop.type=xarm_expert needs a connected --robot.type=xarm --robot.backend=sim in the same "
                 f"process (teleop.robot_id={self.config.robot_id!r}; connected xarm robots: "
-                f"{registry.connected_ids()})"
+                f"{live_robots.connected_ids()})"
             )
         return robot, sim
 

@@ -1,4 +1,7 @@
-"""Process-wide registry of connected xArm robots, keyed by robot id.
+"""The live xArm robot instances of this process (connected ones, keyed by robot id).
+
+Not a registry of classes like :mod:`lerobot_normals.registry` (hence the name): it holds objects
+with open connections, and only between ``connect`` and ``disconnect``.
 
 Why: LeRobot's record/teleoperate loops never hand the robot to the teleoperator (``send_feedback``
 is not called for third-party robots), yet the scripted expert needs the robot's simulator and the VR
