@@ -2,14 +2,15 @@
 
     .venv/bin/python benchmarks/bench_pose_accuracy.py [--samples 2000]
 
-For random axes in five angle ranges from 1e-16 rad to pi, prints the largest error against a 50-digit
-reference (mpmath, exact rotation from the axis and angle) of: matrix -> rotation vector, rotation
-vector -> matrix and matrix -> quaternion (and the relative error of the rotation vector), for ``lerobot.utils.rotation.Rotation``, for this project's
-module, and (matrix -> rotation vector and -> quaternion) for the arccos-of-the-trace formula that
-``robots/xarm/transforms.py`` used before the module moved (reproduced below as the baseline). Errors
-are in radians for rotation vectors (an angle of pi is compared up to the sign of the axis), per entry
-for matrices and quaternions (up to the quaternion's sign). The numbers pick the formulas the module
-uses; its docstring holds the table.
+For random axes in five angle ranges from 1e-12 rad to pi, prints the largest error against a 50-digit
+reference (mpmath, exact rotation from the axis and angle) of: matrix -> rotation vector (absolute, and
+relative to the angle), rotation vector -> matrix and matrix -> quaternion, for
+``lerobot.utils.rotation.Rotation``, for this project's module ("here"), and (matrix -> rotation vector
+and -> quaternion) for the arccos-of-the-trace formula that ``robots/xarm/transforms.py`` used before
+the module moved ("before", reproduced below as the baseline). Errors are in radians for rotation
+vectors (an angle of pi is compared up to the sign of the axis), per entry for matrices and quaternions
+(up to the quaternion's sign). The numbers pick the formulas the module uses; its docstring holds the
+table.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ mp.mp.dps = 50
 
 
 def exact(axis: np.ndarray, angle: mp.mpf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rotation matrix, (x, y, z, w) quaternion and rotation vector of ``angle`` about ``axis``, rounded once."""
+    """Matrix, (x, y, z, w) quaternion and rotation vector of ``angle`` about ``axis``, rounded once."""
     k = [mp.mpf(float(a)) for a in axis]
     n = mp.sqrt(sum(a * a for a in k))
     x, y, z = (a / n for a in k)

@@ -81,7 +81,9 @@ class ReferenceView:
 class ReferenceScene:
     """Renders any camera of :data:`REFERENCE_SCENE_XML` with exact normals."""
 
-    def __init__(self, height: int = 128, width: int = 128, *, profile: str = "fast", xml: str = REFERENCE_SCENE_XML):
+    def __init__(
+        self, height: int = 128, width: int = 128, *, profile: str = "fast", xml: str = REFERENCE_SCENE_XML
+    ):
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
@@ -94,10 +96,14 @@ class ReferenceScene:
 
     def render(self, camera: str = "front") -> ReferenceView:
         if camera not in self._renderers:
-            self._renderers[camera] = CameraRenderer(self.model, camera, self.height, self.width, profile=self.profile)
+            self._renderers[camera] = CameraRenderer(
+                self.model, camera, self.height, self.width, profile=self.profile
+            )
         renderer = self._renderers[camera]
         frame = renderer.render(self.data, segmentation=True)
-        normals, valid = self.exact_normals(renderer.camera_id, frame.depth, frame.intrinsics, frame.segmentation)
+        normals, valid = self.exact_normals(
+            renderer.camera_id, frame.depth, frame.intrinsics, frame.segmentation
+        )
         return ReferenceView(frame.rgb, frame.depth, frame.intrinsics, normals, valid, frame.segmentation)
 
     def exact_normals(
