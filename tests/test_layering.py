@@ -146,3 +146,9 @@ def test_a_violation_is_reported(tmp_path: Path) -> None:
         f"{PACKAGE}/normals/bad.py:2: {PACKAGE}.normals.bad imports {PACKAGE}.envs.rendering "
         "(the geometry core imports no consumer)"
     ]
+
+
+def test_constants_import_nothing() -> None:
+    """``lerobot_normals/constants.py`` may be imported by any layer because it imports nothing."""
+    path = ROOT / "constants.py"
+    assert imported_modules(path.read_text(), module_name(path)) == []

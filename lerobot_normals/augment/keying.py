@@ -21,6 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 
+from lerobot_normals.constants import KEY_GREEN_RGB
+
 __all__ = ["ChromaKeyConfig", "ChromaKeyer", "rgb_to_cbcr_np", "check_image_batch", "check_frame_np"]
 
 # BT.601 full-range chroma of (R, G, B) in [0, 255], the convention of OpenCV and kornia.
@@ -30,9 +32,9 @@ _CR = np.array([0.5, -0.418688, -0.081312])
 
 @dataclass
 class ChromaKeyConfig:
-    """Keyer settings. Defaults suit broadcast chroma green (0, 177, 64) under even light."""
+    """Keyer settings. Defaults suit broadcast chroma green (``KEY_GREEN_RGB``) under even light."""
 
-    key_rgb: tuple[int, int, int] | None = (0, 177, 64)  # None: estimate the key per frame ("auto")
+    key_rgb: tuple[int, int, int] | None = KEY_GREEN_RGB  # None: estimate the key per frame ("auto")
     tol_inner: float = 30.0  # CbCr distance below which a pixel is pure background
     tol_outer: float = 48.0  # CbCr distance above which a pixel is pure foreground
     morph_radius: int = 1  # opening + closing on the matte, in pixels; 0 disables

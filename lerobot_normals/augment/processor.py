@@ -37,6 +37,7 @@ from torchvision.transforms.v2 import Transform
 
 from lerobot_normals.augment.compose import GreenScreenAugmenter
 from lerobot_normals.augment.keying import ChromaKeyConfig
+from lerobot_normals.constants import KEY_GREEN_RGB
 
 __all__ = ["GreenScreenAugmentStep", "GreenScreenTransform", "is_protected_key", "build_augmenter"]
 
@@ -106,7 +107,7 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
     mask_source: str = "chroma"
     mask_keys: dict[str, str] = field(default_factory=dict)
     mask_is_foreground: bool = False
-    key_rgb: list[int] | None = field(default_factory=lambda: [0, 177, 64])
+    key_rgb: list[int] | None = field(default_factory=lambda: list(KEY_GREEN_RGB))
     tol_inner: float = 30.0
     tol_outer: float = 48.0
     morph_radius: int = 1
@@ -225,7 +226,7 @@ class GreenScreenTransform(Transform):
         p: float = 0.5,
         backgrounds: str = "procedural",
         background_dir: str | None = None,
-        key_rgb: list[int] | None = (0, 177, 64),
+        key_rgb: list[int] | None = KEY_GREEN_RGB,
         tol_inner: float = 30.0,
         tol_outer: float = 48.0,
         morph_radius: int = 1,

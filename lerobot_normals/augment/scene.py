@@ -15,12 +15,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lerobot_normals.constants import KEY_GREEN_RGB
 from lerobot_normals.envs.rendering import CameraRenderer
 
 __all__ = ["KEY_GREEN_RGB", "GREENSCREEN_SCENE_XML", "GreenScreenView", "GreenScreenScene"]
-
-# Broadcast chroma green, the default key of the keyer.
-KEY_GREEN_RGB: tuple[int, int, int] = (0, 177, 64)
 
 _G = f"{KEY_GREEN_RGB[0] / 255:.4f} {KEY_GREEN_RGB[1] / 255:.4f} {KEY_GREEN_RGB[2] / 255:.4f} 1"
 

@@ -11,12 +11,13 @@ from gs_helpers import iou, to_batch
 
 from lerobot_normals.augment.compose import GreenScreenAugmenter, as_background_mask
 from lerobot_normals.augment.keying import ChromaKeyConfig
+from lerobot_normals.constants import KEY_GREEN_RGB
 
 
 def _green_frames(n: int, size: int = 32) -> torch.Tensor:
     """Key-green frames with a red square in the middle."""
     x = torch.zeros(n, 3, size, size)
-    x[:, 1], x[:, 2] = 177 / 255, 64 / 255
+    x[:] = torch.tensor(KEY_GREEN_RGB).view(3, 1, 1) / 255
     x[:, :, size // 4 : 3 * size // 4, size // 4 : 3 * size // 4] = torch.tensor([0.8, 0.1, 0.1]).view(
         3, 1, 1
     )

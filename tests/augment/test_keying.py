@@ -10,6 +10,7 @@ from gs_helpers import boundary_band, green_excess, iou, to_batch
 from lerobot_normals.augment.backgrounds import BackgroundSource
 from lerobot_normals.augment.compose import GreenScreenAugmenter
 from lerobot_normals.augment.keying import ChromaKeyConfig, ChromaKeyer
+from lerobot_normals.constants import KEY_GREEN_RGB
 
 
 class _Grey(BackgroundSource):
@@ -19,7 +20,7 @@ class _Grey(BackgroundSource):
         return torch.full((n, 3, height, width), 0.5)
 
 
-@pytest.mark.parametrize("key_rgb", [(0, 177, 64), None], ids=["fixed_key", "auto_key"])
+@pytest.mark.parametrize("key_rgb", [KEY_GREEN_RGB, None], ids=["fixed_key", "auto_key"])
 def test_keyer_iou_on_sim_renders(sim_views, key_rgb):
     keyer = ChromaKeyer(ChromaKeyConfig(key_rgb=key_rgb))
     for view in sim_views:
@@ -29,7 +30,7 @@ def test_keyer_iou_on_sim_renders(sim_views, key_rgb):
         assert iou(alpha > 0.5, view.background) >= 0.95
 
 
-@pytest.mark.parametrize("key_rgb", [(0, 177, 64), None], ids=["fixed_key", "auto_key"])
+@pytest.mark.parametrize("key_rgb", [KEY_GREEN_RGB, None], ids=["fixed_key", "auto_key"])
 def test_opencv_and_torch_paths_agree(sim_views, key_rgb):
     cfg = ChromaKeyConfig(key_rgb=key_rgb)
     cv_keyer, torch_keyer = ChromaKeyer(cfg), ChromaKeyer(cfg, backend="torch")
@@ -65,7 +66,7 @@ def test_spill_suppression_removes_green_fringe(sim_views):
 def test_pure_key_colour_and_no_key_colour():
     keyer = ChromaKeyer()
     green = np.zeros((16, 16, 3), np.uint8)
-    green[:] = (0, 177, 64)
+    green[:] = KEY_GREEN_RGB
     alpha, found = keyer.matte_np(green)
     assert found and np.allclose(alpha, 1.0)
     grey = np.full((16, 16, 3), 120, np.uint8)
@@ -81,7 +82,7 @@ def test_soft_alpha_is_monotone_between_tolerances():
     keyer = ChromaKeyer(cfg)
     # Walk from the key colour towards grey: the CbCr distance grows, alpha must fall from 1 to 0.
     t = np.linspace(0, 1, 64)[:, None]
-    row = (np.array([0, 177, 64]) * (1 - t) + np.array([128, 128, 128]) * t).round().astype(np.uint8)
+    row = (np.array(KEY_GREEN_RGB) * (1 - t) + np.array([128, 128, 128]) * t).round().astype(np.uint8)
     alpha, _ = keyer.matte_np(row[None].repeat(4, 0))
     a = alpha[0]
     assert a[0] == 1.0 and a[-1] == 0.0
@@ -91,7 +92,7 @@ def test_soft_alpha_is_monotone_between_tolerances():
 
 def test_morphology_removes_speckle():
     frame = np.zeros((32, 32, 3), np.uint8)
-    frame[:] = (0, 177, 64)
+    frame[:] = KEY_GREEN_RGB
     frame[10, 10] = (200, 40, 40)  # one-pixel noise in the screen
     frame[20:26, 20:26] = (200, 40, 40)  # a real object
     alpha, _ = ChromaKeyer(ChromaKeyConfig(feather_sigma=0.0)).matte_np(frame)

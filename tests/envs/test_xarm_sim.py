@@ -8,11 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from lerobot_normals.constants import KEY_GREEN_RGB
 from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES
 from lerobot_normals.envs.xarm_insertion.appearance import (
     APPEARANCES,
     FIXED_SCENE_SEED,
-    KEY_GREEN,
     AppearanceRandomizer,
 )
 from lerobot_normals.envs.xarm_insertion.kinematics import pose_matrix, rot_z
@@ -108,8 +108,8 @@ def test_heldout_changes_pixels_not_geometry() -> None:
         # greenscreen: background pixels are exactly key green, foreground is not
         mask = obs[2]["wrist_background_mask"]
         assert 0.2 < mask.mean() < 0.95
-        assert np.all(obs[2]["wrist"][mask] == KEY_GREEN)
-        assert not np.all(obs[2]["wrist"][~mask] == KEY_GREEN, axis=-1).any()
+        assert np.all(obs[2]["wrist"][mask] == KEY_GREEN_RGB)
+        assert not np.all(obs[2]["wrist"][~mask] == KEY_GREEN_RGB, axis=-1).any()
         np.testing.assert_array_equal(train.background_mask(), mask)
     finally:
         for s in (train, held, green):

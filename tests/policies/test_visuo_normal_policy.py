@@ -18,6 +18,7 @@ from lerobot.processor.converters import (
 from visuo_normal_helpers import build, first_frames, train, with_deltas
 
 import lerobot_policy_normals  # noqa: F401  (registers visuo_normal like the CLIs do)
+from lerobot_normals.constants import KEY_GREEN_RGB
 from lerobot_normals.normals import decode_normals
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import (
@@ -470,7 +471,7 @@ def test_greenscreen_augmentation_replaces_rgb_background_only(tiny_dataset):
     raw["action"] = torch.stack([tiny_dataset[i]["action"] for i in range(2)])
     rgb = raw["observation.images.wrist"].clone()
     rgb[..., :, : rgb.shape[-1] // 2] = (
-        torch.tensor([0, 177, 64]).view(3, 1, 1) / 255.0
+        torch.tensor(KEY_GREEN_RGB).view(3, 1, 1) / 255.0
     )  # key-green left half
     raw["observation.images.wrist"] = rgb
     with torch.enable_grad():  # a training batch: gradients on and an action present

@@ -9,7 +9,7 @@ geometry byte-identical across appearance sets. Four sets:
 - ``fixed``: one draw of the ``train`` distribution, the same in every episode: a single lab scene, as
   the paper's real robot was trained in;
 - ``heldout``: disjoint texture patterns, colour hues and light tints, never seen in training;
-- ``greenscreen``: every background surface uniform key green (0, 177, 64), plus a background mask
+- ``greenscreen``: every background surface uniform key green (``KEY_GREEN_RGB``), plus a background mask
   (from the segmentation render) so the green can be keyed exactly.
 
 "Background" here is everything that is not the robot, the held object or the fixture: table, panel,
@@ -24,9 +24,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lerobot_normals.constants import KEY_GREEN_RGB
+
 __all__ = [
     "APPEARANCES",
-    "KEY_GREEN",
     "FIXED_SCENE_SEED",
     "BACKGROUND_SURFACES",
     "texture_assets_xml",
@@ -37,7 +38,6 @@ __all__ = [
 APPEARANCES: tuple[str, ...] = ("train", "fixed", "heldout", "greenscreen")
 #: seed of the one ``train``-distribution draw that the ``fixed`` appearance shows in every episode
 FIXED_SCENE_SEED = 0
-KEY_GREEN: tuple[int, int, int] = (0, 177, 64)
 #: material names of the randomised background surfaces, as declared by the scene builder
 BACKGROUND_SURFACES: tuple[str, ...] = ("table", "panel", "wall", "floor", "distractor")
 
@@ -128,7 +128,7 @@ class AppearanceRandomizer:
         for mat in h.materials.values():
             if self.appearance == "greenscreen":
                 m.mat_texid[mat, rgb_role] = -1
-                m.mat_rgba[mat] = (*(c / 255.0 for c in KEY_GREEN), 1.0)
+                m.mat_rgba[mat] = (*(c / 255.0 for c in KEY_GREEN_RGB), 1.0)
                 m.mat_specular[mat] = 0.0
                 m.mat_shininess[mat] = 0.0
                 continue

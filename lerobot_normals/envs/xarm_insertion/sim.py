@@ -20,9 +20,10 @@ import math
 import mujoco
 import numpy as np
 
+from lerobot_normals.constants import KEY_GREEN_RGB
 from lerobot_normals.envs.rendering import CameraRenderer
 from lerobot_normals.envs.xarm_insertion import experts
-from lerobot_normals.envs.xarm_insertion.appearance import KEY_GREEN, AppearanceRandomizer, check_appearance
+from lerobot_normals.envs.xarm_insertion.appearance import AppearanceRandomizer, check_appearance
 from lerobot_normals.envs.xarm_insertion.controller import DLSInverseKinematics
 from lerobot_normals.envs.xarm_insertion.fisheye import EquidistantFisheye
 from lerobot_normals.envs.xarm_insertion.kinematics import (
@@ -314,7 +315,7 @@ class XArmInsertionSim:
         obs = {"wrist": rgb, "wrist_depth": depth.astype(np.float32), "state": self.state()}
         if green:
             mask = self._mask_from(frame)
-            rgb[mask] = KEY_GREEN
+            rgb[mask] = KEY_GREEN_RGB
             obs["wrist_background_mask"] = mask
         return obs
 
