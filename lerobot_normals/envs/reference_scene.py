@@ -4,6 +4,10 @@ The scene holds a floor, a back wall, a side wall, a tilted panel, a sphere and 
 Ground-truth normals come from geometry, not from depth: each pixel's geom id (segmentation pass)
 and its back-projected world point give the true normal of the primitive it hit (plane: its z axis;
 sphere: radial; box: the face the point lies on), rotated into the OpenCV camera frame.
+
+It lives in ``envs/`` beside the renderer it uses (``envs/rendering.py``), not in ``normals/``: it is a
+rendered fixture for the demo, the tests and the benchmarks, and the geometry core imports no
+consumer of itself (``envs/rendering.py`` imports ``normals.geometry``; ``tests/test_layering.py``).
 """
 
 from __future__ import annotations
@@ -77,7 +81,9 @@ class ReferenceView:
 class ReferenceScene:
     """Renders any camera of :data:`REFERENCE_SCENE_XML` with exact normals."""
 
-    def __init__(self, height: int = 128, width: int = 128, *, profile: str = "fast", xml: str = REFERENCE_SCENE_XML):
+    def __init__(
+        self, height: int = 128, width: int = 128, *, profile: str = "fast", xml: str = REFERENCE_SCENE_XML
+    ):
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
@@ -90,10 +96,14 @@ class ReferenceScene:
 
     def render(self, camera: str = "front") -> ReferenceView:
         if camera not in self._renderers:
-            self._renderers[camera] = CameraRenderer(self.model, camera, self.height, self.width, profile=self.profile)
+            self._renderers[camera] = CameraRenderer(
+                self.model, camera, self.height, self.width, profile=self.profile
+            )
         renderer = self._renderers[camera]
         frame = renderer.render(self.data, segmentation=True)
-        normals, valid = self.exact_normals(renderer.camera_id, frame.depth, frame.intrinsics, frame.segmentation)
+        normals, valid = self.exact_normals(
+            renderer.camera_id, frame.depth, frame.intrinsics, frame.segmentation
+        )
         return ReferenceView(frame.rgb, frame.depth, frame.intrinsics, normals, valid, frame.segmentation)
 
     def exact_normals(
