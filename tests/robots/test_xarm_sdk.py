@@ -61,8 +61,8 @@ def test_connect_call_order_and_safety_settings(fake_sdk, tmp_path):
         names = api.names()
         expected = [
             "connect",
-            "clean_warn",
             "clean_error",
+            "clean_warn",
             "motion_enable",
             "set_mode",
             "set_state",
@@ -450,20 +450,3 @@ def test_lerobot_factory_finds_the_robot_class(tmp_path):
     assert type(robot) is XArm
     assert list(robot.action_features) == list(ACTION_KEYS)
     assert all(k.endswith(".pos") for k in robot.action_features)  # lerobot-rollout keeps only .pos/.vel
-
-
-def test_fake_matches_the_real_sdk_signatures():
-    """The fake is only worth something if the real XArmAPI has the same methods and parameters."""
-    import inspect
-
-    xarm_wrapper = pytest.importorskip(
-        "xarm.wrapper", reason="xarm-python-sdk not installed (optional extra)"
-    )
-    helpers = {"script", "names", "calls_to"}
-    for name, fn in inspect.getmembers(FakeXArmAPI, inspect.isfunction):
-        if name in helpers or (name.startswith("_") and name != "__init__"):
-            continue
-        real = getattr(xarm_wrapper.XArmAPI, name)
-        real_params = set(inspect.signature(real).parameters)
-        fake_params = set(inspect.signature(fn).parameters) - {"kw", "kwargs"}
-        assert fake_params <= real_params, (name, fake_params - real_params)

@@ -8,6 +8,19 @@ rotation), so the arm moves smoothly and arrives at the goal at the end of the c
 
 Units: the SDK is created with ``is_radian=True``, so positions are mm and angles radians; this module
 converts to metres at its boundary and nowhere else.
+
+Failures (the contract a robot user relies on): every SDK call goes through :meth:`SDKBackend._call`,
+which raises :class:`~.errors.XArmSDKError` naming the call, its code and the controller's error. A
+failure while the arm is streaming (a servo tick, reading the pose or the gripper, commanding the
+gripper, or ``recover()`` itself) halts the arm: streaming stops, the controller is put in the stop
+state (``set_state(4)``), and every later step raises the same error until :meth:`SDKBackend.recover`
+succeeds (or, with ``auto_recover``, is tried once per step). A step therefore never runs on a pose or
+gripper reading the backend could not get, and never silently does nothing.
+
+Blocked arm: a step is composed onto the commanded goal, unless the last measurement was further than
+``max_tracking_error`` from the servo target streamed *at the time of that measurement* (the arm is
+blocked or was pushed); then it is composed onto the measured pose and the stream restarts there, so
+commanded targets never run away from a blocked arm (see :meth:`SDKBackend.reference_pose`).
 """
 
 from __future__ import annotations
@@ -36,6 +49,10 @@ MODE_POSITION = 0
 MODE_SERVO = 1
 STATE_MOTION = 0
 STATE_STOP = 4
+# clean_error / clean_warn return the controller's raw reply code, which carries the error (1) and
+# warning (2) flags of the state the reply was sent in (xarm/x3/base.py: no _check_code there, unlike
+# set_state or get_position). The flags are judged afterwards with get_err_warn_code instead.
+_CLEAR_REPLY_CODES = (0, 1, 2)
 
 
 def import_xarm_api() -> type:
@@ -71,17 +88,17 @@ class SDKBackend:
         self._stop = threading.Event()
         self._fault: BaseException | None = None
         self._measured: EEState | None = None
-        self._measured_t = 0.0
+        self._measured_target: np.ndarray | None = None  # servo target position when _measured was read
         self._gripper_cmd: float | None = None
         self.servo_ticks = 0  # number of servo targets streamed (diagnostics, tests)
 
     # ------------------------------------------------------------------ SDK call helpers
-    def _call(self, name: str, *args, **kwargs) -> Any:
-        """Call ``XArmAPI.<name>`` and raise :class:`XArmSDKError` on a non-zero code."""
+    def _call(self, name: str, *args, ok_codes: tuple[int, ...] = (0,), **kwargs) -> Any:
+        """Call ``XArmAPI.<name>`` and raise :class:`XArmSDKError` on a code outside ``ok_codes``."""
         with self._api_lock:
             ret = getattr(self.api, name)(*args, **kwargs)
         code, value = split_return(ret)
-        if code != 0:
+        if code not in ok_codes:
             err, warn = self._controller_err_warn()
             raise XArmSDKError(name, code, err, warn)
         return value
@@ -109,8 +126,14 @@ class SDKBackend:
         factory = self._api_factory or import_xarm_api()
         self.api = factory(self.config.ip, is_radian=True, do_not_open=True)
         try:
-            with self._api_lock:
-                self.api.connect()
+            try:
+                with self._api_lock:
+                    self.api.connect()
+            except Exception as err:  # the SDK raises a bare Exception('connect socket failed')
+                raise XArmError(
+                    f"could not connect to the xArm controller at {self.config.ip}: {err}. Check robot.ip, "
+                    "the network cable and that the controller is powered on"
+                ) from err
             if not getattr(self.api, "connected", False):
                 raise XArmError(f"could not connect to the xArm controller at {self.config.ip}")
             self._prepare_arm()
@@ -123,11 +146,26 @@ class SDKBackend:
                 logger.exception("xArm cleanup after a failed connect also failed")
             raise
 
+    def _clear_errors(self) -> None:
+        """Clear controller errors and warnings; raise if an error is still there afterwards.
+
+        The clear calls' own reply codes may still carry the flags being cleared (see
+        ``_CLEAR_REPLY_CODES``); ``get_err_warn_code`` is the judge. An error that does not clear (an
+        emergency stop still pressed, a collision not yet released) raises naming it.
+        """
+        self._call("clean_error", ok_codes=_CLEAR_REPLY_CODES)
+        self._call("clean_warn", ok_codes=_CLEAR_REPLY_CODES)
+        value = self._call("get_err_warn_code")
+        err, warn = (int(value[0]), int(value[1])) if value else (0, 0)
+        if err:
+            raise XArmSDKError("clean_error", 1, err, warn)
+        if warn:
+            logger.warning("xArm controller warning W%d is still set after clean_warn", warn)
+
     def _prepare_arm(self) -> None:
         """Clear stale errors, enable motors, write safety limits and set up the gripper (mode 0)."""
         cfg = self.config
-        self._call("clean_warn")
-        self._call("clean_error")
+        self._clear_errors()
         self._call("motion_enable", enable=True)
         self._call("set_mode", MODE_POSITION)
         self._call("set_state", STATE_MOTION)
@@ -157,7 +195,15 @@ class SDKBackend:
         self._settle()
         state = self._read_measured()
         with self._seg_lock:
-            self._segment = (state.position, state.rotation, state.position, state.rotation, time.monotonic(), 0.0)
+            self._segment = (
+                state.position,
+                state.rotation,
+                state.position,
+                state.rotation,
+                time.monotonic(),
+                0.0,
+            )
+        self._measured_target = state.position.copy()  # the stream starts at the arm: no tracking error
         lo, hi = self.workspace
         if np.any(state.position < lo) or np.any(state.position > hi):
             logger.warning(
@@ -200,16 +246,47 @@ class SDKBackend:
             raise XArmError(f"xArm disconnect did not complete cleanly: {errors[0]}") from errors[0]
 
     def recover(self) -> None:
-        """Clear controller errors and warnings, re-enable motion and re-enter servo mode in place."""
+        """Clear controller errors and warnings, re-enable motion and re-enter servo mode in place.
+
+        If any step fails the arm is halted (stop state) and an :class:`XArmError` naming the failed
+        call and its code is raised; steps keep raising it until a later ``recover()`` succeeds.
+        """
+        if self.api is None:
+            raise XArmError("xArm recover() needs a connected arm: call connect() first")
         self._stop_servo_thread()
-        self._call("clean_error")
-        self._call("clean_warn")
-        self._call("motion_enable", enable=True)
+        try:
+            self._clear_errors()
+            self._call("motion_enable", enable=True)
+            self._enter_servo_mode()
+        except Exception as err:
+            failure = XArmError(
+                f"xArm recover() failed: {err}. The arm was left stopped (state 4); fix the cause, then call "
+                "recover() again"
+            )
+            self._halt(failure)
+            raise failure from err
         self._fault = None
-        self._enter_servo_mode()
         self._gripper_cmd = None
         self._start_servo_thread()
         logger.info("xArm recovered: errors cleared, servo mode re-entered at the measured pose")
+
+    def _halt(self, err: BaseException) -> None:
+        """Stop streaming, put the arm in the stop state and keep ``err`` as the fault later steps raise.
+
+        Best effort on the stop command (the link may be what failed): its own failure is logged, never
+        raised over ``err``. Safe to call from the servo thread.
+        """
+        self._stop_servo_thread()
+        try:
+            with self._api_lock:
+                code, _ = split_return(self.api.set_state(STATE_STOP))
+            if code != 0:
+                logger.error(
+                    "xArm set_state(4) after %s returned code %d: the arm may not be stopped", err, code
+                )
+        except Exception:
+            logger.exception("xArm set_state(4) after %s failed: the arm may not be stopped", err)
+        self._fault = err
 
     def _check_fault(self) -> None:
         if self._fault is None:
@@ -235,9 +312,9 @@ class SDKBackend:
             pose = [*(p * 1000.0).tolist(), *matrix_to_rpy(R).tolist()]
             try:
                 self._call("set_servo_cartesian", pose, is_radian=True)
-            except BaseException as err:
-                self._fault = err
+            except Exception as err:
                 logger.error("xArm servo loop stopped: %s", err)
+                self._halt(err)
                 return
             self.servo_ticks += 1
             next_t += period
@@ -249,55 +326,100 @@ class SDKBackend:
 
     # ------------------------------------------------------------------ backend interface
     def _read_measured(self) -> EEState:
+        target_before = self._servo_target(time.monotonic())[0] if self._segment is not None else None
         pose = self._call("get_position", is_radian=True)
-        if pose is None or len(pose) < 6:
-            raise XArmError(f"get_position returned {pose!r}, expected [x, y, z, roll, pitch, yaw]")
+        try:
+            pose_mm_rad = np.asarray(pose, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            pose_mm_rad = np.zeros(0)
+        if pose_mm_rad.size < 6 or not np.all(np.isfinite(pose_mm_rad[:6])):
+            raise XArmError(
+                f"xArm SDK call get_position returned code 0 with {pose!r}; expected 6 finite numbers "
+                "[x, y, z (mm), roll, pitch, yaw (rad)]. Check the controller firmware and the SDK version"
+            )
         pulses = self._call("get_gripper_position")
+        if pulses is None:
+            # xarm/x3/gripper.py returns (0, None) when the gripper's error register could not be read.
+            raise XArmError(
+                "xArm SDK call get_gripper_position returned code 0 with no position (None): the SDK does this "
+                "when the gripper's error register cannot be read over RS-485. Check the gripper cable and its "
+                "error (get_gripper_err_code in UFACTORY Studio), then call XArm.recover()"
+            )
         cfg = self.config
-        gripper = 0.0 if pulses is None else (float(pulses) - cfg.gripper_open_pulse) / (
+        gripper = (float(pulses) - cfg.gripper_open_pulse) / (
             cfg.gripper_closed_pulse - cfg.gripper_open_pulse
         )
         state = EEState(
-            position=np.asarray(pose[:3], dtype=float) / 1000.0,
-            rotation=rpy_to_matrix(pose[3:6]),
+            position=pose_mm_rad[:3] / 1000.0,
+            rotation=rpy_to_matrix(pose_mm_rad[3:6]),
             gripper=float(np.clip(gripper, 0.0, 1.0)),
         )
         self._measured = state
-        self._measured_t = time.monotonic()
+        self._measured_target = target_before
         return state
 
     def read_state(self) -> EEState:
         self._check_fault()
-        return self._read_measured()
+        try:
+            return self._read_measured()
+        except Exception as err:
+            self._halt(err)
+            raise
 
     def read_images(self) -> dict[str, np.ndarray]:
         return {}
 
-    def reference_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        with self._seg_lock:
-            _, _, p_goal, R_goal, t0, duration = self._segment
-        m = self._measured
-        # Re-base on the measurement only if it was taken after the segment should have arrived and
-        # the arm is still far from it (blocked, or pushed away): otherwise targets would wind up.
-        if (
+    def _tracking_lost(self) -> bool:
+        """Whether the last measurement was further than ``max_tracking_error`` from the target streamed then.
+
+        Compared with the target *at measurement time*, not with the segment's goal: in LeRobot's loops
+        the observation is read before the running segment has arrived (the step is sent part-way into
+        the control period), so a goal comparison would flag every step, and a comparison gated on
+        arrival would flag none.
+        """
+        m, target = self._measured, self._measured_target
+        return (
             m is not None
-            and self._measured_t >= t0 + duration
-            and np.linalg.norm(m.position - p_goal) > self.config.max_tracking_error
-        ):
-            return m.position, m.rotation
+            and target is not None
+            and float(np.linalg.norm(m.position - target)) > self.config.max_tracking_error
+        )
+
+    def reference_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._segment is None:
+            raise XArmError("xArm reference_pose() needs a connected arm: call connect() first")
+        if self._tracking_lost():  # blocked or pushed: composing onto the goal would wind targets up
+            return self._measured.position, self._measured.rotation
+        with self._seg_lock:
+            _, _, p_goal, R_goal, _, _ = self._segment
         return p_goal, R_goal
 
-    def send_ee_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def send_ee_delta(
+        self, dp: np.ndarray, dR: np.ndarray, gripper: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         self._check_fault()
-        base_p, base_R = self.reference_pose()
-        goal_p, goal_R = compose_ee_delta(base_p, base_R, dp, dR)
-        now = time.monotonic()
-        start_p, start_R = self._servo_target(now)
-        with self._seg_lock:
-            self._segment = (start_p, start_R, goal_p, goal_R, now, 1.0 / self.config.fps)
         cfg = self.config
         if self._gripper_cmd is None or abs(gripper - self._gripper_cmd) > cfg.gripper_deadband:
             pulses = cfg.gripper_open_pulse + gripper * (cfg.gripper_closed_pulse - cfg.gripper_open_pulse)
-            self._call("set_gripper_position", float(pulses), wait=False, speed=float(cfg.gripper_speed))
+            try:  # before the arm segment: a failed gripper command must not leave the arm moving
+                self._call("set_gripper_position", float(pulses), wait=False, speed=float(cfg.gripper_speed))
+            except Exception as err:
+                self._halt(err)
+                raise
             self._gripper_cmd = gripper
+        rebase = self._tracking_lost()
+        base_p, base_R = self.reference_pose()
+        goal_p, goal_R = compose_ee_delta(base_p, base_R, dp, dR)
+        now = time.monotonic()
+        # Re-based: restart the stream at the arm, so the target stops pushing into whatever blocks it.
+        start_p, start_R = (base_p, base_R) if rebase else self._servo_target(now)
+        with self._seg_lock:
+            self._segment = (start_p, start_R, goal_p, goal_R, now, 1.0 / cfg.fps)
+        if rebase:
+            logger.warning(
+                "xArm TCP is %.1f mm from its streamed target (> max_tracking_error=%.1f mm): blocked or "
+                "pushed; this step starts from the measured pose",
+                1000.0 * float(np.linalg.norm(self._measured.position - self._measured_target)),
+                1000.0 * cfg.max_tracking_error,
+            )
+            self._measured_target = None  # one re-base per measurement
         return dp, dR, gripper
