@@ -248,17 +248,18 @@ def test_error_that_does_not_clear_fails_connect_by_name(fake_sdk, tmp_path):
     assert not robot.is_connected
 
 
-def lerobot_like_loop(robot: XArm, steps: int, fps: int, **delta) -> None:
+def lerobot_like_loop(robot: XArm, steps: int, fps: int, obs_at: float, **delta) -> None:
     """LeRobot's record/rollout loop: observe, decide, send part-way into the period, wait out the rest.
 
-    The observation of step k+1 is read ~60 % into the segment sent at step k (so before it arrives).
+    The observation of step k+1 is read ``obs_at`` (a fraction) into the segment sent at step k, so
+    before that segment has arrived, as in LeRobot's loops.
     """
     period = 1.0 / fps
     for _ in range(steps):
         robot.send_action(action(**delta))
-        time.sleep(0.6 * period)
+        time.sleep(obs_at * period)
         robot.get_observation()
-        time.sleep(0.4 * period)
+        time.sleep((1.0 - obs_at) * period)
 
 
 def test_blocked_arm_does_not_wind_up_targets_and_does_not_jump_when_freed(fake_sdk, tmp_path):
@@ -269,7 +270,7 @@ def test_blocked_arm_does_not_wind_up_targets_and_does_not_jump_when_freed(fake_
     try:
         robot.get_observation()
         api.blocked = True
-        lerobot_like_loop(robot, steps=10, fps=20, delta_x=0.02)
+        lerobot_like_loop(robot, steps=10, fps=20, obs_at=0.6, delta_x=0.02)
         targets_x = [a[0][0] for a, _ in api.calls_to("set_servo_cartesian")]
         # Each step restarts from the measured 400 mm: one step ahead of the arm at most. Composed onto
         # the goal instead, the targets would have run to 400 + 10 * 20 = 600 mm.
@@ -304,13 +305,17 @@ def test_pushed_arm_is_rebased_on_the_measured_pose(fake_sdk, tmp_path):
 
 
 def test_normal_tracking_is_never_rebased(fake_sdk, tmp_path):
-    """The re-base must not fire when the arm follows: every step of the loop arrives, none is lost."""
-    robot = make_robot(tmp_path, fps=20, max_tracking_error=0.02)
+    """The re-base must not fire when the arm follows: every step of the loop arrives, none is lost.
+
+    Observed 30 % into each 2 cm segment, the arm is 14 mm short of the goal (> max_tracking_error)
+    but on its streamed target, so a goal-distance test would wrongly re-base and lose motion.
+    """
+    robot = make_robot(tmp_path, fps=10)
     robot.connect()
     api = fake_sdk.instances[-1]
     try:
         robot.get_observation()
-        lerobot_like_loop(robot, steps=8, fps=20, delta_x=0.01)
-        assert wait_until(lambda: abs(api.pose[0] - 480.0) < 1e-6), api.pose
+        lerobot_like_loop(robot, steps=8, fps=10, obs_at=0.3, delta_x=0.02)
+        assert wait_until(lambda: abs(api.pose[0] - 560.0) < 1e-6), api.pose
     finally:
         robot.disconnect()
