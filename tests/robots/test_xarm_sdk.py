@@ -53,7 +53,16 @@ def action(**kw) -> dict[str, float]:
 
 
 def test_connect_call_order_and_safety_settings(fake_sdk, tmp_path):
-    robot = make_robot(tmp_path)
+    # Safety values chosen here, not the config defaults, so each expected number below follows from
+    # this line by hand (and a changed default cannot make the test agree with itself).
+    robot = make_robot(
+        tmp_path,
+        workspace_min=(0.25, -0.30, 0.10),
+        workspace_max=(0.60, 0.30, 0.50),
+        fence_margin=0.02,
+        max_tcp_speed_mm_s=180.0,
+        collision_sensitivity=2,
+    )
     robot.connect()
     try:
         api = fake_sdk.instances[-1]
@@ -85,16 +94,35 @@ def test_connect_call_order_and_safety_settings(fake_sdk, tmp_path):
         first_servo = next(i for i, c in enumerate(api.calls) if c[0] == "set_servo_cartesian")
         last_mode = max(i for i, c in enumerate(api.calls) if c[0] == "set_mode")
         assert first_servo > last_mode
-        # Fence = default workspace box grown by fence_margin, in integer mm, [x_max, x_min, ...].
+        # Fence = workspace box grown by fence_margin (2 cm), in integer mm, [x_max, x_min, y_max, ...]:
+        # x 600 + 20, 250 - 20; y 300 + 20, -300 - 20; z 500 + 20, 100 - 20.
         (boundary,), _ = api.calls_to("set_reduced_tcp_boundary")[0]
-        assert boundary == [680, 170, 380, -380, 580, 20]
+        assert boundary == [620, 230, 320, -320, 520, 80]
         assert all(isinstance(v, int) for v in boundary)
-        assert api.calls_to("set_reduced_max_tcp_speed")[0][0] == (250.0,)
+        assert api.calls_to("set_reduced_max_tcp_speed")[0][0] == (180.0,)
+        assert api.calls_to("set_collision_sensitivity")[0][0] == (2,)
         assert wait_until(lambda: len(api.calls_to("set_servo_cartesian")) >= 3)
         _, kw = api.calls_to("set_servo_cartesian")[0]
         assert kw["is_radian"] is True and kw["is_tool_coord"] is False
     finally:
         robot.disconnect()
+
+
+def test_default_fence_is_the_default_workspace_grown_by_the_margin_rounded_to_mm(fake_sdk, tmp_path):
+    """The default fence follows from the documented defaults; sub-mm margins round to the nearest mm."""
+    from lerobot_normals.robots.xarm.config_xarm import SDK_DEFAULT_WORKSPACE_MAX, SDK_DEFAULT_WORKSPACE_MIN
+
+    robot = make_robot(tmp_path)
+    margin = robot.config.fence_margin
+    expected = []
+    for lo, hi in zip(SDK_DEFAULT_WORKSPACE_MIN, SDK_DEFAULT_WORKSPACE_MAX, strict=True):
+        expected += [round(1000 * (hi + margin)), round(1000 * (lo - margin))]
+    assert robot.backend.fence_boundary_mm() == expected
+    # 0.2 m - 0.0304 m = 169.6 mm -> 170 (nearest, not truncated to 169); 0.65 + 0.0304 -> 680.4 -> 680
+    rounded = make_robot(tmp_path, fence_margin=0.0304).backend.fence_boundary_mm()
+    assert rounded[:2] == [680, 170]
+    # [max, min] per axis, as the SDK expects (it silently swaps a reversed pair)
+    assert all(rounded[i] > rounded[i + 1] for i in (0, 2, 4))
 
 
 def test_observation_units_and_gripper_mapping(fake_sdk, tmp_path):
