@@ -11,8 +11,9 @@ Packet format: one UTF-8 JSON object per UDP datagram (or per ZMQ message with -
      "valid": true}               # false when tracking is lost
 
 Sources:
-  --source synthetic   a slow circle in the horizontal plane with the clutch held after 1 s and the
-                       trigger ramping, for testing the whole chain without a headset (default);
+  --source synthetic   a slow circle in the horizontal plane with the clutch held after 1 s
+                       (--clutch-after) and the trigger ramping, for testing the whole chain without a
+                       headset (default);
   --source openvr      poses and buttons of a SteamVR controller/tracker via pyopenvr (`pip install
                        openvr`): grip button = clutch, trigger axis = gripper.
 
@@ -49,14 +50,14 @@ def encode(seq: int, pos, quat, clutch: bool, trigger: float, device: str, valid
     ).encode()
 
 
-def synthetic_pose(t: float, radius: float, period: float):
+def synthetic_pose(t: float, radius: float, period: float, clutch_after: float = 1.0):
     """Circle of `radius` m in the VR horizontal plane (x, -z) at chest height, slow yaw wobble."""
     w = 2 * math.pi / period
     pos = (radius * math.sin(w * t), 1.2, -0.4 - radius * (1 - math.cos(w * t)))
     yaw = 0.2 * math.sin(w * t)  # about VR y (up)
     quat = (0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2))
-    clutch = t >= 1.0
-    trigger = min(1.0, max(0.0, (t - 1.0) / period))
+    clutch = t >= clutch_after
+    trigger = min(1.0, max(0.0, (t - clutch_after) / period))
     return pos, quat, clutch, trigger
 
 
@@ -81,7 +82,9 @@ class OpenVRSource:
 
     def read(self):
         ov = self.openvr
-        poses = self.vr.getDeviceToAbsoluteTrackingPose(ov.TrackingUniverseStanding, 0, ov.k_unMaxTrackedDeviceCount)
+        poses = self.vr.getDeviceToAbsoluteTrackingPose(
+            ov.TrackingUniverseStanding, 0, ov.k_unMaxTrackedDeviceCount
+        )
         p = poses[self.index]
         m = p.mDeviceToAbsoluteTracking
         R = [[m[i][j] for j in range(3)] for i in range(3)]
@@ -119,13 +122,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--transport", choices=("udp", "zmq"), default="udp")
     ap.add_argument("--host", default="127.0.0.1", help="UDP: address of the machine running the teleop")
     ap.add_argument("--port", type=int, default=5555, help="UDP: teleop.port")
-    ap.add_argument("--bind", default="tcp://*:5556", help="ZMQ: PUB bind address (teleop.zmq_address connects)")
+    ap.add_argument(
+        "--bind", default="tcp://*:5556", help="ZMQ: PUB bind address (teleop.zmq_address connects)"
+    )
     ap.add_argument("--device", default="right", help="value of the packet's device field (teleop.device)")
     ap.add_argument("--device-index", type=int, default=None, help="openvr: tracked device index")
     ap.add_argument("--rate", type=float, default=90.0, help="packets per second")
     ap.add_argument("--duration", type=float, default=0.0, help="seconds to run (0 = until Ctrl-C)")
     ap.add_argument("--radius", type=float, default=0.05, help="synthetic: circle radius (m)")
     ap.add_argument("--period", type=float, default=8.0, help="synthetic: seconds per circle")
+    ap.add_argument(
+        "--clutch-after", type=float, default=1.0, help="synthetic: seconds before the clutch is held"
+    )
     args = ap.parse_args(argv)
     if args.rate <= 0:
         ap.error(f"--rate={args.rate} must be > 0")
@@ -154,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         while args.duration <= 0 or time.monotonic() - t0 < args.duration:
             t = time.monotonic() - t0
             if source is None:
-                pos, quat, clutch, trigger = synthetic_pose(t, args.radius, args.period)
+                pos, quat, clutch, trigger = synthetic_pose(t, args.radius, args.period, args.clutch_after)
                 valid = True
             else:
                 pos, quat, clutch, trigger, valid = source.read()

@@ -56,7 +56,10 @@ class VRTeleopConfig(TeleoperatorConfig):
     max_translation: float = 0.02
     max_rotation: float = 0.1
     # Watchdog: no packet for this long -> zero motion and disengage (re-press the clutch to go on).
-    timeout_s: float = 0.25
+    # 0.15 s is 13 packets at the sender's 90 Hz (Wi-Fi jitter rides through it) and keeps the teleop's
+    # zero motion within 200 ms of the stream's loss. A packet older than the newest is taken as a
+    # restarted sender once max(1 s, 4 * timeout_s) has passed since the newest.
+    timeout_s: float = 0.15
     # None: analog trigger -> gripper in [0, 1]; a number: gripper = 1 if trigger > threshold else 0.
     gripper_threshold: float | None = None
     # Which connected xarm robot provides the current tool pose (None: the only one in this process).

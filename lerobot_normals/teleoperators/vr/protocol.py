@@ -12,6 +12,10 @@ One message = one UTF-8 JSON object (one UDP datagram, or one ZMQ frame after an
      "valid": true}                 # optional, false when tracking is lost
 
 Plain JSON, not pickle: a network peer must never be able to run code in the robot process.
+
+Arrival times are read from an injectable ``clock`` (``time.monotonic`` by default), the one the
+teleop's watchdog compares them with; tests pass a fake clock to check the watchdog to the
+millisecond without sleeping.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,11 +121,17 @@ def encode_message(
 
 
 class _Receiver:
-    """Background thread keeping the newest valid message for one device."""
+    """Background thread keeping the newest valid message for one device.
 
-    def __init__(self, device: str, restart_after_s: float):
+    A message older than the newest (``seq`` not above it) is dropped as reordered, unless the newest
+    arrived ``restart_after_s`` or more ago: then the sender is taken to have restarted (its ``seq``
+    begins again) and the message is accepted.
+    """
+
+    def __init__(self, device: str, restart_after_s: float, clock: Callable[[], float] = time.monotonic):
         self.device = device
         self.restart_after_s = restart_after_s
+        self.clock = clock
         self._lock = threading.Lock()
         self._latest: VRMessage | None = None
         self._latest_recv_t = 0.0
@@ -140,7 +151,7 @@ class _Receiver:
             return
         if msg.device != self.device:
             return
-        now = time.monotonic()
+        now = self.clock()
         with self._lock:
             old = self._latest
             # Newest wins: drop reordered datagrams, but accept a restarted sender (seq back to 0).
@@ -152,7 +163,7 @@ class _Receiver:
             self.n_received += 1
 
     def latest(self) -> tuple[VRMessage | None, float]:
-        """(newest message, its monotonic arrival time)."""
+        """(newest message, its arrival time on :attr:`clock`)."""
         with self._lock:
             return self._latest, self._latest_recv_t
 
@@ -178,8 +189,15 @@ class _Receiver:
 class UDPReceiver(_Receiver):
     """Binds ``host:port`` (port 0 = any free port, see :attr:`port`) and drains datagrams."""
 
-    def __init__(self, host: str, port: int, device: str, restart_after_s: float = 1.0):
-        super().__init__(device, restart_after_s)
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        device: str,
+        restart_after_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        super().__init__(device, restart_after_s, clock)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((host, port))
@@ -208,8 +226,15 @@ class UDPReceiver(_Receiver):
 class ZMQReceiver(_Receiver):
     """SUB socket connected to the VR PC's PUB (``zmq.CONFLATE``: only the newest message is kept)."""
 
-    def __init__(self, address: str, topic: str, device: str, restart_after_s: float = 1.0):
-        super().__init__(device, restart_after_s)
+    def __init__(
+        self,
+        address: str,
+        topic: str,
+        device: str,
+        restart_after_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        super().__init__(device, restart_after_s, clock)
         try:
             import zmq
         except ImportError as err:

@@ -7,12 +7,18 @@ moved by the device's motion since engage (axis-remapped into the robot base fra
 Each step emits the tool-frame delta from the robot's reference pose to that target, clipped to the
 per-step limits; it is absolute tracking relative to engage, so dropped steps do not accumulate drift.
 Released clutch, tracking loss or a silent sender (watchdog) -> zero motion, gripper held.
+
+Watchdog: every ``get_action`` more than ``timeout_s`` (default 0.15 s) after the newest accepted
+packet emits zero motion and disengages, so the teleop stops commanding motion within 200 ms of the
+stream's loss; a step the robot already received still runs to its end (at most one control period).
+Time comes from an injectable ``clock`` (``time.monotonic`` by default; tests use a fake one).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -41,9 +47,10 @@ class VRTeleop(XArmActionTeleoperator):
     config_class = VRTeleopConfig
     name = "vr"
 
-    def __init__(self, config: VRTeleopConfig):
+    def __init__(self, config: VRTeleopConfig, clock: Callable[[], float] | None = None):
         super().__init__(config)
         self.config = config
+        self.clock = clock if clock is not None else time.monotonic
         self.A = axis_map_matrix(config.axis_map)
         self.receiver: UDPReceiver | ZMQReceiver | None = None
         self._engaged = False
@@ -68,10 +75,12 @@ class VRTeleop(XArmActionTeleoperator):
         cfg = self.config
         restart = max(1.0, 4 * cfg.timeout_s)
         if cfg.transport == "udp":
-            self.receiver = UDPReceiver(cfg.host, cfg.port, cfg.device, restart)
-            logger.info("VR teleop listening on udp://%s:%d for device %r", cfg.host, self.receiver.port, cfg.device)
+            self.receiver = UDPReceiver(cfg.host, cfg.port, cfg.device, restart, clock=self.clock)
+            logger.info(
+                "VR teleop listening on udp://%s:%d for device %r", cfg.host, self.receiver.port, cfg.device
+            )
         else:
-            self.receiver = ZMQReceiver(cfg.zmq_address, cfg.zmq_topic, cfg.device, restart)
+            self.receiver = ZMQReceiver(cfg.zmq_address, cfg.zmq_topic, cfg.device, restart, clock=self.clock)
             logger.info("VR teleop subscribed to %s for device %r", cfg.zmq_address, cfg.device)
         self.receiver.start()
 
@@ -114,14 +123,12 @@ class VRTeleop(XArmActionTeleoperator):
         msg, recv_t = self.receiver.latest()
         if msg is None:
             return self._hold("idle")
-        if time.monotonic() - recv_t > cfg.timeout_s:
+        if self.clock() - recv_t > cfg.timeout_s:
             if self._engaged:
                 logger.warning("VR teleop: no packet for %.2f s, stopping motion (watchdog)", cfg.timeout_s)
             return self._hold("stale")
         self._gripper = (
-            msg.trigger
-            if cfg.gripper_threshold is None
-            else float(msg.trigger > cfg.gripper_threshold)
+            msg.trigger if cfg.gripper_threshold is None else float(msg.trigger > cfg.gripper_threshold)
         )
         if not msg.valid:
             return self._hold("invalid")
