@@ -12,7 +12,9 @@ from lerobot_normals.teleoperators import XArmKeyboardTeleop, XArmKeyboardTeleop
 
 
 def test_keys_map_to_tool_frame_steps(tmp_path):
-    teleop = XArmKeyboardTeleop(XArmKeyboardTeleopConfig(translation_step=0.01, rotation_step=0.05, calibration_dir=tmp_path))
+    teleop = XArmKeyboardTeleop(
+        XArmKeyboardTeleopConfig(translation_step=0.01, rotation_step=0.05, calibration_dir=tmp_path)
+    )
     teleop.connect()  # headless here: warns, still connected, zero motion
     try:
         a = teleop.get_action()
