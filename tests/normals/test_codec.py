@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -17,13 +19,32 @@ def _random_unit(n: int, seed: int = 0) -> torch.Tensor:
     return (v / v.norm(dim=1, keepdim=True)).float()
 
 
-def test_round_trip_error_is_below_the_quantisation_bound():
+# One code step is 2/255 in a component, so rounding leaves an error e uniform in [-h, h]^3, h = 1/255.
+# The angular error is, to first order, the part of e perpendicular to n: |e - (e.n) n| radians.
+HALF_STEP = 1.0 / 255.0
+
+
+def test_round_trip_error_matches_the_quantisation_model():
     n = _random_unit(200_000)
     decoded, valid = decode_normals(encode_normals(n))
     assert valid.all()
-    err = angular_error_deg(decoded, n)
-    assert err.max() < 0.4  # half a code step on each axis, worst case ~0.39 degrees
-    assert 0.1 < err.mean() < 0.25
+    err = angular_error_deg(decoded, n).double()
+    # Worst case: a corner of the cube perpendicular to n, |e| = h sqrt(3) = 0.389 degrees.
+    assert err.max() <= math.degrees(HALF_STEP * math.sqrt(3)) * 1.001
+    # RMS, exactly for every n: E[e e^T] = h^2/3 I, so E|P e|^2 = tr(P) h^2 / 3 = 2 h^2 / 3 (P projects onto
+    # the plane perpendicular to n): 0.18346 degrees. Measured over seeds 0-5: within 0.16 % of it; the
+    # bound (1 %) leaves 6x that, while a half-step bias (floor for round) or decoding with /256 doubles
+    # it (0.37 degrees, measured).
+    rms = err.pow(2).mean().sqrt().item()
+    assert rms == pytest.approx(math.degrees(HALF_STEP * math.sqrt(2 / 3)), rel=0.01)
+    # Mean, from the same model sampled independently of the codec (uniform cube error, same normals):
+    # 0.1696 degrees; the codec's measured mean agrees within 0.1 % over seeds 0-5, bound 1 %.
+    e = (
+        torch.rand(200_000, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64) * 2 - 1
+    ) * HALF_STEP
+    nn = n[0, :, :, 0].T.double()
+    perp = e - (e * nn).sum(dim=1, keepdim=True) * nn
+    assert err.mean().item() == pytest.approx(math.degrees(perp.norm(dim=1).mean().item()), rel=0.01)
     assert torch.allclose(decoded.norm(dim=1), torch.ones(1, 200_000, 1), atol=1e-6)
 
 
