@@ -39,6 +39,7 @@ def test_opencv_and_torch_paths_agree(sim_views, key_rgb):
     assert found_t.all() and found_cpu.all()
     for i, view in enumerate(sim_views[:3]):
         alpha_np, _ = cv_keyer.matte_np(view.rgb)
+        # the torch and OpenCV implementations agree within half a grey level (2e-3 ~ 1/510)
         np.testing.assert_allclose(alpha_t[i, 0].numpy(), alpha_np, atol=2e-3)
         np.testing.assert_allclose(alpha_cpu[i, 0].numpy(), alpha_np, atol=1e-6)
     d_t, d_cv = torch_keyer.despill(batch, alpha_t), cv_keyer.despill(batch, alpha_cpu)
@@ -55,11 +56,22 @@ def test_spill_suppression_removes_green_fringe(sim_views):
             aug = GreenScreenAugmenter(1.0, backgrounds=_Grey(), key_config=ChromaKeyConfig(spill=spill))
             comp = aug.apply_np(view.rgb, generator=torch.Generator().manual_seed(0))
             out.append(green_excess(comp)[band].mean())
-    # The renders do carry spill (MSAA edges + green bounce light), and the clamp removes it.
-    assert np.mean(source) > 1.5
-    assert np.mean(before) > 1.0
-    assert np.mean(after) < 0.25 * np.mean(before)
-    assert np.mean(after) < 0.5  # well under one grey level: no visible fringe
+    # Green excess, in grey levels (0-255), in the fringe band; the test averages these six views (values
+    # on them: source 4.93, before 2.88, after 0.044). Bounds from 26 renders (both cameras, seeds
+    # None, 1-12) and from the means of 2000 random draws of 3 views per camera among them:
+    # - the renders do carry spill (MSAA edges + green bounce light), else the check below is vacuous:
+    #   6-view means of source 4.30-5.45 (single views >= 3.44) and of before 2.57-3.22 (>= 2.17); the
+    #   bounds are half the lowest mean;
+    # - the clamp removes it: after / before <= 0.032 over the 6-view means (<= 0.069 single views);
+    #   0.1 leaves 3x, and a half-strength clamp (0.5) or none (1.0) fails;
+    # - what is left is no visible fringe: where the dilated matte is 1 the clamp leaves G = max(R, B)
+    #   exactly, and compositing onto grey scales the excess by (1 - alpha), so only pixels the matte
+    #   marks below 1 keep any; measured 6-view means <= 0.09 (single views <= 0.21), bound a quarter
+    #   of a grey level.
+    assert np.mean(source) > 2.0
+    assert np.mean(before) > 1.25
+    assert np.mean(after) < 0.1 * np.mean(before)
+    assert np.mean(after) < 0.25
 
 
 def test_pure_key_colour_and_no_key_colour():
