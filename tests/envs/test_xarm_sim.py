@@ -51,11 +51,18 @@ def _drive_tip(sim: XArmInsertionSim, target: np.ndarray, steps: int, speed: flo
         sim.apply_action(np.concatenate([d, matrix_to_rpy(delta[:3, :3]), [1.0]]))
 
 
+# Expert demo length (6 Hz steps to success), measured over seeds 0-39: plug_in_socket 23-28,
+# usb_insertion 22-27, card_swipe 22-29 (seeds 11, 12 here: 24, 24 / 23, 22 / 24, 23). The bounds leave
+# 4 steps below the fastest (an expert much faster than that skips a phase, or success fires early) and
+# stop at 60 % of the 60-step episode (DEFAULT_EPISODE_STEPS), the headroom a slower learned policy needs.
+EXPERT_STEPS = (18, 36)
+
+
 def test_expert_succeeds_on_seeded_resets(sim: XArmInsertionSim) -> None:
     for seed in (11, 12):
         steps = _run_expert(sim, seed)
         assert steps is not None, f"{sim.task.name}: expert failed on seed {seed}"
-        assert 15 <= steps <= 55  # a 3-9 s demo at 6 Hz
+        assert EXPERT_STEPS[0] <= steps <= EXPERT_STEPS[1], (sim.task.name, seed, steps)
 
 
 def test_no_success_when_stalled_or_misaligned(sim: XArmInsertionSim) -> None:

@@ -40,17 +40,24 @@ def test_each_fusion_trains_and_loss_falls(tiny_dataset, fusion):
     assert last < 0.5 * first, (fusion, losses)
 
 
+# The loss is the MSE of MEAN_STD-normalised actions, i.e. the fraction of the action variance left
+# unexplained: predicting the mean scores 1.0 (measured at step 0: 0.89-0.98). After these 120 steps,
+# over 6 seeds (init and batch order): min of the last 5 training losses 1.8e-5..4.1e-5, eval loss on
+# the frames below 1.9e-5..5.2e-5. The bound, 1e-3 (R^2 >= 0.999), leaves ~20x over the worst seed.
+OVERFIT_LOSS = 1e-3
+
+
 def test_policy_overfits_tiny_dataset(tiny_dataset):
     policy, pre, _ = build(tiny_dataset, fusion="late", chunk_size=4, n_action_steps=4)
     losses = train(policy, pre, tiny_dataset, steps=120, batch_size=20, lr=2e-3)
-    assert min(losses[-5:]) < 0.02, losses[-10:]
+    assert min(losses[-5:]) < OVERFIT_LOSS, losses[-10:]
     # Evaluated without the cache (eval mode), the fit holds on the training frames.
     policy.eval()
     ds = with_deltas(tiny_dataset, policy.config)
     batch = pre(torch.utils.data.default_collate([ds[i] for i in range(0, 40, 3)]))
     with torch.no_grad():
         loss, _ = policy.forward(batch)
-    assert loss.item() < 0.05
+    assert loss.item() < OVERFIT_LOSS
 
 
 def test_encoder_shapes(tiny_dataset):

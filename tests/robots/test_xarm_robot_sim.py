@@ -71,8 +71,11 @@ def test_tool_frame_delta_moves_the_sim_tcp(sim_robot):
     after = sim_robot.get_observation()
     p1 = np.array([after["ee_x.pos"], after["ee_y.pos"], after["ee_z.pos"]])
     moved_tool = R0.T @ (p1 - p0)
-    assert moved_tool[2] == pytest.approx(-0.02, abs=0.006)  # the sim arm lags a few mm per step
-    assert np.linalg.norm(moved_tool[:2]) < 0.004
+    # The sim arm tracks a 2 cm step to within a millimetre: over 20 seeds x 3 consecutive steps it
+    # falls 0.3-0.7 mm short along the tool axis and drifts 0.3-0.5 mm sideways (measured). Bounds 2 mm
+    # and 1.5 mm: ~3x the worst; a step lost, doubled or applied in the base frame is >= 1 cm off.
+    assert moved_tool[2] == pytest.approx(-0.02, abs=0.002)
+    assert np.linalg.norm(moved_tool[:2]) < 0.0015
 
 
 def test_expert_teleop_solves_the_task_through_the_robot(sim_robot):
@@ -169,8 +172,10 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
     states = np.stack(df["observation.state"].to_numpy())
     assert np.abs(actions[:, :3]).max() <= 0.02 + 1e-6
     assert np.abs(actions[:, :3]).max() > 1e-4  # the expert moved
-    # Consecutive states follow the recorded tool-frame translation (sim tracking error ~ mm).
+    # Consecutive states follow the recorded tool-frame translation: with the expert's actions the sim
+    # tracks each step to within 0.4 mm per axis (measured over 10 seeds x 11 steps, median 0.2 mm);
+    # bound 1.5 mm, ~4x the worst.
     for t in range(len(states) - 1):
         R = rpy_to_matrix(states[t, 3:6])
         moved = R.T @ (states[t + 1, :3] - states[t, :3])
-        assert np.allclose(moved, actions[t, :3], atol=0.004), (t, moved, actions[t, :3])
+        assert np.allclose(moved, actions[t, :3], atol=0.0015), (t, moved, actions[t, :3])
