@@ -104,7 +104,9 @@ def test_a_trained_encoder_checkpoints_its_optimizer_state_with_lerobot(tiny_dat
     policy, pre, _ = build(tiny_dataset, fusion="early", freeze_encoder=False)
     assert not policy.encoder.channels_last
     optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
-    batch = pre(next(iter(torch.utils.data.DataLoader(with_deltas(tiny_dataset, policy.config), batch_size=4))))
+    batch = pre(
+        next(iter(torch.utils.data.DataLoader(with_deltas(tiny_dataset, policy.config), batch_size=4)))
+    )
     policy.train()
     loss, _ = policy.forward(batch)
     loss.backward()

@@ -98,7 +98,9 @@ def test_expert_teleop_solves_the_task_through_the_robot(sim_robot):
 
 
 def test_scene_resets_after_success_is_held(tmp_path):
-    robot = XArm(XArmConfig(backend="sim", sim_seed=5, sim_reset_after_success_s=0.5, calibration_dir=tmp_path))
+    robot = XArm(
+        XArmConfig(backend="sim", sim_seed=5, sim_reset_after_success_s=0.5, calibration_dir=tmp_path)
+    )
     robot.connect()
     try:
         teleop = XArmExpertTeleop(XArmExpertTeleopConfig())
@@ -127,9 +129,14 @@ def test_sim_config_errors(tmp_path):
     from lerobot.cameras.opencv import OpenCVCameraConfig
 
     with pytest.raises(ValueError, match="robot.cameras"):
-        XArmConfig(backend="sim", cameras={"wrist": OpenCVCameraConfig(index_or_path=0, fps=30, width=640, height=480)})
+        XArmConfig(
+            backend="sim",
+            cameras={"wrist": OpenCVCameraConfig(index_or_path=0, fps=30, width=640, height=480)},
+        )
     robot = XArm(XArmConfig(backend="sim", fps=30, calibration_dir=tmp_path))
-    with pytest.raises(ValueError, match=r"robot.fps=30 does not match the simulator's control rate \(6 Hz\)"):
+    with pytest.raises(
+        ValueError, match=r"robot.fps=30 does not match the simulator's control rate \(6 Hz\)"
+    ):
         robot.connect()
     assert not robot.is_connected
 
