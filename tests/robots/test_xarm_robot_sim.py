@@ -17,7 +17,7 @@ from lerobot_normals.robots.xarm import ACTION_KEYS, STATE_KEYS, XArm, XArmConfi
 from lerobot_normals.robots.xarm.transforms import rpy_to_matrix  # noqa: E402
 from lerobot_normals.teleoperators import XArmExpertTeleop, XArmExpertTeleopConfig  # noqa: E402
 
-VENV_BIN = Path(sys.executable).parent
+VIRTUAL_CLOCK_CLI = Path(__file__).with_name("virtual_clock_cli.py")
 
 
 @pytest.fixture(scope="module")
@@ -142,11 +142,17 @@ def test_sim_config_errors(tmp_path):
 
 
 def test_lerobot_record_cli_writes_a_dataset(tmp_path):
-    """The real lerobot-record, in a subprocess: sim robot + scripted expert -> a LeRobot dataset."""
+    """The real lerobot-record, in a subprocess: sim robot + scripted expert -> a LeRobot dataset.
+
+    Its loop runs on a virtual clock (virtual_clock_cli.py): the same 12 frames of a 2 s episode at
+    6 Hz, without sleeping out the idle part of each period.
+    """
     root = tmp_path / "ds"
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1")
     cmd = [
-        str(VENV_BIN / "lerobot-record"),
+        sys.executable,
+        str(VIRTUAL_CLOCK_CLI),
+        "lerobot-record",
         "--robot.type=xarm",
         "--robot.backend=sim",
         "--robot.sim_seed=1",
@@ -163,6 +169,7 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
     ]
     proc = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "virtual clock: skipped" in proc.stderr
     info = json.loads((root / "meta" / "info.json").read_text())
     feats = info["features"]
     assert feats["action"]["names"] == list(ACTION_KEYS)
@@ -170,7 +177,7 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
     assert feats["observation.images.wrist"]["shape"] == [128, 128, 3]
     assert feats["observation.images.wrist_depth"]["info"]["is_depth_map"] is True
     assert info["fps"] == 6 and info["robot_type"] == "xarm" and info["total_episodes"] == 1
-    assert info["total_frames"] >= 6
+    assert info["total_frames"] == 12  # 2 s at 6 Hz: the virtual clock keeps the real timeline
 
     import pandas as pd
 

@@ -2,7 +2,8 @@
 
 The policy is untrained: this checks the deployment chain (features -> policy with live depth->normal
 estimation -> `.pos` action keys -> robot, then rollout's return-to-initial-position, which sends
-absolute `ee_*.pos` targets), not task success.
+absolute `ee_*.pos` targets), not task success. The CLI's loops run on a virtual clock
+(virtual_clock_cli.py): the same 2 s of control and 3 s return, without sleeping their idle time.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from sim_policy_helpers import make_policy_dir, record_sim_dataset  # noqa: E402
 
 import lerobot_policy_normals  # noqa: E402,F401  (registers visuo_normal, xarm, teleops)
 
-VENV_BIN = Path(sys.executable).parent
+VIRTUAL_CLOCK_CLI = Path(__file__).with_name("virtual_clock_cli.py")
 
 
 def test_lerobot_rollout_runs_visuo_normal_on_sim(tmp_path):
@@ -33,7 +34,9 @@ def test_lerobot_rollout_runs_visuo_normal_on_sim(tmp_path):
     policy_dir = make_policy_dir(ds, tmp_path / "policy", intrinsics)
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1")
     cmd = [
-        str(VENV_BIN / "lerobot-rollout"),
+        sys.executable,
+        str(VIRTUAL_CLOCK_CLI),
+        "lerobot-rollout",
         "--robot.type=xarm",
         "--robot.backend=sim",
         f"--policy.path={policy_dir}",
@@ -50,3 +53,4 @@ def test_lerobot_rollout_runs_visuo_normal_on_sim(tmp_path):
     assert "SyncInferenceEngine initialized (device=cpu, action_keys=7)" in log
     assert "Could not return to initial position" not in log
     assert "Rollout finished" in log
+    assert "virtual clock: skipped" in log
