@@ -20,7 +20,9 @@ def record_sim_dataset(root: Path, n_frames: int = 24, seed: int = 0) -> LeRobot
         **hw_to_dataset_features(robot.action_features, "action", use_video=False),
         **hw_to_dataset_features(robot.observation_features, "observation", use_video=False),
     }
-    ds = LeRobotDataset.create("local/xarm_sim_tiny", fps=6, root=root, robot_type="xarm", features=features, use_videos=False)
+    ds = LeRobotDataset.create(
+        "local/xarm_sim_tiny", fps=6, root=root, robot_type="xarm", features=features, use_videos=False
+    )
     teleop = XArmExpertTeleop(XArmExpertTeleopConfig())
     teleop.connect()
     robot.connect()

@@ -17,7 +17,11 @@ from lerobot_normals.scripts.downsample import compose_actions, downsample_episo
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": (7,), "names": list(STATE_KEYS)},
     "action": {"dtype": "float32", "shape": (7,), "names": list(ACTION_KEYS)},
-    "observation.images.wrist": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]},
+    "observation.images.wrist": {
+        "dtype": "image",
+        "shape": (8, 8, 3),
+        "names": ["height", "width", "channels"],
+    },
     "observation.images.wrist_depth": {
         "dtype": "image",
         "shape": (8, 8, 1),
@@ -60,15 +64,24 @@ def test_cli_writes_a_6hz_dataset(tmp_path):
     from lerobot.datasets import LeRobotDataset
 
     rng = np.random.default_rng(1)
-    src = LeRobotDataset.create("local/src30", fps=30, root=tmp_path / "src", robot_type="xarm", features=FEATURES, use_videos=False)
+    src = LeRobotDataset.create(
+        "local/src30", fps=30, root=tmp_path / "src", robot_type="xarm", features=FEATURES, use_videos=False
+    )
     all_states, all_actions, images, depths = [], [], [], []
     for ep_len in (21, 12):
         states, actions = trajectory(ep_len, rng)
         for s, a in zip(states, actions, strict=True):
             img = rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)
             depth = rng.uniform(0.1, 0.5, (8, 8, 1)).astype(np.float32)
-            src.add_frame({"observation.state": s.astype(np.float32), "action": a.astype(np.float32),
-                           "observation.images.wrist": img, "observation.images.wrist_depth": depth, "task": "insert"})
+            src.add_frame(
+                {
+                    "observation.state": s.astype(np.float32),
+                    "action": a.astype(np.float32),
+                    "observation.images.wrist": img,
+                    "observation.images.wrist_depth": depth,
+                    "task": "insert",
+                }
+            )
             images.append(img)
             depths.append(depth)
         src.save_episode()
