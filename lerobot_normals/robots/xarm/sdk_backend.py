@@ -219,10 +219,16 @@ class SDKBackend:
         self._thread.start()
 
     def _stop_servo_thread(self) -> None:
+        """Stop streaming and wait for the thread; from the servo thread itself (a fault), only signal it.
+
+        The thread is forgotten only once joined, so a ``recover()`` racing a fault waits for the old
+        thread's halt (its ``set_state(4)``) instead of starting a second stream beside it.
+        """
         self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=2.0)
-        self._thread = None
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+            self._thread = None
 
     def disconnect(self) -> None:
         """Stop streaming, put the arm in the stop state, close the socket; runs to the end on errors."""
