@@ -207,7 +207,7 @@ def _shape(ret):
 
 def test_fake_return_conventions_are_those_of_the_real_sdk(tmp_path, monkeypatch):
     calls = _first_calls(fake_session(tmp_path, monkeypatch))
-    calls.pop("connect"), calls.pop("disconnect")
+    del calls["connect"], calls["disconnect"]  # the transport, replaced by the stub on the real side
     for connected in (True, False):
         stub = WireStub()
         real = real_api_factory(stub)("10.0.0.7", is_radian=True, do_not_open=True)
