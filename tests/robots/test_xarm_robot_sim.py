@@ -17,7 +17,7 @@ from lerobot_normals.geometry.pose import rpy_to_matrix  # noqa: E402
 from lerobot_normals.robots.xarm import ACTION_KEYS, STATE_KEYS, XArm, XArmConfig  # noqa: E402
 from lerobot_normals.teleoperators import XArmExpertTeleop, XArmExpertTeleopConfig  # noqa: E402
 
-VENV_BIN = Path(sys.executable).parent
+VIRTUAL_CLOCK_CLI = Path(__file__).with_name("virtual_clock_cli.py")
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +71,11 @@ def test_tool_frame_delta_moves_the_sim_tcp(sim_robot):
     after = sim_robot.get_observation()
     p1 = np.array([after["ee_x.pos"], after["ee_y.pos"], after["ee_z.pos"]])
     moved_tool = R0.T @ (p1 - p0)
-    assert moved_tool[2] == pytest.approx(-0.02, abs=0.006)  # the sim arm lags a few mm per step
-    assert np.linalg.norm(moved_tool[:2]) < 0.004
+    # The sim arm tracks a 2 cm step to within a millimetre: over 20 seeds x 3 consecutive steps it
+    # falls 0.3-0.7 mm short along the tool axis and drifts 0.3-0.5 mm sideways (measured). Bounds 2 mm
+    # and 1.5 mm: ~3x the worst; a step lost, doubled or applied in the base frame is >= 1 cm off.
+    assert moved_tool[2] == pytest.approx(-0.02, abs=0.002)
+    assert np.linalg.norm(moved_tool[:2]) < 0.0015
 
 
 def test_expert_teleop_solves_the_task_through_the_robot(sim_robot):
@@ -95,7 +98,9 @@ def test_expert_teleop_solves_the_task_through_the_robot(sim_robot):
 
 
 def test_scene_resets_after_success_is_held(tmp_path):
-    robot = XArm(XArmConfig(backend="sim", sim_seed=5, sim_reset_after_success_s=0.5, calibration_dir=tmp_path))
+    robot = XArm(
+        XArmConfig(backend="sim", sim_seed=5, sim_reset_after_success_s=0.5, calibration_dir=tmp_path)
+    )
     robot.connect()
     try:
         teleop = XArmExpertTeleop(XArmExpertTeleopConfig())
@@ -124,19 +129,30 @@ def test_sim_config_errors(tmp_path):
     from lerobot.cameras.opencv import OpenCVCameraConfig
 
     with pytest.raises(ValueError, match="robot.cameras"):
-        XArmConfig(backend="sim", cameras={"wrist": OpenCVCameraConfig(index_or_path=0, fps=30, width=640, height=480)})
+        XArmConfig(
+            backend="sim",
+            cameras={"wrist": OpenCVCameraConfig(index_or_path=0, fps=30, width=640, height=480)},
+        )
     robot = XArm(XArmConfig(backend="sim", fps=30, calibration_dir=tmp_path))
-    with pytest.raises(ValueError, match=r"robot.fps=30 does not match the simulator's control rate \(6 Hz\)"):
+    with pytest.raises(
+        ValueError, match=r"robot.fps=30 does not match the simulator's control rate \(6 Hz\)"
+    ):
         robot.connect()
     assert not robot.is_connected
 
 
 def test_lerobot_record_cli_writes_a_dataset(tmp_path):
-    """The real lerobot-record, in a subprocess: sim robot + scripted expert -> a LeRobot dataset."""
+    """The real lerobot-record, in a subprocess: sim robot + scripted expert -> a LeRobot dataset.
+
+    Its loop runs on a virtual clock (virtual_clock_cli.py): the same 12 frames of a 2 s episode at
+    6 Hz, without sleeping out the idle part of each period.
+    """
     root = tmp_path / "ds"
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1")
     cmd = [
-        str(VENV_BIN / "lerobot-record"),
+        sys.executable,
+        str(VIRTUAL_CLOCK_CLI),
+        "lerobot-record",
         "--robot.type=xarm",
         "--robot.backend=sim",
         "--robot.sim_seed=1",
@@ -153,6 +169,7 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
     ]
     proc = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "virtual clock: skipped" in proc.stderr
     info = json.loads((root / "meta" / "info.json").read_text())
     feats = info["features"]
     assert feats["action"]["names"] == list(ACTION_KEYS)
@@ -160,7 +177,7 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
     assert feats["observation.images.wrist"]["shape"] == [128, 128, 3]
     assert feats["observation.images.wrist_depth"]["info"]["is_depth_map"] is True
     assert info["fps"] == 6 and info["robot_type"] == "xarm" and info["total_episodes"] == 1
-    assert info["total_frames"] >= 6
+    assert info["total_frames"] == 12  # 2 s at 6 Hz: the virtual clock keeps the real timeline
 
     import pandas as pd
 
@@ -169,8 +186,10 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
     states = np.stack(df["observation.state"].to_numpy())
     assert np.abs(actions[:, :3]).max() <= 0.02 + 1e-6
     assert np.abs(actions[:, :3]).max() > 1e-4  # the expert moved
-    # Consecutive states follow the recorded tool-frame translation (sim tracking error ~ mm).
+    # Consecutive states follow the recorded tool-frame translation: with the expert's actions the sim
+    # tracks each step to within 0.4 mm per axis (measured over 10 seeds x 11 steps, median 0.2 mm);
+    # bound 1.5 mm, ~4x the worst.
     for t in range(len(states) - 1):
         R = rpy_to_matrix(states[t, 3:6])
         moved = R.T @ (states[t + 1, :3] - states[t, :3])
-        assert np.allclose(moved, actions[t, :3], atol=0.004), (t, moved, actions[t, :3])
+        assert np.allclose(moved, actions[t, :3], atol=0.0015), (t, moved, actions[t, :3])
