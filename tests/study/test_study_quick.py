@@ -17,6 +17,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
+from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION
 from lerobot_normals.scripts.study import main
 from lerobot_normals.study.markers import MARKER
 
@@ -61,6 +62,10 @@ def test_quick_preset_report(quick_study) -> None:
     assert (results / "quick" / "study.png").stat().st_size > 0
 
 
+def gen_depth_convention(work) -> str:
+    return json.loads(next((work / "data").glob("*/" + MARKER)).read_text())["depth_convention"]
+
+
 def test_quick_preset_policies_carry_their_processor_steps(quick_study) -> None:
     """The augmented policies carry the green-screen step; late fusion estimates normals from depth, live."""
     work = quick_study.work
@@ -77,6 +82,10 @@ def test_quick_preset_policies_carry_their_processor_steps(quick_study) -> None:
         late["normal_estimation"]["estimator"] == "depth" and late["normal_estimation"]["overwrite"] is True
     )
     assert "normal_estimation" not in rgb
+    # the camera generate recorded with the data (the sim's 64 px equidistant fisheye) reached the saved step
+    est = late["normal_estimation"]
+    assert est["camera_model"] == "equidistant" and est["intrinsics"][0][2] == (64 - 1) / 2
+    assert gen_depth_convention(work) == DEPTH_CONVENTION
     # Data for the augmented rows is rendered with the green screen.
     gen = json.loads(next((work / "data").glob("*greenscreen*/" + MARKER)).read_text())
     assert gen["appearance"] == "greenscreen" and gen["episodes"] == 2
