@@ -22,7 +22,12 @@ def test_demo_writes_picture_and_accuracy(tmp_path):
 
 
 def test_cli_dispatch(tmp_path, capsys):
-    assert cli_main(["demo", f"--output_dir={tmp_path}", "--image_size=32", "--cameras=[front]", "--study=false"]) == 0
+    assert (
+        cli_main(
+            ["demo", f"--output_dir={tmp_path}", "--image_size=32", "--cameras=[front]", "--study=false"]
+        )
+        == 0
+    )
     assert "interior mean" in capsys.readouterr().out
     assert cli_main(["--help"]) == 0
     assert cli_main(["no-such-command"]) == 2

@@ -57,7 +57,9 @@ def test_batched_policy_observation(view) -> None:
 
 def test_intrinsics_fovy_and_assumed_fov_are_used(view) -> None:
     K = intrinsics_from_fovy(H, W, 45.0)
-    a = run(NormalEstimationProcessorStep(intrinsics=K.tolist(), fovy_deg=60.0), obs(view))["observation.normal"][0]
+    a = run(NormalEstimationProcessorStep(intrinsics=K.tolist(), fovy_deg=60.0), obs(view))[
+        "observation.normal"
+    ][0]
     torch.testing.assert_close(a, expected(view, K))  # explicit intrinsics win over fovy
     b = run(NormalEstimationProcessorStep(), obs(view))["observation.normal"][0]
     torch.testing.assert_close(b, expected(view, intrinsics_from_assumed_fov(H, W)))
@@ -71,10 +73,13 @@ def test_unbatched_layouts_and_millimetre_depth(view, layout) -> None:
     if layout == "chw":
         rgb, depth_mm = rgb.permute(2, 0, 1), depth_mm.permute(2, 0, 1)
     out = NormalEstimationProcessorStep(fovy_deg=60.0).observation(
-        {"observation.images.front": rgb, "observation.images.front_depth": depth_mm})
+        {"observation.images.front": rgb, "observation.images.front_depth": depth_mm}
+    )
     n = out["observation.normal"]
     assert n.shape == (3, H, W)
-    ref = depth_to_normals(depth_mm.reshape(1, 1, H, W).float() / 1000, intrinsics_from_fovy(H, W, 60.0))[0][0]
+    ref = depth_to_normals(depth_mm.reshape(1, 1, H, W).float() / 1000, intrinsics_from_fovy(H, W, 60.0))[0][
+        0
+    ]
     torch.testing.assert_close(n, ref)
 
 
@@ -107,11 +112,16 @@ def test_several_cameras(view) -> None:
 def test_missing_depth_key_is_a_clear_error(view) -> None:
     o = obs(view)
     del o["observation.images.front_depth"]
-    with pytest.raises(ValueError, match=r"needs \['observation.images.front_depth'\].*it has \['observation.images.front', 'observation.state'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"needs \['observation.images.front_depth'\].*it has \['observation.images.front', 'observation.state'\]",
+    ):
         NormalEstimationProcessorStep().observation(o)
     o = obs(view)
     o["observation.images.front"] = o["observation.images.front"][..., :-4]
-    with pytest.raises(ValueError, match=r"resolution \(36, 44\) but observation.images.front_depth has \(36, 48\)"):
+    with pytest.raises(
+        ValueError, match=r"resolution \(36, 44\) but observation.images.front_depth has \(36, 48\)"
+    ):
         NormalEstimationProcessorStep().observation(o)
     with pytest.raises(ValueError, match="unknown normal estimator 'nope'"):
         NormalEstimationProcessorStep(estimator="nope")
@@ -129,7 +139,9 @@ def test_transform_features_adds_visual_normal() -> None:
         PipelineFeatureType.ACTION: {"action": PolicyFeature(FeatureType.ACTION, (2,))},
     }
     out = NormalEstimationProcessorStep().transform_features(features)
-    assert out[PipelineFeatureType.OBSERVATION]["observation.normal"] == PolicyFeature(FeatureType.VISUAL, (3, H, W))
+    assert out[PipelineFeatureType.OBSERVATION]["observation.normal"] == PolicyFeature(
+        FeatureType.VISUAL, (3, H, W)
+    )
     assert out[PipelineFeatureType.ACTION] == features[PipelineFeatureType.ACTION]
     assert "observation.normal" not in features[PipelineFeatureType.OBSERVATION]  # input not mutated
     with pytest.raises(ValueError, match=r"camera 'wrist' has no feature 'observation.images.wrist'"):
@@ -152,8 +164,12 @@ def test_transform_features_sizes_the_normals_from_the_key_the_estimator_reads()
 
 
 def test_save_and_reload_in_a_policy_pipeline(view, tmp_path: Path) -> None:
-    step = NormalEstimationProcessorStep(estimator="depth", estimator_options={"max_grazing_angle_deg": 80.0},
-                                         cameras=["front"], intrinsics=intrinsics_from_fovy(H, W, 50.0).tolist())
+    step = NormalEstimationProcessorStep(
+        estimator="depth",
+        estimator_options={"max_grazing_angle_deg": 80.0},
+        cameras=["front"],
+        intrinsics=intrinsics_from_fovy(H, W, 50.0).tolist(),
+    )
     pipe = PolicyProcessorPipeline(steps=[step], name="policy_preprocessor")
     before = pipe(obs(view))["observation.normal"]
     pipe.save_pretrained(tmp_path)

@@ -38,21 +38,37 @@ def build(root: Path, frames: list[dict], episodes: int = 2) -> Path:
     from lerobot.datasets import LeRobotDataset
 
     cams = list(frames[0])
-    features = {"observation.state": {"dtype": "float32", "shape": (1,), "names": None},
-                "action": {"dtype": "float32", "shape": (1,), "names": None}}
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (1,), "names": None},
+        "action": {"dtype": "float32", "shape": (1,), "names": None},
+    }
     for cam in cams:
-        features[f"observation.images.{cam}"] = {"dtype": "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
-        features[f"observation.images.{cam}_depth"] = {"dtype": "image", "shape": (H, W, 1),
-                                                        "names": ["height", "width", "channels"], "info": {"is_depth_map": True}}
+        features[f"observation.images.{cam}"] = {
+            "dtype": "image",
+            "shape": (H, W, 3),
+            "names": ["height", "width", "channels"],
+        }
+        features[f"observation.images.{cam}_depth"] = {
+            "dtype": "image",
+            "shape": (H, W, 1),
+            "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True},
+        }
     ds = LeRobotDataset.create("test/transform", fps=10, features=features, root=root, use_videos=False)
     per = len(frames) // episodes
     for ep in range(episodes):
         for views in frames[ep * per : (ep + 1) * per]:
-            frame = {"observation.state": np.zeros(1, np.float32), "action": np.zeros(1, np.float32), "task": "t"}
+            frame = {
+                "observation.state": np.zeros(1, np.float32),
+                "action": np.zeros(1, np.float32),
+                "task": "t",
+            }
             for cam, v in views.items():
                 frame[f"observation.images.{cam}"] = v.rgb
                 # uint16 millimetres, as a RealSense would record it
-                frame[f"observation.images.{cam}_depth"] = np.round(v.depth * 1000).astype(np.uint16)[..., None]
+                frame[f"observation.images.{cam}_depth"] = np.round(v.depth * 1000).astype(np.uint16)[
+                    ..., None
+                ]
             ds.add_frame(frame)
         ds.save_episode()
     ds.finalize()
@@ -103,12 +119,17 @@ def test_picklable_and_works_in_dataloader_workers(one_cam) -> None:
 
 def test_time_axis_from_delta_timestamps(one_cam) -> None:
     root, _ = one_cam
-    ds = NormalEstimationTransform(_open(root, delta_timestamps={"observation.images.front_depth": [-0.1, 0.0]}),
-                                   estimator="depth", fovy_deg=FOVY)
+    ds = NormalEstimationTransform(
+        _open(root, delta_timestamps={"observation.images.front_depth": [-0.1, 0.0]}),
+        estimator="depth",
+        fovy_deg=FOVY,
+    )
     item = ds[1]
     assert item["observation.normal"].shape == (2, 3, H, W)
-    torch.testing.assert_close(item["observation.normal"][1], NormalEstimationTransform(
-        _open(root), estimator="depth", fovy_deg=FOVY)[1]["observation.normal"])
+    torch.testing.assert_close(
+        item["observation.normal"][1],
+        NormalEstimationTransform(_open(root), estimator="depth", fovy_deg=FOVY)[1]["observation.normal"],
+    )
 
 
 def test_several_cameras_get_suffixed_keys(tmp_path: Path) -> None:
@@ -127,7 +148,9 @@ def test_several_cameras_get_suffixed_keys(tmp_path: Path) -> None:
 
 def test_missing_camera_is_a_clear_error(one_cam) -> None:
     root, _ = one_cam
-    with pytest.raises(ValueError, match=r"no feature \['observation.images.wrist_depth'\].*observation.images.front"):
+    with pytest.raises(
+        ValueError, match=r"no feature \['observation.images.wrist_depth'\].*observation.images.front"
+    ):
         NormalEstimationTransform(_open(root), estimator="depth", cameras=["wrist"])
     with pytest.raises(ValueError, match="give camera names like 'front'"):
         NormalEstimationTransform(_open(root), cameras=["observation.images.front"])
@@ -137,7 +160,9 @@ def test_item_transform_without_dataset() -> None:
     tf = NormalEstimationTransform(estimator="depth", fovy_deg=FOVY, cameras=["cam"])
     depth = torch.full((1, 8, 10), 2.0)  # fronto-parallel wall, metres
     out = tf({"observation.images.cam": torch.rand(3, 8, 10), "observation.images.cam_depth": depth})
-    torch.testing.assert_close(out["observation.normal"], torch.tensor([0.0, 0.0, -1.0]).view(3, 1, 1).expand(3, 8, 10))
+    torch.testing.assert_close(
+        out["observation.normal"], torch.tensor([0.0, 0.0, -1.0]).view(3, 1, 1).expand(3, 8, 10)
+    )
 
 
 def test_normal_features_take_their_size_from_the_key_the_estimator_reads() -> None:

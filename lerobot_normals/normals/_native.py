@@ -210,7 +210,11 @@ def _run_chunks(run, batch: int, height: int, width: int) -> None:
 
 
 def depth_to_normals_rays_native(
-    s: torch.Tensor, rays: torch.Tensor, min_depth: float, max_depth: float | None, max_grazing_angle_deg: float
+    s: torch.Tensor,
+    rays: torch.Tensor,
+    min_depth: float,
+    max_depth: float | None,
+    max_grazing_angle_deg: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The ray-map kernel: s (B, 1, H, W) depth along the rays on the CPU, rays (B or 1, 3, H, W)."""
     loaded = _load()
@@ -228,8 +232,18 @@ def depth_to_normals_rays_native(
 
     def run(b0: int, b1: int) -> int:
         return fn(
-            s.data_ptr(), rays.data_ptr(), ray_stride, b0, b1, height, width, min_depth, far, sin2,
-            normals.data_ptr(), valid.data_ptr(),
+            s.data_ptr(),
+            rays.data_ptr(),
+            ray_stride,
+            b0,
+            b1,
+            height,
+            width,
+            min_depth,
+            far,
+            sin2,
+            normals.data_ptr(),
+            valid.data_ptr(),
         )
 
     _run_chunks(run, batch, height, width)

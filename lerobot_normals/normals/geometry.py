@@ -178,12 +178,16 @@ def depth_to_normals(
     else:
         valid &= torch.maximum(jump_u.mul_(fx), jump_v.mul_(fy)) <= w.mul_(tan_max)
     scale = nx * nx
-    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(~valid, 0.0)  # rsqrt(0) = inf: fill, not multiply
+    scale.addcmul_(ny, ny).addcmul_(nz, nz).rsqrt_().masked_fill_(
+        ~valid, 0.0
+    )  # rsqrt(0) = inf: fill, not multiply
     normals.mul_(scale)
     return normals, valid
 
 
-def _ray_maps(K: torch.Tensor, model: str, coeffs: tuple[float, ...], height: int, width: int, kind: str) -> torch.Tensor:
+def _ray_maps(
+    K: torch.Tensor, model: str, coeffs: tuple[float, ...], height: int, width: int, kind: str
+) -> torch.Tensor:
     """(1, 3, H, W) when every item shares K, else (B, 3, H, W); each map comes from the camera cache."""
     K = K.detach().to(device="cpu", dtype=torch.float64)
     if bool((K == K[:1]).all()):
@@ -192,7 +196,11 @@ def _ray_maps(K: torch.Tensor, model: str, coeffs: tuple[float, ...], height: in
 
 
 def _normals_from_rays(
-    s: torch.Tensor, rays: torch.Tensor, min_depth: float, max_depth: float | None, max_grazing_angle_deg: float
+    s: torch.Tensor,
+    rays: torch.Tensor,
+    min_depth: float,
+    max_depth: float | None,
+    max_grazing_angle_deg: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The tensor version of the ray-map kernel (see the module docstring); s is depth along the rays."""
     valid = (s > min_depth) & (s < (math.inf if max_depth is None else max_depth))
@@ -218,7 +226,9 @@ def _ray_tangent(w: torch.Tensor, rays: torch.Tensor, dim: int) -> torch.Tensor:
 
     def sides(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         d = x.narrow(dim, 1, n - 1) - x.narrow(dim, 0, n - 1)  # d[i] = x[i+1] - x[i]
-        backward = torch.cat([d.narrow(dim, 0, 1), d], dim=dim)  # x[i] - x[i-1]; the first pixel looks forward
+        backward = torch.cat(
+            [d.narrow(dim, 0, 1), d], dim=dim
+        )  # x[i] - x[i-1]; the first pixel looks forward
         forward = torch.cat([d, d.narrow(dim, n - 2, 1)], dim=dim)  # the last pixel looks backward
         return backward, forward
 
@@ -232,8 +242,12 @@ def _pixel_terms(K: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor
     """Broadcastable fx, fy (B,1,1,1) and pixel offsets u = x - cx (B,1,1,W), v = y - cy (B,1,H,1)."""
     batch = K.shape[0]
     fx, fy = K[:, 0, 0].view(batch, 1, 1, 1), K[:, 1, 1].view(batch, 1, 1, 1)
-    u = torch.arange(width, device=K.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(-1, 1, 1, 1)
-    v = torch.arange(height, device=K.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(-1, 1, 1, 1)
+    u = torch.arange(width, device=K.device, dtype=torch.float32).view(1, 1, 1, width) - K[:, 0, 2].view(
+        -1, 1, 1, 1
+    )
+    v = torch.arange(height, device=K.device, dtype=torch.float32).view(1, 1, height, 1) - K[:, 1, 2].view(
+        -1, 1, 1, 1
+    )
     return fx, fy, u, v
 
 

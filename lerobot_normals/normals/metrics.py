@@ -21,7 +21,9 @@ THRESHOLDS_DEG = (11.25, 22.5, 30.0)
 def angular_error_deg(pred: torch.Tensor, target: torch.Tensor, *, channel_dim: int = -3) -> torch.Tensor:
     """Per-pixel angle in degrees between two normal maps (any length; compared as directions)."""
     if pred.shape != target.shape:
-        raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must have the same shape")
+        raise ValueError(
+            f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must have the same shape"
+        )
     if pred.shape[channel_dim] != 3:
         raise ValueError(f"pred: expected 3 components along dim {channel_dim}, got {tuple(pred.shape)}")
     pred, target = pred.double(), target.double()
@@ -50,7 +52,9 @@ def normal_error_stats(
         if mask.ndim == err.ndim + 1:
             mask = mask.squeeze(channel_dim)
         if mask.shape != err.shape:
-            raise ValueError(f"valid: shape {tuple(valid.shape)} does not match the error map {tuple(err.shape)}")
+            raise ValueError(
+                f"valid: shape {tuple(valid.shape)} does not match the error map {tuple(err.shape)}"
+            )
         mask = mask & both_nonzero
     else:
         mask = both_nonzero

@@ -71,7 +71,11 @@ def run_demo(cfg: DemoConfig) -> dict[str, dict[str, float]]:
                 "valid_fraction": float(valid.float().mean()),
                 "estimate_ms": elapsed_ms,
             }
-            rows.append(np.concatenate([view.rgb, normals_to_rgb(normals[0].numpy()), normals_to_rgb(view.normals)], 1))
+            rows.append(
+                np.concatenate(
+                    [view.rgb, normals_to_rgb(normals[0].numpy()), normals_to_rgb(view.normals)], 1
+                )
+            )
     finally:
         scene.close()
     picture = cfg.output_dir / "rgb_estimated_exact.png"
@@ -79,7 +83,9 @@ def run_demo(cfg: DemoConfig) -> dict[str, dict[str, float]]:
     (cfg.output_dir / "accuracy.json").write_text(json.dumps(results, indent=2))
 
     print(f"normals from rendered depth vs exact geometry ({cfg.image_size}x{cfg.image_size}, degrees)")
-    print(f"{'camera':<10}{'interior mean':>15}{'median':>9}{'<11.25°':>9}{'near edges':>12}{'valid':>8}{'ms':>7}")
+    print(
+        f"{'camera':<10}{'interior mean':>15}{'median':>9}{'<11.25°':>9}{'near edges':>12}{'valid':>8}{'ms':>7}"
+    )
     for camera, r in results.items():
         print(
             f"{camera:<10}{r['interior_mean_deg']:>15.3f}{r['interior_median_deg']:>9.3f}"
@@ -97,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         from lerobot_normals.study.runner import run_demo_study
 
         study_dir = cfg.output_dir / "study"
-        print(f"\nrunning the study's demo preset under {study_dir} (about 5 min on an idle 2-core CPU, longer when it is shared) ...")
+        print(
+            f"\nrunning the study's demo preset under {study_dir} (about 5 min on an idle 2-core CPU, longer when it is shared) ..."
+        )
         run_demo_study(results_root=str(study_dir / "results"), work_dir=str(study_dir / "work"))
     return 0

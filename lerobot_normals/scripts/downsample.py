@@ -49,7 +49,9 @@ def action_from_states(s0: np.ndarray, s1: np.ndarray, gripper: float) -> np.nda
     return np.concatenate([dp, matrix_to_rpy(dR), [gripper]])
 
 
-def downsample_episode(states: np.ndarray, actions: np.ndarray, factor: int, mode: str) -> tuple[list[int], np.ndarray]:
+def downsample_episode(
+    states: np.ndarray, actions: np.ndarray, factor: int, mode: str
+) -> tuple[list[int], np.ndarray]:
     """Indices of the kept frames and their new actions, for one episode."""
     n = len(actions)
     last = n - factor if mode == "composed" else n - 1 - factor
@@ -67,7 +69,9 @@ def _check_names(features: dict) -> None:
     for key, names in (("action", ACTION_KEYS), ("observation.state", STATE_KEYS)):
         have = features.get(key, {}).get("names")
         if have != list(names):
-            raise ValueError(f"dataset feature {key!r} has names {have}; expected the xarm names {list(names)}")
+            raise ValueError(
+                f"dataset feature {key!r} has names {have}; expected the xarm names {list(names)}"
+            )
 
 
 def _to_frame_value(value, feature: dict):
@@ -131,7 +135,12 @@ def downsample_dataset(
             actions = np.stack(rows["action"].to_numpy()).astype(float)
             keep, new_actions = downsample_episode(states, actions, factor, mode)
             if not keep:
-                logger.warning("episode %d has %d frames, fewer than one %d-frame interval: dropped", ep, len(rows), factor)
+                logger.warning(
+                    "episode %d has %d frames, fewer than one %d-frame interval: dropped",
+                    ep,
+                    len(rows),
+                    factor,
+                )
                 continue
             worst = np.maximum(worst, [np.abs(new_actions[:, :3]).max(), np.abs(new_actions[:, 3:6]).max()])
             for t, action in zip(keep, new_actions, strict=True):
@@ -144,21 +153,34 @@ def downsample_dataset(
             n_frames += len(keep)
     finally:
         dst.finalize()
-    for name, limit, value in (("translation", max_translation, worst[0]), ("rotation", max_rotation, worst[1])):
+    for name, limit, value in (
+        ("translation", max_translation, worst[0]),
+        ("rotation", max_rotation, worst[1]),
+    ):
         if limit is not None and value > limit + 1e-9:
             logger.warning(
                 "largest %s per %d Hz step is %.4f, above the robot's limit %.4f: the robot would clip these "
                 "actions; raise --robot.max_%s when deploying at %d Hz",
-                name, fps, value, limit, name, fps,
+                name,
+                fps,
+                value,
+                limit,
+                name,
+                fps,
             )
-    print(f"wrote {n_frames} frames at {fps} Hz ({factor}x fewer, actions={mode}) to {out_root}; "
-          f"largest step: {worst[0]:.4f} m, {worst[1]:.4f} rad")
+    print(
+        f"wrote {n_frames} frames at {fps} Hz ({factor}x fewer, actions={mode}) to {out_root}; "
+        f"largest step: {worst[0]:.4f} m, {worst[1]:.4f} rad"
+    )
     return out_root
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="lerobot-normals downsample", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="lerobot-normals downsample",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--root", required=True, help="source dataset folder (e.g. recorded at 30 Hz)")
     ap.add_argument("--out-root", required=True, help="new dataset folder (must not exist)")
     ap.add_argument("--fps", type=int, default=6, help="target rate; must divide the source fps")
@@ -170,8 +192,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     downsample_dataset(
-        Path(args.root), Path(args.out_root), args.fps, args.actions, args.repo_id, args.out_repo_id,
-        args.max_translation, args.max_rotation,
+        Path(args.root),
+        Path(args.out_root),
+        args.fps,
+        args.actions,
+        args.repo_id,
+        args.out_repo_id,
+        args.max_translation,
+        args.max_rotation,
     )
     return 0
 

@@ -21,7 +21,20 @@ from lerobot_normals.ssl.pretrain import ENCODER_FILE, PretrainSettings, pretrai
 from lerobot_normals.ssl.views import MODALITIES, ViewAugmentation, flip_horizontal
 
 __all__ = [
-    "BYOL", "DynaMo", "ENCODER_FILE", "FrameSet", "MODALITIES", "PretrainSettings", "SSLMethod", "SSL_METHODS",
-    "ViewAugmentation", "flip_horizontal", "load_frames", "make_ssl_method", "pretrain", "read_encoder_metadata",
-    "register_ssl_method", "target_ema",
+    "BYOL",
+    "DynaMo",
+    "ENCODER_FILE",
+    "FrameSet",
+    "MODALITIES",
+    "PretrainSettings",
+    "SSLMethod",
+    "SSL_METHODS",
+    "ViewAugmentation",
+    "flip_horizontal",
+    "load_frames",
+    "make_ssl_method",
+    "pretrain",
+    "read_encoder_metadata",
+    "register_ssl_method",
+    "target_ema",
 ]

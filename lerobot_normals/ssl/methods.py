@@ -25,8 +25,17 @@ from torch import Tensor, nn
 from lerobot_normals.registry import Registry
 from lerobot_normals.ssl.views import RGBGreenScreen, ViewAugmentation, modality_channels
 
-__all__ = ["SSL_METHODS", "SSLMethod", "BYOL", "DynaMo", "register_ssl_method", "make_ssl_method", "check_method_options",
-           "target_ema", "off_diagonal_covariance"]
+__all__ = [
+    "SSL_METHODS",
+    "SSLMethod",
+    "BYOL",
+    "DynaMo",
+    "register_ssl_method",
+    "make_ssl_method",
+    "check_method_options",
+    "target_ema",
+    "off_diagonal_covariance",
+]
 
 SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
 register_ssl_method = SSL_METHODS.register
@@ -80,8 +89,12 @@ class SSLMethod(nn.Module, ABC):
 
 
 def _mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.BatchNorm1d(hidden_dim), nn.ReLU(inplace=True),
-                         nn.Linear(hidden_dim, out_dim))
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden_dim),
+        nn.BatchNorm1d(hidden_dim),
+        nn.ReLU(inplace=True),
+        nn.Linear(hidden_dim, out_dim),
+    )
 
 
 def target_ema(step: int, total_steps: int, base: float) -> float:
@@ -136,8 +149,10 @@ class BYOL(SSLMethod):
 
     def loss(self, frames: Tensor) -> Tensor:
         if frames.ndim != 4 or frames.shape[1] != self.in_channels:
-            raise ValueError(f"BYOL({self.modality!r}): expected frames (B, {self.in_channels}, H, W), "
-                             f"got {tuple(frames.shape)}")
+            raise ValueError(
+                f"BYOL({self.modality!r}): expected frames (B, {self.in_channels}, H, W), "
+                f"got {tuple(frames.shape)}"
+            )
         if frames.shape[0] < 2:
             raise ValueError("BYOL needs a batch of at least 2 frames (its MLPs use batch norm)")
         views = torch.cat([self.views(frames), self.views(frames)])
@@ -170,13 +185,22 @@ def off_diagonal_covariance(x: Tensor) -> Tensor:
 class _CausalTransformer(nn.Module):
     """Pre-norm transformer over a short sequence whose step t sees steps <= t; maps in_dim -> out_dim."""
 
-    def __init__(self, in_dim: int, out_dim: int, dim: int, n_layers: int, n_heads: int, max_len: int) -> None:
+    def __init__(
+        self, in_dim: int, out_dim: int, dim: int, n_layers: int, n_heads: int, max_len: int
+    ) -> None:
         super().__init__()
         self.inp = nn.Linear(in_dim, dim)
         self.position = nn.Parameter(torch.zeros(1, max_len, dim))
         nn.init.normal_(self.position, std=0.02)
-        layer = nn.TransformerEncoderLayer(dim, n_heads, dim_feedforward=4 * dim, dropout=0.0, activation="gelu",
-                                           batch_first=True, norm_first=True)
+        layer = nn.TransformerEncoderLayer(
+            dim,
+            n_heads,
+            dim_feedforward=4 * dim,
+            dropout=0.0,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
         self.blocks = nn.TransformerEncoder(layer, n_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(dim)
         self.out = nn.Linear(dim, out_dim)
@@ -224,15 +248,20 @@ class DynaMo(SSLMethod):
         self.window = int(window)
         self.covariance_weight = float(covariance_weight)
         self.encoder = build_resnet18(self.in_channels)
-        self.inverse_dynamics = _CausalTransformer(FEATURE_DIM, latent_action_dim, dim, n_layers, n_heads, window)
-        self.forward_dynamics = _CausalTransformer(FEATURE_DIM + latent_action_dim, FEATURE_DIM, dim, n_layers,
-                                                   n_heads, window - 1)
+        self.inverse_dynamics = _CausalTransformer(
+            FEATURE_DIM, latent_action_dim, dim, n_layers, n_heads, window
+        )
+        self.forward_dynamics = _CausalTransformer(
+            FEATURE_DIM + latent_action_dim, FEATURE_DIM, dim, n_layers, n_heads, window - 1
+        )
         self._greenscreen = RGBGreenScreen(modality, greenscreen_p) if greenscreen_p else None
 
     def loss(self, frames: Tensor) -> Tensor:
         if frames.ndim != 5 or frames.shape[1] != self.window or frames.shape[2] != self.in_channels:
-            raise ValueError(f"DynaMo({self.modality!r}): expected windows (B, {self.window}, {self.in_channels}, H, W), "
-                             f"got {tuple(frames.shape)}")
+            raise ValueError(
+                f"DynaMo({self.modality!r}): expected windows (B, {self.window}, {self.in_channels}, H, W), "
+                f"got {tuple(frames.shape)}"
+            )
         b, t = frames.shape[:2]
         if b < 2:
             raise ValueError("DynaMo needs a batch of at least 2 windows (the encoder uses batch norm)")

@@ -32,7 +32,12 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # and without aug), 3 tasks, 3 seeds, 50 demos, 50 episodes per condition and seed (~3.3 h on 2 cores;
     # run it in pieces with --max_hours, finished cells are kept).
     "paper": {
-        "grid": {"tasks": list(TASKS), "fusions": ["rgb", "early"], "augs": [False, True], "seeds": [0, 1, 2]},
+        "grid": {
+            "tasks": list(TASKS),
+            "fusions": ["rgb", "early"],
+            "augs": [False, True],
+            "seeds": [0, 1, 2],
+        },
         "data": {"episodes": 50, "image_size": 64},
         "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
         "eval": {"n_episodes": 50, "conditions": ["train", "heldout", "geometry_shift"], "batch_size": 10},
@@ -147,13 +152,19 @@ class StudyConfig:
 
         for modality, method in self.train.pretrain_by_modality.items():
             if modality not in MODALITIES:
-                raise ValueError(f"train.pretrain_by_modality: unknown modality {modality!r}; valid: {list(MODALITIES)}")
+                raise ValueError(
+                    f"train.pretrain_by_modality: unknown modality {modality!r}; valid: {list(MODALITIES)}"
+                )
             if method not in SSL_METHODS:
-                raise ValueError(f"train.pretrain_by_modality: unknown method {method!r} for {modality!r}; valid: "
-                                 f"{sorted(SSL_METHODS)}")
+                raise ValueError(
+                    f"train.pretrain_by_modality: unknown method {method!r} for {modality!r}; valid: "
+                    f"{sorted(SSL_METHODS)}"
+                )
         recorded = pretrain_settings(self.train)
         # (an unknown fusion is refused with the grid, by expand_grid)
-        encoders = {modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS.get(fusion, ())}
+        encoders = {
+            modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS.get(fusion, ())
+        }
         for modality in sorted(encoders):
             method = modality_method(recorded, modality)
             try:
@@ -183,25 +194,35 @@ class StudyConfig:
             from lerobot_normals.ssl.methods import SSL_METHODS
 
             if self.train.pretrain not in SSL_METHODS:
-                raise ValueError(f"train.pretrain: unknown method {self.train.pretrain!r}; valid: "
-                                 f"{['none', *sorted(SSL_METHODS)]}")
+                raise ValueError(
+                    f"train.pretrain: unknown method {self.train.pretrain!r}; valid: "
+                    f"{['none', *sorted(SSL_METHODS)]}"
+                )
             if self.train.pretrain_steps < 1 or self.train.pretrain_batch_size < 2:
-                raise ValueError("train.pretrain_steps must be >= 1 and train.pretrain_batch_size >= 2, got "
-                                 f"{self.train.pretrain_steps} and {self.train.pretrain_batch_size}")
+                raise ValueError(
+                    "train.pretrain_steps must be >= 1 and train.pretrain_batch_size >= 2, got "
+                    f"{self.train.pretrain_steps} and {self.train.pretrain_batch_size}"
+                )
             self._check_pretrain_methods()
         elif self.train.pretrain_by_modality:
-            raise ValueError(f"train.pretrain_by_modality={self.train.pretrain_by_modality} needs --train.pretrain "
-                             "(the method of the other encoders), got 'none'")
+            raise ValueError(
+                f"train.pretrain_by_modality={self.train.pretrain_by_modality} needs --train.pretrain "
+                "(the method of the other encoders), got 'none'"
+            )
         if self.estimator not in ESTIMATOR_REGISTRY:
-            raise ValueError(f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}")
+            raise ValueError(
+                f"unknown estimator {self.estimator!r}; registered: {sorted(ESTIMATOR_REGISTRY)}"
+            )
         if self.train.policy_options:
             from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 
             known = {f.name for f in fields(VisuoNormalConfig)}
             unknown = sorted(set(self.train.policy_options) - known)
             if unknown:
-                raise ValueError(f"train.policy_options: {unknown} are not visuo_normal options; "
-                                 f"see `lerobot-train --policy.type=visuo_normal --help`")
+                raise ValueError(
+                    f"train.policy_options: {unknown} are not visuo_normal options; "
+                    f"see `lerobot-train --policy.type=visuo_normal --help`"
+                )
         bad = [c for c in self.eval.conditions if c not in CONDITIONS]
         if bad:
             raise ValueError(f"unknown eval condition(s) {bad}; valid: {list(CONDITIONS)}")

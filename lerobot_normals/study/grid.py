@@ -21,8 +21,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = [
-    "FUSIONS", "TASKS", "SCENES", "PLACEMENTS", "CONDITIONS", "Cell", "check_scene", "check_placement", "expand_grid",
-    "data_appearance", "condition_env_kwargs", "dataset_dir",
+    "FUSIONS",
+    "TASKS",
+    "SCENES",
+    "PLACEMENTS",
+    "CONDITIONS",
+    "Cell",
+    "check_scene",
+    "check_placement",
+    "expand_grid",
+    "data_appearance",
+    "condition_env_kwargs",
+    "dataset_dir",
 ]
 
 FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal")
@@ -66,7 +76,9 @@ def data_appearance(aug: bool, scene: str = "randomized") -> str:
     return "greenscreen" if aug else SCENES[check_scene(scene)]
 
 
-def condition_env_kwargs(condition: str, scene: str = "randomized", placement: str = "nominal") -> dict[str, object]:
+def condition_env_kwargs(
+    condition: str, scene: str = "randomized", placement: str = "nominal"
+) -> dict[str, object]:
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}; valid conditions are {list(CONDITIONS)}")
     env = dict(CONDITIONS[condition])
@@ -124,14 +136,22 @@ def expand_grid(
         raise ValueError("the grid is empty: tasks, fusions, augs and seeds all need at least one value")
     seen: dict[Cell, None] = {}
     for task, aug, fusion, seed in itertools.product(
-        dict.fromkeys(tasks), dict.fromkeys(bool(a) for a in augs), dict.fromkeys(fusions), dict.fromkeys(seeds)
+        dict.fromkeys(tasks),
+        dict.fromkeys(bool(a) for a in augs),
+        dict.fromkeys(fusions),
+        dict.fromkeys(seeds),
     ):
         seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed), scene=scene, placement=placement)] = None
     return list(seen)
 
 
 def dataset_dir(
-    work_dir: str | Path, task: str, appearance: str, episodes: int, image_size: int, placement: str = "nominal"
+    work_dir: str | Path,
+    task: str,
+    appearance: str,
+    episodes: int,
+    image_size: int,
+    placement: str = "nominal",
 ) -> Path:
     """Datasets are keyed by everything that changes their content, so a changed preset never reuses one."""
     varied = "" if check_placement(placement) == "nominal" else f"_{placement}"

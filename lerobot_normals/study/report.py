@@ -19,7 +19,11 @@ from lerobot_normals.study.stats import Rate, rate
 
 __all__ = ["PAPER", "EvalRecord", "StudyResults", "pool", "write_report", "render_markdown", "plot_png"]
 
-TASK_TITLES = {"plug_in_socket": "Plug in socket", "usb_insertion": "USB insertion", "card_swipe": "Card swiping"}
+TASK_TITLES = {
+    "plug_in_socket": "Plug in socket",
+    "usb_insertion": "USB insertion",
+    "card_swipe": "Card swiping",
+}
 #: how the report names each training scene (grid.SCENES); a study that did not record one was randomised
 SCENE_TEXT = {
     "randomized": "`randomized`: the demos and the training-scene evaluation draw textures, colours and lights "
@@ -36,10 +40,18 @@ PLACEMENT_TEXT = {
     "range (offset, yaw, tilt), so the robot state no longer tells where it is and the wrist image must; "
     "the geometry-shift condition is then the training distribution on other episodes.",
 }
-CONDITION_TITLES = {"train": "training scene", "heldout": "held-out appearance", "geometry_shift": "geometry shift",
-                    "greenscreen": "green background"}
-FUSION_TITLES = {"rgb": "Visual BC (rgb)", "early": "Visuo-Normal BC (early)", "late": "Visuo-Normal BC (late)",
-                 "normal": "Normal-only BC (normal)"}
+CONDITION_TITLES = {
+    "train": "training scene",
+    "heldout": "held-out appearance",
+    "geometry_shift": "geometry shift",
+    "greenscreen": "green background",
+}
+FUSION_TITLES = {
+    "rgb": "Visual BC (rgb)",
+    "early": "Visuo-Normal BC (early)",
+    "late": "Visuo-Normal BC (late)",
+    "normal": "Normal-only BC (normal)",
+}
 
 #: The paper's real-robot successes out of 10: table -> row -> task -> k.
 PAPER: dict[str, dict[tuple[str, bool], dict[str, int]]] = {
@@ -56,8 +68,12 @@ PAPER: dict[str, dict[tuple[str, bool], dict[str, int]]] = {
 }
 PAPER_TRIALS = 10
 TABLE_CONDITION = {"table1": "heldout", "table2": "train"}
-ROW_TITLES = {("rgb", False): "Visual BC", ("early", False): "Visuo-Normal BC", ("rgb", True): "Visual BC + Aug",
-              ("early", True): "Visuo-Normal BC + Aug"}
+ROW_TITLES = {
+    ("rgb", False): "Visual BC",
+    ("early", False): "Visuo-Normal BC",
+    ("rgb", True): "Visual BC + Aug",
+    ("early", True): "Visuo-Normal BC + Aug",
+}
 
 
 @dataclass(frozen=True)
@@ -117,8 +133,10 @@ def _row(task: str, fusion: str, aug: bool, vals: list[str]) -> str:
 
 
 def _full_table(pooled: dict, tasks: list[str], conditions: list[str]) -> list[str]:
-    lines = ["| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
-             "|---|---|---|" + "---|" * len(conditions)]
+    lines = [
+        "| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+        "|---|---|---|" + "---|" * len(conditions),
+    ]
     for t, f, a in _rows((t, f, a) for (t, f, a, _c) in pooled):
         vals = [pooled[(t, f, a, c)].fmt() if (t, f, a, c) in pooled else "not run" for c in conditions]
         lines.append(_row(t, f, a, vals))
@@ -131,14 +149,21 @@ def _seed_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
     for r in records:
         by_key[(r.task, r.fusion, r.aug, r.condition)][r.seed] = r.successes
     seeds = sorted({r.seed for r in records})
-    lines = ["| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
-             "|---|---|---|" + "---|" * len(conditions)]
+    lines = [
+        "| Task | Fusion | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+        "|---|---|---|" + "---|" * len(conditions),
+    ]
     for t, f, a in _rows((t, f, a) for (t, f, a, _c) in by_key):
         vals = []
         for c in conditions:
             per_seed = by_key.get((t, f, a, c), {})
-            vals.append(", ".join(f"{sum(per_seed[sd])}/{len(per_seed[sd])}" if sd in per_seed else "—"
-                                  for sd in seeds) if per_seed else "not run")
+            vals.append(
+                ", ".join(
+                    f"{sum(per_seed[sd])}/{len(per_seed[sd])}" if sd in per_seed else "—" for sd in seeds
+                )
+                if per_seed
+                else "not run"
+            )
         lines.append(_row(t, f, a, vals))
     return lines
 
@@ -149,18 +174,28 @@ def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]
     Within a seed and condition every row is scored on the same initial states, so these differences are
     paired; their spread over seeds is the honest measure of whether a fusion helps.
     """
-    rates = {(r.task, r.fusion, r.aug, r.condition, r.seed): 100.0 * sum(r.successes) / max(len(r.successes), 1)
-             for r in records}
+    rates = {
+        (r.task, r.fusion, r.aug, r.condition, r.seed): 100.0 * sum(r.successes) / max(len(r.successes), 1)
+        for r in records
+    }
     seeds = sorted({r.seed for r in records})
-    lines = ["| Task | Fusion − rgb | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
-             "|---|---|---|" + "---|" * len(conditions)]
+    lines = [
+        "| Task | Fusion − rgb | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+        "|---|---|---|" + "---|" * len(conditions),
+    ]
     for t, f, a in _rows((t, f, a) for (t, f, a, _c, _s) in rates if f != "rgb"):
         vals = []
         for c in conditions:
-            diffs = [rates[(t, f, a, c, sd)] - rates[(t, "rgb", a, c, sd)] for sd in seeds
-                     if (t, f, a, c, sd) in rates and (t, "rgb", a, c, sd) in rates]
-            vals.append(f"{', '.join(f'{d:+.0f}' for d in diffs)} (mean {sum(diffs) / len(diffs):+.0f})"
-                        if diffs else "not run")
+            diffs = [
+                rates[(t, f, a, c, sd)] - rates[(t, "rgb", a, c, sd)]
+                for sd in seeds
+                if (t, f, a, c, sd) in rates and (t, "rgb", a, c, sd) in rates
+            ]
+            vals.append(
+                f"{', '.join(f'{d:+.0f}' for d in diffs)} (mean {sum(diffs) / len(diffs):+.0f})"
+                if diffs
+                else "not run"
+            )
         if any(v != "not run" for v in vals):
             lines.append(_row(t, f, a, vals))
     return lines if len(lines) > 2 else []
@@ -170,8 +205,10 @@ def _head_text(head: dict | None) -> str:
     """The head's size for the setting line ("" for reports of cells that did not record it)."""
     if not head:
         return ""
-    return (f"{head['n_layers']} layers of width {head['dim_model']}, {head['n_heads']} heads, feed-forward "
-            f"{head['dim_feedforward']}; ")
+    return (
+        f"{head['n_layers']} layers of width {head['dim_model']}, {head['n_heads']} heads, feed-forward "
+        f"{head['dim_feedforward']}; "
+    )
 
 
 #: how the report names each pretraining method of ``--train.pretrain``, and what it learns from
@@ -182,11 +219,15 @@ PRETRAIN_TEXT = {
 
 
 #: how the report names the encoder of each pretraining modality
-MODALITY_TEXT = {"rgb": "the RGB encoder", "normal": "the normal encoder", "early": "the 6-channel early-fusion one"}
+MODALITY_TEXT = {
+    "rgb": "the RGB encoder",
+    "normal": "the normal encoder",
+    "early": "the 6-channel early-fusion one",
+}
 
 
 def _pretrain_text(p: dict[str, Any], fusions: list[str] | None) -> str:
-    """"ResNet-18 pretrained with BYOL ... (... ; what it learns from)", naming the method of each encoder
+    """ "ResNet-18 pretrained with BYOL ... (... ; what it learns from)", naming the method of each encoder
     the study's fusions have when they differ, and any method options."""
     from lerobot_normals.study.pretrain import FUSION_ENCODERS, modality_method
 
@@ -230,20 +271,32 @@ def render_markdown(results: StudyResults) -> str:
     s = results.settings
     out = [f"# Robustness study `{results.name}` (simulation)", ""]
     # The paper's size: 50 demos per task, and (pooled over several seeds) at least 50 episodes per cell.
-    full_size = ((s.get("episodes") or 0) >= 50 and (s.get("n_episodes") or 0) >= 50
-                 and len(s.get("seeds") or []) >= 2)
+    full_size = (
+        (s.get("episodes") or 0) >= 50 and (s.get("n_episodes") or 0) >= 50 and len(s.get("seeds") or []) >= 2
+    )
     if not full_size:
-        out += [f"**Preset `{s.get('preset')}`: a reduced run, not the full-size study.** "
-                "Its numbers check the pipeline and show a trend at best; do not compare them with the "
-                "paper's as if they were a reproduction.", ""]
+        out += [
+            f"**Preset `{s.get('preset')}`: a reduced run, not the full-size study.** "
+            "Its numbers check the pipeline and show a trend at best; do not compare them with the "
+            "paper's as if they were a reproduction.",
+            "",
+        ]
     if s.get("not_run_cells"):
         n_cells = s.get("n_cells") or 0
-        out += [f"**Partial run: {n_cells - len(s['not_run_cells'])} of {n_cells} cells finished** (the run "
-                f"stopped at `--max_hours={s.get('max_hours')}`); not run yet: "
-                + ", ".join(f"`{c}`" for c in s["not_run_cells"]) + ". Rerunning the same command goes on.", ""]
+        out += [
+            f"**Partial run: {n_cells - len(s['not_run_cells'])} of {n_cells} cells finished** (the run "
+            f"stopped at `--max_hours={s.get('max_hours')}`); not run yet: "
+            + ", ".join(f"`{c}`" for c in s["not_run_cells"])
+            + ". Rerunning the same command goes on.",
+            "",
+        ]
     if s.get("failed_cells"):
-        out += ["**Failed cells** (see their logs under the work directory): "
-                + ", ".join(f"`{c}`" for c in s["failed_cells"]) + ".", ""]
+        out += [
+            "**Failed cells** (see their logs under the work directory): "
+            + ", ".join(f"`{c}`" for c in s["failed_cells"])
+            + ".",
+            "",
+        ]
     out += [
         "## Setting",
         "",
@@ -302,19 +355,29 @@ def render_markdown(results: StudyResults) -> str:
     ]
     if s.get("compute_s"):
         c = s["compute_s"]
-        out += [f"Time the finished cells took, summed over every run that made them: {c['total'] / 60:.1f} min "
-                f"(data generation {c['data'] / 60:.1f}, "
-                + (f"encoder pretraining {c['pretrain'] / 60:.1f}, " if c.get("pretrain") else "")
-                + f"training {c['train'] / 60:.1f}, evaluation rollouts "
-                f"{c['eval'] / 60:.1f}).", ""]
+        out += [
+            f"Time the finished cells took, summed over every run that made them: {c['total'] / 60:.1f} min "
+            f"(data generation {c['data'] / 60:.1f}, "
+            + (f"encoder pretraining {c['pretrain'] / 60:.1f}, " if c.get("pretrain") else "")
+            + f"training {c['train'] / 60:.1f}, evaluation rollouts "
+            f"{c['eval'] / 60:.1f}).",
+            "",
+        ]
     if s.get("wall_s") is not None:
         out += [f"Wall time of this run: {s['wall_s'] / 60:.1f} min ({s.get('machine', '')}).", ""]
     commits = s.get("train_commits") or {}
     if commits:
-        out += ["Code the cells were trained with: " + "; ".join(
-            f"`{c}` ({len(ids)} cell{'s' if len(ids) != 1 else ''})" if c != "unknown"
-            else f"not recorded ({len(ids)} cell{'s' if len(ids) != 1 else ''}, trained before commits were recorded)"
-            for c, ids in commits.items()) + f". Report written at `{s.get('git_commit')}`.", ""]
+        out += [
+            "Code the cells were trained with: "
+            + "; ".join(
+                f"`{c}` ({len(ids)} cell{'s' if len(ids) != 1 else ''})"
+                if c != "unknown"
+                else f"not recorded ({len(ids)} cell{'s' if len(ids) != 1 else ''}, trained before commits were recorded)"
+                for c, ids in commits.items()
+            )
+            + f". Report written at `{s.get('git_commit')}`.",
+            "",
+        ]
     return "\n".join(out)
 
 
@@ -324,16 +387,36 @@ def results_json(results: StudyResults) -> dict[str, Any]:
         "name": results.name,
         "settings": results.settings,
         "records": [{**r.__dict__, "successes": list(r.successes)} for r in results.records],
-        "pooled": [{"task": t, "fusion": f, "aug": a, "condition": c, **v.to_dict()}
-                   for (t, f, a, c), v in sorted(pooled.items())],
-        "paper": {table: [{"fusion": f, "aug": a, "condition": TABLE_CONDITION[table], "trials": PAPER_TRIALS,
-                           "successes": row} for (f, a), row in rows.items()] for table, rows in PAPER.items()},
+        "pooled": [
+            {"task": t, "fusion": f, "aug": a, "condition": c, **v.to_dict()}
+            for (t, f, a, c), v in sorted(pooled.items())
+        ],
+        "paper": {
+            table: [
+                {
+                    "fusion": f,
+                    "aug": a,
+                    "condition": TABLE_CONDITION[table],
+                    "trials": PAPER_TRIALS,
+                    "successes": row,
+                }
+                for (f, a), row in rows.items()
+            ]
+            for table, rows in PAPER.items()
+        },
     }
 
 
-_COLOURS = {("rgb", False): (120, 120, 120), ("rgb", True): (60, 60, 60), ("early", False): (86, 180, 233),
-            ("early", True): (0, 114, 178), ("late", False): (230, 159, 0), ("late", True): (213, 94, 0),
-            ("normal", False): (0, 158, 115), ("normal", True): (0, 100, 70)}
+_COLOURS = {
+    ("rgb", False): (120, 120, 120),
+    ("rgb", True): (60, 60, 60),
+    ("early", False): (86, 180, 233),
+    ("early", True): (0, 114, 178),
+    ("late", False): (230, 159, 0),
+    ("late", True): (213, 94, 0),
+    ("normal", False): (0, 158, 115),
+    ("normal", True): (0, 100, 70),
+}
 
 
 SEED_DOT = (255, 255, 255)
@@ -353,7 +436,9 @@ def plot_png(results: StudyResults, path: str | Path) -> Path:
     per_seed: dict[tuple[str, str, bool, str], list[float]] = defaultdict(list)
     for rec in results.records:
         if rec.successes:
-            per_seed[(rec.task, rec.fusion, rec.aug, rec.condition)].append(sum(rec.successes) / len(rec.successes))
+            per_seed[(rec.task, rec.fusion, rec.aug, rec.condition)].append(
+                sum(rec.successes) / len(rec.successes)
+            )
     several_seeds = len({rec.seed for rec in results.records}) > 1
     tasks = _tasks(results.records)
     conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]

@@ -27,7 +27,9 @@ def test_known_surfaces_in_each_convention(convention, wall, floor, right):
     for canonical, expected in ((WALL, wall), (FLOOR, floor), (RIGHT_SIDE_FACING_LEFT, right)):
         got = from_canonical(canonical, convention).flatten().tolist()
         assert got == [float(x) for x in expected]
-        assert torch.equal(to_canonical(torch.tensor(expected, dtype=torch.float32).view(1, 3, 1, 1), convention), canonical)
+        assert torch.equal(
+            to_canonical(torch.tensor(expected, dtype=torch.float32).view(1, 3, 1, 1), convention), canonical
+        )
 
 
 def test_round_trips_between_every_pair():

@@ -185,7 +185,9 @@ def test_every_axis_sign_of_the_convention():
     mujoco.mj_forward(model, data)
     with CameraRenderer(model, "cam", 128, 128) as renderer:
         frame = renderer.render(data, segmentation=True)
-    n, valid = depth_to_normals(torch.from_numpy(frame.depth)[None, None], torch.from_numpy(frame.intrinsics).float())
+    n, valid = depth_to_normals(
+        torch.from_numpy(frame.depth)[None, None], torch.from_numpy(frame.intrinsics).float()
+    )
     expected = {
         "floor": (0.0, -1.0, 0.0),
         "ceiling": (0.0, 1.0, 0.0),
@@ -277,7 +279,11 @@ K0 = intrinsics_from_fovy(8, 8, 60)
         (torch.ones(1, 3, 8, 8), K0, r"depth: expected shape \(B, 1, H, W\), got \(1, 3, 8, 8\)"),
         (torch.ones(1, 1, 8, 8, dtype=torch.int32), K0, "depth: expected a floating dtype"),
         (torch.ones(2, 1, 8, 8), K0.expand(3, 3, 3), "batch size 3 does not match depth batch size 2"),
-        (torch.ones(1, 1, 8, 8), torch.eye(4), r"intrinsics: expected shape \(B, 3, 3\) or \(3, 3\), got \(4, 4\)"),
+        (
+            torch.ones(1, 1, 8, 8),
+            torch.eye(4),
+            r"intrinsics: expected shape \(B, 3, 3\) or \(3, 3\), got \(4, 4\)",
+        ),
         (torch.ones(1, 1, 8, 8), torch.full((3, 3), math.nan), "intrinsics: contains NaN or inf"),
         (torch.ones(1, 1, 8, 8), -K0, "focal lengths"),
         (torch.ones(1, 1, 1, 8), K0, "at least 2x2"),

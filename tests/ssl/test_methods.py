@@ -115,7 +115,10 @@ def test_dynamo_inverse_model_is_causal_and_the_target_is_not_trained_through():
     assert loss.ndim == 0 and torch.isfinite(loss)
     loss.backward()
     assert dynamo.encoder.conv1.weight.grad is not None
-    assert dynamo.forward_dynamics.out.weight.grad is not None and dynamo.inverse_dynamics.inp.weight.grad is not None
+    assert (
+        dynamo.forward_dynamics.out.weight.grad is not None
+        and dynamo.inverse_dynamics.inp.weight.grad is not None
+    )
 
 
 def test_dynamo_refuses_single_frames_and_a_window_of_one():
@@ -133,7 +136,9 @@ def test_dynamo_green_screen_gives_one_background_per_window():
     frames[:, :, :3] = torch.tensor([0.1, 0.8, 0.1])[:, None, None]  # all key green
     frames[:, :, 5] = -1.0  # normals facing the camera
     seen = {}
-    dynamo.encoder.register_forward_pre_hook(lambda module, args: seen.setdefault("x", args[0].detach().clone()))
+    dynamo.encoder.register_forward_pre_hook(
+        lambda module, args: seen.setdefault("x", args[0].detach().clone())
+    )
     dynamo.loss(frames)
     x = seen["x"].view(3, 2, 6, 16, 16)
     assert torch.allclose(x[:, 0, :3], x[:, 1, :3]) and not torch.allclose(x[0, 0, :3], x[1, 0, :3])

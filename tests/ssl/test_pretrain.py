@@ -14,8 +14,13 @@ from lerobot_normals.ssl.frames import FrameSet, load_frames, select_frames
 from lerobot_normals.ssl.methods import BYOL
 from lerobot_normals.ssl.pretrain import CHECKPOINT_FILE, ENCODER_FILE, read_encoder_metadata
 
-TINY = ["--steps=4", "--batch_size=4", "--warmup_steps=1", "--log_freq=1",
-        "--method_options={hidden_dim: 32, projection_dim: 16}"]
+TINY = [
+    "--steps=4",
+    "--batch_size=4",
+    "--warmup_steps=1",
+    "--log_freq=1",
+    "--method_options={hidden_dim: 32, projection_dim: 16}",
+]
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +52,9 @@ def test_frames_are_the_stored_or_estimated_normals(data_root):
     # the estimator only fills missing normals, so with stored ones it must not be used...
     assert torch.equal(estimated.normals, stored.normals)
     # ...and on a dataset without them (or when asked to recompute) it gives what the dataset transform gives
-    reference = NormalEstimationTransform(ds, estimator="depth", cameras=["wrist"], fovy_deg=60.0, overwrite=True)[5]
+    reference = NormalEstimationTransform(
+        ds, estimator="depth", cameras=["wrist"], fovy_deg=60.0, overwrite=True
+    )[5]
     from_depth = load_frames(_without_normals(ds), "normal", estimator="depth", fovy_deg=60.0)
     recomputed = load_frames(ds, "normal", estimator="depth", fovy_deg=60.0, recompute_normals=True)
     assert torch.equal(recomputed.normals, from_depth.normals)
@@ -88,20 +95,28 @@ def _without_normals(ds):
 
 
 def test_missing_normals_need_an_estimator(data_root):
-    with pytest.raises(ValueError, match="no 'observation.normal' feature for camera 'wrist'.*lerobot-normals annotate"):
+    with pytest.raises(
+        ValueError, match="no 'observation.normal' feature for camera 'wrist'.*lerobot-normals annotate"
+    ):
         load_frames(_without_normals(_dataset(data_root)), "normal")
-    with pytest.raises(ValueError, match="camera 'front': the dataset has no feature 'observation.images.front'"):
+    with pytest.raises(
+        ValueError, match="camera 'front': the dataset has no feature 'observation.images.front'"
+    ):
         load_frames(_dataset(data_root), "rgb", camera="front")
 
 
-@pytest.mark.parametrize("modality, fusion, path_field", [("early", "early", "rgb_encoder_path"),
-                                                           ("normal", "normal", "normal_encoder_path")])
+@pytest.mark.parametrize(
+    "modality, fusion, path_field",
+    [("early", "early", "rgb_encoder_path"), ("normal", "normal", "normal_encoder_path")],
+)
 def test_cli_writes_an_encoder_the_policy_loads(tmp_path, data_root, modality, fusion, path_field):
     from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
     from lerobot_normals.policies.visuo_normal.encoders import VisuoNormalEncoder
 
     out = tmp_path / "byol"
-    assert cli.main([f"--dataset.root={data_root}", f"--modality={modality}", f"--output_dir={out}", *TINY]) == 0
+    assert (
+        cli.main([f"--dataset.root={data_root}", f"--modality={modality}", f"--output_dir={out}", *TINY]) == 0
+    )
     encoder = out / ENCODER_FILE
     meta = read_encoder_metadata(encoder)
     assert meta["method"] == "byol" and meta["modality"] == modality
@@ -145,8 +160,12 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path, data_root, monkeypatch
     cut = load_file(str(tmp_path / "cut" / ENCODER_FILE))
     assert all(torch.equal(whole[k], cut[k]) for k in whole)
     steps_and_losses = [
-        [(e["step"], e["loss"]) for e in map(json.loads, (tmp_path / run / "log.jsonl").read_text().splitlines())]
-        for run in ("whole", "cut")]
+        [
+            (e["step"], e["loss"])
+            for e in map(json.loads, (tmp_path / run / "log.jsonl").read_text().splitlines())
+        ]
+        for run in ("whole", "cut")
+    ]
     assert steps_and_losses[0] == steps_and_losses[1]  # the steps logged after the checkpoint, once
     assert cli.main([*args, f"--output_dir={tmp_path / 'cut'}", "--resume=true"]) == 2  # finished: refused
 
@@ -181,7 +200,11 @@ def test_windows_are_consecutive_frames_of_one_episode():
     assert frames.window_starts(2).tolist() == [0, 2, 4, 6]  # not 1-2 (episodes), 3-4 (a gap), 5-6 (episodes)
     assert frames.window_starts(3).tolist() == []
     idx = frames.sample(50, 2, torch.Generator().manual_seed(0))
-    assert idx.shape == (50, 2) and set(idx[:, 0].tolist()) == {0, 2, 4, 6} and (idx[:, 1] == idx[:, 0] + 1).all()
+    assert (
+        idx.shape == (50, 2)
+        and set(idx[:, 0].tolist()) == {0, 2, 4, 6}
+        and (idx[:, 1] == idx[:, 0] + 1).all()
+    )
     assert frames.batch(idx).shape == (50, 2, 3, 2, 2)
     with pytest.raises(ValueError, match="no 3 consecutive frames of one episode"):
         frames.sample(4, 3)
@@ -198,8 +221,21 @@ def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
 
     out = tmp_path / "dynamo"
     options = "--method_options={window: 3, dim: 24, n_layers: 1, n_heads: 2, latent_action_dim: 8}"
-    assert cli.main([f"--dataset.root={data_root}", "--method=dynamo", "--modality=rgb", f"--output_dir={out}",
-                     "--steps=3", "--batch_size=4", "--log_freq=1", options]) == 0
+    assert (
+        cli.main(
+            [
+                f"--dataset.root={data_root}",
+                "--method=dynamo",
+                "--modality=rgb",
+                f"--output_dir={out}",
+                "--steps=3",
+                "--batch_size=4",
+                "--log_freq=1",
+                options,
+            ]
+        )
+        == 0
+    )
     meta = read_encoder_metadata(out / ENCODER_FILE)
     assert meta["method"] == "dynamo" and meta["modality"] == "rgb"
     assert json.loads((out / "pretrain_config.json").read_text())["method_options"]["window"] == 3

@@ -58,8 +58,9 @@ def _aligned_early_batch(b: int, size: int) -> torch.Tensor:
 
 def test_early_views_share_one_crop_and_flip():
     torch.manual_seed(0)
-    aug = ViewAugmentation("early", crop_scale=(0.3, 0.7), flip_p=0.5, color_jitter_p=0.0, grayscale_p=0.0,
-                           blur_p=0.0)
+    aug = ViewAugmentation(
+        "early", crop_scale=(0.3, 0.7), flip_p=0.5, color_jitter_p=0.0, grayscale_p=0.0, blur_p=0.0
+    )
     out = aug(_aligned_early_batch(16, SIZE))
     u, v = out[:, 0], out[:, 1]
     flipped = (u[:, :, -1] < u[:, :, 0]).all(dim=1)
@@ -88,8 +89,15 @@ def test_photometric_changes_touch_rgb_only():
     torch.manual_seed(2)
     x = _aligned_early_batch(6, SIZE)
     # a full-frame square crop and no flip: the spatial part is the identity
-    aug = ViewAugmentation("early", crop_scale=(1.0, 1.0), crop_ratio=(1.0, 1.0), flip_p=0.0,
-                           color_jitter_p=1.0, grayscale_p=0.0, blur_p=1.0)
+    aug = ViewAugmentation(
+        "early",
+        crop_scale=(1.0, 1.0),
+        crop_ratio=(1.0, 1.0),
+        flip_p=0.0,
+        color_jitter_p=1.0,
+        grayscale_p=0.0,
+        blur_p=1.0,
+    )
     out = aug(x)
     assert torch.allclose(out[:, 3:], x[:, 3:], atol=1e-5)
     assert (out[:, :3] - x[:, :3]).abs().amax() > 0.05
@@ -101,7 +109,9 @@ def test_crop_p_zero_keeps_the_whole_frame_where_it_was():
     change with the RGB, come out unchanged; the RGB gets its photometric change only."""
     torch.manual_seed(4)
     x = _aligned_early_batch(6, SIZE)
-    out = ViewAugmentation("early", crop_p=0.0, flip_p=0.0, color_jitter_p=1.0, grayscale_p=0.0, blur_p=0.0)(x)
+    out = ViewAugmentation("early", crop_p=0.0, flip_p=0.0, color_jitter_p=1.0, grayscale_p=0.0, blur_p=0.0)(
+        x
+    )
     assert torch.allclose(out[:, 3:], x[:, 3:], atol=1e-6, rtol=0)
     assert (out[:, :3] - x[:, :3]).abs().amax() > 0.05
     with pytest.raises(ValueError, match="crop_p"):
@@ -124,13 +134,23 @@ def test_greenscreen_replaces_the_rgb_background_only():
     x = _aligned_early_batch(4, SIZE)
     x[:, :3] = torch.tensor([0.1, 0.8, 0.1])[:, None, None]  # a key-green backdrop...
     x[:, :3, 8:24, 8:24] = torch.tensor([0.8, 0.3, 0.2])[:, None, None]  # ...behind a red-brown object
-    aug = ViewAugmentation("early", crop_scale=(1.0, 1.0), crop_ratio=(1.0, 1.0), flip_p=0.0, color_jitter_p=0.0,
-                           grayscale_p=0.0, blur_p=0.0, greenscreen_p=1.0)
+    aug = ViewAugmentation(
+        "early",
+        crop_scale=(1.0, 1.0),
+        crop_ratio=(1.0, 1.0),
+        flip_p=0.0,
+        color_jitter_p=0.0,
+        grayscale_p=0.0,
+        blur_p=0.0,
+        greenscreen_p=1.0,
+    )
     out = aug(x)
     assert torch.allclose(out[:, 3:], x[:, 3:], atol=1e-5)
     assert torch.allclose(out[:, :3, 12:20, 12:20], x[:, :3, 12:20, 12:20], atol=1e-4)
     backdrop = out[:, :3, :4, :]
     assert (backdrop - x[:, :3, :4, :]).abs().amax() > 0.1
-    assert not torch.allclose(out[0, :3, :4], out[1, :3, :4], atol=1e-3), "each view should get its own background"
+    assert not torch.allclose(out[0, :3, :4], out[1, :3, :4], atol=1e-3), (
+        "each view should get its own background"
+    )
     with pytest.raises(ValueError, match="has no RGB channels"):
         ViewAugmentation("normal", greenscreen_p=0.5)

@@ -68,11 +68,18 @@ def test_green_background_condition_is_opt_in_for_the_paper_preset() -> None:
     assert condition_env_kwargs("greenscreen", "fixed")["appearance"] == "greenscreen"
     assert StudyConfig(preset="paper").eval.conditions == ["train", "heldout", "geometry_shift"]
     assert StudyConfig(preset="full").eval.conditions == list(CONDITIONS)
-    assert "greenscreen" in StudyConfig(preset="paper", eval=EvalOptions(conditions=["heldout", "greenscreen"])).eval.conditions
+    assert (
+        "greenscreen"
+        in StudyConfig(
+            preset="paper", eval=EvalOptions(conditions=["heldout", "greenscreen"])
+        ).eval.conditions
+    )
 
 
 def test_presets_fill_unset_fields_and_flags_win() -> None:
-    cfg = draccus.parse(config_class=StudyConfig, args=["--preset=quick", "--train.steps=33", "--grid.seeds=[4,5]"])
+    cfg = draccus.parse(
+        config_class=StudyConfig, args=["--preset=quick", "--train.steps=33", "--grid.seeds=[4,5]"]
+    )
     assert cfg.train.steps == 33
     assert cfg.grid.seeds == [4, 5]
     assert cfg.train.batch_size == PRESETS["quick"]["train"]["batch_size"]
@@ -99,8 +106,10 @@ def test_bad_preset_or_condition_is_rejected() -> None:
 
 
 def test_policy_options_parse_from_the_command_line_and_typos_are_refused() -> None:
-    cfg = draccus.parse(config_class=StudyConfig,
-                        args=["--preset=quick", "--train.policy_options={n_layers: 2, dim_feedforward: 512}"])
+    cfg = draccus.parse(
+        config_class=StudyConfig,
+        args=["--preset=quick", "--train.policy_options={n_layers: 2, dim_feedforward: 512}"],
+    )
     assert cfg.train.policy_options == {"n_layers": 2, "dim_feedforward": 512}
     with pytest.raises(ValueError, match=r"\['n_layer'\] are not visuo_normal options"):
         StudyConfig(preset="quick", train=TrainOptions(policy_options={"n_layer": 2}))
@@ -109,10 +118,14 @@ def test_policy_options_parse_from_the_command_line_and_typos_are_refused() -> N
 def test_fixed_scene_trains_and_tests_on_one_scene_but_keeps_the_heldout_backgrounds() -> None:
     cells = expand_grid(["plug_in_socket"], ["rgb"], [False, True], [0], scene="fixed")
     assert {(c.aug, c.appearance) for c in cells} == {(False, "fixed"), (True, "greenscreen")}
-    assert cells[0].id == Cell("plug_in_socket", "rgb", False, 0).id  # the scene is a study setting, not a cell id
+    assert (
+        cells[0].id == Cell("plug_in_socket", "rgb", False, 0).id
+    )  # the scene is a study setting, not a cell id
     assert condition_env_kwargs("train", "fixed") == {"appearance": "fixed", "geometry_shift": False}
     assert condition_env_kwargs("geometry_shift", "fixed") == {"appearance": "fixed", "geometry_shift": True}
-    assert condition_env_kwargs("heldout", "fixed") == condition_env_kwargs("heldout") == CONDITIONS["heldout"]
+    assert (
+        condition_env_kwargs("heldout", "fixed") == condition_env_kwargs("heldout") == CONDITIONS["heldout"]
+    )
     assert condition_env_kwargs("train") == {"appearance": "train", "geometry_shift": False}
     assert data_appearance(False) == "train"
     with pytest.raises(ValueError, match="unknown scene 'lab'.*randomized.*fixed"):
@@ -131,7 +144,10 @@ def test_varied_placement_shifts_the_fixture_in_every_condition_and_keys_its_own
     assert condition_env_kwargs("heldout")["geometry_shift"] is False  # nominal: only geometry_shift moves it
     nominal = dataset_dir("w", "plug_in_socket", "train", 50, 64)
     assert nominal.name == "plug_in_socket_train_ep50_px64"  # unchanged, so earlier work dirs are reused
-    assert dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied").name == "plug_in_socket_train_varied_ep50_px64"
+    assert (
+        dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied").name
+        == "plug_in_socket_train_varied_ep50_px64"
+    )
     with pytest.raises(ValueError, match="unknown placement 'moving'.*nominal.*varied"):
         expand_grid(["plug_in_socket"], ["rgb"], [False], [0], placement="moving")
     with pytest.raises(ValueError, match="unknown placement 'moving'"):

@@ -24,14 +24,18 @@ def _records() -> list[EvalRecord]:
 
 def test_pool_sums_over_seeds() -> None:
     pooled = pool(_records())
-    assert (pooled[("plug_in_socket", "rgb", False, "heldout")].successes,
-            pooled[("plug_in_socket", "rgb", False, "heldout")].n) == (1, 8)
+    assert (
+        pooled[("plug_in_socket", "rgb", False, "heldout")].successes,
+        pooled[("plug_in_socket", "rgb", False, "heldout")].n,
+    ) == (1, 8)
     assert pooled[("plug_in_socket", "early", False, "heldout")].successes == 5
     assert pooled[("plug_in_socket", "rgb", False, "train")].successes == 6
 
 
 def test_markdown_has_paper_tables_with_ours_beside(tmp_path) -> None:
-    res = StudyResults("fake", _records(), {"preset": "quick", "estimator": "depth", "estimator_note": "from depth"})
+    res = StudyResults(
+        "fake", _records(), {"preset": "quick", "estimator": "depth", "estimator_note": "from depth"}
+    )
     out = write_report(res, tmp_path)
     md = out["markdown"].read_text()
     assert "## Table 1" in md and "## Table 2" in md
@@ -120,8 +124,12 @@ def test_plot_marks_each_seed_when_there_are_several(tmp_path) -> None:
         early = (86, 180, 233)
         px = img.load()
         # white pixels with bar colour 3 px left and right of them: a dot drawn on a bar
-        return sum(1 for x in range(3, img.width - 3) for y in range(img.height)
-                   if px[x, y] == SEED_DOT and px[x - 3, y] == early and px[x + 3, y] == early)
+        return sum(
+            1
+            for x in range(3, img.width - 3)
+            for y in range(img.height)
+            if px[x, y] == SEED_DOT and px[x - 3, y] == early and px[x + 3, y] == early
+        )
 
     assert white_inside_bars(_records()) > 0  # two seeds: dots on the early bar
     assert white_inside_bars([r for r in _records() if r.seed == 0]) == 0  # one seed: bars only
@@ -133,7 +141,9 @@ def test_policy_line_names_the_pretraining_method() -> None:
     dynamo = {"method": "dynamo", "steps": 500, "batch_size": 16}
     assert _encoder_text({"pretrain": dynamo}) == (
         "frozen ResNet-18 pretrained with DynaMo on each cell's own demos (500 steps at batch 16, seeded by the "
-        "cell; windows of consecutive frames, no augmentation)")
+        "cell; windows of consecutive frames, no augmentation)"
+    )
     assert _encoder_text({"pretrain": dynamo, "freeze_encoder": False}).endswith(
-        "no augmentation), then trained end to end (not frozen, unlike the paper)")
+        "no augmentation), then trained end to end (not frozen, unlike the paper)"
+    )
     assert _encoder_text({}) == "frozen randomly initialised ResNet-18"

@@ -27,7 +27,12 @@ class WeightsDownloadError(RuntimeError):
 
 def offline_errors() -> tuple[type[BaseException], ...]:
     """Exception types that mean "could not download" (network down, offline mode, missing cache)."""
-    errors: list[type[BaseException]] = [urllib.error.URLError, ConnectionError, TimeoutError, socket.gaierror]
+    errors: list[type[BaseException]] = [
+        urllib.error.URLError,
+        ConnectionError,
+        TimeoutError,
+        socket.gaierror,
+    ]
     try:  # huggingface_hub raises its own types when HF_HUB_OFFLINE=1 or the cache misses
         from huggingface_hub import errors as hf_errors
 

@@ -114,8 +114,10 @@ class DSINEEstimator(NormalEstimator):
             raise
         model = getattr(loaded, "model", loaded)
         if not isinstance(model, torch.nn.Module):
-            raise RuntimeError(f"dsine: torch.hub entry point {self.entrypoint!r} returned {type(loaded).__name__}, "
-                               "expected a DSINE model or a predictor with a .model")
+            raise RuntimeError(
+                f"dsine: torch.hub entry point {self.entrypoint!r} returned {type(loaded).__name__}, "
+                "expected a DSINE model or a predictor with a .model"
+            )
         model = model.to(self.device).eval()
         if isinstance(getattr(model, "pixel_coords", None), torch.Tensor):
             model.pixel_coords = model.pixel_coords.to(self.device)
@@ -134,7 +136,9 @@ class DSINEEstimator(NormalEstimator):
             err,
         )
 
-    def preprocess(self, rgb: torch.Tensor, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+    def preprocess(
+        self, rgb: torch.Tensor, intrinsics: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple]:
         """Pad to multiples of 32, ImageNet-normalise, shift a *copy* of the intrinsics by the padding."""
         _, _, height, width = rgb.shape
         left, right, top, bottom = pad_to_multiple(height, width)

@@ -82,7 +82,9 @@ class MarigoldEstimator(NormalEstimator):
                 "the 'marigold' estimator needs diffusers and transformers: pip install 'lerobot_policy_normals[marigold]'"
             ) from err
         try:
-            pipe = MarigoldNormalsPipeline.from_pretrained(self.model_id, torch_dtype=self.dtype, variant=self.variant)
+            pipe = MarigoldNormalsPipeline.from_pretrained(
+                self.model_id, torch_dtype=self.dtype, variant=self.variant
+            )
         except offline_errors() as err:
             raise self._offline_error(err) from err
         except OSError as err:  # diffusers turns a hub cache miss into OSError
@@ -129,6 +131,8 @@ class MarigoldEstimator(NormalEstimator):
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, intrinsics: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         assert rgb is not None
-        outs = [to_canonical(self.raw_predict(rgb[sl]), self.convention).to(rgb.device)
-                for sl in chunks(rgb.shape[0], max(self.batch_size, 1) * 4)]
+        outs = [
+            to_canonical(self.raw_predict(rgb[sl]), self.convention).to(rgb.device)
+            for sl in chunks(rgb.shape[0], max(self.batch_size, 1) * 4)
+        ]
         return finalize_output(torch.cat(outs))

@@ -311,7 +311,9 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             cache.insert([index[i] for i in todo], signature[todo], fresh)
         hits = [i for i, f in enumerate(found) if f is not None]
         if hits:
-            raw[torch.tensor(hits, device=device)] = torch.stack([found[i] for i in hits]).to(device, raw.dtype)
+            raw[torch.tensor(hits, device=device)] = torch.stack([found[i] for i in hits]).to(
+                device, raw.dtype
+            )
             if cache.due_for_verification():
                 i = hits[0]
                 one = torch.tensor([i], device=device)

@@ -42,7 +42,9 @@ class XArmBackend(Protocol):
         """The pose the next EE-frame delta is composed onto (position, rotation)."""
         ...
 
-    def send_ee_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def send_ee_delta(
+        self, dp: np.ndarray, dR: np.ndarray, gripper: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         """Execute one control step; returns the (dp, dR, gripper) actually applied."""
         ...
 

@@ -111,11 +111,16 @@ class SimBackend:
                     "send_action is called faster than the simulator's %d Hz: each call advances 1/%d s of "
                     "sim time, so the sim runs faster than real time. Pass --fps=%d (teleoperate/rollout) or "
                     "--dataset.fps=%d (record).",
-                    self.sim.control_hz, self.sim.control_hz, self.sim.control_hz, self.sim.control_hz,
+                    self.sim.control_hz,
+                    self.sim.control_hz,
+                    self.sim.control_hz,
+                    self.sim.control_hz,
                 )
         self._last_send_t = now
 
-    def send_ee_delta(self, dp: np.ndarray, dR: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def send_ee_delta(
+        self, dp: np.ndarray, dR: np.ndarray, gripper: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         self._check_call_rate()
         action = np.concatenate([np.asarray(dp, float), matrix_to_rpy(dR), [gripper]])
         applied = np.asarray(self.sim.apply_action(action), dtype=float)

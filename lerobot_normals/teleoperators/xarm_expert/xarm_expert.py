@@ -57,6 +57,8 @@ class XArmExpertTeleop(XArmActionTeleoperator):
         robot, sim = self._robot()
         a = np.asarray(sim.expert_action(), dtype=float).reshape(-1)
         if a.shape != (7,):
-            raise ValueError(f"sim.expert_action() returned shape {a.shape}, expected (7,) = {list(ACTION_KEYS)}")
+            raise ValueError(
+                f"sim.expert_action() returned shape {a.shape}, expected (7,) = {list(ACTION_KEYS)}"
+            )
         dp, dR, gripper = robot.clip_delta(a[:3], rpy_to_matrix(a[3:6]), float(a[6]))
         return delta_to_action(dp, dR, gripper)

@@ -21,7 +21,9 @@ from lerobot_normals.normals.geometry import intrinsics_from_fovy
 
 
 def expected_canonical(K: torch.Tensor, h: int, w: int) -> torch.Tensor:
-    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij"
+    )
     ray = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)])
     return -ray / ray.norm(dim=0, keepdim=True)
 
@@ -35,8 +37,9 @@ def test_pad_to_multiple_is_centred() -> None:
 def test_dsine_intrinsics_padding_convention_and_batching(tiny_dsine_hub_dir: Path) -> None:
     h, w = 45, 70  # neither a multiple of 32
     est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu", batch_size=2)
-    K = torch.stack([intrinsics_from_fovy(h, w, 60.0), intrinsics_from_fovy(h, w, 40.0),
-                     intrinsics_from_fovy(h, w, 75.0)])
+    K = torch.stack(
+        [intrinsics_from_fovy(h, w, 60.0), intrinsics_from_fovy(h, w, 40.0), intrinsics_from_fovy(h, w, 75.0)]
+    )
     K_before = K.clone()
     rgb = torch.rand(3, 3, h, w)
     normals, valid = est(rgb, intrinsics=K)
@@ -61,7 +64,9 @@ def test_dsine_without_intrinsics_uses_the_60_degree_assumption(tiny_dsine_hub_d
 
     est = make_estimator("dsine", repo=str(tiny_dsine_hub_dir), source="local", device="cpu")
     normals, _ = est(torch.rand(1, 3, 32, 40))
-    torch.testing.assert_close(normals[0], expected_canonical(intrinsics_from_assumed_fov(32, 40), 32, 40), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        normals[0], expected_canonical(intrinsics_from_assumed_fov(32, 40), 32, 40), atol=1e-5, rtol=0
+    )
 
 
 def test_dsine_is_lazy_and_picklable(tiny_dsine_hub_dir: Path) -> None:
