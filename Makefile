@@ -32,8 +32,11 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done
 
+LINT_PATHS := lerobot_normals lerobot_policy_normals tests benchmarks examples
+
 lint: $(STAMP)
-	$(VENV)/bin/ruff check lerobot_normals lerobot_policy_normals tests benchmarks examples
+	$(VENV)/bin/ruff check $(LINT_PATHS)
+	$(VENV)/bin/ruff format --check $(LINT_PATHS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

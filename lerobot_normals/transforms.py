@@ -317,7 +317,7 @@ class NormalAnnotator:
     def camera_intrinsics(self, height: int, width: int, camera: str | None = None) -> torch.Tensor:
         """The 3x3 matrix of :meth:`camera_for` (a 60-degree pinhole when nothing is known)."""
         cam = self.camera_for(camera, height, width)
-        return intrinsics_from_assumed_fov(height, width) if cam is None else cam.K()
+        return intrinsics_from_assumed_fov(height, width) if cam is None else cam.matrix()
 
     def estimate(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, camera: str | None = None
@@ -332,7 +332,7 @@ class NormalAnnotator:
         if cam is None:
             return self.estimator(rgb, depth, None)
         return self.estimator(
-            rgb, depth, cam.K().to(ref.device), camera_model=cam.model, distortion=cam.distortion
+            rgb, depth, cam.matrix().to(ref.device), camera_model=cam.model, distortion=cam.distortion
         )
 
     def needed_keys(self, camera: str) -> list[str]:

@@ -267,7 +267,8 @@ class Camera:
     def is_pinhole(self) -> bool:
         return self.model == "pinhole"
 
-    def K(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    def matrix(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """The 3x3 intrinsics as a tensor."""
         return torch.tensor(self.intrinsics, dtype=dtype)
 
     def check_image(self, height: int, width: int, what: str = "image") -> None:

@@ -190,7 +190,7 @@ def _ray_maps(
 ) -> torch.Tensor:
     """(1, 3, H, W) when every item shares K, else (B, 3, H, W); each map comes from the camera cache."""
     K = K.detach().to(device="cpu", dtype=torch.float64)
-    if bool((K == K[:1]).all()):
+    if bool((K[:1] == K).all()):
         return camera_rays(model, K[0], coeffs, height, width, kind).unsqueeze(0)
     return torch.stack([camera_rays(model, k, coeffs, height, width, kind) for k in K])
 

@@ -255,10 +255,7 @@ def _encoder_text(s: dict[str, Any]) -> str:
     """Frozen unless the study recorded ``freeze_encoder: false`` (older studies were all frozen); randomly
     initialised unless it recorded a ``pretrain`` method."""
     p = s.get("pretrain")
-    if p:
-        init = _pretrain_text(p, s.get("fusions"))
-    else:
-        init = "randomly initialised ResNet-18"
+    init = _pretrain_text(p, s.get("fusions")) if p else "randomly initialised ResNet-18"
     if s.get("freeze_encoder", True):
         return f"frozen {init}"
     return f"{init}{', then' if p else ''} trained end to end (not frozen, unlike the paper)"

@@ -34,7 +34,7 @@ def test_env_factory_and_observation_keys() -> None:
         from lerobot_normals.normals import decode_normals
 
         stored = out["observation.normal"]
-        assert stored.shape == (1, 3, 128, 128) and 0.0 <= float(stored.min()) and float(stored.max()) <= 1.0
+        assert stored.shape == (1, 3, 128, 128) and float(stored.min()) >= 0.0 and float(stored.max()) <= 1.0
         decoded, valid = decode_normals(stored)
         exact, exact_valid = sim.normals()
         assert torch.equal(valid[0, 0], torch.from_numpy(exact_valid)) and exact_valid.mean() > 0.9

@@ -112,7 +112,7 @@ def test_gimbal_lock_sets_roll_to_zero_and_keeps_the_rotation() -> None:
 def test_state_convention_is_unchanged() -> None:
     """The study stores this string with its data and refuses to mix encodings: it must not drift."""
     assert STATE_CONVENTION == "tcp xyz (m), rpy wrapped into (pi, 0, 0) +- pi (rad), gripper 0..1"
-    assert STATE_RPY_CENTER == (math.pi, 0.0, 0.0)
+    assert (math.pi, 0.0, 0.0) == STATE_RPY_CENTER
 
 
 # ---------------------------------------------------------------- against a 50-digit reference

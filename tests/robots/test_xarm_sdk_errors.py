@@ -9,6 +9,7 @@ return conventions test_xarm_sdk_real_api.py checks against the real one.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -77,10 +78,8 @@ def connected(fake_sdk, tmp_path):
     robot.get_observation()
     yield robot, api
     if robot.is_connected:
-        try:
+        with contextlib.suppress(XArmError):
             robot.disconnect()
-        except XArmError:
-            pass
 
 
 def test_failed_pose_reading_is_named_halts_and_sticks(connected):

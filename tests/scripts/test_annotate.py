@@ -530,9 +530,9 @@ def test_fisheye_dataset_is_annotated_through_its_recorded_camera(tmp_path: Path
     for idx in (0, len(ds) - 1):
         item = ds[idx]
         depth = item["observation.images.wrist_depth"][None]
-        exact, exact_valid = depth_to_normals(depth, recorded.K(), camera_model="equidistant")
+        exact, exact_valid = depth_to_normals(depth, recorded.matrix(), camera_model="equidistant")
         stored, valid = decode_normals(item["observation.normal"])
         assert torch.equal(valid[0], exact_valid[0, 0])
         assert angular_error_deg(stored, exact[0])[valid[0]].max() < PNG_BOUND_DEG  # storage alone
-        pinhole, _ = depth_to_normals(depth, recorded.K())
+        pinhole, _ = depth_to_normals(depth, recorded.matrix())
         assert angular_error_deg(pinhole[0], exact[0])[valid[0]].mean() > 5.0  # what a pinhole reading costs

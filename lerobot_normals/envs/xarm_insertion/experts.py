@@ -43,10 +43,7 @@ def _insert_target(sim: XArmInsertionSim, p: np.ndarray, r: np.ndarray) -> np.nd
     clearance = t.lateral_tolerance
     if p[2] > 0.003:  # above the opening
         aligned = lateral < 0.25 * clearance and ang < math.radians(1.0)
-        if aligned and p[2] < _HOVER + 0.004:
-            z = -t.seat_depth - 0.003
-        else:
-            z = _HOVER
+        z = -t.seat_depth - 0.003 if aligned and p[2] < _HOVER + 0.004 else _HOVER
     else:  # tip in or at the opening
         z = -t.seat_depth - 0.003 if (lateral < clearance and ang < math.radians(3.0)) else _HOVER
     return np.array([0.0, 0.0, z])

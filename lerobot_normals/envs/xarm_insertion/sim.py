@@ -15,6 +15,7 @@ streams of the same seed, so one seed gives the same geometry under every appear
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import mujoco
@@ -397,7 +398,5 @@ class XArmInsertionSim:
         self.close()
 
     def __del__(self) -> None:  # renderers must be closed before interpreter teardown (EGL)
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:  # noqa: BLE001
-            pass

@@ -134,10 +134,10 @@ class NormalEstimator:
                 raise ValueError(
                     f"{self.name}: rgb must be float in [0, 1], got {rgb.dtype} (divide uint8 by 255)"
                 )
-        if depth is not None:
-            if not isinstance(depth, torch.Tensor) or depth.ndim != 4 or depth.shape[1] != 1:
-                shape = tuple(depth.shape) if isinstance(depth, torch.Tensor) else type(depth).__name__
-                raise ValueError(f"{self.name}: depth must be a (B, 1, H, W) tensor in metres, got {shape}")
+        bad_depth = not isinstance(depth, torch.Tensor) or depth.ndim != 4 or depth.shape[1] != 1
+        if depth is not None and bad_depth:
+            shape = tuple(depth.shape) if isinstance(depth, torch.Tensor) else type(depth).__name__
+            raise ValueError(f"{self.name}: depth must be a (B, 1, H, W) tensor in metres, got {shape}")
         if self.requires_depth and depth is None:
             raise ValueError(
                 f"estimator {self.name!r} needs a depth image (B, 1, H, W) in metres; none was given"
