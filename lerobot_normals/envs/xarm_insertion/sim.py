@@ -354,7 +354,11 @@ class XArmInsertionSim:
         from lerobot_normals.normals import encode_normals
 
         n, valid = self.normals()
-        return encode_normals(torch.from_numpy(n), torch.from_numpy(valid)[..., None], channel_dim=-1).numpy()
+        # encoded channel-first (contiguous) and transposed after: the same values, but torch's
+        # channel-last reduction ran 30 ms a frame with 2 threads on a shared CPU, against 0.8 ms
+        chw = torch.from_numpy(n).permute(2, 0, 1).contiguous()
+        q = encode_normals(chw, torch.from_numpy(valid)[None])
+        return np.ascontiguousarray(q.permute(1, 2, 0).numpy())
 
     def render(self) -> np.ndarray:
         """RGB frame for videos (the wrist view)."""
