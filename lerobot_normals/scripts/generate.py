@@ -12,6 +12,8 @@ Why it looks like this:
   an ``image`` feature (lossless float TIFF) with ``info.is_depth_map`` and ``depth_unit`` = "m"; normals
   are ``depth_to_normals`` of the rendered depth, ``encode_normals``-ed and stored as PNG
   (``observation.normal``), never video.
+- Progress: one line per saved episode on stdout (``episode i/N``, elapsed, time left from the mean
+  episode time so far; :func:`lerobot_normals.progress.loop_line`), as recording takes minutes.
 - Crash safety: the dataset is written to ``<root>.partial`` and renamed to ``root`` only after
   ``finalize()``; an existing ``root`` is never touched, and a leftover ``.partial`` (a killed run) is an
   error unless ``--overwrite_partial=true``.
@@ -153,6 +155,7 @@ def generate(cfg: GenerateConfig) -> Path:
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+    from lerobot_normals.progress import emit, loop_line
 
     if cfg.root is None:
         raise ValueError("--root is required (the new dataset's directory; it must not exist)")
@@ -203,7 +206,8 @@ def generate(cfg: GenerateConfig) -> Path:
                 ds.add_frame({**frame, "task": sim.task_description})
             ds.save_episode()
             saved += 1
-            logging.info("episode %d/%d: %d frames (seed %d)", saved, cfg.episodes, len(frames), seed - 1)
+            detail = f"{len(frames)} frames, seed {seed - 1}"
+            emit(loop_line("generate: episode", saved, cfg.episodes, time.time() - t0, detail))
     finally:
         ds.finalize()
         sim.close()

@@ -12,6 +12,9 @@ Writes into ``output_dir``:
 
 Every file is written to a temporary name and moved into place, so a kill never leaves a torn file,
 and ``encoder.safetensors`` exists only once training has finished.
+
+Every ``log_freq`` steps a progress line goes to stdout (``step i/N``, loss, elapsed, time left from
+this run's mean step time; :func:`lerobot_normals.progress.loop_line`).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Any
 
 import torch
 
+from lerobot_normals.progress import emit, loop_line
 from lerobot_normals.ssl.frames import FrameSet
 from lerobot_normals.ssl.methods import SSLMethod, make_ssl_method
 
@@ -167,6 +171,7 @@ def pretrain(
     clip = settings.grad_clip_norm if settings.grad_clip_norm is not None else method.grad_clip_norm
     method.train()
     t0 = time.time()
+    first_step = step  # a resumed run's time left counts the steps it ran itself
     log_path = output_dir / LOG_FILE
     while step < settings.steps:
         idx = frames.sample(batch_size, method.window, generator)
@@ -187,7 +192,9 @@ def pretrain(
                      "elapsed_s": round(time.time() - t0, 1)}
             with open(log_path, "a") as log:
                 log.write(json.dumps(entry) + "\n")
-            logger.info("step %d/%d loss %.4f", step, settings.steps, entry["loss"])
+            what = f"pretrain {settings.method} {settings.modality}: step"
+            detail = f"loss {entry['loss']:.4f}"
+            emit(loop_line(what, step, settings.steps, time.time() - t0, detail, started_at=first_step))
         if step % save_freq == 0 and step < settings.steps:
             _atomic_save({"method": method.state_dict(), "optimizer": optimizer.state_dict(),
                           "scheduler": scheduler.state_dict(), "generator": generator.get_state(),

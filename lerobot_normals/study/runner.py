@@ -3,6 +3,12 @@
 Every step is skipped when its marker exists, so rerunning the same command after a crash (or after
 adding seeds or conditions) only does what is missing. A failing cell is logged and the report is
 written from the cells that finished, unless ``fail_fast``.
+
+The console gets one line per stage (data, pretrain, train, eval) of each cell: ``[cell 3/8] <cell>:
+train done in 2.1 min (elapsed 7.4 min, about 12 min left)``, a stage that runs announcing itself
+first, one already finished saying ``reused``; the steps' own progress is echoed in between (see
+``subproc.run_logged``). The time left is :func:`lerobot_normals.progress.time_left` of the stages
+run so far and those still to do, counted on disk (:meth:`_StudyProgress.pending`).
 """
 
 from __future__ import annotations
@@ -11,18 +17,21 @@ import logging
 import os
 import platform
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from lerobot_normals.progress import describe_left, emit, format_duration, time_left
 from lerobot_normals.study.config import StudyConfig
 from lerobot_normals.study.data import ensure_dataset
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
 from lerobot_normals.study.markers import is_done, read_marker
-from lerobot_normals.study.pretrain import cell_encoders, pretrain_settings
+from lerobot_normals.study.pretrain import cell_encoders, ensure_pretrained, pretrain_settings
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
 from lerobot_normals.study.subproc import StepFailed, source_commit
-from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head
+from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head, will_pretrain
 
 __all__ = ["run_study", "run_demo_study", "ESTIMATOR_NOTES"]
 
@@ -110,13 +119,14 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     failed: list[str] = []
     not_run: list[str] = []
     deadline = None if cfg.max_hours is None else _now() + cfg.max_hours * 3600.0
+    progress = _StudyProgress(cfg, work, cells, settings)
     for i, cell in enumerate(cells, 1):
         if deadline is not None and _now() > deadline and not _cell_finished(cfg, work, cell):
             not_run.append(cell.id)
             continue
         logger.info("[%d/%d] %s", i, len(cells), cell.id)
         try:
-            records += _run_cell(cfg, work, cell, settings)
+            records += _run_cell(cfg, work, cell, settings, progress.for_cell(i))
             finished.append(cell)
         except StepFailed as err:
             if cfg.fail_fast:
@@ -153,6 +163,88 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
 def _now() -> float:
     """Clock for the ``max_hours`` budget (a function, so tests can move time)."""
     return time.monotonic()
+
+
+def _progress_clock() -> float:
+    """Clock of the progress lines (a function, so tests can give the fake steps their durations)."""
+    return time.monotonic()
+
+
+class _StudyProgress:
+    """The study's console lines, one per stage of each cell, with elapsed time and time left.
+
+    Time left is :func:`~lerobot_normals.progress.time_left`: per stage kind, the mean wall time of the
+    stages of that kind run so far in this run (reused ones excluded), times how many of that kind are
+    still to run (:meth:`pending`); unknown until each kind still to run has run once.
+    """
+
+    STAGES = ("data", "pretrain", "train", "eval")
+
+    def __init__(self, cfg: StudyConfig, work: Path, cells: list[Cell], settings: TrainSettings) -> None:
+        self.cfg, self.work, self.cells, self.settings = cfg, work, cells, settings
+        self.t0 = _progress_clock()
+        self.durations: dict[str, list[float]] = {k: [] for k in self.STAGES}
+
+    def pending(self, index: int) -> dict[str, int]:
+        """Stages of each kind not done on disk for the cells from ``index`` (1-based) on.
+
+        Datasets and pretrained encoders are shared between cells, so each is counted once; an encoder
+        only while some cell still has to train from scratch on it.
+        """
+        cfg, work, rest = self.cfg, self.work, self.cells[index - 1 :]
+        datasets = {
+            dataset_dir(work, c.task, c.appearance, cfg.data.episodes, cfg.data.image_size, c.placement)
+            for c in rest
+        }
+        encoders = {
+            d for c in rest if will_pretrain(c, work, self.settings) for d in _pretrain_dirs(cfg, work, c)
+        }
+        return {
+            "data": sum(not is_done(d) for d in datasets),
+            "pretrain": sum(not is_done(d) for d in encoders),
+            "train": sum(not is_done(c.train_dir(work)) for c in rest),
+            "eval": sum(
+                not all(is_done(c.eval_dir(work, cond)) for cond in cfg.eval.conditions) for c in rest
+            ),
+        }
+
+    def for_cell(self, index: int) -> _CellProgress:
+        return _CellProgress(self, index)
+
+    def line(self, index: int, text: str) -> None:
+        emit(f"[cell {index}/{len(self.cells)}] {self.cells[index - 1].id}: {text}")
+
+    def status(self, index: int) -> str:
+        """``elapsed 7.4 min, about 12 min left`` after a stage of cell ``index``."""
+        left = time_left(self.durations, self.pending(index))
+        elapsed = f"elapsed {format_duration(_progress_clock() - self.t0)}"
+        return f"{elapsed}, {describe_left(left)}"
+
+
+class _CellProgress:
+    """The progress lines of one cell's stages (see :class:`_StudyProgress`)."""
+
+    def __init__(self, study: _StudyProgress, index: int) -> None:
+        self.study, self.index = study, index
+
+    def reused(self, stage: str) -> None:
+        self.study.line(self.index, f"{stage} reused")
+
+    @contextmanager
+    def stage(self, stage: str) -> Iterator[None]:
+        """Announce ``stage``, run the body, then say how long it took and how long the study has left."""
+        self.study.line(self.index, f"{stage} ...")
+        start = _progress_clock()
+        try:
+            yield
+        except StepFailed:
+            took = format_duration(_progress_clock() - start)
+            self.study.line(self.index, f"{stage} FAILED after {took} (its log is named in the error)")
+            raise
+        took = _progress_clock() - start
+        self.study.durations[stage].append(took)
+        status = self.study.status(self.index)
+        self.study.line(self.index, f"{stage} done in {format_duration(took)} ({status})")
 
 
 def _cell_finished(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
@@ -206,21 +298,48 @@ def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
     return out
 
 
-def _run_cell(cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings) -> list[EvalRecord]:
-    root = ensure_dataset(
-        work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, placement=cell.placement
+@contextmanager
+def _stage(progress: _CellProgress, stage: str, done: bool) -> Iterator[None]:
+    """Run a stage's body under ``progress``: timed when it runs, one ``reused`` line when ``done``."""
+    if done:
+        progress.reused(stage)
+        yield
+    else:
+        with progress.stage(stage):
+            yield
+
+
+def _run_cell(
+    cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings, progress: _CellProgress
+) -> list[EvalRecord]:
+    base = dataset_dir(
+        work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement
     )
-    policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers)
-    results = ensure_evaluated(
-        cell,
-        work,
-        policy_dir,
-        list(cfg.eval.conditions),
-        cfg.eval.n_episodes,
-        cfg.data.image_size,
-        batch_size=cfg.eval.batch_size,
-        episode_length=cfg.eval.episode_length,
-    )
+    with _stage(progress, "data", is_done(base)):
+        root = ensure_dataset(
+            work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, placement=cell.placement
+        )
+    if settings.pretrain:
+        # before training, so it has its own line; ensure_trained then finds the encoders done
+        needed = will_pretrain(cell, work, settings)
+        done = not needed or all(is_done(d) for d in _pretrain_dirs(cfg, work, cell))
+        with _stage(progress, "pretrain", done):
+            if needed:
+                ensure_pretrained(cell, work, root, settings)
+    with _stage(progress, "train", is_done(cell.train_dir(work))):
+        policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers)
+    conditions = list(cfg.eval.conditions)
+    with _stage(progress, "eval", all(is_done(cell.eval_dir(work, c)) for c in conditions)):
+        results = ensure_evaluated(
+            cell,
+            work,
+            policy_dir,
+            conditions,
+            cfg.eval.n_episodes,
+            cfg.data.image_size,
+            batch_size=cfg.eval.batch_size,
+            episode_length=cfg.eval.episode_length,
+        )
     return [
         EvalRecord(
             task=cell.task,

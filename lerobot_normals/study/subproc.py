@@ -1,14 +1,24 @@
-"""Run one study step in a child process, its output going to a log file kept next to the artefact."""
+"""Run one study step in a child process, its output going to a log file kept next to the artefact.
+
+The child's output is copied byte for byte into the log (as before), and its progress lines (those
+matching :data:`lerobot_normals.progress.PROGRESS_PATTERN`: lerobot-train's ``step:... loss:...``,
+tqdm bars, ``generate``'s and ``pretrain``'s own) are also shown on the console, at most one every
+``echo_every`` seconds, so a long step shows it is moving without flooding the console with the
+log. tqdm redraws its bar with ``\r``: both ``\r`` and ``\n`` end a line for the echo.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-__all__ = ["StepFailed", "run_logged", "python_module_cmd", "source_commit"]
+from lerobot_normals.progress import PROGRESS_PATTERN, emit
+
+__all__ = ["StepFailed", "ProgressEcho", "run_logged", "python_module_cmd", "source_commit"]
 
 
 class StepFailed(RuntimeError):
@@ -35,21 +45,74 @@ def python_module_cmd(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
-def run_logged(cmd: list[str], log_path: str | Path, *, what: str) -> float:
-    """Run ``cmd`` with output appended to ``log_path``; return its wall time, raise StepFailed on error."""
+class ProgressEcho:
+    """Feed it a child's output in chunks; it shows the progress lines, one per ``every`` seconds at most.
+
+    A line longer than ``width`` characters is cut (a tqdm bar is about 100, a LeRobot log line 200).
+    """
+
+    _LINE_END = re.compile(rb"[\r\n]")
+
+    def __init__(self, what: str, every: float = 10.0, width: int = 200) -> None:
+        self.what, self.every, self.width = what, float(every), int(width)
+        self._pending = b""
+        self._last: float | None = None
+
+    def feed(self, chunk: bytes) -> None:
+        *lines, self._pending = self._LINE_END.split(self._pending + chunk)
+        for raw in lines:
+            self._consider(raw)
+
+    def close(self) -> None:
+        """The output ended: a last line without a line end counts too."""
+        if self._pending:
+            self._consider(self._pending)
+            self._pending = b""
+
+    def _consider(self, raw: bytes) -> None:
+        line = raw.decode("utf-8", errors="replace").strip()
+        if not line or not PROGRESS_PATTERN.search(line):
+            return
+        now = time.monotonic()
+        if self._last is not None and now - self._last < self.every:
+            return
+        self._last = now
+        emit(f"    {self.what}: {line[: self.width]}")
+
+
+def run_logged(cmd: list[str], log_path: str | Path, *, what: str, echo_every: float = 10.0) -> float:
+    """Run ``cmd`` with output appended to ``log_path``; return its wall time, raise StepFailed on error.
+
+    Its progress lines are echoed to stdout as well (see :class:`ProgressEcho`, ``echo_every`` seconds
+    apart at most); the log gets everything, unchanged.
+    """
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env.setdefault("HF_HUB_OFFLINE", "1")
     env.setdefault("HF_DATASETS_OFFLINE", "1")
     env.setdefault("TOKENIZERS_PARALLELISM", "false")
+    env.setdefault("PYTHONUNBUFFERED", "1")  # progress reaches the pipe when it is printed
+    echo = ProgressEcho(what, echo_every)
     t0 = time.time()
-    with open(log_path, "a") as log:
-        log.write(f"\n$ {' '.join(cmd)}\n")
+    with open(log_path, "ab") as log:
+        log.write(f"\n$ {' '.join(cmd)}\n".encode())
         log.flush()
-        proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, check=False)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+        try:
+            while chunk := proc.stdout.read1(1 << 16):
+                log.write(chunk)
+                log.flush()
+                echo.feed(chunk)
+            echo.close()
+            returncode = proc.wait()
+        finally:  # as subprocess.run: a parent interrupted (Ctrl-C) does not leave the child running
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
     wall = time.time() - t0
-    if proc.returncode != 0:
+    if returncode != 0:
         tail = "".join(log_path.read_text(errors="replace").splitlines(keepends=True)[-30:])
-        raise StepFailed(f"{what} failed (exit {proc.returncode}); log: {log_path}\n--- last lines ---\n{tail}")
+        raise StepFailed(f"{what} failed (exit {returncode}); log: {log_path}\n--- last lines ---\n{tail}")
     return wall

@@ -18,7 +18,14 @@ from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.pretrain import encoder_flags, ensure_pretrained
 from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
 
-__all__ = ["TrainSettings", "train_argv", "ensure_trained", "policy_head", "CAMERA_CONVENTION"]
+__all__ = [
+    "TrainSettings",
+    "train_argv",
+    "ensure_trained",
+    "will_pretrain",
+    "policy_head",
+    "CAMERA_CONVENTION",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -213,6 +220,20 @@ def train_argv(
     return argv
 
 
+def _resume_config(cell: Cell, work_dir: str | Path) -> Path:
+    """The train config of the cell's last LeRobot checkpoint (a killed training resumes from it)."""
+    last = cell.train_dir(work_dir) / "run" / "checkpoints" / "last"
+    return last / "pretrained_model" / "train_config.json"
+
+
+def will_pretrain(cell: Cell, work_dir: str | Path, s: TrainSettings) -> bool:
+    """Whether :func:`ensure_trained` needs the cell's pretrained encoders: with ``s.pretrain``, when the
+    cell is neither trained nor resuming from a checkpoint (a resumed run keeps the encoders it has)."""
+    if not s.pretrain or is_done(cell.train_dir(work_dir)):
+        return False
+    return not _resume_config(cell, work_dir).is_file()
+
+
 def ensure_trained(
     cell: Cell, work_dir: str | Path, dataset_root: str | Path, s: TrainSettings, num_workers: int = 0
 ) -> Path:
@@ -229,7 +250,7 @@ def ensure_trained(
         logger.info("train %s: done, reused", cell.id)
         return Path(marker["policy_dir"])
     run_dir = cell_dir / "run"
-    last_cfg = run_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    last_cfg = _resume_config(cell, work_dir)
     if last_cfg.is_file():
         argv = [f"--config_path={last_cfg}", "--resume=true", f"--steps={s.steps}"]
         logger.info("train %s: resuming from %s", cell.id, last_cfg.parent)
