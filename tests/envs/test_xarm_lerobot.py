@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -121,3 +122,15 @@ def test_generate_writes_loadable_dataset(tmp_path: Path) -> None:
     (tmp_path / "ds2.partial").mkdir()
     with pytest.raises(FileExistsError, match="interrupted"):
         main(["--task", "usb_insertion", "--episodes", "1", "--root", str(tmp_path / "ds2")])
+
+
+def test_generate_prints_one_progress_line_per_episode(tmp_path: Path, capsys) -> None:
+    from lerobot_normals.scripts.generate import main
+
+    argv = ["--episodes=2", f"--root={tmp_path / 'ds'}", "--video=false", "--image_size=32", "--seed=5"]
+    assert main(argv) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("generate: episode")]
+    assert [line.split(" (")[0] for line in lines] == ["generate: episode 1/2", "generate: episode 2/2"]
+    # one episode done: about its time again to go
+    assert re.search(r"\(\d+ frames, seed 5\), elapsed [\d.]+ (s|min), about [\d.]+ (s|min) left$", lines[0])
+    assert lines[1].endswith("about 0 s left")
