@@ -15,10 +15,11 @@ machines the BLAS / oneDNN kernels may sum in another order or with other vector
 float32 results by a few ulp per reduction, about 1e-7 relative, up to ~1e-6 after the ResNet's and
 the head's dozens of chained reductions (measured here: one thread against two, whose convolutions
 sum in another order, differ by at most 1.2e-7 on chunks of size 0.3). The stored values are rounded
-to 6 significant digits (up to 5e-7 relative). ``RTOL = 1e-5`` covers both with a 10x margin, and ``ATOL = 1e-6`` keeps values near
-0 (where relative error means nothing) from failing on noise; a real change of behaviour (another
-init, layer order, normalisation) moves these outputs by 1e-3 or more: ``pos_embed``'s init std
-0.02 -> 0.021 moves the first actions by up to 1.5e-3 and fails every fusion.
+to 6 significant digits (up to 5e-7 relative). ``RTOL = 1e-5`` covers both with a 10x margin, and
+``ATOL = 1e-6`` keeps values near 0 (where relative error means nothing) from failing on noise; a
+real change of behaviour (another init, layer order, normalisation) moves these outputs by 1e-3 or
+more: ``pos_embed``'s init std 0.02 -> 0.021 moves the first actions by up to 1.5e-3 and fails every
+fusion.
 
 Regenerate (only after a change of behaviour you mean, and say so in the commit)::
 
