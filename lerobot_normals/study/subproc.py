@@ -52,6 +52,8 @@ class ProgressEcho:
     """
 
     _LINE_END = re.compile(rb"[\r\n]")
+    # terminal control sequences (nested tqdm bars move the cursor with ESC [A): not text to show
+    _ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
     def __init__(self, what: str, every: float = 10.0, width: int = 200) -> None:
         self.what, self.every, self.width = what, float(every), int(width)
@@ -70,7 +72,7 @@ class ProgressEcho:
             self._pending = b""
 
     def _consider(self, raw: bytes) -> None:
-        line = raw.decode("utf-8", errors="replace").strip()
+        line = self._ANSI.sub("", raw.decode("utf-8", errors="replace")).strip()
         if not line or not PROGRESS_PATTERN.search(line):
             return
         now = time.monotonic()

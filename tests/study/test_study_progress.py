@@ -135,7 +135,7 @@ out.write("loading things\n")
 out.write("INFO 2026-12-17 lerobot_train.py:380 step:10 smpl:40 ep:1 epch:0.10 loss:0.512\n")
 out.flush()
 sys.stderr.write("Stepping through eval batches:  50%|#####     | 1/2\r")
-sys.stderr.write("Stepping through eval batches: 100%|##########| 2/2\n")
+sys.stderr.write("Stepping through eval batches: 100%|##########| 2/2\x1b[A\n")
 out.write("done\n")
 sys.exit(int(sys.argv[1]))
 """
