@@ -766,7 +766,12 @@ def image_policy_input_features(features: dict[str, dict]) -> dict[str, dict]:
             key.startswith(IMAGE_PREFIX) and key.endswith(DEPTH_SUFFIX)
         )
         is_normal = key == NORMAL_KEY or key.startswith(NORMAL_KEY + ".")
-        if ft.type is FeatureType.VISUAL and not (is_depth or is_normal) and ft.shape[0] == 3 or ft.type in (FeatureType.STATE, FeatureType.ENV):
+        if (
+            ft.type is FeatureType.VISUAL
+            and not (is_depth or is_normal)
+            and ft.shape[0] == 3
+            or ft.type in (FeatureType.STATE, FeatureType.ENV)
+        ):
             selected[key] = {"type": ft.type.value, "shape": list(ft.shape)}
     return selected
 

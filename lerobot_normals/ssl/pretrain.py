@@ -34,7 +34,14 @@ from lerobot_normals.progress import emit, loop_line
 from lerobot_normals.ssl.frames import FrameSet
 from lerobot_normals.ssl.methods import SSLMethod, make_ssl_method
 
-__all__ = ["PretrainSettings", "pretrain", "ENCODER_FILE", "CONFIG_FILE", "CHECKPOINT_FILE", "read_encoder_metadata"]
+__all__ = [
+    "PretrainSettings",
+    "pretrain",
+    "ENCODER_FILE",
+    "CONFIG_FILE",
+    "CHECKPOINT_FILE",
+    "read_encoder_metadata",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -68,7 +75,9 @@ class PretrainSettings:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if self.batch_size < 2:
-            raise ValueError(f"batch_size: expected >= 2 (the method's batch norm needs two frames), got {self.batch_size}")
+            raise ValueError(
+                f"batch_size: expected >= 2 (the method's batch norm needs two frames), got {self.batch_size}"
+            )
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps: expected >= 0, got {self.warmup_steps}")
         if not self.lr > 0:
@@ -113,18 +122,25 @@ def _prepare(output_dir: Path, settings: PretrainSettings, resume: bool) -> dict
     """Check ``output_dir`` and return the checkpoint to resume from, if any."""
     config_path = output_dir / CONFIG_FILE
     if (output_dir / ENCODER_FILE).is_file():
-        raise FileExistsError(f"{output_dir / ENCODER_FILE} exists: this pretraining has finished; "
-                              "choose another --output_dir")
+        raise FileExistsError(
+            f"{output_dir / ENCODER_FILE} exists: this pretraining has finished; choose another --output_dir"
+        )
     if output_dir.exists() and any(output_dir.iterdir()):
         if not resume:
-            raise FileExistsError(f"--output_dir={output_dir} exists and is not empty; pass --resume=true to go on "
-                                  "with an interrupted run, or choose another directory")
+            raise FileExistsError(
+                f"--output_dir={output_dir} exists and is not empty; pass --resume=true to go on "
+                "with an interrupted run, or choose another directory"
+            )
         if not config_path.is_file():
-            raise FileNotFoundError(f"--resume=true: {config_path} is missing, so {output_dir} holds no pretraining")
+            raise FileNotFoundError(
+                f"--resume=true: {config_path} is missing, so {output_dir} holds no pretraining"
+            )
         recorded = json.loads(config_path.read_text())
         if recorded != json.loads(json.dumps(asdict(settings))):
-            raise ValueError(f"--resume=true: {output_dir} was started with other settings ({recorded}) than now "
-                             f"({asdict(settings)})")
+            raise ValueError(
+                f"--resume=true: {output_dir} was started with other settings ({recorded}) than now "
+                f"({asdict(settings)})"
+            )
         ckpt = output_dir / CHECKPOINT_FILE
         return torch.load(ckpt, map_location="cpu", weights_only=True) if ckpt.is_file() else None
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -144,16 +160,23 @@ def pretrain(
 ) -> Path:
     """Pretrain ``settings.method`` on ``frames``; return the path of the exported encoder."""
     if frames.modality != settings.modality:
-        raise ValueError(f"frames hold modality {frames.modality!r}, the settings ask for {settings.modality!r}")
+        raise ValueError(
+            f"frames hold modality {frames.modality!r}, the settings ask for {settings.modality!r}"
+        )
     if len(frames) < 2:
         raise ValueError(f"pretraining needs at least 2 frames, got {len(frames)}")
     output_dir = Path(output_dir)
     state = _prepare(output_dir, settings, resume)
     torch.manual_seed(settings.seed)
-    method: SSLMethod = make_ssl_method(settings.method, settings.modality, **settings.method_options).to(device)
-    optimizer = torch.optim.AdamW(method.trainable_parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    method: SSLMethod = make_ssl_method(settings.method, settings.modality, **settings.method_options).to(
+        device
+    )
+    optimizer = torch.optim.AdamW(
+        method.trainable_parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+    )
     scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: _lr_factor(s, settings.warmup_steps, settings.steps))
+        optimizer, lambda s: _lr_factor(s, settings.warmup_steps, settings.steps)
+    )
     generator = torch.Generator().manual_seed(settings.seed)
     step = 0
     if state is not None:
@@ -177,8 +200,10 @@ def pretrain(
         idx = frames.sample(batch_size, method.window, generator)
         loss = method.loss(frames.batch(idx).to(device))
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"{settings.method} loss is {loss.item()} at step {step + 1}; lower --lr "
-                                     f"(now {settings.lr}) or check the input frames")
+            raise FloatingPointError(
+                f"{settings.method} loss is {loss.item()} at step {step + 1}; lower --lr "
+                f"(now {settings.lr}) or check the input frames"
+            )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if clip is not None:
@@ -188,27 +213,46 @@ def pretrain(
         step += 1
         method.after_step(step, settings.steps)
         if step % log_freq == 0 or step == settings.steps:
-            entry = {"step": step, "loss": round(loss.item(), 6), "lr": scheduler.get_last_lr()[0],
-                     "elapsed_s": round(time.time() - t0, 1)}
+            entry = {
+                "step": step,
+                "loss": round(loss.item(), 6),
+                "lr": scheduler.get_last_lr()[0],
+                "elapsed_s": round(time.time() - t0, 1),
+            }
             with open(log_path, "a") as log:
                 log.write(json.dumps(entry) + "\n")
             what = f"pretrain {settings.method} {settings.modality}: step"
             detail = f"loss {entry['loss']:.4f}"
             emit(loop_line(what, step, settings.steps, time.time() - t0, detail, started_at=first_step))
         if step % save_freq == 0 and step < settings.steps:
-            _atomic_save({"method": method.state_dict(), "optimizer": optimizer.state_dict(),
-                          "scheduler": scheduler.state_dict(), "generator": generator.get_state(),
-                          "torch_rng": torch.get_rng_state(),
-                          "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-                          "step": step}, output_dir / CHECKPOINT_FILE)
+            _atomic_save(
+                {
+                    "method": method.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "generator": generator.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                    "step": step,
+                },
+                output_dir / CHECKPOINT_FILE,
+            )
     from safetensors.torch import save_file
 
     encoder_path = output_dir / ENCODER_FILE
     tmp = encoder_path.with_name(encoder_path.name + ".tmp")
-    save_file(method.encoder_state_dict(), str(tmp), metadata={
-        "format": "torchvision resnet18 trunk (no fc)", "method": settings.method, "modality": settings.modality,
-        "in_channels": str(method.in_channels), "steps": str(settings.steps),
-        "input_space": "rgb float [0, 1]; normals float [-1, 1], OpenCV camera frame, invalid 0"})
+    save_file(
+        method.encoder_state_dict(),
+        str(tmp),
+        metadata={
+            "format": "torchvision resnet18 trunk (no fc)",
+            "method": settings.method,
+            "modality": settings.modality,
+            "in_channels": str(method.in_channels),
+            "steps": str(settings.steps),
+            "input_space": "rgb float [0, 1]; normals float [-1, 1], OpenCV camera frame, invalid 0",
+        },
+    )
     os.replace(tmp, encoder_path)
     (output_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
     logger.info("wrote %s (%d steps in %.0f s)", encoder_path, settings.steps, time.time() - t0)

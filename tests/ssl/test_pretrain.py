@@ -137,14 +137,24 @@ def test_cli_writes_an_encoder_the_policy_loads(tmp_path, data_root, modality, f
 
 
 def test_cli_prints_step_loss_elapsed_and_time_left_every_log_freq(tmp_path, data_root, capsys):
-    args = [f"--dataset.root={data_root}", "--modality=normal", f"--output_dir={tmp_path / 'out'}",
-            "--steps=4", "--batch_size=4", "--warmup_steps=1", "--log_freq=2",
-            "--method_options={hidden_dim: 32, projection_dim: 16}"]
+    args = [
+        f"--dataset.root={data_root}",
+        "--modality=normal",
+        f"--output_dir={tmp_path / 'out'}",
+        "--steps=4",
+        "--batch_size=4",
+        "--warmup_steps=1",
+        "--log_freq=2",
+        "--method_options={hidden_dim: 32, projection_dim: 16}",
+    ]
     assert cli.main(args) == 0
-    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("pretrain byol normal: ")]
+    lines = [
+        line for line in capsys.readouterr().out.splitlines() if line.startswith("pretrain byol normal: ")
+    ]
     log = [json.loads(line) for line in (tmp_path / "out" / "log.jsonl").read_text().splitlines()]
     assert [line.split(", elapsed")[0] for line in lines] == [
-        f"pretrain byol normal: step {e['step']}/4 (loss {e['loss']:.4f})" for e in log]
+        f"pretrain byol normal: step {e['step']}/4 (loss {e['loss']:.4f})" for e in log
+    ]
     assert [e["step"] for e in log] == [2, 4]
     assert "about" in lines[0] and lines[0].endswith(" left") and lines[1].endswith("about 0 s left")
 
