@@ -21,7 +21,7 @@ import math
 import mujoco
 import numpy as np
 
-from lerobot_normals.constants import KEY_GREEN_RGB
+from lerobot_normals.constants import KEY_GREEN_RGB, XARM_ACTION_NAMES, XARM_STATE_NAMES
 from lerobot_normals.envs.rendering import CameraRenderer
 from lerobot_normals.envs.xarm_insertion import experts
 from lerobot_normals.envs.xarm_insertion.appearance import AppearanceRandomizer, check_appearance
@@ -46,24 +46,8 @@ from lerobot_normals.geometry.pose import (
 
 __all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES"]
 
-STATE_NAMES: tuple[str, ...] = (
-    "ee_x.pos",
-    "ee_y.pos",
-    "ee_z.pos",
-    "ee_roll.pos",
-    "ee_pitch.pos",
-    "ee_yaw.pos",
-    "gripper.pos",
-)
-ACTION_NAMES: tuple[str, ...] = (
-    "delta_x.pos",
-    "delta_y.pos",
-    "delta_z.pos",
-    "delta_roll.pos",
-    "delta_pitch.pos",
-    "delta_yaw.pos",
-    "gripper.pos",
-)
+STATE_NAMES: tuple[str, ...] = XARM_STATE_NAMES
+ACTION_NAMES: tuple[str, ...] = XARM_ACTION_NAMES
 _IK_TICKS = 20  # IK updates per control period (120 Hz)
 _FINGER_OPEN = 0.0425
 

@@ -13,28 +13,15 @@ from dataclasses import dataclass, field
 from lerobot.cameras import CameraConfig
 from lerobot.robots.config import RobotConfig
 
+from lerobot_normals.constants import XARM_ACTION_NAMES, XARM_EE_POSE_NAMES, XARM_STATE_NAMES
 from lerobot_normals.geometry.pose import STATE_RPY_CENTER
 
-# Feature names shared with the sim suite's datasets: keep them in sync (see envs/xarm_insertion).
-EE_POSE_KEYS: tuple[str, ...] = (
-    "ee_x.pos",
-    "ee_y.pos",
-    "ee_z.pos",
-    "ee_roll.pos",
-    "ee_pitch.pos",
-    "ee_yaw.pos",
-)
-GRIPPER_KEY = "gripper.pos"
-STATE_KEYS: tuple[str, ...] = (*EE_POSE_KEYS, GRIPPER_KEY)
-DELTA_KEYS: tuple[str, ...] = (
-    "delta_x.pos",
-    "delta_y.pos",
-    "delta_z.pos",
-    "delta_roll.pos",
-    "delta_pitch.pos",
-    "delta_yaw.pos",
-)
-ACTION_KEYS: tuple[str, ...] = (*DELTA_KEYS, GRIPPER_KEY)
+# Feature names shared with the sim suite's datasets (one definition, lerobot_normals/constants.py).
+EE_POSE_KEYS: tuple[str, ...] = XARM_EE_POSE_NAMES
+GRIPPER_KEY = XARM_STATE_NAMES[-1]
+STATE_KEYS: tuple[str, ...] = XARM_STATE_NAMES
+DELTA_KEYS: tuple[str, ...] = XARM_ACTION_NAMES[:-1]
+ACTION_KEYS: tuple[str, ...] = XARM_ACTION_NAMES
 WRIST_KEY = "wrist"
 WRIST_DEPTH_KEY = "wrist_depth"
 
