@@ -263,10 +263,6 @@ class Camera:
     def model_class(self) -> type[CameraModel]:
         return CAMERA_MODELS[self.model]
 
-    @property
-    def is_pinhole(self) -> bool:
-        return self.model == "pinhole"
-
     def matrix(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """The 3x3 intrinsics as a tensor."""
         return torch.tensor(self.intrinsics, dtype=dtype)

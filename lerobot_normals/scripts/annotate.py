@@ -178,6 +178,7 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
     from lerobot_normals.transforms import (
         IMAGE_PREFIX,
         NORMAL_IMAGE_SUFFIX,
+        NormalAnnotator,
         camera_names,
         depth_key,
         image_key,
@@ -279,35 +280,31 @@ def plan_annotation(cfg: AnnotateConfig) -> _Plan:
                     f"{w}x{h}; intrinsics must be given at the image resolution"
                 )
 
-    # The camera each frame is estimated with (NormalAnnotator.camera_for's order), recorded with its normals.
+    # The camera each frame is estimated with, resolved by the annotator itself (NormalAnnotator.camera_for:
+    # explicit intrinsics, the recorded camera, a FOV), and recorded with its normals.
     recorded = recorded_cameras(features)
+    resolver = NormalAnnotator(
+        cfg.estimator,
+        cfg.estimator_options,
+        cameras,
+        cfg.intrinsics,
+        cfg.fovy_deg,
+        camera_model=cfg.camera_model,
+        distortion=cfg.distortion,
+        camera_info=recorded,
+    )
     cameras_used: dict[str, Camera | None] = {}
     for cam in cameras:
         h, w = (int(v) for v in features[image_key(cam)]["shape"][:2])
-        if cfg.intrinsics is not None:
-            try:
-                used = Camera(cfg.camera_model, cfg.intrinsics, tuple(cfg.distortion or ()), h, w)
-            except ValueError as err:
-                raise ValueError(f"--intrinsics for camera {cam!r}: {err}") from err
-        elif cam in recorded:
-            used = recorded[cam]
-            try:
-                used.check_image(h, w, what=image_key(cam))
-            except ValueError as err:
-                raise ValueError(f"the camera recorded in the source's info.camera: {err}") from err
-        elif cfg.fovy_deg is not None:
-            from lerobot_normals.normals.geometry import intrinsics_from_fovy
-
-            used = Camera("pinhole", intrinsics_from_fovy(h, w, cfg.fovy_deg).tolist(), (), h, w)
-        else:
-            used = None
+        used = resolver.camera_for(cam, h, w)
+        cameras_used[cam] = None if used is None else used.with_size(h, w)
+        if used is None:
             logger.warning(
                 "camera %r: no intrinsics, no recorded camera and no FOV; assuming a 60 degree pinhole (give "
                 "--intrinsics or --fovy_deg for exact normals)",
                 cam,
             )
-        cameras_used[cam] = used
-        if used is not None:
+        else:
             logger.info(
                 "camera %r: %s camera, intrinsics %s", cam, used.model, [list(r) for r in used.intrinsics]
             )
