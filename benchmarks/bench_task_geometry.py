@@ -1,6 +1,6 @@
 """What the wrist camera sees of each task: is the fixture in view, and how many pixels is its clearance?
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_task_geometry.py [--seeds 20]
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_task_geometry.py [--seeds 20] [--clearance_mm 3]
 
 For the vision regime (issue 18) the image must locate the fixture, so it has to be in view from the
 start pose, and the policy has to resolve the clearance. Per task, over ``--seeds`` resets with the
@@ -13,6 +13,8 @@ with f the fisheye's pixels per radian on its axis and d the camera-to-entrance 
 spread (standard deviation, mean of u and v) of the entrance's pixel at the start, i.e. how much the
 image says about where the fixture is. The start box is defined in the fixture's frame, so the start
 pose follows a varied fixture and the image sees only the start offset's share of it.
+``--clearance_mm`` builds every task with that opening instead (the study's ``--clearance_mm``), so the
+footprint of a widened opening is read the same way.
 """
 
 from __future__ import annotations
@@ -37,13 +39,18 @@ def camera_pose(sim: XArmInsertionSim) -> tuple[np.ndarray, np.ndarray]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument(
+        "--clearance_mm", type=float, default=None, help="opening per side (default: each task's)"
+    )
     args = parser.parse_args()
-    print(f"{args.seeds} resets per task, fixture pose varied; clearance = the task's lateral tolerance")
+    gap = None if args.clearance_mm is None else args.clearance_mm / 1000.0
+    opening = "the tasks' own openings" if gap is None else f"{args.clearance_mm:g} mm per side"
+    print(f"{args.seeds} resets per task, fixture pose varied, {opening}; clearance = the lateral tolerance")
     header = f"{'task':<16}{'px':>4}{'in view':>9}{'off-axis deg':>14}{'fixture px %':>14}"
     print(header + f"{'d start mm':>12}{'clear px start':>16}{'clear px hover':>16}{'entrance px sd':>16}")
     for task in TASK_NAMES:
         for size in (64, 128):
-            with XArmInsertionSim(task, image_size=size, geometry_shift=True) as sim:
+            with XArmInsertionSim(task, image_size=size, geometry_shift=True, clearance=gap) as sim:
                 cam = sim.camera
                 f = cam.intrinsics[0][0]  # pixels per radian on the axis (r = f theta)
                 clearance = sim.task.lateral_tolerance

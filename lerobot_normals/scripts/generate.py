@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import draccus
@@ -45,6 +45,10 @@ class GenerateConfig:
     image_size: int = 128
     render_profile: str = "fast"
     geometry_shift: bool = False
+    # with geometry_shift: each component's magnitude in [lo, hi] x the task's shift range ([0, 1]: all of it)
+    shift_range: list[float] = field(default_factory=lambda: [0.0, 1.0])
+    # gap between the held object and its opening, per side, in mm (None: the task's own)
+    clearance_mm: float | None = None
     distractors: bool = False
     # action noise scale for DART-style demos (0 = clean expert)
     noise_scale: float = 1.0
@@ -71,6 +75,12 @@ class GenerateConfig:
             )
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        from lerobot_normals.envs.xarm_insertion.sim import check_shift_range
+        from lerobot_normals.envs.xarm_insertion.tasks import get_task
+
+        check_shift_range(self.shift_range)
+        if self.clearance_mm is not None:
+            get_task(self.task, self.clearance_mm / 1000.0)
         if not 1 <= self.min_frames <= self.max_frames:
             raise ValueError(f"need 1 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
 
@@ -178,6 +188,8 @@ def generate(cfg: GenerateConfig) -> Path:
         image_size=cfg.image_size,
         render_profile=cfg.render_profile,
         geometry_shift=cfg.geometry_shift,
+        shift_range=tuple(cfg.shift_range),
+        clearance=None if cfg.clearance_mm is None else cfg.clearance_mm / 1000.0,
         distractors=cfg.distractors,
     )
     ds = LeRobotDataset.create(

@@ -48,6 +48,8 @@ class XArmInsertionEnv(gym.Env):
         distractors: bool = False,
         render_mode: str | None = "rgb_array",
         normals: bool = True,
+        clearance_mm: float | None = None,
+        shift_range: tuple[float, float] = (0.0, 1.0),
     ) -> None:
         super().__init__()
         self.sim = XArmInsertionSim(
@@ -57,6 +59,8 @@ class XArmInsertionEnv(gym.Env):
             render_profile=render_profile,
             geometry_shift=geometry_shift,
             distractors=distractors,
+            clearance=None if clearance_mm is None else clearance_mm / 1000.0,
+            shift_range=tuple(shift_range),
         )
         self.render_mode = render_mode
         self.with_normals = normals

@@ -15,7 +15,6 @@ streams of the same seed, so one seed gives the same geometry under every appear
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import mujoco
@@ -44,12 +43,33 @@ from lerobot_normals.geometry.pose import (
     state_rpy,
 )
 
-__all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES"]
+__all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES", "check_shift_range", "MAX_SHIFT_SCALE"]
 
 STATE_NAMES: tuple[str, ...] = XARM_STATE_NAMES
 ACTION_NAMES: tuple[str, ...] = XARM_ACTION_NAMES
 _IK_TICKS = 20  # IK updates per control period (120 Hz)
 _FINGER_OPEN = 0.0425
+
+
+#: how far beyond its task's geometry-shift range a fixture may be drawn (IK reach of the start pose)
+MAX_SHIFT_SCALE = 2.0
+
+
+def check_shift_range(shift_range) -> tuple[float, float]:
+    """``(lo, hi)``: the geometry shift draws each component's magnitude in [lo, hi] x the task's range.
+
+    (0, 1) is the whole range (the default); (1, 1.5) is strictly beyond it, every component at once.
+    """
+    try:
+        lo, hi = (float(v) for v in shift_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"shift_range: expected two numbers (lo, hi), got {shift_range!r}") from None
+    if not 0.0 <= lo <= hi <= MAX_SHIFT_SCALE or hi == 0.0:
+        raise ValueError(
+            f"shift_range: expected 0 <= lo <= hi <= {MAX_SHIFT_SCALE} with hi > 0 (fractions of the task's "
+            f"geometry-shift range), got {shift_range!r}"
+        )
+    return lo, hi
 
 
 class XArmInsertionSim:
@@ -69,8 +89,11 @@ class XArmInsertionSim:
         geometry_shift: bool = False,
         distractors: bool = False,
         fisheye_fov_deg: float = 100.0,
+        clearance: float | None = None,
+        shift_range: tuple[float, float] = (0.0, 1.0),
     ) -> None:
-        self.task: TaskSpec = get_task(task)
+        self.task: TaskSpec = get_task(task, clearance)
+        self.shift_range = check_shift_range(shift_range)
         self.appearance = check_appearance(appearance)
         self.fisheye = EquidistantFisheye(image_size, fov_deg=fisheye_fov_deg)
         self.image_size = self.fisheye.size
@@ -171,9 +194,17 @@ class XArmInsertionSim:
         fix_pos = np.array(t.fixture_pos, dtype=np.float64)
         fix_rot = np.eye(3)
         if self.geometry_shift:
-            fix_pos[:2] += geo_rng.uniform(-t.shift_xy, t.shift_xy, size=2)
-            tilt = geo_rng.uniform(-t.shift_tilt, t.shift_tilt, size=2)
-            fix_rot = rot_z(geo_rng.uniform(-t.shift_yaw, t.shift_yaw)) @ rot_y(tilt[1]) @ rot_x(tilt[0])
+            lo, hi = self.shift_range
+            if (lo, hi) == (0.0, 1.0):  # the whole range: the draws of every study before shift_range
+                fix_pos[:2] += geo_rng.uniform(-t.shift_xy, t.shift_xy, size=2)
+                tilt = geo_rng.uniform(-t.shift_tilt, t.shift_tilt, size=2)
+                yaw = geo_rng.uniform(-t.shift_yaw, t.shift_yaw)
+            else:  # each component's magnitude in [lo, hi] x its range, either sign
+                u = geo_rng.uniform(lo, hi, size=5) * geo_rng.choice((-1.0, 1.0), size=5)
+                fix_pos[:2] += u[:2] * t.shift_xy
+                tilt = u[2:4] * t.shift_tilt
+                yaw = u[4] * t.shift_yaw
+            fix_rot = rot_z(yaw) @ rot_y(tilt[1]) @ rot_x(tilt[0])
         d.mocap_pos[self._fix_mocap] = fix_pos
         d.mocap_quat[self._fix_mocap] = quat_from_matrix(fix_rot)
         world_T_fix = pose_matrix(fix_rot, fix_pos)
@@ -386,5 +417,8 @@ class XArmInsertionSim:
         self.close()
 
     def __del__(self) -> None:  # renderers must be closed before interpreter teardown (EGL)
-        with contextlib.suppress(Exception):
+        # try/except rather than contextlib.suppress: at interpreter exit module globals may already be None
+        try:  # noqa: SIM105
             self.close()
+        except Exception:
+            pass

@@ -51,6 +51,8 @@ class TaskSpec:
     #: ... with the tip within this lateral distance of the opening's axis [m]
     lateral_tolerance: float
     kind: str = "insert"  # "insert" or "swipe"
+    #: gap between the held object and its opening, per side [m] (the task's own unless overridden)
+    clearance: float = 0.0
     #: geometry shift ranges: xy offset [m], yaw [rad], tilt about x/y [rad]
     shift_xy: float = 0.015
     shift_yaw: float = math.radians(15)
@@ -97,9 +99,10 @@ def box_with_holes(
     return out
 
 
-def _plug_in_socket() -> TaskSpec:
+def _plug_in_socket(clearance: float | None = None) -> TaskSpec:
     pin_half, pin_len, pin_dx = 0.002, 0.016, 0.0095
-    hole_half = pin_half + 0.0009  # ~0.9 mm clearance per side (1.8 mm total)
+    c = 0.0009 if clearance is None else clearance  # ~0.9 mm clearance per side (1.8 mm total)
+    hole_half = pin_half + c
     body = Box((0.0, 0.0, pin_len + 0.012), (0.018, 0.008, 0.012), "object")
     pins = tuple(
         Box((sx * pin_dx, 0.0, pin_len / 2), (pin_half, pin_half, pin_len / 2), "metal") for sx in (-1, 1)
@@ -121,17 +124,19 @@ def _plug_in_socket() -> TaskSpec:
         start_yaw=math.radians(10),
         seat_depth=pin_len,
         success_depth=pin_len - 0.003,
-        lateral_tolerance=0.0015,
+        # the pin's centre may sit 0.6 mm beyond the clearance (its tip leans in the hole)
+        lateral_tolerance=0.0015 if clearance is None else c + 0.0006,
         fixture_height=0.03,
+        clearance=c,
     )
 
 
-def _usb_insertion() -> TaskSpec:
+def _usb_insertion(clearance: float | None = None) -> TaskSpec:
     shell_hx, shell_hy, shell_len = 0.006, 0.00225, 0.012  # USB-A shell 12 x 4.5 mm
-    clearance = 0.0005  # per side: 13 x 5.5 mm opening, ~1 mm total
+    c = 0.0005 if clearance is None else clearance  # per side: 13 x 5.5 mm opening, ~1 mm total
     body = Box((0.0, 0.0, shell_len + 0.014), (0.008, 0.004, 0.014), "object")
     shell = Box((0.0, 0.0, shell_len / 2), (shell_hx, shell_hy, shell_len / 2), "metal")
-    port = box_with_holes(0.02, 0.014, 0.03, [(0.0, 0.0, shell_hx + clearance, shell_hy + clearance)], 0.016)
+    port = box_with_holes(0.02, 0.014, 0.03, [(0.0, 0.0, shell_hx + c, shell_hy + c)], 0.016)
     return TaskSpec(
         name="usb_insertion",
         description="Insert the USB plug into the port.",
@@ -146,14 +151,17 @@ def _usb_insertion() -> TaskSpec:
         start_yaw=math.radians(10),
         seat_depth=shell_len,
         success_depth=shell_len - 0.003,
-        lateral_tolerance=0.001,
+        lateral_tolerance=0.001 if clearance is None else c + 0.0005,
         fixture_height=0.03,
+        clearance=c,
     )
 
 
-def _card_swipe() -> TaskSpec:
+def _card_swipe(clearance: float | None = None) -> TaskSpec:
     card_hx, card_hy, card_hz = 0.0428, 0.00038, 0.027  # ISO 7810 ID-1: 85.6 x 54 x 0.76 mm
-    slot_half, slot_depth, reader_hx, reader_hy, reader_h = 0.0015, 0.025, 0.06, 0.02, 0.05
+    # a 3 mm slot: 1.12 mm per side around the 0.76 mm card
+    slot_half = 0.0015 if clearance is None else card_hy + clearance
+    slot_depth, reader_hx, reader_hy, reader_h = 0.025, 0.06, 0.02, 0.05
     card = Box((0.0, 0.0, card_hz), (card_hx, card_hy, card_hz), "object")
     wall_hy = (reader_hy - slot_half) / 2
     reader = [
@@ -183,6 +191,7 @@ def _card_swipe() -> TaskSpec:
         success_depth=0.008,
         lateral_tolerance=slot_half,
         kind="swipe",
+        clearance=slot_half - card_hy,
         shift_tilt=math.radians(5),
         fixture_height=reader_h,
         extra={
@@ -194,14 +203,31 @@ def _card_swipe() -> TaskSpec:
     )
 
 
-TASKS: dict[str, TaskSpec] = {t.name: t for t in (_plug_in_socket(), _usb_insertion(), _card_swipe())}
+_FACTORIES = {"plug_in_socket": _plug_in_socket, "usb_insertion": _usb_insertion, "card_swipe": _card_swipe}
+TASKS: dict[str, TaskSpec] = {name: make() for name, make in _FACTORIES.items()}
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
+#: the widest clearance a task may be built with [m]: the plug's two holes then keep a 5 mm wall between them
+MAX_CLEARANCE = 0.005
 
 
-def get_task(name: str) -> TaskSpec:
+def get_task(name: str, clearance: float | None = None) -> TaskSpec:
+    """The task ``name``; ``clearance`` (per side, metres) widens or narrows its opening.
+
+    With a clearance, the opening is the object's cross-section plus ``clearance`` on every side, and
+    the success test's lateral tolerance keeps the task's own margin beyond the clearance (plug 0.6 mm,
+    USB 0.5 mm, card: the slot's half width); the expert aligns to a quarter of that tolerance before it
+    descends, so it follows. None is the task as designed (0.9 / 0.5 / 1.12 mm per side).
+    """
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks are {list(TASK_NAMES)}")
-    return TASKS[name]
+    if clearance is None:
+        return TASKS[name]
+    if not 0.0 < float(clearance) <= MAX_CLEARANCE:
+        raise ValueError(
+            f"clearance: expected a gap per side in (0, {MAX_CLEARANCE}] metres, got {clearance!r} "
+            f"({name}'s own is {TASKS[name].clearance * 1000:.2f} mm)"
+        )
+    return _FACTORIES[name](float(clearance))
 
 
 def tip_in_fixture(t_fix: np.ndarray, t_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
