@@ -24,7 +24,7 @@ from lerobot.optim import CosineDecayWithWarmupSchedulerConfig
 from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY, NormalEstimator, available_estimators
 from lerobot_normals.optim import FusedAdamWConfig
 
-FUSION_MODES = ("rgb", "normal", "early", "late")
+FUSION_MODES = ("rgb", "normal", "early", "late", "none")
 POOLINGS = ("avg", "spatial_softmax")
 ENCODER_INITS = ("random", "imagenet", "path")
 
@@ -71,7 +71,8 @@ class VisuoNormalConfig(PreTrainedConfig):
     Args:
         fusion: ``rgb`` (RGB only), ``normal`` (normals only), ``early`` (RGB and normals stacked into 6
             channels, one ResNet-18 whose first conv takes 6 channels) or ``late`` (one ResNet-18 per
-            modality, the two 512-d features joined by a 2-layer MLP).
+            modality, the two 512-d features joined by a 2-layer MLP) or ``none`` (no image at all: the
+            robot state alone drives the head, the blind baseline that says how much a task needs vision).
         camera: suffix of ``observation.images.<camera>``. If that key is absent and the dataset has exactly
             one RGB camera, that one is used. Normals are read from ``observation.normal.<camera>`` or,
             for a single camera, ``observation.normal``.
@@ -187,6 +188,11 @@ class VisuoNormalConfig(PreTrainedConfig):
         """Every field's check, each error naming the field and the valid values."""
         if self.fusion not in FUSION_MODES:
             raise ValueError(f"fusion: expected one of {FUSION_MODES}, got {self.fusion!r}")
+        if self.fusion == "none" and not self.use_state:
+            raise ValueError(
+                "fusion='none' is the state-only (blind) policy and needs use_state=true; with neither images "
+                "nor state it would have no input"
+            )
         if self.pooling not in POOLINGS:
             raise ValueError(f"pooling: expected one of {POOLINGS}, got {self.pooling!r}")
         if self.spatial_layer not in (3, 4):
@@ -371,6 +377,10 @@ class VisuoNormalConfig(PreTrainedConfig):
         if self.action_feature is None:
             raise ValueError(
                 f"visuo_normal needs an 'action' output feature; outputs: {sorted(self.output_features)}"
+            )
+        if self.fusion == "none" and self.robot_state_feature is None:
+            raise ValueError(
+                f"visuo_normal fusion='none' (state only) needs an 'observation.state' input; input features: {have}"
             )
         for key in ([self.rgb_key] if self.uses_rgb else []) + (
             [self.normal_key] if self.uses_normals and self.normal_key in self.input_features else []

@@ -203,7 +203,7 @@ class VisuoNormalEncoder(nn.Module):
                 enc.to(memory_format=torch.channels_last)
         self.pools = nn.ModuleList()
         self._map_channels: list[int] = []
-        if self.pooling == "spatial_softmax":
+        if self.pooling == "spatial_softmax" and self.trunks():
             height, width = _image_size(config)
             for trunk in self.trunks():
                 with torch.no_grad():
@@ -235,8 +235,15 @@ class VisuoNormalEncoder(nn.Module):
             return net(x)
         return feature_map(net, x, self.spatial_layer).contiguous()
 
+    @property
+    def has_images(self) -> bool:
+        """False for fusion ``none`` (the state-only policy): no trunk, no visual token."""
+        return self.fusion != "none"
+
     def encode_frozen(self, rgb: Tensor | None, normals: Tensor | None) -> Tensor:
         """(N, 3, H, W) inputs -> (N, raw_dim) ResNet features (concatenated for late fusion)."""
+        if not self.has_images:
+            raise RuntimeError("fusion='none' has no image encoder")
         if self.fusion == "rgb":
             return self._run(self.rgb_encoder, rgb)
         if self.fusion == "normal":

@@ -96,9 +96,12 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 trunk.eval()
 
         d = config.dim_model
-        self.obs_proj = nn.Sequential(nn.LayerNorm(FEATURE_DIM), nn.Linear(FEATURE_DIM, d))
+        has_images = self.encoder.has_images
+        self.obs_proj = (
+            nn.Sequential(nn.LayerNorm(FEATURE_DIM), nn.Linear(FEATURE_DIM, d)) if has_images else None
+        )
         self.state_proj = nn.Linear(config.robot_state_feature.shape[0], d) if config.has_state else None
-        self.tokens_per_step = 2 + int(config.has_state)
+        self.tokens_per_step = 1 + int(has_images) + int(config.has_state)
         self.action_token = nn.Parameter(torch.zeros(1, 1, d))
         self.pos_embed = nn.Parameter(torch.zeros(1, config.n_obs_steps * self.tokens_per_step, d))
         nn.init.normal_(self.action_token, std=0.02)
@@ -225,7 +228,13 @@ class VisuoNormalPolicy(PreTrainedPolicy):
 
     def _cache_active(self) -> bool:
         c = self.config
-        return c.feature_cache and c.freeze_encoder and c.random_shift_pad == 0 and self.feature_cache.enabled
+        return (
+            self.encoder.has_images
+            and c.feature_cache
+            and c.freeze_encoder
+            and c.random_shift_pad == 0
+            and self.feature_cache.enabled
+        )
 
     def _visual_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor | None, Tensor | None, int, int]:
         """Fetch and check the visual inputs; returns (rgb, normals, B, T) with frames flattened to (B*T, 3, H, W)."""
@@ -326,9 +335,10 @@ class VisuoNormalPolicy(PreTrainedPolicy):
         return raw, b, t
 
     def _predict(self, batch: dict[str, Tensor], use_cache: bool) -> Tensor:
-        raw, b, t = self._encode(batch, use_cache)
-        feats = self.obs_proj(self.encoder.fuse(raw))  # (B, T, d)
-        tokens = [feats]
+        tokens = []
+        if self.obs_proj is not None:
+            raw, b, t = self._encode(batch, use_cache)
+            tokens.append(self.obs_proj(self.encoder.fuse(raw)))  # (B, T, d)
         if self.state_proj is not None:
             state = batch.get(OBS_STATE)
             if state is None:
@@ -337,6 +347,8 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 )
             if state.ndim == 2:
                 state = state.unsqueeze(1)
+            if self.obs_proj is None:  # state only: the state gives the batch and the steps
+                b, t = state.shape[:2]
             expected = (b, t, self.state_proj.in_features)
             if tuple(state.shape) != expected:
                 raise ValueError(
