@@ -9,14 +9,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS
+from lerobot_normals.study.grid import CONDITIONS, IMAGE_FUSIONS, TASKS
 
 __all__ = ["PRESETS", "StudyConfig", "DataOptions", "TrainOptions", "EvalOptions"]
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The full study: the paper's grid and more (late and normal-only fusion, every condition, 3 seeds).
     "full": {
-        "grid": {"tasks": list(TASKS), "fusions": list(FUSIONS), "augs": [False, True], "seeds": [0, 1, 2]},
+        "grid": {
+            "tasks": list(TASKS),
+            "fusions": list(IMAGE_FUSIONS),
+            "augs": [False, True],
+            "seeds": [0, 1, 2],
+        },
         "data": {"episodes": 50, "image_size": 128},
         "train": {"steps": 20_000, "batch_size": 32, "log_freq": 200},
         "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 1},
@@ -94,6 +99,9 @@ class TrainOptions:
     # method options: keys naming a method hold that method's own, the others go to every method, e.g.
     # '{byol: {augmentation: {crop_p: 0.0, flip_p: 0.0}}, dynamo: {window: 3}}'
     pretrain_options: dict[str, Any] = field(default_factory=dict)
+    # actions executed from each predicted chunk before the policy looks again (None: the whole chunk,
+    # chunk_size, open loop); fewer closes the visual loop more often at the cost of more policy calls
+    n_action_steps: int | None = None
     # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
     # (a result setting: cells trained with other options are never reused)
     policy_options: dict[str, Any] = field(default_factory=dict)
@@ -129,6 +137,9 @@ class StudyConfig:
     # state alone can tell where it is) or "varied" (drawn from the geometry-shift range in every demo
     # and condition, so the wrist image must)
     placement: str = "nominal"
+    # the task's opening: gap between the held object and its fixture's opening, per side, in mm (None: each
+    # task's own, 0.9 plug / 0.5 USB / 1.12 card); demos and every condition use it
+    clearance_mm: float | None = None
     grid: GridOptions = field(default_factory=GridOptions)
     data: DataOptions = field(default_factory=DataOptions)
     train: TrainOptions = field(default_factory=TrainOptions)
@@ -189,6 +200,19 @@ class StudyConfig:
 
         check_scene(self.scene)
         check_placement(self.placement)
+        if self.clearance_mm is not None:
+            from lerobot_normals.envs.xarm_insertion.tasks import get_task
+
+            for task in self.grid.tasks or ():
+                try:
+                    get_task(task, self.clearance_mm / 1000.0)
+                except ValueError as err:
+                    raise ValueError(f"clearance_mm={self.clearance_mm}: {err}") from err
+        n_act = self.train.n_action_steps
+        if n_act is not None and not 1 <= n_act <= self.train.chunk_size:
+            raise ValueError(
+                f"train.n_action_steps must be in [1, train.chunk_size={self.train.chunk_size}], got {n_act}"
+            )
 
         if self.train.pretrain != "none":
             from lerobot_normals.ssl.methods import SSL_METHODS

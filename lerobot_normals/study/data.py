@@ -21,6 +21,17 @@ __all__ = ["ensure_dataset"]
 logger = logging.getLogger(__name__)
 
 
+def _placement_flags(placement: str) -> list[str]:
+    """``generate`` flags of the demos' fixture placement (the env's default range left implicit)."""
+    train = PLACEMENTS[placement].train
+    if train is None:
+        return ["--geometry_shift=false"]
+    flags = ["--geometry_shift=true"]
+    if train != (0.0, 1.0):
+        flags.append(f"--shift_range=[{train[0]:g},{train[1]:g}]")
+    return flags
+
+
 def ensure_dataset(
     work_dir: str | Path,
     task: str,
@@ -29,9 +40,10 @@ def ensure_dataset(
     image_size: int,
     seed: int = 0,
     placement: str = "nominal",
+    clearance_mm: float | None = None,
 ) -> Path:
     """Return the dataset root for (task, appearance, placement), generating it unless its marker exists."""
-    base = dataset_dir(work_dir, task, appearance, episodes, image_size, placement)
+    base = dataset_dir(work_dir, task, appearance, episodes, image_size, placement, clearance_mm)
     root = base / "dataset"
     if is_done(base):
         made_with = read_marker(base).get("state_convention")
@@ -65,7 +77,8 @@ def ensure_dataset(
         f"--image_size={image_size}",
         f"--seed={seed}",
         "--video=false",
-        f"--geometry_shift={'true' if PLACEMENTS[placement] else 'false'}",
+        *_placement_flags(placement),
+        *([] if clearance_mm is None else [f"--clearance_mm={float(clearance_mm):g}"]),
     )
     wall = run_logged(cmd, base / "generate.log", what=f"generate {task}/{appearance}")
     write_marker(
@@ -78,6 +91,7 @@ def ensure_dataset(
             "image_size": image_size,
             "seed": seed,
             "placement": placement,
+            "clearance_mm": clearance_mm,
             "wall_s": wall,
             "state_convention": STATE_CONVENTION,
             "depth_convention": DEPTH_CONVENTION,

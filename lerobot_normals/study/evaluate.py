@@ -41,6 +41,7 @@ def ensure_evaluated(
     image_size: int,
     batch_size: int = 1,
     episode_length: int | None = None,
+    clearance_mm: float | None = None,
 ) -> dict[str, dict]:
     """Return {condition: result}, evaluating the conditions whose marker is missing."""
     todo = [c for c in conditions if not is_done(cell.eval_dir(work_dir, c))]
@@ -65,6 +66,8 @@ def ensure_evaluated(
         }
         if episode_length is not None:
             env["episode_length"] = int(episode_length)
+        if clearance_mm is not None:
+            env["clearance_mm"] = float(clearance_mm)
         out = cell.eval_dir(work_dir, cond)
         out.mkdir(parents=True, exist_ok=True)
         jobs.append(

@@ -22,9 +22,11 @@ from pathlib import Path
 
 __all__ = [
     "FUSIONS",
+    "IMAGE_FUSIONS",
     "TASKS",
     "SCENES",
     "PLACEMENTS",
+    "Placement",
     "CONDITIONS",
     "Cell",
     "check_scene",
@@ -35,7 +37,10 @@ __all__ = [
     "dataset_dir",
 ]
 
-FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal")
+#: ``none`` is the blind baseline: the robot state alone, no image (``--policy.fusion=none``)
+FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal", "none")
+#: the fusions that see the image
+IMAGE_FUSIONS: tuple[str, ...] = FUSIONS[:4]
 TASKS: tuple[str, ...] = ("plug_in_socket", "usb_insertion", "card_swipe")
 #: evaluation condition -> env options: the training scene, unseen backgrounds/textures, shifted geometry,
 #: and every background surface one flat key green (an uninformative background; the augmented rows
@@ -63,8 +68,29 @@ def check_scene(scene: str) -> str:
     return _check_choice("scene", scene, SCENES)
 
 
-#: fixture placement -> whether demos and every condition draw the fixture pose from the shift range
-PLACEMENTS: dict[str, bool] = {"nominal": False, "varied": True}
+@dataclass(frozen=True)
+class Placement:
+    """Where the fixture stands: in the demos and the training-range conditions, and under the geometry shift.
+
+    Ranges are fractions of the task's geometry-shift range (xy offset, yaw, tilt), as the sim's
+    ``shift_range``: each component's magnitude is drawn in [lo, hi] x its range, either sign.
+    """
+
+    #: the demos' and the non-shift conditions' range; None: the task's nominal pose
+    train: tuple[float, float] | None
+    #: the ``geometry_shift`` condition's range
+    shift: tuple[float, float] = (0.0, 1.0)
+
+
+#: fixture placement -> :class:`Placement`. ``nominal``: the state alone can tell where the fixture is;
+#: ``varied``: drawn from the whole shift range everywhere (the geometry shift is then no shift beyond
+#: training); ``varied_beyond``: the same training range, and a geometry shift strictly beyond it (every
+#: component at 1-1.5x the range's edge)
+PLACEMENTS: dict[str, Placement] = {
+    "nominal": Placement(train=None),
+    "varied": Placement(train=(0.0, 1.0)),
+    "varied_beyond": Placement(train=(0.0, 1.0), shift=(1.0, 1.5)),
+}
 
 
 def check_placement(placement: str) -> str:
@@ -84,8 +110,12 @@ def condition_env_kwargs(
     env = dict(CONDITIONS[condition])
     if env["appearance"] == "train":
         env["appearance"] = SCENES[check_scene(scene)]
-    if PLACEMENTS[check_placement(placement)]:
+    where = PLACEMENTS[check_placement(placement)]
+    shift = where.shift if env["geometry_shift"] else where.train
+    if shift is not None:
         env["geometry_shift"] = True
+        if shift != (0.0, 1.0):  # the env's default range is left implicit (kwargs of earlier studies)
+            env["shift_range"] = list(shift)
     return env
 
 
@@ -152,7 +182,14 @@ def dataset_dir(
     episodes: int,
     image_size: int,
     placement: str = "nominal",
+    clearance_mm: float | None = None,
 ) -> Path:
-    """Datasets are keyed by everything that changes their content, so a changed preset never reuses one."""
-    varied = "" if check_placement(placement) == "nominal" else f"_{placement}"
-    return Path(work_dir) / "data" / f"{task}_{appearance}{varied}_ep{episodes}_px{image_size}"
+    """Datasets are keyed by everything that changes their content, so a changed preset never reuses one.
+
+    ``varied`` and ``varied_beyond`` demos are the same (they differ only in the geometry-shift condition),
+    so they share one key.
+    """
+    train = PLACEMENTS[check_placement(placement)].train
+    varied = "" if train is None else "_varied" if train == (0.0, 1.0) else f"_{placement}"
+    gap = "" if clearance_mm is None else f"_c{float(clearance_mm):g}mm"
+    return Path(work_dir) / "data" / f"{task}_{appearance}{varied}{gap}_ep{episodes}_px{image_size}"

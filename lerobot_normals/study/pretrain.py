@@ -43,6 +43,7 @@ FUSION_ENCODERS: dict[str, tuple[tuple[str, str], ...]] = {
     "normal": (("normal_encoder_path", "normal"),),
     "early": (("rgb_encoder_path", "early"),),
     "late": (("rgb_encoder_path", "rgb"), ("normal_encoder_path", "normal")),
+    "none": (),
 }
 
 

@@ -39,6 +39,10 @@ PLACEMENT_TEXT = {
     "varied": "`varied`: every demo and every condition draws the fixture's pose from the geometry-shift "
     "range (offset, yaw, tilt), so the robot state no longer tells where it is and the wrist image must; "
     "the geometry-shift condition is then the training distribution on other episodes.",
+    "varied_beyond": "`varied_beyond`: every demo and every condition but the geometry shift draws the "
+    "fixture's pose from the geometry-shift range (offset, yaw, tilt), so the robot state no longer tells "
+    "where it is and the wrist image must; the geometry-shift condition draws every component beyond that "
+    "range (1-1.5x its edge, either sign), a pose no demo showed.",
 }
 CONDITION_TITLES = {
     "train": "training scene",
@@ -51,6 +55,7 @@ FUSION_TITLES = {
     "early": "Visuo-Normal BC (early)",
     "late": "Visuo-Normal BC (late)",
     "normal": "Normal-only BC (normal)",
+    "none": "Blind BC, state only (none)",
 }
 
 #: The paper's real-robot successes out of 10: table -> row -> task -> k.
@@ -261,6 +266,22 @@ def _encoder_text(s: dict[str, Any]) -> str:
     return f"{init}{', then' if p else ''} trained end to end (not frozen, unlike the paper)"
 
 
+def _geometry_lines(s: dict[str, Any]) -> list[str]:
+    """The task-geometry and control-loop settings a study changed (nothing for the tasks as designed)."""
+    out = []
+    if s.get("clearance_mm") is not None:
+        out.append(
+            f"- Task opening: {s['clearance_mm']:g} mm of clearance per side between the held object and its "
+            "opening (the tasks as designed: 0.9 plug, 0.5 USB, 1.12 card), success tolerance widened alike."
+        )
+    if s.get("n_action_steps") is not None:
+        out.append(
+            f"- Control: {s['n_action_steps']} of each predicted chunk's {s.get('chunk_size')} actions run "
+            "before the policy looks again."
+        )
+    return out
+
+
 def render_markdown(results: StudyResults) -> str:
     pooled = pool(results.records)
     tasks = _tasks(results.records)
@@ -301,6 +322,7 @@ def render_markdown(results: StudyResults) -> str:
         f"({s.get('episodes')} per task and appearance).",
         f"- Training scene: {SCENE_TEXT.get(s.get('scene', 'randomized'), s.get('scene'))}",
         f"- Fixture placement: {PLACEMENT_TEXT.get(s.get('placement', 'nominal'), s.get('placement'))}",
+        *_geometry_lines(s),
         f"- Policy: `visuo_normal`, {_encoder_text(s)}, transformer action-chunking head "
         f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
         f"trained with LeRobot's `lerobot-train`"

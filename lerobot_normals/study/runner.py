@@ -58,6 +58,8 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "preset": cfg.preset,
         "scene": cfg.scene,
         "placement": cfg.placement,
+        "clearance_mm": cfg.clearance_mm,
+        "n_action_steps": cfg.train.n_action_steps,
         "tasks": list(cfg.grid.tasks),
         "fusions": list(cfg.grid.fusions),
         "augs": list(cfg.grid.augs),
@@ -113,6 +115,8 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
         placement=cfg.placement,
         freeze_encoder=cfg.train.freeze_encoder,
         pretrain=pretrain_settings(cfg.train),
+        n_action_steps=cfg.train.n_action_steps,
+        clearance_mm=cfg.clearance_mm,
     )
     records: list[EvalRecord] = []
     finished: list[Cell] = []
@@ -192,10 +196,7 @@ class _StudyProgress:
         only while some cell still has to train from scratch on it.
         """
         cfg, work, rest = self.cfg, self.work, self.cells[index - 1 :]
-        datasets = {
-            dataset_dir(work, c.task, c.appearance, cfg.data.episodes, cfg.data.image_size, c.placement)
-            for c in rest
-        }
+        datasets = {_data_dir(cfg, work, c) for c in rest}
         encoders = {
             d for c in rest if will_pretrain(c, work, self.settings) for d in _pretrain_dirs(cfg, work, c)
         }
@@ -247,6 +248,19 @@ class _CellProgress:
         self.study.line(self.index, f"{stage} done in {format_duration(took)} ({status})")
 
 
+def _data_dir(cfg: StudyConfig, work: Path, cell: Cell) -> Path:
+    """The directory of the demos ``cell`` trains on."""
+    return dataset_dir(
+        work,
+        cell.task,
+        cell.appearance,
+        cfg.data.episodes,
+        cfg.data.image_size,
+        cell.placement,
+        cfg.clearance_mm,
+    )
+
+
 def _cell_finished(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
     """Trained and evaluated on every condition (reusing it costs nothing)."""
     return is_done(cell.train_dir(work)) and all(is_done(cell.eval_dir(work, c)) for c in cfg.eval.conditions)
@@ -260,8 +274,7 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
     Evaluation counts the rollouts only (LeRobot's ``eval_s``), not loading the policy.
     """
     data_s = train_s = eval_s = 0.0
-    for task, appearance, placement in {(c.task, c.appearance, c.placement) for c in cells}:
-        base = dataset_dir(work, task, appearance, cfg.data.episodes, cfg.data.image_size, placement)
+    for base in {_data_dir(cfg, work, c) for c in cells}:
         data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
     encoders = {d for c in cells for d in _pretrain_dirs(cfg, work, c) if is_done(d)}
     pretrain_s = sum((float(read_marker(d).get("wall_s") or 0.0) for d in encoders), 0.0)
@@ -282,10 +295,7 @@ def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
     """The pretraining directories of ``cell``'s encoders (none without ``--train.pretrain``)."""
     if cfg.train.pretrain == "none":
         return []
-    root = (
-        dataset_dir(work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement)
-        / "dataset"
-    )
+    root = _data_dir(cfg, work, cell) / "dataset"
     return [directory for _, _, directory in cell_encoders(cell, work, root, pretrain_settings(cfg.train))]
 
 
@@ -312,12 +322,15 @@ def _stage(progress: _CellProgress, stage: str, done: bool) -> Iterator[None]:
 def _run_cell(
     cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings, progress: _CellProgress
 ) -> list[EvalRecord]:
-    base = dataset_dir(
-        work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, cell.placement
-    )
-    with _stage(progress, "data", is_done(base)):
+    with _stage(progress, "data", is_done(_data_dir(cfg, work, cell))):
         root = ensure_dataset(
-            work, cell.task, cell.appearance, cfg.data.episodes, cfg.data.image_size, placement=cell.placement
+            work,
+            cell.task,
+            cell.appearance,
+            cfg.data.episodes,
+            cfg.data.image_size,
+            placement=cell.placement,
+            clearance_mm=cfg.clearance_mm,
         )
     if settings.pretrain:
         # before training, so it has its own line; ensure_trained then finds the encoders done
@@ -339,6 +352,7 @@ def _run_cell(
             cfg.data.image_size,
             batch_size=cfg.eval.batch_size,
             episode_length=cfg.eval.episode_length,
+            clearance_mm=cfg.clearance_mm,
         )
     return [
         EvalRecord(

@@ -92,6 +92,10 @@ class TrainSettings:
     # self-supervised pretraining of the cell's encoders before BC (None: the paper's random init), e.g.
     # {"method": "byol", "steps": 1000, "batch_size": 32, "lr": 3e-4, "method_options": {}}
     pretrain: dict | None = None
+    # actions executed from each predicted chunk before the policy looks again (None: the whole chunk)
+    n_action_steps: int | None = None
+    # the task's opening, per side, in mm (None: the task's own); the demos and every evaluation use it
+    clearance_mm: float | None = None
 
     def __post_init__(self) -> None:
         if self.head is None:
@@ -170,7 +174,7 @@ def train_argv(
     not one of the settings a finished cell is checked against. ``encoder_paths`` ({policy path field:
     file}) loads pretrained encoders; without it they are randomly initialised.
     """
-    uses_normals = cell.fusion != "rgb"
+    uses_normals = cell.fusion in ("normal", "early", "late")
     argv = [
         "--policy.type=visuo_normal",
         f"--policy.fusion={cell.fusion}",
@@ -179,7 +183,7 @@ def train_argv(
         *(encoder_flags(encoder_paths) if encoder_paths else ["--policy.encoder_init=random"]),
         f"--policy.freeze_encoder={_flag_value(s.freeze_encoder)}",
         f"--policy.chunk_size={s.chunk_size}",
-        f"--policy.n_action_steps={s.chunk_size}",
+        f"--policy.n_action_steps={s.chunk_size if s.n_action_steps is None else s.n_action_steps}",
         f"--policy.optimizer_lr={s.lr}",
         # augmented batches differ every epoch and a trained encoder changes every step, so cached
         # features would be stale
@@ -212,10 +216,10 @@ def train_argv(
                 f"another --train/--estimator option); the options it takes are any others"
             )
         argv.append(f"--policy.{key}={_flag_value(value)}")
-    if cell.aug and cell.fusion != "normal":
+    if cell.aug and cell.fusion in ("rgb", "early", "late"):
         # the policy's greenscreen_augment step: chroma-keys the green background of training frames.
-        # Normal-only policies see no RGB (the policy refuses greenscreen_p there): their "aug" row differs
-        # from the plain one only by training on the green-screen rendering, whose normals are the same.
+        # Normal-only and blind policies see no RGB (the policy refuses greenscreen_p there): their "aug" row
+        # differs from the plain one only by training on the green-screen rendering.
         argv += [f"--policy.greenscreen_p={s.greenscreen_p}", "--policy.greenscreen_backgrounds=procedural"]
     return argv
 
@@ -259,7 +263,7 @@ def ensure_trained(
             shutil.rmtree(run_dir)
         encoders = ensure_pretrained(cell, work_dir, dataset_root, s) if s.pretrain else None
         argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders)
-    spec = {"argv": argv, "recompute_normals": cell.fusion != "rgb"}
+    spec = {"argv": argv, "recompute_normals": cell.fusion in ("normal", "early", "late")}
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"
     spec_path.write_text(json.dumps(spec, indent=2))

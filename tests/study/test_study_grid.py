@@ -11,6 +11,7 @@ from lerobot_normals.study.evaluate import eval_seed
 from lerobot_normals.study.grid import (
     CONDITIONS,
     FUSIONS,
+    PLACEMENTS,
     TASKS,
     Cell,
     condition_env_kwargs,
@@ -22,7 +23,7 @@ from lerobot_normals.study.grid import (
 
 def test_full_grid_is_the_product() -> None:
     cells = expand_grid(TASKS, FUSIONS, [False, True], [0, 1, 2])
-    assert len(cells) == 3 * 4 * 2 * 3
+    assert len(cells) == 3 * 5 * 2 * 3
     assert len({c.id for c in cells}) == len(cells)
     assert {c.fusion for c in cells} == set(FUSIONS)
     assert {(c.aug, c.appearance) for c in cells} == {(False, "train"), (True, "greenscreen")}
@@ -152,3 +153,30 @@ def test_varied_placement_shifts_the_fixture_in_every_condition_and_keys_its_own
         expand_grid(["plug_in_socket"], ["rgb"], [False], [0], placement="moving")
     with pytest.raises(ValueError, match="unknown placement 'moving'"):
         StudyConfig(preset="quick", placement="moving")
+
+
+def test_varied_beyond_trains_on_the_range_and_shifts_beyond_it() -> None:
+    train = condition_env_kwargs("train", placement="varied_beyond")
+    assert train == condition_env_kwargs("train", placement="varied")  # the same training distribution
+    assert condition_env_kwargs("heldout", placement="varied_beyond")["geometry_shift"] is True
+    shifted = condition_env_kwargs("geometry_shift", placement="varied_beyond")
+    assert shifted == {"appearance": "train", "geometry_shift": True, "shift_range": [1.0, 1.5]}
+    # its demos are varied's: one dataset for both
+    assert dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied_beyond") == dataset_dir(
+        "w", "plug_in_socket", "train", 50, 64, "varied"
+    )
+    assert PLACEMENTS["varied_beyond"].train == PLACEMENTS["varied"].train
+
+
+def test_clearance_keys_its_data_and_is_checked_against_every_task() -> None:
+    wide = dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied", clearance_mm=3.0)
+    assert wide.name == "plug_in_socket_train_varied_c3mm_ep50_px64"
+    assert dataset_dir("w", "plug_in_socket", "train", 50, 64, clearance_mm=2.5).name.endswith(
+        "_c2.5mm_ep50_px64"
+    )
+    cfg = StudyConfig(preset="quick", clearance_mm=3.0, train=TrainOptions(n_action_steps=5))
+    assert cfg.clearance_mm == 3.0 and cfg.train.n_action_steps == 5
+    with pytest.raises(ValueError, match=r"clearance_mm=9.0: clearance: expected a gap per side"):
+        StudyConfig(preset="quick", clearance_mm=9.0)
+    with pytest.raises(ValueError, match=r"n_action_steps must be in \[1, train.chunk_size=10\], got 11"):
+        StudyConfig(preset="quick", train=TrainOptions(n_action_steps=11))

@@ -127,6 +127,24 @@ def test_train_flags_per_cell(tmp_path) -> None:
     )
 
 
+def test_blind_cells_get_no_image_flags_and_n_action_steps_is_passed(tmp_path) -> None:
+    s = TrainSettings(steps=5, batch_size=2, image_size=64, n_action_steps=3)
+    blind_aug = train_argv(Cell("plug_in_socket", "none", True, 0), tmp_path, tmp_path / "o", s)
+    assert "--policy.fusion=none" in blind_aug
+    assert not any("normal_estimator" in a or "greenscreen" in a for a in blind_aug)
+    assert "--policy.n_action_steps=3" in blind_aug and "--policy.chunk_size=10" in blind_aug
+    default = train_argv(
+        Cell("plug_in_socket", "rgb", False, 0), tmp_path, tmp_path / "o", TrainSettings(5, 2)
+    )
+    assert "--policy.n_action_steps=10" in default  # the whole chunk, as every earlier study
+    # a cell trained before the options existed matches settings that leave them unset
+    recorded = {
+        k: v for k, v in asdict(TrainSettings(5, 2)).items() if k not in ("n_action_steps", "clearance_mm")
+    }
+    assert TrainSettings(5, 2).matches(recorded)
+    assert not TrainSettings(5, 2, clearance_mm=3.0).matches(recorded)
+
+
 def test_policy_options_become_lerobot_train_flags_and_the_study_s_own_flags_are_refused(tmp_path) -> None:
     s = TrainSettings(
         steps=5,
