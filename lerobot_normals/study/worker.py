@@ -19,6 +19,9 @@ offers yet:
   0.1-0.2 degrees.)
   (Spec files written before the rename call it ``normals_from_depth``; both are read.)
 
+Training also applies :func:`lerobot_normals.lerobot_patches.fast_delta_queries` (the action chunk's
+rows are read without decoding their images: the same samples, about 5x faster dataloading).
+
 Evaluation uses LeRobot's eval loop (``lerobot_eval.eval_policy_all``) on the ``xarm_insertion``
 env with the checkpoint's saved processors; only the depth unit of the live estimator is switched to
 metres (the env's unit; LeRobot datasets read depth in millimetres).
@@ -61,6 +64,9 @@ def run_train(spec: dict[str, Any]) -> None:
     _patch_processor_factory(
         lerobot_train, bool(spec.get("recompute_normals", spec.get("normals_from_depth")))
     )
+    from lerobot_normals.lerobot_patches import fast_delta_queries
+
+    fast_delta_queries()  # speed only: the same samples, without decoding the chunk's images
     sys.argv = ["lerobot-train", *spec["argv"]]
     lerobot_train.main()
 
