@@ -10,6 +10,13 @@ datasets (RGB, depth, normal images; measured 2026-12-17 on the shared 2-core VM
 (tests/test_lerobot_patches.py). Dataloading, not the network, bounds a frozen-encoder training step on
 a CPU, so this is most of a study cell's training time.
 
+How: :class:`FastQueryDatasetReader` subclasses LeRobot's reader with that one method, and the patch
+points the name ``LeRobotDataset`` constructs its reader from (``lerobot.datasets.lerobot_dataset.
+DatasetReader``) at it. A subclass rather than a method swapped on LeRobot's class, because
+``lerobot-train``'s DataLoader workers are *spawned*: they unpickle the dataset in a fresh interpreter,
+where a swapped method would be gone, while the reader's class is pickled by name and imported there
+with its method.
+
 Why a patch and not a flag: LeRobot offers no hook for it, and ``lerobot-train`` builds the dataset
 itself. Why opt-in: importing the plugin (which every LeRobot CLI does) must not change LeRobot. The
 study's training worker applies it; a user's own script calls :func:`fast_delta_queries` before
@@ -22,32 +29,21 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-__all__ = ["fast_delta_queries"]
+import torch
+from lerobot.datasets import lerobot_dataset
+from lerobot.datasets.dataset_reader import DatasetReader
+
+__all__ = ["FastQueryDatasetReader", "fast_delta_queries"]
 
 logger = logging.getLogger(__name__)
 
-_PATCHED = "_lerobot_normals_fast_delta_queries"
 
+class FastQueryDatasetReader(DatasetReader):
+    """LeRobot's reader, with delta-timestamp queries on column-only views (the same values)."""
 
-def fast_delta_queries() -> bool:
-    """Make delta-timestamp queries decode only the queried column; idempotent. Returns whether it is on."""
-    import torch
-
-    try:
-        from lerobot.datasets.dataset_reader import DatasetReader
-    except ImportError:  # another LeRobot layout: nothing to patch
-        logger.warning("fast_delta_queries: lerobot.datasets.dataset_reader not found; left as it is")
-        return False
-    original = getattr(DatasetReader, "_query_hf_dataset", None)
-    if original is None:
-        logger.warning("fast_delta_queries: DatasetReader._query_hf_dataset not found; left as it is")
-        return False
-    if getattr(original, _PATCHED, False):
-        return True
-
-    def _query_hf_dataset(self: Any, query_indices: dict[str, list[int]]) -> dict:
+    def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
         """LeRobot's query (video keys skipped, relative indices mapped), on column-only views."""
-        views = self.__dict__.setdefault("_lerobot_normals_column_views", {})
+        views: dict[str, Any] = self.__dict__.setdefault("_lerobot_normals_column_views", {})
         result: dict = {}
         for key, q_idx in query_indices.items():
             if key in self._meta.video_keys:
@@ -63,7 +59,16 @@ def fast_delta_queries() -> bool:
             result[key] = torch.stack(view[1][rel][key])
         return result
 
-    setattr(_query_hf_dataset, _PATCHED, True)
-    _query_hf_dataset.__wrapped__ = original
-    DatasetReader._query_hf_dataset = _query_hf_dataset
+
+def fast_delta_queries() -> bool:
+    """Make ``LeRobotDataset`` build :class:`FastQueryDatasetReader` readers; idempotent. Returns whether on."""
+    if lerobot_dataset.DatasetReader is FastQueryDatasetReader:
+        return True
+    if not callable(getattr(lerobot_dataset.DatasetReader, "_query_hf_dataset", None)):
+        logger.warning("fast_delta_queries: LeRobot's DatasetReader has no _query_hf_dataset; left as it is")
+        return False
+    if lerobot_dataset.DatasetReader is not DatasetReader:
+        logger.warning("fast_delta_queries: LeRobotDataset's reader is already replaced; left as it is")
+        return False
+    lerobot_dataset.DatasetReader = FastQueryDatasetReader
     return True

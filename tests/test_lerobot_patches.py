@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 import torch
+from lerobot.datasets import lerobot_dataset
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -63,14 +66,15 @@ def _items(root, episodes=None) -> list[dict]:
 
 @pytest.fixture
 def unpatched(monkeypatch):
-    """Undo the patch after the test (it patches the class for the whole process)."""
-    monkeypatch.setattr(DatasetReader, "_query_hf_dataset", DatasetReader._query_hf_dataset)
+    """LeRobot's own reader during the test, whatever an earlier test did (the patch is process-wide)."""
+    monkeypatch.setattr(lerobot_dataset, "DatasetReader", DatasetReader)
 
 
 @pytest.mark.parametrize("episodes", [None, [0, 2]])
 def test_the_patched_reader_returns_exactly_lerobot_s_samples(root, unpatched, episodes) -> None:
     original = _items(root, episodes)
     assert lerobot_patches.fast_delta_queries() is True
+    assert lerobot_dataset.DatasetReader is lerobot_patches.FastQueryDatasetReader
     assert lerobot_patches.fast_delta_queries() is True  # idempotent
     patched = _items(root, episodes)
     assert len(original) == len(patched) == (21 if episodes is None else 16)
@@ -102,7 +106,21 @@ def test_the_patched_query_decodes_no_image(root, unpatched, monkeypatch) -> Non
     assert len(decoded) == 2
 
 
+def test_the_reader_survives_pickling_as_spawned_dataloader_workers_receive_it(root, unpatched) -> None:
+    """lerobot-train's DataLoader workers are spawned: they get the dataset pickled, its reader by class name."""
+    lerobot_patches.fast_delta_queries()
+    ds = LeRobotDataset("test/patches", root=root, delta_timestamps={"action": [k / FPS for k in range(4)]})
+    ds[0]
+    clone = pickle.loads(pickle.dumps(ds))
+    assert type(clone.reader) is lerobot_patches.FastQueryDatasetReader
+    assert torch.equal(clone[5]["action"], ds[5]["action"])
+
+
 def test_a_reader_without_the_method_is_left_alone(monkeypatch, caplog) -> None:
-    monkeypatch.delattr(DatasetReader, "_query_hf_dataset")
+    class Other:  # a LeRobot whose reader has another layout
+        pass
+
+    monkeypatch.setattr(lerobot_dataset, "DatasetReader", Other)
     assert lerobot_patches.fast_delta_queries() is False
-    assert "not found" in caplog.text
+    assert lerobot_dataset.DatasetReader is Other
+    assert "no _query_hf_dataset" in caplog.text

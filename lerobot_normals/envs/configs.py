@@ -21,7 +21,7 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
 from lerobot_normals.envs.xarm_insertion.fisheye import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
 from lerobot_normals.envs.xarm_insertion.gym_env import DEFAULT_EPISODE_STEPS, GYM_IDS, register_gym_envs
-from lerobot_normals.envs.xarm_insertion.sim import check_shift_range
+from lerobot_normals.envs.xarm_insertion.sim import check_shift_range, check_start_frame
 from lerobot_normals.envs.xarm_insertion.tasks import get_task
 
 __all__ = ["XArmInsertionEnvConfig", "WristDepthToImageStep"]
@@ -79,6 +79,9 @@ class XArmInsertionEnvConfig(EnvConfig):
     # the geometry shift draws each component's magnitude in [lo, hi] x the task's shift range: [0, 1] is
     # the whole range, [1, 1.5] strictly beyond it (every component at once)
     shift_range: list[float] = field(default_factory=lambda: [0.0, 1.0])
+    # the start box's frame: "fixture" (follows a shifted fixture, so the start state tells where it is) or
+    # "nominal" (the nominal fixture's frame: only the image can tell a shift)
+    start_frame: str = "fixture"
     # gap between the held object and its opening, per side, in mm (None: the task's own, 0.9 / 0.5 / 1.12)
     clearance_mm: float | None = None
     distractors: bool = False
@@ -113,6 +116,7 @@ class XArmInsertionEnvConfig(EnvConfig):
                 f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']"
             )
         check_shift_range(self.shift_range)
+        check_start_frame(self.start_frame)
         if self.clearance_mm is not None:
             get_task(self.task, self.clearance_mm / 1000.0)  # refuses a clearance out of range, naming it
         if self.fps != 6:
@@ -147,6 +151,7 @@ class XArmInsertionEnvConfig(EnvConfig):
             "render_profile": self.render_profile,
             "geometry_shift": self.geometry_shift,
             "shift_range": list(self.shift_range),
+            "start_frame": self.start_frame,
             "clearance_mm": self.clearance_mm,
             "distractors": self.distractors,
             "render_mode": self.render_mode,

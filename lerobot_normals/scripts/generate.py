@@ -47,6 +47,8 @@ class GenerateConfig:
     geometry_shift: bool = False
     # with geometry_shift: each component's magnitude in [lo, hi] x the task's shift range ([0, 1]: all of it)
     shift_range: list[float] = field(default_factory=lambda: [0.0, 1.0])
+    # the start box's frame: "fixture" (follows a shifted fixture) or "nominal" (says nothing of a shift)
+    start_frame: str = "fixture"
     # gap between the held object and its opening, per side, in mm (None: the task's own)
     clearance_mm: float | None = None
     distractors: bool = False
@@ -75,10 +77,11 @@ class GenerateConfig:
             )
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        from lerobot_normals.envs.xarm_insertion.sim import check_shift_range
+        from lerobot_normals.envs.xarm_insertion.sim import check_shift_range, check_start_frame
         from lerobot_normals.envs.xarm_insertion.tasks import get_task
 
         check_shift_range(self.shift_range)
+        check_start_frame(self.start_frame)
         if self.clearance_mm is not None:
             get_task(self.task, self.clearance_mm / 1000.0)
         if not 1 <= self.min_frames <= self.max_frames:
@@ -189,6 +192,7 @@ def generate(cfg: GenerateConfig) -> Path:
         render_profile=cfg.render_profile,
         geometry_shift=cfg.geometry_shift,
         shift_range=tuple(cfg.shift_range),
+        start_frame=cfg.start_frame,
         clearance=None if cfg.clearance_mm is None else cfg.clearance_mm / 1000.0,
         distractors=cfg.distractors,
     )

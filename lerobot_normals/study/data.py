@@ -23,12 +23,12 @@ logger = logging.getLogger(__name__)
 
 def _placement_flags(placement: str) -> list[str]:
     """``generate`` flags of the demos' fixture placement (the env's default range left implicit)."""
-    train = PLACEMENTS[placement].train
-    if train is None:
-        return ["--geometry_shift=false"]
-    flags = ["--geometry_shift=true"]
-    if train != (0.0, 1.0):
-        flags.append(f"--shift_range=[{train[0]:g},{train[1]:g}]")
+    where = PLACEMENTS[placement]
+    flags = [f"--geometry_shift={'false' if where.train is None else 'true'}"]
+    if where.train is not None and where.train != (0.0, 1.0):
+        flags.append(f"--shift_range=[{where.train[0]:g},{where.train[1]:g}]")
+    if where.start != "fixture":
+        flags.append(f"--start_frame={where.start}")
     return flags
 
 

@@ -80,16 +80,21 @@ class Placement:
     train: tuple[float, float] | None
     #: the ``geometry_shift`` condition's range
     shift: tuple[float, float] = (0.0, 1.0)
+    #: the start box's frame (the sim's ``start_frame``): ``fixture`` follows a shifted fixture, so the
+    #: start state tells where it is; ``nominal`` says nothing of the shift
+    start: str = "fixture"
 
 
 #: fixture placement -> :class:`Placement`. ``nominal``: the state alone can tell where the fixture is;
-#: ``varied``: drawn from the whole shift range everywhere (the geometry shift is then no shift beyond
-#: training); ``varied_beyond``: the same training range, and a geometry shift strictly beyond it (every
-#: component at 1-1.5x the range's edge)
+#: ``varied``: drawn from the whole shift range everywhere, the start box following it (the geometry
+#: shift is then no shift beyond training); ``varied_beyond``: the same range, the start box fixed in the
+#: nominal fixture's frame (the start state tells nothing of the shift: measured, a blind policy
+#: reached 26% with the start following the fixture at 3 mm clearance), and a geometry shift strictly
+#: beyond the range (every component at 1-1.5x its edge)
 PLACEMENTS: dict[str, Placement] = {
     "nominal": Placement(train=None),
     "varied": Placement(train=(0.0, 1.0)),
-    "varied_beyond": Placement(train=(0.0, 1.0), shift=(1.0, 1.5)),
+    "varied_beyond": Placement(train=(0.0, 1.0), shift=(1.0, 1.5), start="nominal"),
 }
 
 
@@ -116,6 +121,8 @@ def condition_env_kwargs(
         env["geometry_shift"] = True
         if shift != (0.0, 1.0):  # the env's default range is left implicit (kwargs of earlier studies)
             env["shift_range"] = list(shift)
+    if where.start != "fixture":
+        env["start_frame"] = where.start
     return env
 
 
@@ -186,10 +193,14 @@ def dataset_dir(
 ) -> Path:
     """Datasets are keyed by everything that changes their content, so a changed preset never reuses one.
 
-    ``varied`` and ``varied_beyond`` demos are the same (they differ only in the geometry-shift condition),
-    so they share one key.
+    Placements with the same demos share a key (``varied`` keeps its name of earlier studies).
     """
-    train = PLACEMENTS[check_placement(placement)].train
-    varied = "" if train is None else "_varied" if train == (0.0, 1.0) else f"_{placement}"
+    where = PLACEMENTS[check_placement(placement)]
+    if where.train is None:
+        varied = ""
+    elif where.train == (0.0, 1.0) and where.start == "fixture":
+        varied = "_varied"
+    else:
+        varied = f"_{placement}"
     gap = "" if clearance_mm is None else f"_c{float(clearance_mm):g}mm"
     return Path(work_dir) / "data" / f"{task}_{appearance}{varied}{gap}_ep{episodes}_px{image_size}"

@@ -40,9 +40,10 @@ PLACEMENT_TEXT = {
     "range (offset, yaw, tilt), so the robot state no longer tells where it is and the wrist image must; "
     "the geometry-shift condition is then the training distribution on other episodes.",
     "varied_beyond": "`varied_beyond`: every demo and every condition but the geometry shift draws the "
-    "fixture's pose from the geometry-shift range (offset, yaw, tilt), so the robot state no longer tells "
-    "where it is and the wrist image must; the geometry-shift condition draws every component beyond that "
-    "range (1-1.5x its edge, either sign), a pose no demo showed.",
+    "fixture's pose from the geometry-shift range (offset, yaw, tilt) and the start pose from the task's "
+    "start box around the fixture's *nominal* pose, so neither the robot state nor the start pose tells "
+    "where the fixture is and the wrist image must; the geometry-shift condition draws every component "
+    "beyond that range (1-1.5x its edge, either sign), a pose no demo showed.",
 }
 CONDITION_TITLES = {
     "train": "training scene",

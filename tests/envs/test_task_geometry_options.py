@@ -137,3 +137,30 @@ def test_the_default_range_draws_what_earlier_studies_drew() -> None:
         assert np.allclose(a.fixture_pose[:2, 3], np.array(t.fixture_pos[:2]) + dxy, atol=1e-12)
         # the sim builds Rz(yaw) Ry Rx, whose yaw matrix_to_rpy recovers to ~1e-15 rad
         assert abs(matrix_to_rpy(rot_z(yaw))[2] - matrix_to_rpy(a.fixture_pose[:3, :3])[2]) < 1e-9
+
+
+def test_a_nominal_start_frame_says_nothing_of_the_shift() -> None:
+    """start_frame='nominal': the start tip lies in the task's start box around the *nominal* fixture pose."""
+    t = get_task("plug_in_socket")
+    nominal = np.eye(4)
+    nominal[:3, 3] = t.fixture_pos
+    follows, fixed = [], []
+    with (
+        XArmInsertionSim("plug_in_socket", image_size=32, geometry_shift=True) as a,
+        XArmInsertionSim("plug_in_socket", image_size=32, geometry_shift=True, start_frame="nominal") as b,
+    ):
+        for seed in range(6):
+            a.reset(seed=seed)
+            b.reset(seed=seed)
+            assert np.array_equal(a.fixture_pose, b.fixture_pose)  # the same fixture draw
+            follows.append(np.linalg.inv(a.fixture_pose) @ a.object_pose)
+            fixed.append(np.linalg.inv(nominal) @ b.object_pose)
+    lo, hi = np.array(t.start_low), np.array(t.start_high)
+    # the object settles by at most ~0.1 mm in mj_forward's weld; 1 mm covers it
+    for rel in fixed:
+        assert (rel[:3, 3] >= lo - 1e-3).all() and (rel[:3, 3] <= hi + 1e-3).all()
+    # the start tip relative to the nominal pose is the same draw as relative to the fixture before
+    for f, n in zip(follows, fixed, strict=True):
+        assert np.allclose(f[:3, 3], n[:3, 3], atol=1e-3)
+    with pytest.raises(ValueError, match=r"start_frame: expected one of \['fixture', 'nominal'\]"):
+        XArmInsertionSim("plug_in_socket", image_size=32, start_frame="world")

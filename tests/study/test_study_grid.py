@@ -157,13 +157,20 @@ def test_varied_placement_shifts_the_fixture_in_every_condition_and_keys_its_own
 
 def test_varied_beyond_trains_on_the_range_and_shifts_beyond_it() -> None:
     train = condition_env_kwargs("train", placement="varied_beyond")
-    assert train == condition_env_kwargs("train", placement="varied")  # the same training distribution
+    # the same fixture range as varied, but the start box no longer follows the fixture
+    assert train == {**condition_env_kwargs("train", placement="varied"), "start_frame": "nominal"}
     assert condition_env_kwargs("heldout", placement="varied_beyond")["geometry_shift"] is True
     shifted = condition_env_kwargs("geometry_shift", placement="varied_beyond")
-    assert shifted == {"appearance": "train", "geometry_shift": True, "shift_range": [1.0, 1.5]}
-    # its demos are varied's: one dataset for both
-    assert dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied_beyond") == dataset_dir(
-        "w", "plug_in_socket", "train", 50, 64, "varied"
+    assert shifted == {
+        "appearance": "train",
+        "geometry_shift": True,
+        "shift_range": [1.0, 1.5],
+        "start_frame": "nominal",
+    }
+    # other demos, so another dataset
+    assert (
+        dataset_dir("w", "plug_in_socket", "train", 50, 64, "varied_beyond").name
+        == "plug_in_socket_train_varied_beyond_ep50_px64"
     )
     assert PLACEMENTS["varied_beyond"].train == PLACEMENTS["varied"].train
 

@@ -50,6 +50,7 @@ class XArmInsertionEnv(gym.Env):
         normals: bool = True,
         clearance_mm: float | None = None,
         shift_range: tuple[float, float] = (0.0, 1.0),
+        start_frame: str = "fixture",
     ) -> None:
         super().__init__()
         self.sim = XArmInsertionSim(
@@ -61,6 +62,7 @@ class XArmInsertionEnv(gym.Env):
             distractors=distractors,
             clearance=None if clearance_mm is None else clearance_mm / 1000.0,
             shift_range=tuple(shift_range),
+            start_frame=start_frame,
         )
         self.render_mode = render_mode
         self.with_normals = normals

@@ -43,7 +43,15 @@ from lerobot_normals.geometry.pose import (
     state_rpy,
 )
 
-__all__ = ["XArmInsertionSim", "STATE_NAMES", "ACTION_NAMES", "check_shift_range", "MAX_SHIFT_SCALE"]
+__all__ = [
+    "XArmInsertionSim",
+    "STATE_NAMES",
+    "ACTION_NAMES",
+    "check_shift_range",
+    "check_start_frame",
+    "MAX_SHIFT_SCALE",
+    "START_FRAMES",
+]
 
 STATE_NAMES: tuple[str, ...] = XARM_STATE_NAMES
 ACTION_NAMES: tuple[str, ...] = XARM_ACTION_NAMES
@@ -53,6 +61,20 @@ _FINGER_OPEN = 0.0425
 
 #: how far beyond its task's geometry-shift range a fixture may be drawn (IK reach of the start pose)
 MAX_SHIFT_SCALE = 2.0
+
+
+#: where a task's start box is defined: ``fixture``, in the (possibly shifted) fixture's frame, so the
+#: start pose follows the fixture and the robot state at the start tells where it is; ``nominal``, in
+#: the frame of the fixture's nominal pose, so the start pose says nothing of a shift and only the
+#: image can (the fixture stays in view: a start 30 mm off plus a 22 mm shift is 28 degrees off-axis
+#: at the start height, inside the 100-degree fisheye)
+START_FRAMES: tuple[str, ...] = ("fixture", "nominal")
+
+
+def check_start_frame(start_frame: str) -> str:
+    if start_frame not in START_FRAMES:
+        raise ValueError(f"start_frame: expected one of {list(START_FRAMES)}, got {start_frame!r}")
+    return start_frame
 
 
 def check_shift_range(shift_range) -> tuple[float, float]:
@@ -91,9 +113,11 @@ class XArmInsertionSim:
         fisheye_fov_deg: float = 100.0,
         clearance: float | None = None,
         shift_range: tuple[float, float] = (0.0, 1.0),
+        start_frame: str = "fixture",
     ) -> None:
         self.task: TaskSpec = get_task(task, clearance)
         self.shift_range = check_shift_range(shift_range)
+        self.start_frame = check_start_frame(start_frame)
         self.appearance = check_appearance(appearance)
         self.fisheye = EquidistantFisheye(image_size, fov_deg=fisheye_fov_deg)
         self.image_size = self.fisheye.size
@@ -218,10 +242,15 @@ class XArmInsertionSim:
                 d.mocap_quat[mid] = quat_from_matrix(rot_z(geo_rng.uniform(0, math.pi)))
             else:
                 d.mocap_pos[mid] = (0.0, 0.0, -3.0)
-        # start pose of the object tip in the fixture frame
+        # start pose of the object tip in the fixture frame (or the nominal fixture's: see START_FRAMES)
         tip = geo_rng.uniform(t.start_low, t.start_high)
         yaw = geo_rng.uniform(-t.start_yaw, t.start_yaw)
-        world_T_obj = world_T_fix @ pose_matrix(rot_z(yaw), tip)
+        world_T_start = (
+            world_T_fix
+            if self.start_frame == "fixture"
+            else pose_matrix(np.eye(3), np.array(t.fixture_pos, dtype=np.float64))
+        )
+        world_T_obj = world_T_start @ pose_matrix(rot_z(yaw), tip)
         world_T_tool = world_T_obj @ np.linalg.inv(self.tool_T_obj)
         q, err = self.ik.solve(np.array(HOME_QPOS), world_T_tool[:3, 3], world_T_tool[:3, :3], iters=400)
         if err > 1e-3:
