@@ -2,9 +2,9 @@
 
 ``KEY_GREEN_RGB``, broadcast chroma green in 8-bit RGB: the simulator's ``greenscreen`` appearance
 paints every background surface with it (``envs/xarm_insertion/appearance.py``), the green-screen test
-scene too (``augment/scene.py``), and the chroma keyer, the green-screen processor step and
-``lerobot-normals augment`` key it by default. One definition, so the colour that is painted and the
-colour that is looked for cannot drift apart. ``tests/test_layering.py`` checks this module imports
+scene too (``augment/scene.py``); the chroma keyer looks for the screen near its hue (its default
+``nominal_rgb``, and the fixed key of ``ChromaKeyConfig.studio()``). One definition, so the colour that
+is painted and the colour that is looked for cannot drift apart. ``tests/test_layering.py`` checks this module imports
 nothing.
 
 The xArm's feature names (``XARM_STATE_NAMES``, ``XARM_ACTION_NAMES``): the simulator's datasets and the

@@ -1,11 +1,14 @@
 """Green-screen background augmentation: the RGB background is replaced, normals and depth are not.
 
-- :mod:`.keying`: chroma keyer (CbCr distance, soft tolerances, morphology, feather, spill clamp).
+- :mod:`.keying`: chroma keyer (default: key estimated per frame, luminance-normalised CbCr distance,
+  for real unevenly lit screens; ``ChromaKeyConfig.studio()``: the fixed-key keyer; soft tolerances,
+  morphology, feather, spill clamp).
 - :mod:`.backgrounds`: registry of background sources (procedural textures, a folder of images).
 - :mod:`.compose`: mask sources (``chroma``, ``given``) and :class:`GreenScreenAugmenter`.
 - :mod:`.processor`: the ``greenscreen_augment`` ProcessorStep (training only) and the
   ``GreenScreen`` dataset image transform.
 - :mod:`.scene`: a MuJoCo green-screen scene with a known background mask (tests, figure, benchmark).
+- :mod:`.realscreen`: procedural frames of a physical screen with a known mask (tests, benchmark).
 
 Importing this package does not import MuJoCo or LeRobot; the submodules that need them do.
 """

@@ -1,18 +1,58 @@
 """Chroma keying: a soft background matte from the distance to the key colour in the CbCr plane.
 
-Why CbCr: chroma separates the screen's hue from its brightness, so uneven lighting on the screen
-moves pixels less than in RGB (GreenAug uses the same rule). Two tolerances turn the distance into
-a soft alpha: fully background below ``tol_inner``, fully foreground above ``tol_outer``, linear in
-between. A light opening+closing removes speckles and pinholes, a small Gaussian feathers the matte,
-and green spill (the screen's light bleeding into object edges) is clamped in a band around it.
+Default (``chroma="normalized"``, ``key_rgb=None``): the screen of a lab, unevenly lit. Two things
+break a fixed key with an absolute CbCr distance (the default before issue 22, still there as
+``ChromaKeyConfig.studio()``) on such a screen: CbCr is linear in RGB, so where the light on the
+screen halves, its chroma halves too and the shadowed screen leaves the tolerance; and real paints
+and cloths are not broadcast green ((40, 151, 86) is 32 CbCr units from (0, 177, 64) at full light,
+58 at half light, against tolerances of 30/48). Measured on 24 procedural frames of a physical screen
+(:mod:`.realscreen`: gradients to 45-60 % light, arm shadows, six greens, noise, blur, JPEG), the
+fixed key's mean background IoU is 0.203 and 7 frames are "no key colour"; the default's is 0.973,
+min 0.953 (on 240 such frames: 0.974, min 0.939), and it keeps the sim renders' 0.996
+(``benchmarks/bench_greenscreen.py``).
+
+So the default keys in *luminance-normalised* chroma, n = (Cb, Cr) / max(Y, ``y_floor``), which a
+change of light level leaves unchanged, and estimates the key per frame: the lower median of n over
+the frame's screen-like pixels (hue within ``hue_window`` degrees of ``nominal_rgb``'s, saturation
+|n| >= ``min_saturation``). The distance is relative to the key's own saturation, d = |n - k| / |k|,
+so 0 is the key, 1 is grey whatever the green, and the tolerances ``rel_inner``/``rel_outer`` mean
+the same for a vivid and a dull screen. ``y_floor`` keeps dark pixels (black objects, sensor noise
+in shadows) from being scaled up into colours: below it, chroma shrinks towards grey, i.e. foreground.
+
+Temporal stability: the median over thousands of screen pixels hardly moves with sensor noise (the
+estimates of one episode's frames lie within 1.6 % of each other), so per-frame keys do not flicker:
+between consecutive frames >= 99.4 % of the static pixels' mattes agree, the rest being pixels on
+object edges (>= 99.9 % off them); one key per episode changes neither figure measurably.
+
+Where it loses IoU: the pixel-wide boundary. A blend of a dark object and the screen looks exactly
+like shadowed screen (keyed), a blend with a white object like a paler one (partly kept).
+
+Fallback: a frame with fewer screen-like pixels than ``min_key_fraction`` is keyed to
+``nominal_rgb``; it is reported found only if ``min_key_fraction`` of its pixels then key (a frame
+with no green at all: alpha 0, found False, and the compositor leaves it unchanged).
+
+A fixed ``key_rgb`` skips the estimate (a studio screen of known colour, or one key for a whole
+episode: ``keyer.with_key(keyer.estimate_key_rgb(episode_frames))``). ``chroma="absolute"`` uses the
+plain CbCr distance on the 0-255 scale with ``tol_inner``/``tol_outer``; with ``key_rgb=KEY_GREEN_RGB``
+that is the old default exactly.
+
+Known limit: colour keying cannot tell a green object from a green screen. An object whose hue is
+within the tolerance of the screen's (e.g. the screen's own paint, at any brightness) is keyed as
+background; yellow-greens and olive greens further than ``rel_outer`` are kept (tests/augment).
+
+After the distance: soft alpha (1 below the inner tolerance, 0 above the outer, linear between),
+a light opening+closing against speckles and pinholes, a small Gaussian feather, and green spill
+(the screen's light on object edges) clamped in a band around the matte.
 
 Two front ends share the same maths: :meth:`ChromaKeyer.matte_np` for uint8 HWC frames (OpenCV) and
-:meth:`ChromaKeyer.matte` for float (B, 3, H, W) batches in [0, 1] (torch/kornia). All distances
-and tolerances are on the 0-255 scale. Alpha is the *background* weight: 1 = replace.
+:meth:`ChromaKeyer.matte` for float (B, 3, H, W) batches in [0, 1] (torch/kornia). Alpha is the
+*background* weight: 1 = replace.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -23,41 +63,127 @@ import torch.nn.functional as F  # noqa: N812
 
 from lerobot_normals.constants import KEY_GREEN_RGB
 
-__all__ = ["ChromaKeyConfig", "ChromaKeyer", "rgb_to_cbcr_np", "check_image_batch", "check_frame_np"]
+__all__ = [
+    "CHROMA_MODES",
+    "ChromaKeyConfig",
+    "ChromaKeyer",
+    "rgb_to_cbcr_np",
+    "check_image_batch",
+    "check_frame_np",
+]
 
-# BT.601 full-range chroma of (R, G, B) in [0, 255], the convention of OpenCV and kornia.
+CHROMA_MODES = ("normalized", "absolute")
+
+# BT.601 full-range (Y, Cb, Cr) of (R, G, B) in [0, 255], the convention of OpenCV and kornia.
+_Y = np.array([0.299, 0.587, 0.114])
 _CB = np.array([-0.168736, -0.331264, 0.5])
 _CR = np.array([0.5, -0.418688, -0.081312])
 
 
+def _rgb_triplet(field: str, value) -> tuple[int, int, int]:
+    if value is None or len(value) != 3 or not all(0 <= float(c) <= 255 for c in value):
+        raise ValueError(
+            f"ChromaKeyConfig.{field}: expected three values in [0, 255] (R, G, B), got {value!r}"
+        )
+    return tuple(int(round(float(c))) for c in value)  # draccus/JSON give lists
+
+
 @dataclass
 class ChromaKeyConfig:
-    """Keyer settings. Defaults suit broadcast chroma green (``KEY_GREEN_RGB``) under even light."""
+    """Keyer settings; the defaults key a real, unevenly lit green screen (module docstring)."""
 
-    key_rgb: tuple[int, int, int] | None = KEY_GREEN_RGB  # None: estimate the key per frame ("auto")
-    tol_inner: float = 30.0  # CbCr distance below which a pixel is pure background
-    tol_outer: float = 48.0  # CbCr distance above which a pixel is pure foreground
+    key_rgb: tuple[int, int, int] | None = None  # None: estimate the key from each frame; a colour: key to it
+    chroma: str = "normalized"  # "normalized": (Cb, Cr) / max(Y, y_floor), rel_*; "absolute": CbCr, tol_*
+    rel_inner: float = 0.35  # normalized: d = |n - k| / |k| below which a pixel is pure background
+    rel_outer: float = 0.6  # normalized: d above which a pixel is pure foreground (grey is d = 1)
+    tol_inner: float = 30.0  # absolute: CbCr distance (0-255) below which a pixel is pure background
+    tol_outer: float = 48.0  # absolute: CbCr distance above which a pixel is pure foreground
+    y_floor: float = 24.0  # normalized: luminance (0-255) below which chroma is not scaled up
+    nominal_rgb: tuple[int, int, int] = KEY_GREEN_RGB  # the screen's nominal colour: estimate + fallback
+    hue_window: float = 40.0  # estimate: screen-like pixels are within this many degrees of its hue
+    min_saturation: float = 0.2  # estimate: ... and have |n| >= this (grey 0, broadcast green 0.75)
     morph_radius: int = 1  # opening + closing on the matte, in pixels; 0 disables
     feather_sigma: float = 0.7  # Gaussian feather of the matte, in pixels; 0 disables
     spill: bool = True  # clamp green excess (G > max(R, B)) near the matte
     spill_band: int = 2  # how far (pixels) from keyed pixels spill is suppressed
     min_key_fraction: float = 0.002  # fewer keyed pixels than this -> "no key colour in this frame"
 
+    @classmethod
+    def studio(cls, **overrides) -> ChromaKeyConfig:
+        """The pre-issue-22 default: fixed broadcast green, absolute CbCr distance, tolerances 30/48.
+
+        Right for an evenly lit screen of known colour (and the simulator's renders); misses shadowed
+        or off-colour screens."""
+        return cls(**{"key_rgb": KEY_GREEN_RGB, "chroma": "absolute", **overrides})
+
     def __post_init__(self) -> None:
+        if self.chroma not in CHROMA_MODES:
+            raise ValueError(f"ChromaKeyConfig.chroma: expected one of {CHROMA_MODES}, got {self.chroma!r}")
         if not 0.0 <= self.tol_inner < self.tol_outer:
-            raise ValueError(f"need 0 <= tol_inner < tol_outer, got {self.tol_inner} and {self.tol_outer}")
-        if self.morph_radius < 0 or self.spill_band < 0 or self.feather_sigma < 0:
-            raise ValueError("morph_radius, spill_band and feather_sigma must be >= 0")
+            raise ValueError(
+                f"ChromaKeyConfig.tol_inner/tol_outer: need 0 <= tol_inner < tol_outer (CbCr, 0-255), "
+                f"got {self.tol_inner} and {self.tol_outer}"
+            )
+        if not 0.0 <= self.rel_inner < self.rel_outer < 1.0:
+            raise ValueError(
+                f"ChromaKeyConfig.rel_inner/rel_outer: need 0 <= rel_inner < rel_outer < 1 (fractions of the "
+                f"key's saturation; grey is at 1), got {self.rel_inner} and {self.rel_outer}"
+            )
+        for name in ("morph_radius", "spill_band"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 0:
+                raise ValueError(f"ChromaKeyConfig.{name}: expected an integer >= 0 (pixels), got {v!r}")
+            setattr(self, name, int(v))
+        if not self.feather_sigma >= 0:
+            raise ValueError(
+                f"ChromaKeyConfig.feather_sigma: expected >= 0 (pixels), got {self.feather_sigma!r}"
+            )
+        if not self.y_floor > 0:
+            raise ValueError(
+                f"ChromaKeyConfig.y_floor: expected > 0 (luminance, 0-255), got {self.y_floor!r}"
+            )
+        if not 0 < self.hue_window <= 90:
+            raise ValueError(
+                f"ChromaKeyConfig.hue_window: expected degrees in (0, 90], got {self.hue_window!r}"
+            )
+        if not 0 < self.min_saturation < 1:
+            raise ValueError(
+                f"ChromaKeyConfig.min_saturation: expected a value in (0, 1) (|CbCr| / Y), got {self.min_saturation!r}"
+            )
+        if not 0 <= self.min_key_fraction <= 1:
+            raise ValueError(
+                f"ChromaKeyConfig.min_key_fraction: expected a fraction in [0, 1], got {self.min_key_fraction!r}"
+            )
+        self.nominal_rgb = _rgb_triplet("nominal_rgb", self.nominal_rgb)
+        if _saturation(self.nominal_rgb, self.y_floor) < self.min_saturation:
+            raise ValueError(
+                f"ChromaKeyConfig.nominal_rgb: {self.nominal_rgb} is nearly grey (|CbCr| / Y = "
+                f"{_saturation(self.nominal_rgb, self.y_floor):.2f}); expected a screen colour with "
+                f"saturation >= min_saturation ({self.min_saturation})"
+            )
         if self.key_rgb is not None:
-            if len(self.key_rgb) != 3 or not all(0 <= float(c) <= 255 for c in self.key_rgb):
-                raise ValueError(f"key_rgb must be three values in [0, 255], got {self.key_rgb!r}")
-            self.key_rgb = tuple(int(round(float(c))) for c in self.key_rgb)  # draccus/JSON give lists
+            self.key_rgb = _rgb_triplet("key_rgb", self.key_rgb)
+            if self.chroma == "normalized" and _saturation(self.key_rgb, self.y_floor) < 0.05:
+                raise ValueError(
+                    f"ChromaKeyConfig.key_rgb: {self.key_rgb} is grey or too dark to key in normalized chroma "
+                    f"(|CbCr| / max(Y, y_floor) = {_saturation(self.key_rgb, self.y_floor):.3f}, expected >= 0.05)"
+                )
+
+
+def _saturation(rgb, y_floor: float) -> float:
+    c = rgb_to_cbcr_np(np.asarray(rgb, np.float32))
+    return float(np.hypot(*c) / max(float(np.asarray(rgb, np.float32) @ _Y), y_floor))
 
 
 def rgb_to_cbcr_np(rgb: np.ndarray) -> np.ndarray:
     """(..., 3) RGB on the 0-255 scale -> (..., 2) (Cb, Cr) centred on 0."""
     rgb = np.asarray(rgb, dtype=np.float32)
     return np.stack([rgb @ _CB.astype(np.float32), rgb @ _CR.astype(np.float32)], -1)
+
+
+def _ycbcr_to_rgb(y: float, cb: float, cr: float) -> tuple[int, int, int]:
+    rgb = np.array([y + 1.402 * cr, y - 0.344136 * cb - 0.714136 * cr, y + 1.772 * cb])
+    return tuple(int(v) for v in np.clip(np.rint(rgb), 0, 255))
 
 
 def check_frame_np(frame: np.ndarray, name: str = "frame") -> None:
@@ -84,6 +210,18 @@ def check_image_batch(images: torch.Tensor, name: str = "images") -> None:
         )
 
 
+def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """sqrt(x^2 + y^2) with numpy: ``cv2.magnitude`` rounds differently (1 ulp) with the arrays'
+    alignment in memory, which made one frame's matte differ between two identical calls."""
+    return np.sqrt(x * x + y * y)
+
+
+def _lower_median(x: np.ndarray) -> np.ndarray:
+    """Per-column lower median of (N, C), the definition ``torch.median`` uses (so both paths agree)."""
+    k = (len(x) - 1) // 2
+    return np.partition(x, k, axis=0)[k]
+
+
 class ChromaKeyer:
     """Soft chroma-key matte plus spill suppression, for numpy frames and torch batches."""
 
@@ -91,11 +229,32 @@ class ChromaKeyer:
         """``backend``: ``auto`` uses OpenCV for CPU tensors and torch/kornia on accelerators;
         ``torch`` forces the torch path (same maths; tests compare the two)."""
         if backend not in ("auto", "torch"):
-            raise ValueError(f"backend must be 'auto' or 'torch', got {backend!r}")
+            raise ValueError(f"ChromaKeyer backend: expected 'auto' or 'torch', got {backend!r}")
         self.backend = backend
         self.config = config or ChromaKeyConfig()
         c = self.config
-        self._key_cbcr = None if c.key_rgb is None else rgb_to_cbcr_np(np.array(c.key_rgb, np.float32))
+        self._normalized = c.chroma == "normalized"
+        if self._normalized:
+            self._inner, self._outer = c.rel_inner, c.rel_outer
+        else:
+            self._inner, self._outer = c.tol_inner, c.tol_outer
+        self._key = None if c.key_rgb is None else self._key_of(c.key_rgb)
+        self._fallback = self._key_of(c.nominal_rgb)
+        nominal = rgb_to_cbcr_np(np.array(c.nominal_rgb, np.float32))
+        self._hue_dir = (nominal / np.linalg.norm(nominal)).astype(np.float32)
+        self._cos_window = float(math.cos(math.radians(c.hue_window)))
+
+    def _key_of(self, rgb) -> np.ndarray:
+        """The key of an RGB colour in this keyer's chroma space: (Cb, Cr), normalised or not."""
+        rgb = np.asarray(rgb, np.float32)
+        cbcr = rgb_to_cbcr_np(rgb)
+        if self._normalized:
+            cbcr = cbcr / max(float(rgb @ _Y.astype(np.float32)), self.config.y_floor)
+        return cbcr.astype(np.float32)
+
+    def with_key(self, key_rgb: tuple[int, int, int] | None) -> ChromaKeyer:
+        """The same keyer with a fixed key (e.g. one estimated over an episode), or estimating (None)."""
+        return ChromaKeyer(dataclasses.replace(self.config, key_rgb=key_rgb), backend=self.backend)
 
     # ----------------------------------------------------------------------------------- numpy
     def matte_np(self, frame: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -103,16 +262,32 @@ class ChromaKeyer:
         check_frame_np(frame)
         return self._matte_cv2(frame.astype(np.float32) * (1.0 / 255.0))
 
+    def _chroma_cv2(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Y (H, W) on 0-255, chroma (H, W, 2) in this keyer's space, normalised chroma (H, W, 2)."""
+        ycrcb = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)  # float input: chroma offset 0.5
+        y = ycrcb[..., 0] * 255.0
+        cbcr = (np.stack([ycrcb[..., 2], ycrcb[..., 1]], -1) - 0.5) * 255.0
+        norm = cbcr / np.maximum(y, self.config.y_floor)[..., None]
+        return y, (norm if self._normalized else cbcr), norm
+
+    def _screen_like_np(self, norm: np.ndarray) -> np.ndarray:
+        """(H, W) bool: hue within ``hue_window`` of the nominal colour's and saturation >= min."""
+        sat = _hypot(norm[..., 0], norm[..., 1])
+        along = norm[..., 0] * self._hue_dir[0] + norm[..., 1] * self._hue_dir[1]
+        return (sat >= self.config.min_saturation) & (along >= sat * self._cos_window)
+
     def _matte_cv2(self, rgb: np.ndarray) -> tuple[np.ndarray, bool]:
         """The matte of one float32 (H, W, 3) frame in [0, 1], with OpenCV (fast on CPU)."""
         c = self.config
-        ycrcb = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)  # float input: chroma offset 0.5
-        cbcr = (np.stack([ycrcb[..., 2], ycrcb[..., 1]], -1) - 0.5) * 255.0
-        key = self._key_cbcr if self._key_cbcr is not None else self._estimate_key_np(rgb * 255.0, cbcr)
+        _, chroma, norm = self._chroma_cv2(rgb)
+        key = self._key
         if key is None:
-            return np.zeros(rgb.shape[:2], np.float32), False
-        dist = cv2.magnitude(cbcr[..., 0] - key[0], cbcr[..., 1] - key[1])
-        alpha = np.clip((c.tol_outer - dist) * (1.0 / (c.tol_outer - c.tol_inner)), 0.0, 1.0).astype(
+            screen = self._screen_like_np(norm)
+            key = _lower_median(chroma[screen]) if screen.mean() >= c.min_key_fraction else self._fallback
+        dist = _hypot(chroma[..., 0] - key[0], chroma[..., 1] - key[1])
+        if self._normalized:
+            dist = dist * (1.0 / float(np.hypot(key[0], key[1])))
+        alpha = np.clip((self._outer - dist) * (1.0 / (self._outer - self._inner)), 0.0, 1.0).astype(
             np.float32
         )
         if c.morph_radius > 0:
@@ -124,6 +299,27 @@ class ChromaKeyer:
             alpha = cv2.GaussianBlur(alpha, (k, k), c.feather_sigma, borderType=cv2.BORDER_REPLICATE)
         found = float((alpha > 0.5).mean()) >= c.min_key_fraction
         return alpha, found
+
+    def estimate_key_rgb(self, frames: np.ndarray) -> tuple[int, int, int] | None:
+        """The key the estimate finds in one uint8 (H, W, 3) frame or pooled over (T, H, W, 3) frames,
+        as an RGB colour (at the median luminance of the screen pixels), or None if too few pixels
+        look like the screen. Pass it to :meth:`with_key` for one key per episode."""
+        frames = np.asarray(frames)
+        stack = frames[None] if frames.ndim == 3 else frames
+        ys, chromas = [], []
+        for i, f in enumerate(stack):
+            check_frame_np(f, f"frames[{i}]")
+            y, chroma, norm = self._chroma_cv2(f.astype(np.float32) * (1.0 / 255.0))
+            screen = self._screen_like_np(norm)
+            ys.append(y[screen])
+            chromas.append(chroma[screen])
+        n = sum(len(y) for y in ys)
+        if n == 0 or n < self.config.min_key_fraction * stack.shape[0] * stack.shape[1] * stack.shape[2]:
+            return None
+        y_med = float(_lower_median(np.concatenate(ys)[:, None])[0])
+        key = _lower_median(np.concatenate(chromas))
+        scale = max(y_med, self.config.y_floor) if self._normalized else 1.0
+        return _ycbcr_to_rgb(y_med, float(key[0]) * scale, float(key[1]) * scale)
 
     def despill_np(self, frame: np.ndarray, alpha: np.ndarray) -> np.ndarray:
         """Clamp G to max(R, B) near keyed pixels, weighted by the dilated matte (uint8 in, uint8 out)."""
@@ -146,13 +342,6 @@ class ChromaKeyer:
         out[..., 1] -= weight * excess
         return out
 
-    def _estimate_key_np(self, frame: np.ndarray, cbcr: np.ndarray) -> np.ndarray | None:
-        f = frame.astype(np.float32)
-        screen = f[..., 1] > 1.15 * np.maximum(f[..., 0], f[..., 2]) + 10.0
-        if screen.mean() < self.config.min_key_fraction:
-            return None
-        return np.median(cbcr[screen], axis=0)
-
     # ----------------------------------------------------------------------------------- torch
     def matte(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Background alpha (B, 1, H, W) in [0, 1] of float RGB (B, 3, H, W), and found (B,) bool."""
@@ -166,14 +355,18 @@ class ChromaKeyer:
             return alpha, torch.tensor([f for _, f in res], dtype=torch.bool)
         c = self.config
         ycbcr = kornia.color.rgb_to_ycbcr(images.float())
+        y = ycbcr[:, :1] * 255.0
         cbcr = (ycbcr[:, 1:3] - 0.5) * 255.0  # (B, 2, H, W), centred
-        if self._key_cbcr is not None:
-            key = torch.as_tensor(self._key_cbcr, dtype=cbcr.dtype, device=cbcr.device).view(1, 2, 1, 1)
-            has_key = torch.ones(images.shape[0], dtype=torch.bool, device=images.device)
+        norm = cbcr / y.clamp_min(c.y_floor)
+        chroma = norm if self._normalized else cbcr
+        if self._key is not None:
+            key = torch.as_tensor(self._key, dtype=chroma.dtype, device=chroma.device).view(1, 2, 1, 1)
         else:
-            key, has_key = self._estimate_key(images, cbcr)
-        dist = torch.linalg.vector_norm(cbcr - key, dim=1, keepdim=True)
-        alpha = ((c.tol_outer - dist) / (c.tol_outer - c.tol_inner)).clamp_(0.0, 1.0)
+            key = self._estimate_key(chroma, norm)
+        dist = torch.linalg.vector_norm(chroma - key, dim=1, keepdim=True)
+        if self._normalized:
+            dist = dist / torch.linalg.vector_norm(key, dim=1, keepdim=True)
+        alpha = ((self._outer - dist) / (self._outer - self._inner)).clamp_(0.0, 1.0)
         if c.morph_radius > 0:
             alpha = _closing(_opening(alpha, c.morph_radius), c.morph_radius)
         if c.feather_sigma > 0:
@@ -181,7 +374,6 @@ class ChromaKeyer:
             alpha = kornia.filters.gaussian_blur2d(
                 alpha, (k, k), (c.feather_sigma, c.feather_sigma), border_type="replicate"
             )
-        alpha = alpha * has_key.view(-1, 1, 1, 1)
         found = (alpha > 0.5).flatten(1).float().mean(1) >= c.min_key_fraction
         return alpha, found
 
@@ -201,14 +393,18 @@ class ChromaKeyer:
         g = g - weight[:, 0] * excess
         return torch.stack([r, g, b], 1)
 
-    def _estimate_key(self, images: torch.Tensor, cbcr: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        r, g, b = (images.float() * 255.0).unbind(1)
-        screen = g > 1.15 * torch.maximum(r, b) + 10.0  # (B, H, W)
-        keys = torch.zeros(images.shape[0], 2, 1, 1, dtype=cbcr.dtype, device=cbcr.device)
-        has_key = screen.flatten(1).float().mean(1) >= self.config.min_key_fraction
-        for i in torch.nonzero(has_key).flatten().tolist():
-            keys[i, :, 0, 0] = cbcr[i][:, screen[i]].median(dim=1).values
-        return keys, has_key
+    def _estimate_key(self, chroma: torch.Tensor, norm: torch.Tensor) -> torch.Tensor:
+        """(B, 2, 1, 1) per-frame keys: the lower median of the screen-like pixels, else the fallback."""
+        hue_dir = torch.as_tensor(self._hue_dir, dtype=norm.dtype, device=norm.device).view(1, 2, 1, 1)
+        sat = torch.linalg.vector_norm(norm, dim=1)
+        along = (norm * hue_dir).sum(1)
+        screen = (sat >= self.config.min_saturation) & (along >= sat * self._cos_window)  # (B, H, W)
+        keys = torch.as_tensor(self._fallback, dtype=chroma.dtype, device=chroma.device)
+        keys = keys.view(1, 2, 1, 1).repeat(chroma.shape[0], 1, 1, 1)
+        enough = screen.flatten(1).float().mean(1) >= self.config.min_key_fraction
+        for i in torch.nonzero(enough).flatten().tolist():
+            keys[i, :, 0, 0] = chroma[i][:, screen[i]].median(dim=1).values
+        return keys
 
 
 def _dilate(x: torch.Tensor, radius: int) -> torch.Tensor:

@@ -66,12 +66,23 @@ def build_augmenter(
     spill: bool,
     spill_band: int,
     min_key_fraction: float,
+    chroma: str = ChromaKeyConfig.chroma,
+    rel_inner: float = ChromaKeyConfig.rel_inner,
+    rel_outer: float = ChromaKeyConfig.rel_outer,
+    nominal_rgb: list[int] | tuple[int, int, int] = ChromaKeyConfig.nominal_rgb,
 ) -> GreenScreenAugmenter:
-    """One place that turns flat, JSON-friendly options into an augmenter (step, transform, CLI)."""
+    """One place that turns flat, JSON-friendly options into an augmenter (step, transform, CLI).
+
+    Keyer options are :class:`ChromaKeyConfig`'s; ``key_rgb=None`` (the default everywhere) estimates
+    the key per frame, ``chroma="absolute"`` with ``key_rgb=[0, 177, 64]`` is the old studio keyer."""
     from lerobot_normals.augment.backgrounds import make_background_source
 
     key_cfg = ChromaKeyConfig(
         key_rgb=None if key_rgb is None else tuple(key_rgb),
+        chroma=chroma,
+        rel_inner=rel_inner,
+        rel_outer=rel_outer,
+        nominal_rgb=tuple(nominal_rgb),
         tol_inner=tol_inner,
         tol_outer=tol_outer,
         morph_radius=morph_radius,
@@ -98,6 +109,9 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
     every 3-channel ``observation.image(s)*`` key that is not a normal/depth/mask key.
     ``mask_source``: ``chroma`` keys the RGB; ``given`` reads ``mask_keys[camera_key]`` from the batch
     (1 = background, or set ``mask_is_foreground``).
+    Keying (``chroma``): the defaults estimate the key per frame in luminance-normalised chroma
+    (``rel_inner``/``rel_outer``), for real, unevenly lit screens; ``key_rgb=[0, 177, 64]`` with
+    ``chroma="absolute"`` (``tol_inner``/``tol_outer``) is the studio keyer (see ``augment/keying.py``).
     """
 
     camera_keys: list[str] = field(default_factory=list)
@@ -107,7 +121,11 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
     mask_source: str = "chroma"
     mask_keys: dict[str, str] = field(default_factory=dict)
     mask_is_foreground: bool = False
-    key_rgb: list[int] | None = field(default_factory=lambda: list(KEY_GREEN_RGB))
+    key_rgb: list[int] | None = None  # None: estimated per frame; [r, g, b]: a fixed key
+    chroma: str = ChromaKeyConfig.chroma
+    rel_inner: float = ChromaKeyConfig.rel_inner
+    rel_outer: float = ChromaKeyConfig.rel_outer
+    nominal_rgb: list[int] = field(default_factory=lambda: list(KEY_GREEN_RGB))
     tol_inner: float = 30.0
     tol_outer: float = 48.0
     morph_radius: int = 1
@@ -149,6 +167,10 @@ class GreenScreenAugmentStep(ObservationProcessorStep):
             spill=self.spill,
             spill_band=self.spill_band,
             min_key_fraction=self.min_key_fraction,
+            chroma=self.chroma,
+            rel_inner=self.rel_inner,
+            rel_outer=self.rel_outer,
+            nominal_rgb=self.nominal_rgb,
         )
         if self.mask_source == "given":
             self._augmenter.mask_source.foreground = self.mask_is_foreground
@@ -226,7 +248,11 @@ class GreenScreenTransform(Transform):
         p: float = 0.5,
         backgrounds: str = "procedural",
         background_dir: str | None = None,
-        key_rgb: list[int] | None = KEY_GREEN_RGB,
+        key_rgb: list[int] | None = None,
+        chroma: str = ChromaKeyConfig.chroma,
+        rel_inner: float = ChromaKeyConfig.rel_inner,
+        rel_outer: float = ChromaKeyConfig.rel_outer,
+        nominal_rgb: list[int] | tuple[int, int, int] = KEY_GREEN_RGB,
         tol_inner: float = 30.0,
         tol_outer: float = 48.0,
         morph_radius: int = 1,
@@ -251,6 +277,10 @@ class GreenScreenTransform(Transform):
             spill=spill,
             spill_band=spill_band,
             min_key_fraction=min_key_fraction,
+            chroma=chroma,
+            rel_inner=rel_inner,
+            rel_outer=rel_outer,
+            nominal_rgb=nominal_rgb,
         )
         self._generator: torch.Generator | None = None
         self._generator_worker: int | None = None

@@ -33,7 +33,6 @@ import numpy as np
 import torch
 
 from lerobot_normals.augment.processor import build_augmenter, is_protected_key
-from lerobot_normals.constants import KEY_GREEN_RGB
 
 __all__ = ["AugmentConfig", "augment_dataset", "main"]
 
@@ -62,7 +61,7 @@ class AugmentConfig:
     mask_is_foreground: bool = False
     p: float = 1.0  # probability per frame
     seed: int = 0
-    key_rgb: list[int] | None = None  # default KEY_GREEN_RGB (lerobot_normals.constants); pass "[r,g,b]"
+    key_rgb: list[int] | None = None  # default: estimated per frame (augment/keying.py); "[r,g,b]": fixed
     tol_inner: float = 30.0
     tol_outer: float = 48.0
     spill: bool = True
@@ -241,7 +240,7 @@ def augment_dataset(cfg: AugmentConfig) -> Path:
         raise ValueError(f"mask key {cfg.mask_key!r} is not in the dataset")
     aug = build_augmenter(
         p=cfg.p, backgrounds=cfg.backgrounds, background_dir=cfg.background_dir, mask_source=cfg.mask_source,
-        key_rgb=cfg.key_rgb if cfg.key_rgb is not None else KEY_GREEN_RGB, tol_inner=cfg.tol_inner, tol_outer=cfg.tol_outer,
+        key_rgb=cfg.key_rgb, tol_inner=cfg.tol_inner, tol_outer=cfg.tol_outer,
         morph_radius=1, feather_sigma=0.7, spill=cfg.spill, spill_band=2, min_key_fraction=0.002,
     )  # fmt: skip
     if cfg.mask_source == "given":

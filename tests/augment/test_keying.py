@@ -1,4 +1,6 @@
-"""Chroma keyer: mask quality on sim green-screen renders, spill, numpy/torch agreement, bad input."""
+"""Chroma keyer: mask quality on sim green-screen renders, spill, numpy/torch agreement, bad input.
+
+Physical-screen frames (gradients, shadows, other greens, camera noise) are in test_realscreen.py."""
 
 from __future__ import annotations
 
@@ -20,9 +22,25 @@ class _Grey(BackgroundSource):
         return torch.full((n, 3, height, width), 0.5)
 
 
-@pytest.mark.parametrize("key_rgb", [KEY_GREEN_RGB, None], ids=["fixed_key", "auto_key"])
-def test_keyer_iou_on_sim_renders(sim_views, key_rgb):
-    keyer = ChromaKeyer(ChromaKeyConfig(key_rgb=key_rgb))
+# every (key, chroma) combination: the default (estimated key, normalised chroma), the studio keyer
+# (the old default: fixed broadcast green, absolute CbCr) and the two mixed ones
+CONFIGS = {
+    "default": {},
+    "studio": {"key_rgb": KEY_GREEN_RGB, "chroma": "absolute"},
+    "auto_absolute": {"chroma": "absolute"},
+    "fixed_normalized": {"key_rgb": KEY_GREEN_RGB},
+}
+
+
+def test_studio_preset_is_the_old_default():
+    assert ChromaKeyConfig.studio() == ChromaKeyConfig(**CONFIGS["studio"])
+    old = ChromaKeyConfig.studio()
+    assert (old.key_rgb, old.chroma, old.tol_inner, old.tol_outer) == ((0, 177, 64), "absolute", 30.0, 48.0)
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_keyer_iou_on_sim_renders(sim_views, name):
+    keyer = ChromaKeyer(ChromaKeyConfig(**CONFIGS[name]))
     for view in sim_views:
         alpha, found = keyer.matte_np(view.rgb)
         assert found
@@ -30,9 +48,9 @@ def test_keyer_iou_on_sim_renders(sim_views, key_rgb):
         assert iou(alpha > 0.5, view.background) >= 0.95
 
 
-@pytest.mark.parametrize("key_rgb", [KEY_GREEN_RGB, None], ids=["fixed_key", "auto_key"])
-def test_opencv_and_torch_paths_agree(sim_views, key_rgb):
-    cfg = ChromaKeyConfig(key_rgb=key_rgb)
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_opencv_and_torch_paths_agree(sim_views, name):
+    cfg = ChromaKeyConfig(**CONFIGS[name])
     cv_keyer, torch_keyer = ChromaKeyer(cfg), ChromaKeyer(cfg, backend="torch")
     batch = torch.cat([to_batch(v.rgb) for v in sim_views[:3]])
     alpha_t, found_t = torch_keyer.matte(batch)
@@ -75,22 +93,24 @@ def test_spill_suppression_removes_green_fringe(sim_views):
     assert np.mean(after) < 0.25
 
 
-def test_pure_key_colour_and_no_key_colour():
-    keyer = ChromaKeyer()
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_pure_key_colour_and_no_key_colour(name):
+    keyer = ChromaKeyer(ChromaKeyConfig(**CONFIGS[name]))
     green = np.zeros((16, 16, 3), np.uint8)
     green[:] = KEY_GREEN_RGB
     alpha, found = keyer.matte_np(green)
     assert found and np.allclose(alpha, 1.0)
+    # nothing green -> not found, rather than keying an arbitrary colour (an estimated key falls back
+    # to nominal_rgb, which no grey pixel is near)
     grey = np.full((16, 16, 3), 120, np.uint8)
     alpha, found = keyer.matte_np(grey)
     assert not found and np.allclose(alpha, 0.0)
-    # auto key: nothing green -> not found, rather than keying an arbitrary colour
-    alpha, found = ChromaKeyer(ChromaKeyConfig(key_rgb=None)).matte_np(grey)
-    assert not found and np.allclose(alpha, 0.0)
 
 
-def test_soft_alpha_is_monotone_between_tolerances():
-    cfg = ChromaKeyConfig(morph_radius=0, feather_sigma=0.0)
+@pytest.mark.parametrize("chroma", ["normalized", "absolute"])
+def test_soft_alpha_is_monotone_between_tolerances(chroma):
+    # a fixed key: the walk below starts at it (an estimated key would be the walk's median colour)
+    cfg = ChromaKeyConfig(key_rgb=KEY_GREEN_RGB, chroma=chroma, morph_radius=0, feather_sigma=0.0)
     keyer = ChromaKeyer(cfg)
     # Walk from the key colour towards grey: the CbCr distance grows, alpha must fall from 1 to 0.
     t = np.linspace(0, 1, 64)[:, None]
@@ -126,7 +146,33 @@ def test_bad_input_raises_clear_errors():
         keyer.matte(torch.full((1, 3, 8, 8), 200.0))
     with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
         keyer.matte(torch.zeros(3, 8, 8))
-    with pytest.raises(ValueError, match="tol_inner"):
-        ChromaKeyConfig(tol_inner=50, tol_outer=40)
-    with pytest.raises(ValueError, match="key_rgb"):
-        ChromaKeyConfig(key_rgb=(0, 300, 0))
+
+    # bad settings: the message names the field, the value and what was expected
+    bad = [
+        (
+            {"tol_inner": 50, "tol_outer": 40},
+            r"tol_inner/tol_outer: need 0 <= tol_inner < tol_outer.*50 and 40",
+        ),
+        (
+            {"rel_inner": 0.6, "rel_outer": 0.4},
+            r"rel_inner/rel_outer: need 0 <= rel_inner < rel_outer < 1.*0.6",
+        ),
+        ({"rel_outer": 1.2}, r"rel_outer.*grey is at 1.*1.2"),
+        ({"key_rgb": (0, 300, 0)}, r"ChromaKeyConfig.key_rgb: expected three values in \[0, 255\].*300"),
+        ({"key_rgb": (0, 1)}, r"key_rgb: expected three values"),
+        ({"key_rgb": (120, 120, 120)}, r"key_rgb: \(120, 120, 120\) is grey or too dark.*expected >= 0.05"),
+        ({"nominal_rgb": (128, 128, 130)}, r"nominal_rgb: \(128, 128, 130\) is nearly grey.*min_saturation"),
+        ({"chroma": "hsv"}, r"chroma: expected one of \('normalized', 'absolute'\), got 'hsv'"),
+        ({"morph_radius": -1}, r"morph_radius: expected an integer >= 0.*-1"),
+        ({"spill_band": 1.5}, r"spill_band: expected an integer >= 0.*1.5"),
+        ({"feather_sigma": -0.5}, r"feather_sigma: expected >= 0.*-0.5"),
+        ({"y_floor": 0}, r"y_floor: expected > 0.*got 0"),
+        ({"hue_window": 120}, r"hue_window: expected degrees in \(0, 90\], got 120"),
+        ({"min_saturation": 1.5}, r"min_saturation: expected a value in \(0, 1\).*1.5"),
+        ({"min_key_fraction": 2}, r"min_key_fraction: expected a fraction in \[0, 1\], got 2"),
+    ]
+    for kwargs, message in bad:
+        with pytest.raises(ValueError, match=message):
+            ChromaKeyConfig(**kwargs)
+    with pytest.raises(ValueError, match="backend: expected 'auto' or 'torch', got 'cuda'"):
+        ChromaKeyer(backend="cuda")

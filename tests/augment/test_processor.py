@@ -114,6 +114,20 @@ def test_config_errors_and_protected_keys(batch):
     assert not is_protected_key("observation.images.wrist")
 
 
+def test_keyer_settings_reach_the_keyer():
+    from lerobot_normals.augment.keying import ChromaKeyConfig
+
+    assert GreenScreenAugmentStep()._augmenter.keyer.config == ChromaKeyConfig()  # same default
+    assert GreenScreenTransform().augmenter.keyer.config == ChromaKeyConfig()
+    studio = GreenScreenAugmentStep(key_rgb=[0, 177, 64], chroma="absolute")
+    assert studio._augmenter.keyer.config == ChromaKeyConfig.studio()
+    step = GreenScreenAugmentStep(rel_inner=0.2, rel_outer=0.5, nominal_rgb=[0, 71, 187])
+    cfg = step._augmenter.keyer.config
+    assert (cfg.rel_inner, cfg.rel_outer, cfg.nominal_rgb) == (0.2, 0.5, (0, 71, 187))
+    with pytest.raises(ValueError, match="ChromaKeyConfig.chroma: expected one of"):
+        GreenScreenAugmentStep(chroma="hsv")
+
+
 def test_save_and_reload_round_trip(tmp_path, batch):
     from lerobot.processor import PolicyProcessorPipeline
 
