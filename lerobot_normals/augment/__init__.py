@@ -9,6 +9,8 @@
   ``GreenScreen`` dataset image transform.
 - :mod:`.scene`: a MuJoCo green-screen scene with a known background mask (tests, figure, benchmark).
 - :mod:`.realscreen`: procedural frames of a physical screen with a known mask (tests, benchmark).
+- :mod:`.preview`: a contact sheet (frame, matte, new background) of a dataset's keying
+  (``lerobot-normals augment --preview=N``).
 
 Importing this package does not import MuJoCo or LeRobot; the submodules that need them do.
 """

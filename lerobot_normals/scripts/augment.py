@@ -68,11 +68,12 @@ class AugmentConfig:
     batch_size: int = 64
     push_to_hub: bool = False
     private: bool = False
+    preview: int = 0  # N > 0: write a contact sheet of N frames to <output_root>.preview.png, no dataset
 
     def fingerprint(self) -> dict:
         """The flags that determine the output bytes (resume is only allowed when these agree)."""
         d = asdict(self)
-        for k in ("output_root", "repo_id", "batch_size", "push_to_hub", "private"):
+        for k in ("output_root", "repo_id", "batch_size", "push_to_hub", "private", "preview"):
             d.pop(k)
         d["root"] = str(Path(self.root).resolve())
         return d
@@ -224,7 +225,7 @@ def _process_video(path: Path, key: str, cfg: AugmentConfig, aug, gen: torch.Gen
 
 
 def augment_dataset(cfg: AugmentConfig) -> Path:
-    """Build (or resume) the augmented copy; returns ``output_root``."""
+    """Build (or resume) the augmented copy; returns ``output_root`` (with ``--preview``: the PNG)."""
     src, out = Path(cfg.root), Path(cfg.output_root)
     if not (src / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"{src} is not a LeRobotDataset folder (no meta/info.json)")
@@ -245,6 +246,13 @@ def augment_dataset(cfg: AugmentConfig) -> Path:
     )  # fmt: skip
     if cfg.mask_source == "given":
         aug.mask_source.foreground = cfg.mask_is_foreground
+    if cfg.preview:  # the keying of a few frames as a PNG, instead of the copy (augment/preview.py)
+        from lerobot_normals.augment.preview import write_preview
+
+        mask_key = cfg.mask_key if cfg.mask_source == "given" else None
+        return write_preview(
+            src, keys, aug, cfg.preview, f"{out}.preview.png", mask_key=mask_key, seed=cfg.seed
+        )
     fingerprint = cfg.fingerprint()
 
     if out.exists():
@@ -331,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     cfg = draccus.parse(config_class=AugmentConfig, args=argv)
     out = augment_dataset(cfg)
+    if cfg.preview:
+        print(f"preview contact sheet written to {out}; no dataset was written")
+        return 0
     print(f"augmented copy written to {out}")
     if cfg.push_to_hub:
         from lerobot.datasets import LeRobotDataset
