@@ -216,10 +216,16 @@ def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.sqrt(x * x + y * y)
 
 
-def _lower_median(x: np.ndarray) -> np.ndarray:
-    """Per-column lower median of (N, C), the definition ``torch.median`` uses (so both paths agree)."""
+def _lower_median(x: np.ndarray) -> float:
+    """Lower median of a 1-D array, the definition ``torch.median`` uses (so both paths agree)."""
     k = (len(x) - 1) // 2
-    return np.partition(x, k, axis=0)[k]
+    return float(np.partition(x, k)[k])
+
+
+def _median_key(chroma: tuple[np.ndarray, np.ndarray], mask: np.ndarray) -> np.ndarray:
+    """(2,) per-channel lower median of the masked pixels. Channels are separate 2-D arrays because
+    boolean indexing an (H, W, 2) array is ~20x slower (0.45 ms vs 0.02 ms at 128x128)."""
+    return np.array([_lower_median(chroma[0][mask]), _lower_median(chroma[1][mask])], np.float32)
 
 
 class ChromaKeyer:
@@ -262,18 +268,19 @@ class ChromaKeyer:
         check_frame_np(frame)
         return self._matte_cv2(frame.astype(np.float32) * (1.0 / 255.0))
 
-    def _chroma_cv2(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Y (H, W) on 0-255, chroma (H, W, 2) in this keyer's space, normalised chroma (H, W, 2)."""
-        ycrcb = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)  # float input: chroma offset 0.5
-        y = ycrcb[..., 0] * 255.0
-        cbcr = (np.stack([ycrcb[..., 2], ycrcb[..., 1]], -1) - 0.5) * 255.0
-        norm = cbcr / np.maximum(y, self.config.y_floor)[..., None]
-        return y, (norm if self._normalized else cbcr), norm
+    def _chroma_cv2(self, rgb: np.ndarray) -> tuple[np.ndarray, tuple, tuple]:
+        """Y (H, W) on 0-255; (Cb, Cr) in this keyer's space; (Cb, Cr) normalised (pairs of (H, W))."""
+        y, cr, cb = cv2.split(cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb))  # float input: chroma offset 0.5
+        y = y * 255.0
+        cb, cr = (cb - 0.5) * 255.0, (cr - 0.5) * 255.0
+        y_safe = np.maximum(y, self.config.y_floor)
+        norm = (cb / y_safe, cr / y_safe)
+        return y, (norm if self._normalized else (cb, cr)), norm
 
-    def _screen_like_np(self, norm: np.ndarray) -> np.ndarray:
+    def _screen_like_np(self, norm: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """(H, W) bool: hue within ``hue_window`` of the nominal colour's and saturation >= min."""
-        sat = _hypot(norm[..., 0], norm[..., 1])
-        along = norm[..., 0] * self._hue_dir[0] + norm[..., 1] * self._hue_dir[1]
+        sat = _hypot(norm[0], norm[1])
+        along = norm[0] * self._hue_dir[0] + norm[1] * self._hue_dir[1]
         return (sat >= self.config.min_saturation) & (along >= sat * self._cos_window)
 
     def _matte_cv2(self, rgb: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -283,8 +290,8 @@ class ChromaKeyer:
         key = self._key
         if key is None:
             screen = self._screen_like_np(norm)
-            key = _lower_median(chroma[screen]) if screen.mean() >= c.min_key_fraction else self._fallback
-        dist = _hypot(chroma[..., 0] - key[0], chroma[..., 1] - key[1])
+            key = _median_key(chroma, screen) if screen.mean() >= c.min_key_fraction else self._fallback
+        dist = _hypot(chroma[0] - key[0], chroma[1] - key[1])
         if self._normalized:
             dist = dist * (1.0 / float(np.hypot(key[0], key[1])))
         alpha = np.clip((self._outer - dist) * (1.0 / (self._outer - self._inner)), 0.0, 1.0).astype(
@@ -306,18 +313,19 @@ class ChromaKeyer:
         look like the screen. Pass it to :meth:`with_key` for one key per episode."""
         frames = np.asarray(frames)
         stack = frames[None] if frames.ndim == 3 else frames
-        ys, chromas = [], []
+        ys, c0, c1 = [], [], []
         for i, f in enumerate(stack):
             check_frame_np(f, f"frames[{i}]")
             y, chroma, norm = self._chroma_cv2(f.astype(np.float32) * (1.0 / 255.0))
             screen = self._screen_like_np(norm)
             ys.append(y[screen])
-            chromas.append(chroma[screen])
+            c0.append(chroma[0][screen])
+            c1.append(chroma[1][screen])
         n = sum(len(y) for y in ys)
         if n == 0 or n < self.config.min_key_fraction * stack.shape[0] * stack.shape[1] * stack.shape[2]:
             return None
-        y_med = float(_lower_median(np.concatenate(ys)[:, None])[0])
-        key = _lower_median(np.concatenate(chromas))
+        y_med = _lower_median(np.concatenate(ys))
+        key = (_lower_median(np.concatenate(c0)), _lower_median(np.concatenate(c1)))
         scale = max(y_med, self.config.y_floor) if self._normalized else 1.0
         return _ycbcr_to_rgb(y_med, float(key[0]) * scale, float(key[1]) * scale)
 
