@@ -11,9 +11,16 @@ the size and area-downsampled (anti-aliased edges, mixed pixels as a lens gives 
   the bright one, a vignette, low-frequency cloth shading (+-4 %), and a white-balance drift of a few
   per cent across the frame;
 - a robot arm (grey/white links, black gripper) entering from an edge and casting a soft shadow on
-  the screen (the screen behind it at 0.55-0.75 of its light);
-- two to four shaded objects of ordinary, non-green colours, with a little green spill on their edges;
-- lens blur, sensor noise and JPEG compression (``cv2.imencode``, 4:2:0 chroma).
+  the screen (the screen in it at 0.5-0.7 of its light);
+- three to six shaded objects of ordinary, non-green colours (``FOREGROUND_COLOURS``), with green
+  spill on their edges (up to 30 % screen light, fading over ~3 px);
+- lens blur (sigma 0.5-1.3 px), sensor noise (read sigma 2-5 grey levels plus shot noise) and JPEG
+  compression at quality 60-90 (``cv2.imencode``, 4:2:0 chroma).
+
+About 20 % of a frame is foreground (the smallest screen share in 48 frames: 73 %). On
+``physical_screen_set(24)`` the old fixed-key default scores a mean background IoU of 0.203 (7
+frames without key), the default keyer 0.973 (see ``keying.py``); on clean frames (no noise, blur or
+JPEG, even light) the default scores 0.987, the old default 0.73 (it keys only the broadcast green).
 
 :func:`physical_screen_frame` makes one frame from a seed; :func:`physical_screen_episode` makes
 consecutive frames of one episode (static scene, one moving object, independent noise per frame).
@@ -301,10 +308,11 @@ def physical_screen_episode(
         sc = dict(scene)
         sc["objects"] = [(cx0 + step * t, cy, size, colour, obj_seed), *scene["objects"][1:]]
         frames.append(_render(sc, height, width, np.random.default_rng([seed, t])))
-        only = {**sc, "objects": [sc["objects"][0]]}
         cover = np.zeros((2 * height, 2 * width), np.float32)
-        _draw_object(np.random.default_rng(obj_seed), np.zeros((2 * height, 2 * width, 3), np.float32), cover,
-                     only["objects"][0][0] * 2, cy * 2, size * 2, colour)  # fmt: skip
+        scratch = np.zeros((2 * height, 2 * width, 3), np.float32)
+        _draw_object(
+            np.random.default_rng(obj_seed), scratch, cover, (cx0 + step * t) * 2, cy * 2, size * 2, colour
+        )
         cover = cv2.resize(cover, (width, height), interpolation=cv2.INTER_AREA) > 0
         moving.append(cv2.dilate(cover.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)
     return frames, moving
