@@ -33,7 +33,6 @@ import numpy as np
 import torch
 
 from lerobot_normals.augment.processor import build_augmenter, is_protected_key
-from lerobot_normals.constants import KEY_GREEN_RGB
 
 __all__ = ["AugmentConfig", "augment_dataset", "main"]
 
@@ -62,18 +61,19 @@ class AugmentConfig:
     mask_is_foreground: bool = False
     p: float = 1.0  # probability per frame
     seed: int = 0
-    key_rgb: list[int] | None = None  # default KEY_GREEN_RGB (lerobot_normals.constants); pass "[r,g,b]"
+    key_rgb: list[int] | None = None  # default: estimated per frame (augment/keying.py); "[r,g,b]": fixed
     tol_inner: float = 30.0
     tol_outer: float = 48.0
     spill: bool = True
     batch_size: int = 64
     push_to_hub: bool = False
     private: bool = False
+    preview: int = 0  # N > 0: write a contact sheet of N frames to <output_root>.preview.png, no dataset
 
     def fingerprint(self) -> dict:
         """The flags that determine the output bytes (resume is only allowed when these agree)."""
         d = asdict(self)
-        for k in ("output_root", "repo_id", "batch_size", "push_to_hub", "private"):
+        for k in ("output_root", "repo_id", "batch_size", "push_to_hub", "private", "preview"):
             d.pop(k)
         d["root"] = str(Path(self.root).resolve())
         return d
@@ -225,7 +225,7 @@ def _process_video(path: Path, key: str, cfg: AugmentConfig, aug, gen: torch.Gen
 
 
 def augment_dataset(cfg: AugmentConfig) -> Path:
-    """Build (or resume) the augmented copy; returns ``output_root``."""
+    """Build (or resume) the augmented copy; returns ``output_root`` (with ``--preview``: the PNG)."""
     src, out = Path(cfg.root), Path(cfg.output_root)
     if not (src / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"{src} is not a LeRobotDataset folder (no meta/info.json)")
@@ -241,11 +241,18 @@ def augment_dataset(cfg: AugmentConfig) -> Path:
         raise ValueError(f"mask key {cfg.mask_key!r} is not in the dataset")
     aug = build_augmenter(
         p=cfg.p, backgrounds=cfg.backgrounds, background_dir=cfg.background_dir, mask_source=cfg.mask_source,
-        key_rgb=cfg.key_rgb if cfg.key_rgb is not None else KEY_GREEN_RGB, tol_inner=cfg.tol_inner, tol_outer=cfg.tol_outer,
+        key_rgb=cfg.key_rgb, tol_inner=cfg.tol_inner, tol_outer=cfg.tol_outer,
         morph_radius=1, feather_sigma=0.7, spill=cfg.spill, spill_band=2, min_key_fraction=0.002,
     )  # fmt: skip
     if cfg.mask_source == "given":
         aug.mask_source.foreground = cfg.mask_is_foreground
+    if cfg.preview:  # the keying of a few frames as a PNG, instead of the copy (augment/preview.py)
+        from lerobot_normals.augment.preview import write_preview
+
+        mask_key = cfg.mask_key if cfg.mask_source == "given" else None
+        return write_preview(
+            src, keys, aug, cfg.preview, f"{out}.preview.png", mask_key=mask_key, seed=cfg.seed
+        )
     fingerprint = cfg.fingerprint()
 
     if out.exists():
@@ -332,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     cfg = draccus.parse(config_class=AugmentConfig, args=argv)
     out = augment_dataset(cfg)
+    if cfg.preview:
+        print(f"preview contact sheet written to {out}; no dataset was written")
+        return 0
     print(f"augmented copy written to {out}")
     if cfg.push_to_hub:
         from lerobot.datasets import LeRobotDataset
