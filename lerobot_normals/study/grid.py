@@ -162,7 +162,10 @@ def expand_grid(
     scene: str = "randomized",
     placement: str = "nominal",
 ) -> list[Cell]:
-    """All cells, validated and de-duplicated, in a stable order (task, aug, fusion, seed)."""
+    """All cells, validated and de-duplicated, in a stable order (task, aug, fusion, seed).
+
+    The blind fusion ``none`` gets no augmented cell when the grid also has plain ones (it sees no image).
+    """
     check_scene(scene)
     check_placement(placement)
     for name, values, valid in (("task", tasks, TASKS), ("fusion", fusions, FUSIONS)):
@@ -178,6 +181,10 @@ def expand_grid(
         dict.fromkeys(fusions),
         dict.fromkeys(seeds),
     ):
+        if fusion == "none" and aug and False in augs:
+            # the blind policy never sees an image: its augmented row would differ from the plain one only
+            # by the rendering of images it ignores, so a grid with both keeps the plain one
+            continue
         seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed), scene=scene, placement=placement)] = None
     return list(seen)
 

@@ -23,10 +23,13 @@ from lerobot_normals.study.grid import (
 
 def test_full_grid_is_the_product() -> None:
     cells = expand_grid(TASKS, FUSIONS, [False, True], [0, 1, 2])
-    assert len(cells) == 3 * 5 * 2 * 3
+    assert len(cells) == 3 * (4 * 2 + 1) * 3  # the blind fusion sees no image: no augmented cell
     assert len({c.id for c in cells}) == len(cells)
     assert {c.fusion for c in cells} == set(FUSIONS)
     assert {(c.aug, c.appearance) for c in cells} == {(False, "train"), (True, "greenscreen")}
+    assert not [c for c in cells if c.fusion == "none" and c.aug]
+    # asked for alone, the augmented blind cell is kept (the grid would be empty otherwise)
+    assert [c.aug for c in expand_grid(["plug_in_socket"], ["none"], [True], [0])] == [True]
 
 
 def test_grid_subsets_dedupe_and_keep_order() -> None:
