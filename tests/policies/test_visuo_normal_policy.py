@@ -218,6 +218,19 @@ def test_normal_decode_step_and_normals_are_not_normalised(tiny_dataset):
     assert names.index("NormalDecodeProcessorStep") < names.index("NormalizerProcessorStep")
 
 
+def test_policies_that_read_no_normals_decode_none(tiny_dataset):
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    raw = first_frames(tiny_dataset, 2)
+    for fusion, decoded in (("rgb", False), ("none", False), ("normal", True)):
+        cfg = VisuoNormalConfig(fusion=fusion, device="cpu", push_to_hub=False)
+        make_policy(cfg, ds_meta=tiny_dataset.meta)
+        pre, _ = make_pre_post_processors(cfg, dataset_stats=tiny_dataset.meta.stats)
+        out = pre(dict(raw))["observation.normal"]
+        # the stored image is in [0, 1]; decoded normals reach -1 (the tiny scene faces the camera: n_z < 0)
+        assert (float(out.min()) < 0) is decoded, fusion
+
+
 def test_normal_decode_rejects_already_decoded_input():
     step = NormalDecodeProcessorStep()
     n = torch.zeros(1, 3, 4, 4)

@@ -44,7 +44,8 @@ from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import (
 class NormalDecodeProcessorStep(ObservationProcessorStep):
     """Decode stored normal images (float [0, 1] = q/255, or uint8) to unit normals in [-1, 1].
 
-    ``keys=None`` decodes every ``observation.normal[.<camera>]`` present. Accepts ``(..., 3, H, W)`` and,
+    ``keys=None`` decodes every ``observation.normal[.<camera>]`` present, ``[]`` none (policies that read no
+    normals). Accepts ``(..., 3, H, W)`` and,
     for uint8 robot frames, ``(..., H, W, 3)``. Float input outside [0, 1] raises a ValueError: it is
     either already decoded or not a stored normal image.
     """
@@ -123,7 +124,14 @@ def make_visuo_normal_pre_post_processors(
             k for k in config.input_features if not (is_normal_key(k) or is_depth_key(k))
         },
     )
-    steps = [s.rename_observations, s.add_batch_dim, s.to_device, NormalDecodeProcessorStep()]
+    # a policy that reads no normals decodes none (keys=[]): the rgb and blind fusions spent ~20 ms of a
+    # ~70 ms training step decoding normal images they ignore (profiled 2026-12-17, batch 16, 64 px)
+    steps = [
+        s.rename_observations,
+        s.add_batch_dim,
+        s.to_device,
+        NormalDecodeProcessorStep(keys=None if config.uses_normals else []),
+    ]
     if config.normal_estimator is not None:
         steps.append(_make_normal_estimation_step(config))
     if config.greenscreen_p > 0:
