@@ -82,6 +82,8 @@ class XArmInsertionEnvConfig(EnvConfig):
     # the start box's frame: "fixture" (follows a shifted fixture, so the start state tells where it is) or
     # "nominal" (the nominal fixture's frame: only the image can tell a shift)
     start_frame: str = "fixture"
+    # half range of the fixture's x/y offset under the geometry shift, in mm (None: the task's own, 15)
+    shift_xy_mm: float | None = None
     # gap between the held object and its opening, per side, in mm (None: the task's own, 0.9 / 0.5 / 1.12)
     clearance_mm: float | None = None
     distractors: bool = False
@@ -117,8 +119,11 @@ class XArmInsertionEnvConfig(EnvConfig):
             )
         check_shift_range(self.shift_range)
         check_start_frame(self.start_frame)
-        if self.clearance_mm is not None:
-            get_task(self.task, self.clearance_mm / 1000.0)  # refuses a clearance out of range, naming it
+        get_task(  # refuses a clearance or an offset range out of range, naming it
+            self.task,
+            None if self.clearance_mm is None else self.clearance_mm / 1000.0,
+            None if self.shift_xy_mm is None else self.shift_xy_mm / 1000.0,
+        )
         if self.fps != 6:
             raise ValueError(
                 f"the suite runs at 6 Hz (the real robot's policy rate); fps must be 6, got {self.fps}"
@@ -153,6 +158,7 @@ class XArmInsertionEnvConfig(EnvConfig):
             "shift_range": list(self.shift_range),
             "start_frame": self.start_frame,
             "clearance_mm": self.clearance_mm,
+            "shift_xy_mm": self.shift_xy_mm,
             "distractors": self.distractors,
             "render_mode": self.render_mode,
             "normals": self.normals,

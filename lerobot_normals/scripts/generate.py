@@ -49,6 +49,8 @@ class GenerateConfig:
     shift_range: list[float] = field(default_factory=lambda: [0.0, 1.0])
     # the start box's frame: "fixture" (follows a shifted fixture) or "nominal" (says nothing of a shift)
     start_frame: str = "fixture"
+    # half range of the fixture's x/y offset under geometry_shift, in mm (None: the task's own, 15)
+    shift_xy_mm: float | None = None
     # gap between the held object and its opening, per side, in mm (None: the task's own)
     clearance_mm: float | None = None
     distractors: bool = False
@@ -82,8 +84,11 @@ class GenerateConfig:
 
         check_shift_range(self.shift_range)
         check_start_frame(self.start_frame)
-        if self.clearance_mm is not None:
-            get_task(self.task, self.clearance_mm / 1000.0)
+        get_task(
+            self.task,
+            None if self.clearance_mm is None else self.clearance_mm / 1000.0,
+            None if self.shift_xy_mm is None else self.shift_xy_mm / 1000.0,
+        )
         if not 1 <= self.min_frames <= self.max_frames:
             raise ValueError(f"need 1 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
 
@@ -193,6 +198,7 @@ def generate(cfg: GenerateConfig) -> Path:
         geometry_shift=cfg.geometry_shift,
         shift_range=tuple(cfg.shift_range),
         start_frame=cfg.start_frame,
+        shift_xy=None if cfg.shift_xy_mm is None else cfg.shift_xy_mm / 1000.0,
         clearance=None if cfg.clearance_mm is None else cfg.clearance_mm / 1000.0,
         distractors=cfg.distractors,
     )

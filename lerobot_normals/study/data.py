@@ -29,6 +29,8 @@ def _placement_flags(placement: str) -> list[str]:
         flags.append(f"--shift_range=[{where.train[0]:g},{where.train[1]:g}]")
     if where.start != "fixture":
         flags.append(f"--start_frame={where.start}")
+    if where.xy_mm is not None:
+        flags.append(f"--shift_xy_mm={where.xy_mm:g}")
     return flags
 
 

@@ -83,6 +83,8 @@ class Placement:
     #: the start box's frame (the sim's ``start_frame``): ``fixture`` follows a shifted fixture, so the
     #: start state tells where it is; ``nominal`` says nothing of the shift
     start: str = "fixture"
+    #: half range of the fixture's x/y offset, mm (None: the task's own, 15)
+    xy_mm: float | None = None
 
 
 #: fixture placement -> :class:`Placement`. ``nominal``: the state alone can tell where the fixture is;
@@ -123,6 +125,8 @@ def condition_env_kwargs(
             env["shift_range"] = list(shift)
     if where.start != "fixture":
         env["start_frame"] = where.start
+    if where.xy_mm is not None:
+        env["shift_xy_mm"] = where.xy_mm
     return env
 
 

@@ -164,3 +164,21 @@ def test_a_nominal_start_frame_says_nothing_of_the_shift() -> None:
         assert np.allclose(f[:3, 3], n[:3, 3], atol=1e-3)
     with pytest.raises(ValueError, match=r"start_frame: expected one of \['fixture', 'nominal'\]"):
         XArmInsertionSim("plug_in_socket", image_size=32, start_frame="world")
+
+
+def test_shift_xy_sets_the_offset_range_and_is_checked() -> None:
+    wide = get_task("plug_in_socket", shift_xy=0.03)
+    assert wide.shift_xy == 0.03 and wide.fixture_boxes == TASKS["plug_in_socket"].fixture_boxes
+    assert get_task("plug_in_socket", 0.003, 0.03).clearance == pytest.approx(0.003)
+    with XArmInsertionSim("plug_in_socket", image_size=32, geometry_shift=True, shift_xy=0.03) as s:
+        offsets = []
+        for seed in range(12):
+            s.reset(seed=seed)
+            offsets.append(s.fixture_pose[:2, 3] - np.array(s.task.fixture_pos[:2]))
+    offsets = np.abs(np.array(offsets))
+    # uniform in +-30 mm: all inside, and 12 draws of 2 components all under 15 mm has chance 2^-24
+    assert offsets.max() <= 0.03 + 1e-12 and offsets.max() > 0.015
+    with pytest.raises(ValueError, match=r"shift_xy: expected a fixture offset half range in \(0, 0.04\]"):
+        get_task("plug_in_socket", shift_xy=0.1)
+    with pytest.raises(ValueError, match="shift_xy"):
+        XArmInsertionEnvConfig(shift_xy_mm=0.0)

@@ -51,6 +51,7 @@ class XArmInsertionEnv(gym.Env):
         clearance_mm: float | None = None,
         shift_range: tuple[float, float] = (0.0, 1.0),
         start_frame: str = "fixture",
+        shift_xy_mm: float | None = None,
     ) -> None:
         super().__init__()
         self.sim = XArmInsertionSim(
@@ -63,6 +64,7 @@ class XArmInsertionEnv(gym.Env):
             clearance=None if clearance_mm is None else clearance_mm / 1000.0,
             shift_range=tuple(shift_range),
             start_frame=start_frame,
+            shift_xy=None if shift_xy_mm is None else shift_xy_mm / 1000.0,
         )
         self.render_mode = render_mode
         self.with_normals = normals

@@ -114,8 +114,9 @@ class XArmInsertionSim:
         clearance: float | None = None,
         shift_range: tuple[float, float] = (0.0, 1.0),
         start_frame: str = "fixture",
+        shift_xy: float | None = None,
     ) -> None:
-        self.task: TaskSpec = get_task(task, clearance)
+        self.task: TaskSpec = get_task(task, clearance, shift_xy)
         self.shift_range = check_shift_range(shift_range)
         self.start_frame = check_start_frame(start_frame)
         self.appearance = check_appearance(appearance)

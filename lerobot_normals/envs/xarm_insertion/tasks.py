@@ -10,7 +10,7 @@ contacts in MuJoCo); holes are tiled out of boxes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -210,24 +210,38 @@ TASK_NAMES: tuple[str, ...] = tuple(TASKS)
 MAX_CLEARANCE = 0.005
 
 
-def get_task(name: str, clearance: float | None = None) -> TaskSpec:
+#: the widest fixture offset range a task may be built with [m] (the start pose's IK reach, and the
+#: fixture in view from a start box 30 mm off at 2x this: 28 degrees off-axis in the 100-degree fisheye)
+MAX_SHIFT_XY = 0.04
+
+
+def get_task(name: str, clearance: float | None = None, shift_xy: float | None = None) -> TaskSpec:
     """The task ``name``; ``clearance`` (per side, metres) widens or narrows its opening.
 
     With a clearance, the opening is the object's cross-section plus ``clearance`` on every side, and
     the success test's lateral tolerance keeps the task's own margin beyond the clearance (plug 0.6 mm,
     USB 0.5 mm, card: the slot's half width); the expert aligns to a quarter of that tolerance before it
     descends, so it follows. None is the task as designed (0.9 / 0.5 / 1.12 mm per side).
+    ``shift_xy`` (metres) replaces the half range of the fixture's offset under a geometry shift (15 mm).
     """
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks are {list(TASK_NAMES)}")
-    if clearance is None:
-        return TASKS[name]
-    if not 0.0 < float(clearance) <= MAX_CLEARANCE:
-        raise ValueError(
-            f"clearance: expected a gap per side in (0, {MAX_CLEARANCE}] metres, got {clearance!r} "
-            f"({name}'s own is {TASKS[name].clearance * 1000:.2f} mm)"
-        )
-    return _FACTORIES[name](float(clearance))
+    task = TASKS[name]
+    if clearance is not None:
+        if not 0.0 < float(clearance) <= MAX_CLEARANCE:
+            raise ValueError(
+                f"clearance: expected a gap per side in (0, {MAX_CLEARANCE}] metres, got {clearance!r} "
+                f"({name}'s own is {TASKS[name].clearance * 1000:.2f} mm)"
+            )
+        task = _FACTORIES[name](float(clearance))
+    if shift_xy is not None:
+        if not 0.0 < float(shift_xy) <= MAX_SHIFT_XY:
+            raise ValueError(
+                f"shift_xy: expected a fixture offset half range in (0, {MAX_SHIFT_XY}] metres, got "
+                f"{shift_xy!r} ({name}'s own is {TASKS[name].shift_xy * 1000:.0f} mm)"
+            )
+        task = replace(task, shift_xy=float(shift_xy))
+    return task
 
 
 def tip_in_fixture(t_fix: np.ndarray, t_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
