@@ -92,11 +92,13 @@ class Placement:
 #: shift is then no shift beyond training); ``varied_beyond``: the same range, the start box fixed in the
 #: nominal fixture's frame (the start state tells nothing of the shift: measured, a blind policy
 #: reached 26% with the start following the fixture at 3 mm clearance), and a geometry shift strictly
-#: beyond the range (every component at 1-1.5x its edge)
+#: beyond the range (every component at 1-1.5x its edge); ``wide``: ``varied_beyond`` with the fixture's
+#: offset range doubled to +-30 mm (so the beyond-range shift reaches 30-45 mm)
 PLACEMENTS: dict[str, Placement] = {
     "nominal": Placement(train=None),
     "varied": Placement(train=(0.0, 1.0)),
     "varied_beyond": Placement(train=(0.0, 1.0), shift=(1.0, 1.5), start="nominal"),
+    "wide": Placement(train=(0.0, 1.0), shift=(1.0, 1.5), start="nominal", xy_mm=30.0),
 }
 
 

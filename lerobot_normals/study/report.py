@@ -44,6 +44,10 @@ PLACEMENT_TEXT = {
     "start box around the fixture's *nominal* pose, so neither the robot state nor the start pose tells "
     "where the fixture is and the wrist image must; the geometry-shift condition draws every component "
     "beyond that range (1-1.5x its edge, either sign), a pose no demo showed.",
+    "wide": "`wide`: as `varied_beyond` (the fixture's pose drawn anew in every demo and condition, the "
+    "start pose around its nominal pose, so only the wrist image can tell where it is; the geometry "
+    "shift beyond the range), with the fixture's offset range doubled to +-30 mm (the shift then 30-45 mm, "
+    "yaw 15-22 degrees, tilt 8-12 degrees).",
 }
 CONDITION_TITLES = {
     "train": "training scene",
