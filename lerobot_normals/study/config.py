@@ -1,11 +1,13 @@
 """``lerobot-normals study`` configuration: a draccus dataclass with named presets.
 
 Preset-able fields default to None and take the preset's value unless given on the command line, so
-``--preset=quick --train.steps=100`` means "the quick preset, but 100 steps".
+``--preset=quick --train.steps=100`` means "the quick preset, but 100 steps". A preset's ``study``
+section sets top-level fields (``placement``, ``clearance_mm``) the same way.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -47,6 +49,23 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
         "eval": {"n_episodes": 50, "conditions": ["train", "heldout", "geometry_shift"], "batch_size": 10},
     },
+    # The vision regime (issue 18): the fixture's pose drawn anew in every demo and episode over +-30 mm
+    # (yaw, tilt too) with the start pose around its nominal pose, so only the wrist image can locate it,
+    # a 3 mm opening the image can resolve, the geometry shift beyond the training range, and the blind
+    # (state-only) baseline beside the paper's fusions. PROVISIONAL: its sizes are being chosen from the
+    # pilots in results/README.md; see README "Results" for what has run.
+    "vision": {
+        "study": {"placement": "wide", "clearance_mm": 3.0},
+        "grid": {
+            "tasks": ["plug_in_socket", "usb_insertion"],
+            "fusions": ["rgb", "early", "late", "normal", "none"],
+            "augs": [False, True],
+            "seeds": [0, 1, 2],
+        },
+        "data": {"episodes": 50, "image_size": 64},
+        "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
+        "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 10},
+    },
     # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~5 min on 2 idle cores.
     "demo": {
         "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
@@ -85,7 +104,7 @@ class TrainOptions:
     num_workers: int = 2
     # false: train the randomly initialised encoders end to end (at the policy's optimizer_lr_encoder,
     # settable with policy_options) instead of the paper's frozen ones; a result setting, as below
-    freeze_encoder: bool = True
+    freeze_encoder: bool | None = None  # None: the preset's, else True
     # self-supervised pretraining of every cell's encoders on its own demos before BC: "none" (the paper's
     # random init) or a registered method of `lerobot-normals pretrain` ("byol", "dynamo"), with its steps, batch,
     # learning rate and method options (e.g. '{augmentation: {crop_scale: [0.5, 1.0]}}'); a result setting
@@ -104,7 +123,7 @@ class TrainOptions:
     n_action_steps: int | None = None
     # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
     # (a result setting: cells trained with other options are never reused)
-    policy_options: dict[str, Any] = field(default_factory=dict)
+    policy_options: dict[str, Any] | None = None  # None: the preset's, else {}
 
 
 @dataclass
@@ -136,9 +155,9 @@ class StudyConfig:
     # the fixture's pose: "nominal" (the same in every demo and condition but geometry_shift, so the robot
     # state alone can tell where it is) or "varied" (drawn from the geometry-shift range in every demo
     # and condition, so the wrist image must)
-    placement: str = "nominal"
+    placement: str | None = None  # None: the preset's, else "nominal"
     # the task's opening: gap between the held object and its fixture's opening, per side, in mm (None: each
-    # task's own, 0.9 plug / 0.5 USB / 1.12 card); demos and every condition use it
+    # task's own, 0.9 plug / 0.5 USB / 1.12 card, unless the preset sets one); demos and every condition use it
     clearance_mm: float | None = None
     grid: GridOptions = field(default_factory=GridOptions)
     data: DataOptions = field(default_factory=DataOptions)
@@ -187,10 +206,17 @@ class StudyConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; valid presets are {list(PRESETS)}")
         for section, values in PRESETS[self.preset].items():
-            opts = getattr(self, section)
+            opts = self if section == "study" else getattr(self, section)
             for f in fields(opts):
                 if getattr(opts, f.name) is None and f.name in values:
-                    setattr(opts, f.name, values[f.name])
+                    setattr(opts, f.name, copy.deepcopy(values[f.name]))
+        # fields a preset may set but none did: their defaults
+        if self.placement is None:
+            self.placement = "nominal"
+        if self.train.freeze_encoder is None:
+            self.train.freeze_encoder = True
+        if self.train.policy_options is None:
+            self.train.policy_options = {}
         if self.name is None:
             self.name = self.preset
         if self.work_dir is None:

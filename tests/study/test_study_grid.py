@@ -190,3 +190,18 @@ def test_clearance_keys_its_data_and_is_checked_against_every_task() -> None:
         StudyConfig(preset="quick", clearance_mm=9.0)
     with pytest.raises(ValueError, match=r"n_action_steps must be in \[1, train.chunk_size=10\], got 11"):
         StudyConfig(preset="quick", train=TrainOptions(n_action_steps=11))
+
+
+def test_the_vision_preset_sets_its_placement_and_opening_and_flags_still_win() -> None:
+    cfg = StudyConfig(preset="vision")
+    assert cfg.placement == "wide" and cfg.clearance_mm == 3.0
+    assert "none" in cfg.grid.fusions and set(cfg.eval.conditions) == set(CONDITIONS)
+    assert cfg.train.freeze_encoder is True and cfg.train.policy_options == {}
+    mine = StudyConfig(preset="vision", placement="varied", clearance_mm=2.0)
+    assert mine.placement == "varied" and mine.clearance_mm == 2.0
+    # the other presets keep the tasks as designed
+    paper = StudyConfig(preset="paper")
+    assert paper.placement == "nominal" and paper.clearance_mm is None
+    # a preset's values are copied, never shared: editing one config leaves the preset alone
+    cfg.grid.fusions.append("x")
+    assert "x" not in PRESETS["vision"]["grid"]["fusions"]
