@@ -7,11 +7,11 @@ import logging
 import numpy as np
 import pytest
 import torch
-from gs_helpers import iou, to_batch
 
 from lerobot_normals.augment.compose import GreenScreenAugmenter, as_background_mask
 from lerobot_normals.augment.keying import ChromaKeyConfig
 from lerobot_normals.constants import KEY_GREEN_RGB
+from tests.augment.gs_helpers import iou, to_batch
 
 
 def _green_frames(n: int, size: int = 32) -> torch.Tensor:

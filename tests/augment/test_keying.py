@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from gs_helpers import boundary_band, green_excess, iou, to_batch
 
 from lerobot_normals.augment.backgrounds import BackgroundSource
 from lerobot_normals.augment.compose import GreenScreenAugmenter
 from lerobot_normals.augment.keying import ChromaKeyConfig, ChromaKeyer
 from lerobot_normals.constants import KEY_GREEN_RGB
+from tests.augment.gs_helpers import boundary_band, green_excess, iou, to_batch
 
 
 class _Grey(BackgroundSource):

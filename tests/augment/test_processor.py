@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from gs_helpers import to_batch
 
 from lerobot_normals.augment.processor import GreenScreenAugmentStep, GreenScreenTransform, is_protected_key
+from tests.augment.gs_helpers import to_batch
 
 
 @pytest.fixture()

@@ -9,7 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import make_dataset
+
+from tests.policies.synthetic_data import make_dataset
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 SMALL = [

@@ -20,8 +20,9 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import ACTION_DIM, make_dataset
-from visuo_normal_helpers import first_frames
+
+from tests.policies.synthetic_data import ACTION_DIM, make_dataset
+from tests.policies.visuo_normal_helpers import first_frames
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 SIZE = 32

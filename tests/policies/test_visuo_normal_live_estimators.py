@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import ACTION_DIM, make_dataset
 from lerobot.configs import FeatureType, PolicyFeature
-from visuo_normal_helpers import build, first_frames, train
 
 from lerobot_normals.normals import intrinsics_from_assumed_fov, make_estimator
 from lerobot_normals.normals.estimators.base import ESTIMATOR_REGISTRY, NormalEstimator, register_estimator
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+from tests.policies.synthetic_data import ACTION_DIM, make_dataset
+from tests.policies.visuo_normal_helpers import build, first_frames, train
 
 # ---- estimators registered by a user after the built-ins ---------------------------------------------
 

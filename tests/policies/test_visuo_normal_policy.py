@@ -6,7 +6,6 @@ import urllib.error
 
 import pytest
 import torch
-from conftest import make_dataset
 from lerobot.configs import NormalizationMode
 from lerobot.processor import PolicyProcessorPipeline
 from lerobot.processor.converters import (
@@ -15,7 +14,6 @@ from lerobot.processor.converters import (
     transition_to_batch,
     transition_to_policy_action,
 )
-from visuo_normal_helpers import build, first_frames, train, with_deltas
 
 import lerobot_policy_normals  # noqa: F401  (registers visuo_normal like the CLIs do)
 from lerobot_normals.constants import KEY_GREEN_RGB
@@ -25,6 +23,8 @@ from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import Vis
 from lerobot_normals.policies.visuo_normal.encoders import random_shift
 from lerobot_normals.policies.visuo_normal.modeling_visuo_normal import VisuoNormalPolicy
 from lerobot_normals.policies.visuo_normal.processor_visuo_normal import NormalDecodeProcessorStep
+from tests.policies.synthetic_data import make_dataset
+from tests.policies.visuo_normal_helpers import build, first_frames, train, with_deltas
 
 FUSIONS = ["rgb", "normal", "early", "late"]
 

@@ -12,7 +12,8 @@ from __future__ import annotations
 import importlib.util
 
 import pytest
-from fake_xarm_api import FakeXArmAPI, calls_not_matching_the_real_sdk
+
+from tests.robots.fake_xarm_api import FakeXArmAPI, calls_not_matching_the_real_sdk
 
 
 @pytest.fixture(autouse=True)

@@ -20,9 +20,8 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from sim_policy_helpers import make_policy_dir, record_sim_dataset  # noqa: E402
-
 import lerobot_policy_normals  # noqa: E402,F401  (registers visuo_normal, xarm, teleops)
+from tests.robots.sim_policy_helpers import make_policy_dir, record_sim_dataset  # noqa: E402
 
 VIRTUAL_CLOCK_CLI = Path(__file__).with_name("virtual_clock_cli.py")
 

@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 import torch
-from fake_xarm_api import FakeXArmAPI
 
 from lerobot_normals.robots.xarm import ACTION_KEYS, XArm, XArmConfig, sdk_backend
 from lerobot_normals.robots.xarm.errors import XArmError, XArmSDKError, XArmSDKNotInstalledError
+from tests.robots.fake_xarm_api import FakeXArmAPI
 
 ZERO = dict.fromkeys(ACTION_KEYS, 0.0)
 

@@ -14,10 +14,10 @@ import math
 import time
 
 import pytest
-from fake_xarm_api import FakeXArmAPI
 
 from lerobot_normals.robots.xarm import ACTION_KEYS, XArm, XArmConfig, sdk_backend
 from lerobot_normals.robots.xarm.errors import XArmError, XArmSDKError
+from tests.robots.fake_xarm_api import FakeXArmAPI
 
 
 @pytest.fixture

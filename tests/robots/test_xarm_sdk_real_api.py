@@ -30,13 +30,13 @@ pytest.importorskip(
     "xarm.wrapper", reason="xarm-python-sdk is part of the dev extra: pip install -e '.[dev]'"
 )
 
-from fake_xarm_api import FakeXArmAPI, calls_not_matching_the_real_sdk  # noqa: E402
 from xarm.wrapper import XArmAPI  # noqa: E402
-from xarm_wire_stub import WireStub, real_api_factory  # noqa: E402
 
 from lerobot_normals.robots.xarm import ACTION_KEYS, XArm, XArmConfig, sdk_backend  # noqa: E402
 from lerobot_normals.robots.xarm.errors import XArmError, XArmSDKError  # noqa: E402
 from lerobot_normals.robots.xarm.sdk_backend import SDKBackend  # noqa: E402
+from tests.robots.fake_xarm_api import FakeXArmAPI, calls_not_matching_the_real_sdk  # noqa: E402
+from tests.robots.xarm_wire_stub import WireStub, real_api_factory  # noqa: E402
 
 BACKEND_SOURCE = Path(sdk_backend.__file__)
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_annotate import FOVY, H, W, args, build_dataset, render_views, tree_hashes
 
 from lerobot_normals.scripts import annotate as annotate_mod
+from tests.scripts.annotate_data import FOVY, H, W, args, build_dataset, render_views, tree_hashes
 
 IMG = "observation.images.front_normal"
 NORMAL = "observation.normal"

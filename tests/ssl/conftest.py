@@ -2,25 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 
-
-def _policy_data_module():
-    path = Path(__file__).resolve().parents[1] / "policies" / "conftest.py"
-    spec = importlib.util.spec_from_file_location("visuo_normal_test_data", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.policies import synthetic_data
 
 
 @pytest.fixture(scope="session")
 def make_dataset():
-    """``make_dataset(root, **options)`` of tests/policies/conftest.py."""
-    return _policy_data_module().make_dataset
+    """``make_dataset(root, **options)`` of tests/policies/synthetic_data.py."""
+    return synthetic_data.make_dataset
 
 
 @pytest.fixture(autouse=True)

@@ -7,10 +7,8 @@ runs a real child process that prints LeRobot-like progress between other output
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -18,17 +16,7 @@ from lerobot_normals.progress import PROGRESS_PATTERN, format_duration, loop_lin
 from lerobot_normals.study import data, evaluate, runner, train
 from lerobot_normals.study import pretrain as study_pretrain
 from lerobot_normals.study.subproc import StepFailed, run_logged
-
-
-def _resume_module():
-    path = Path(__file__).with_name("test_study_resume.py")
-    spec = importlib.util.spec_from_file_location("study_resume_helpers", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-resume = _resume_module()
+from tests.study import test_study_resume as resume
 
 
 @pytest.fixture

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from vr_helpers import FakeClock, Sender, vec, wait_for
 
 from lerobot_normals.geometry.pose import matrix_to_rpy, rpy_to_matrix
 from lerobot_normals.robots.xarm import ACTION_KEYS
@@ -25,6 +24,7 @@ from lerobot_normals.robots.xarm import live_robots as registry
 from lerobot_normals.teleoperators import VRTeleop, VRTeleopConfig
 from lerobot_normals.teleoperators.vr.config_vr import axis_map_matrix
 from lerobot_normals.teleoperators.vr.protocol import encode_message, parse_message
+from tests.teleoperators.vr_helpers import FakeClock, Sender, vec, wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 

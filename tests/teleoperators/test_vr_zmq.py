@@ -21,10 +21,9 @@ import pytest
 
 zmq = pytest.importorskip("zmq", reason="pyzmq is part of the dev extra: pip install -e '.[dev]'")
 
-from vr_helpers import IDENTITY_Q, FakeClock, handled, vec  # noqa: E402
-
 from lerobot_normals.teleoperators import VRTeleop, VRTeleopConfig  # noqa: E402
 from lerobot_normals.teleoperators.vr.protocol import encode_message  # noqa: E402
+from tests.teleoperators.vr_helpers import IDENTITY_Q, FakeClock, handled, vec  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 
