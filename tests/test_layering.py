@@ -152,3 +152,10 @@ def test_constants_import_nothing() -> None:
     """``lerobot_normals/constants.py`` may be imported by any layer because it imports nothing."""
     path = ROOT / "constants.py"
     assert imported_modules(path.read_text(), module_name(path)) == []
+
+
+def test_fileio_imports_nothing_of_the_project() -> None:
+    """``lerobot_normals/fileio.py`` (atomic writes) serves every layer, the geometry core included."""
+    path = ROOT / "fileio.py"
+    found = [name for _, name in imported_modules(path.read_text(), module_name(path))]
+    assert found and not [name for name in found if name.startswith(PACKAGE)]

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import torch
 
+from lerobot_normals.fileio import atomic_write
+
 logger = logging.getLogger(__name__)
 
 SOURCE_NAME = "_depth_to_normals.c"
@@ -120,13 +122,18 @@ def _build() -> ctypes.CDLL:
 def _compile(cc: list[str], flags: list[str], source: bytes, target: Path) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        src, out = Path(tmp) / SOURCE_NAME, Path(tmp) / target.name
+        src = Path(tmp) / SOURCE_NAME
         src.write_bytes(source)
-        cmd = [*cc, *flags, "-std=gnu99", "-shared", "-fPIC", "-o", str(out), str(src), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-        if proc.returncode != 0:
-            raise subprocess.SubprocessError(proc.stderr.strip()[-500:] or f"exit status {proc.returncode}")
-        os.replace(out, target)  # atomic: other processes see the old state or the whole file
+
+        def build(out: Path) -> None:
+            cmd = [*cc, *flags, "-std=gnu99", "-shared", "-fPIC", "-o", str(out), str(src), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+            if proc.returncode != 0:
+                raise subprocess.SubprocessError(
+                    proc.stderr.strip()[-500:] or f"exit status {proc.returncode}"
+                )
+
+        atomic_write(target, build)  # other processes see no library or the whole of it, never half
 
 
 def available() -> bool:

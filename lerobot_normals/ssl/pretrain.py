@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 
 import torch
 
+from lerobot_normals.fileio import atomic_write
 from lerobot_normals.progress import emit, loop_line
 from lerobot_normals.ssl.frames import FrameSet
 from lerobot_normals.ssl.methods import SSLMethod, make_ssl_method
@@ -92,22 +92,10 @@ def _lr_factor(step: int, warmup: int, total: int) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
 
 
-def _atomic_save(obj: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def _atomic_text(text: str, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _truncate_log(path: Path, step: int) -> None:
     if path.is_file():
         kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
-        _atomic_text("".join(line + "\n" for line in kept), path)
+        atomic_write(path, "".join(line + "\n" for line in kept))
 
 
 def read_encoder_metadata(path: str | Path) -> dict[str, str]:
@@ -144,7 +132,7 @@ def _prepare(output_dir: Path, settings: PretrainSettings, resume: bool) -> dict
         ckpt = output_dir / CHECKPOINT_FILE
         return torch.load(ckpt, map_location="cpu", weights_only=True) if ckpt.is_file() else None
     output_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_text(json.dumps(asdict(settings), indent=2), config_path)
+    atomic_write(config_path, json.dumps(asdict(settings), indent=2))
     return None
 
 
@@ -225,35 +213,29 @@ def pretrain(
             detail = f"loss {entry['loss']:.4f}"
             emit(loop_line(what, step, settings.steps, time.time() - t0, detail, started_at=first_step))
         if step % save_freq == 0 and step < settings.steps:
-            _atomic_save(
-                {
-                    "method": method.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "generator": generator.get_state(),
-                    "torch_rng": torch.get_rng_state(),
-                    "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-                    "step": step,
-                },
-                output_dir / CHECKPOINT_FILE,
-            )
+            checkpoint = {
+                "method": method.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "generator": generator.get_state(),
+                "torch_rng": torch.get_rng_state(),
+                "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                "step": step,
+            }
+            atomic_write(output_dir / CHECKPOINT_FILE, lambda tmp, obj=checkpoint: torch.save(obj, tmp))
     from safetensors.torch import save_file
 
     encoder_path = output_dir / ENCODER_FILE
-    tmp = encoder_path.with_name(encoder_path.name + ".tmp")
-    save_file(
-        method.encoder_state_dict(),
-        str(tmp),
-        metadata={
-            "format": "torchvision resnet18 trunk (no fc)",
-            "method": settings.method,
-            "modality": settings.modality,
-            "in_channels": str(method.in_channels),
-            "steps": str(settings.steps),
-            "input_space": "rgb float [0, 1]; normals float [-1, 1], OpenCV camera frame, invalid 0",
-        },
-    )
-    os.replace(tmp, encoder_path)
+    metadata = {
+        "format": "torchvision resnet18 trunk (no fc)",
+        "method": settings.method,
+        "modality": settings.modality,
+        "in_channels": str(method.in_channels),
+        "steps": str(settings.steps),
+        "input_space": "rgb float [0, 1]; normals float [-1, 1], OpenCV camera frame, invalid 0",
+    }
+    state = method.encoder_state_dict()
+    atomic_write(encoder_path, lambda tmp: save_file(state, str(tmp), metadata=metadata))
     (output_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
     logger.info("wrote %s (%d steps in %.0f s)", encoder_path, settings.steps, time.time() - t0)
     return encoder_path

@@ -7,10 +7,11 @@ trusts half-written data, checkpoints or eval results.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
+
+from lerobot_normals.fileio import atomic_write
 
 __all__ = ["MARKER", "is_done", "read_marker", "write_marker"]
 
@@ -26,11 +27,6 @@ def read_marker(directory: str | Path) -> dict[str, Any]:
 
 
 def write_marker(directory: str | Path, payload: dict[str, Any]) -> Path:
-    """Atomically write the marker (tmp file + rename), with a timestamp added."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    path = directory / MARKER
-    tmp = directory / (MARKER + ".tmp")
-    tmp.write_text(json.dumps({**payload, "finished_at": time.time()}, indent=2, sort_keys=True))
-    os.replace(tmp, path)
-    return path
+    """Write the marker atomically and durably (:func:`lerobot_normals.fileio.atomic_write`), with a timestamp."""
+    payload = {**payload, "finished_at": time.time()}
+    return atomic_write(Path(directory) / MARKER, json.dumps(payload, indent=2, sort_keys=True))
