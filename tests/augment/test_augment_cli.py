@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import lerobot_normals.scripts.augment as augment_cli
+from lerobot_normals.datasets import greenscreen
+from lerobot_normals.datasets.derived import PROGRESS_DIR
+from lerobot_normals.fileio import TEMP_TAG
 from lerobot_normals.scripts.augment import main
 
 
@@ -20,7 +23,7 @@ def _tree_digest(root: Path) -> dict[str, str]:
     }
 
 
-def _make_dataset(root: Path, views, *, video: bool) -> None:
+def _make_dataset(root: Path, views, *, video: bool, one_file_per_episode: bool = False) -> None:
     from lerobot.datasets import LeRobotDataset
 
     shape = views[0].rgb.shape
@@ -37,7 +40,8 @@ def _make_dataset(root: Path, views, *, video: bool) -> None:
         "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
         "action": {"dtype": "float32", "shape": (2,), "names": None},
     }
-    ds = LeRobotDataset.create("local/gs", fps=10, root=root, features=feats, use_videos=video)
+    kwargs = {"data_files_size_in_mb": 1e-6} if one_file_per_episode else {}
+    ds = LeRobotDataset.create("local/gs", fps=10, root=root, features=feats, use_videos=video, **kwargs)
     rng = np.random.default_rng(0)
     for ep in range(2):
         for i in range(3):
@@ -107,8 +111,8 @@ def test_copy_augments_camera_and_keeps_everything_else(image_dataset, tmp_path)
             assert (a[key] == b[key]).all(), key
         changed += int(not (a["observation.images.front"] == b["observation.images.front"]).all())
     assert changed == 6  # p=1: every frame got a new background
-    stats = augment_cli._read_json(out / "meta" / "stats.json")
-    src_stats = augment_cli._read_json(image_dataset / "meta" / "stats.json")
+    stats = json.loads((out / "meta" / "stats.json").read_text())
+    src_stats = json.loads((image_dataset / "meta" / "stats.json").read_text())
     assert stats["observation.normal"] == src_stats["observation.normal"]
     assert stats["observation.images.front"]["mean"] != src_stats["observation.images.front"]["mean"]
     assert np.asarray(stats["observation.images.front"]["mean"]).shape == (3, 1, 1)
@@ -128,7 +132,7 @@ def test_given_mask_key_and_bad_flags(image_dataset, tmp_path):
         assert (src[i]["observation.images.front"][:, fg] == dst[i]["observation.images.front"][:, fg]).all()
     with pytest.raises(ValueError, match="normal/depth/mask"):
         main([f"--root={image_dataset}", f"--output_root={tmp_path / 'x'}", "--camera=observation.normal"])
-    with pytest.raises(ValueError, match="not in the dataset"):
+    with pytest.raises(ValueError, match="has no feature 'observation.images.top'"):
         main([f"--root={image_dataset}", f"--output_root={tmp_path / 'x'}", "--camera=top"])
     with pytest.raises(ValueError, match="must not be the source"):
         main([f"--root={image_dataset}", f"--output_root={image_dataset}"])
@@ -136,13 +140,16 @@ def test_given_mask_key_and_bad_flags(image_dataset, tmp_path):
         main([f"--root={tmp_path / 'nope'}", f"--output_root={tmp_path / 'x'}"])
 
 
-def test_killed_run_resumes_to_identical_output(image_dataset, tmp_path, monkeypatch):
-    flags = [f"--root={image_dataset}", "--camera=front,wrist", "--seed=3", "--p=0.5"]
+def test_killed_run_resumes_to_identical_output(tmp_path, small_views, monkeypatch):
+    source = tmp_path / "two_files"
+    _make_dataset(source, small_views, video=False, one_file_per_episode=True)
+    assert len(list((source / "data").rglob("*.parquet"))) == 2
+    flags = [f"--root={source}", "--camera=front,wrist", "--seed=3", "--p=0.5"]
     ref = tmp_path / "ref"
     main([*flags, f"--output_root={ref}"])
 
     out = tmp_path / "resumed"
-    real = augment_cli._process_parquet
+    real = greenscreen._process_parquet
     calls = {"n": 0}
 
     def dies_on_second_file(*args, **kwargs):
@@ -151,19 +158,16 @@ def test_killed_run_resumes_to_identical_output(image_dataset, tmp_path, monkeyp
             raise KeyboardInterrupt  # as if the process were killed mid-run
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(augment_cli, "_process_parquet", dies_on_second_file)
+    monkeypatch.setattr(greenscreen, "_process_parquet", dies_on_second_file)
     with pytest.raises(KeyboardInterrupt):
         main([*flags, f"--output_root={out}"])
     assert not out.exists() and (tmp_path / "resumed.partial").is_dir()  # never a half-written output
-    with pytest.raises(RuntimeError, match="different flags"):
+    with pytest.raises(ValueError, match="different source or with different settings"):
         main([*flags[:-1], "--p=0.9", f"--output_root={out}"])
-    monkeypatch.setattr(augment_cli, "_process_parquet", real)
+    monkeypatch.setattr(greenscreen, "_process_parquet", real)
     main([*flags, f"--output_root={out}"])
     assert calls["n"] == 2  # the first file was not redone
-    a, b = _load(ref), _load(out)
-    for i in range(len(a)):
-        for key in ("observation.images.front", "observation.images.wrist"):
-            assert (a[i][key] == b[i][key]).all()
+    assert _tree_digest(out) == _tree_digest(ref)  # the resumed copy is the uninterrupted one, byte for byte
 
 
 def test_video_dataset(tmp_path, small_views):
@@ -182,22 +186,83 @@ def test_video_dataset(tmp_path, small_views):
     diff = float((a[4]["observation.images.wrist"] - b[4]["observation.images.wrist"]).abs().mean())
     assert diff > 0.05
     assert (a[4]["observation.images.front"] == b[4]["observation.images.front"]).all()
+    # per-episode stats of the re-encoded camera: each episode's frames of the shared video file
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(next((out / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    src_rows = pq.read_table(next((src / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    key = "stats/observation.images.wrist"
+    assert [r[f"{key}/count"] for r in rows] == [[r["length"]] for r in rows] == [[3], [3]]
+    assert all(r[f"{key}/mean"] != s[f"{key}/mean"] for r, s in zip(rows, src_rows, strict=True))
+    front = "stats/observation.images.front/mean"
+    assert [r[front] for r in rows] == [r[front] for r in src_rows]
 
 
-def test_interrupted_copy_restarts_and_foreign_partial_is_refused(image_dataset, tmp_path):
-    import json
-
+def test_interrupted_copy_resumes_and_foreign_partial_is_refused(image_dataset, tmp_path, monkeypatch):
     out = tmp_path / "aug"
     partial = tmp_path / "aug.partial"
     (partial / "data").mkdir(parents=True)
     (partial / "data" / "half-copied.parquet").write_bytes(b"junk")
     with pytest.raises(FileExistsError, match="not made by"):
         main([f"--root={image_dataset}", f"--output_root={out}", "--camera=front"])
-    # the same folder, marked as ours with the copy unfinished (killed during the copy): start over
-    cfg = augment_cli.AugmentConfig(root=str(image_dataset), output_root=str(out), camera="front")
-    (partial / augment_cli._MARKER).write_text(
-        json.dumps({"config": cfg.fingerprint(), "copied": False, "done": {}})
-    )
+    # a run killed while copying a file, its temporary file left behind as a SIGKILL leaves it: the rerun
+    # removes that file, keeps the finished units and gives the uninterrupted result
+    import shutil
+
+    shutil.rmtree(partial)  # what the error asks for
+    from lerobot_normals.datasets import derived
+    from lerobot_normals.fileio import temp_path
+
+    real_copy = derived.shutil.copyfile
+
+    def killed_copy(src, dst):
+        if str(src).endswith("tasks.parquet"):
+            raise KeyboardInterrupt
+        return real_copy(src, dst)
+
+    monkeypatch.setattr(derived.shutil, "copyfile", killed_copy)
+    with pytest.raises(KeyboardInterrupt):
+        main([f"--root={image_dataset}", f"--output_root={out}", "--camera=front"])
+    monkeypatch.undo()
+    temp_path(partial / "meta" / "tasks.parquet").write_bytes(b"half")
+    assert (partial / PROGRESS_DIR / "units" / "data").is_dir()  # the augmented data file was recorded
     main([f"--root={image_dataset}", f"--output_root={out}", "--camera=front"])
-    assert not partial.exists() and not (out / "data" / "half-copied.parquet").exists()
-    assert len(_load(out)) == 6
+    assert not partial.exists() and not list(out.rglob(f"*{TEMP_TAG}*")) and not (out / PROGRESS_DIR).exists()
+    reference = tmp_path / "reference"
+    main([f"--root={image_dataset}", f"--output_root={reference}", "--camera=front"])
+    assert _tree_digest(out) == _tree_digest(reference)
+
+
+def test_augmented_camera_stats_are_exact_per_episode_and_global(image_dataset, tmp_path):
+    """meta/episodes and meta/stats.json of the augmented camera describe the augmented frames."""
+    import pyarrow.parquet as pq
+    from lerobot.datasets.compute_stats import aggregate_stats
+
+    out = tmp_path / "aug"
+    main([f"--root={image_dataset}", f"--output_root={out}", "--camera=front", "--seed=2"])
+    ds = _load(out)
+    key = "observation.images.front"
+    episodes = pq.read_table(next((out / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    per_episode = []
+    for row in episodes:
+        frames = [ds[i][key] for i in range(row["dataset_from_index"], row["dataset_to_index"])]
+        x = (np.stack([f.numpy() for f in frames]) * 255).round() / 255  # (N, 3, H, W) in [0, 1]
+        mean = np.asarray(row[f"stats/{key}/mean"]).ravel()
+        np.testing.assert_allclose(mean, x.mean(axis=(0, 2, 3)), atol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(row[f"stats/{key}/max"]).ravel(), x.max(axis=(0, 2, 3)), atol=1e-6
+        )
+        assert row[f"stats/{key}/count"] == [len(frames)]
+        per_episode.append(
+            {key: {s: np.asarray(row[f"stats/{key}/{s}"]) for s in ("min", "max", "mean", "std", "count")}}
+        )
+    stats = json.loads((out / "meta" / "stats.json").read_text())[key]
+    expected = aggregate_stats(per_episode)[key]
+    np.testing.assert_allclose(np.asarray(stats["mean"]), expected["mean"])
+    np.testing.assert_allclose(np.asarray(stats["std"]), expected["std"])
+    # the cameras left alone keep the source's per-episode stats
+    src_rows = pq.read_table(next((image_dataset / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    wrist = "stats/observation.images.wrist/mean"
+    assert [r[wrist] for r in episodes] == [r[wrist] for r in src_rows]
+    manifest = json.loads((out / greenscreen.MANIFEST).read_text())
+    assert manifest["augmented_keys"] == [key] and manifest["augmenter"]["frames_seen"] == 6
