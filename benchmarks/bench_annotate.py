@@ -81,9 +81,9 @@ def build_source(root: Path, frames: int, episodes: int) -> None:
 
 
 def run_annotate(src: Path, out: Path, batch_size: int, validate: bool) -> float:
-    from lerobot_normals.scripts.annotate import AnnotateConfig, annotate
+    from lerobot_normals.datasets.annotate import AnnotateOptions, annotate
 
-    cfg = AnnotateConfig(
+    cfg = AnnotateOptions(
         root=str(src),
         repo_id="bench/src",
         output_root=str(out),

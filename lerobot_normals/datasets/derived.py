@@ -110,7 +110,7 @@ def check_source_root(root: str | Path | None, flag: str = "--root") -> Path:
     path = Path(root).expanduser().resolve()
     if not (path / "meta" / "info.json").is_file():
         raise FileNotFoundError(
-            f"{flag}={root}: no LeRobot dataset there (missing {path / 'meta' / 'info.json'}); give the folder "
+            f"{flag}={root} is not a LeRobotDataset folder (no {path / 'meta' / 'info.json'}); give the folder "
             "a dataset was recorded or downloaded to"
         )
     return path
@@ -202,11 +202,11 @@ class DerivedDataset:
         except (OSError, ValueError):
             return False
 
-    def open(self, command: Sequence[str] | None = None) -> bool:
-        """Prepare the work folder; False when there is nothing to do (the output is finished).
+    def finished(self) -> bool:
+        """Whether ``output_root`` is this job's finished output (nothing to do); writes nothing.
 
-        Raises ``FileExistsError`` for an ``output_root`` or work folder that is not this job's, and
-        ``ValueError`` for an unfinished run of this job with other settings or another source.
+        Raises ``FileExistsError`` for an ``output_root`` that holds anything else (an empty folder is
+        fine: it is replaced) or for an unfinished run of an earlier version (``legacy``).
         """
         for path in self.legacy:
             if path.exists():
@@ -214,17 +214,29 @@ class DerivedDataset:
                     f"{path} is an unfinished `lerobot-normals {self.job}` of an earlier version, which this one "
                     f"cannot resume; remove {path.parent if path.is_file() else path} and run the command again"
                 )
-        if self.output.exists():
-            if self._manifest_matches(self.output):
-                logger.info(
-                    "%s is already a finished %s with these settings; nothing to do", self.output, self.job
-                )
-                return False
-            if not (self.output.is_dir() and not any(self.output.iterdir())):
-                raise FileExistsError(
-                    f"--output_root={self.output} already exists and is not a finished `lerobot-normals {self.job}` "
-                    "of this source with these settings; remove it or choose another path"
-                )
+        if not self.output.exists():
+            return False
+        if self._manifest_matches(self.output):
+            logger.info(
+                "%s is already a finished %s with these settings; nothing to do", self.output, self.job
+            )
+            return True
+        if self.output.is_dir() and not any(self.output.iterdir()):
+            return False
+        raise FileExistsError(
+            f"--output_root={self.output} already exists and is not a finished `lerobot-normals {self.job}` of "
+            "this source with these settings; remove it or choose another path"
+        )
+
+    def open(self, command: Sequence[str] | None = None) -> bool:
+        """Prepare the work folder; False when there is nothing to do (the output is finished).
+
+        Raises what :meth:`finished` raises, ``FileExistsError`` for a work folder this code did not
+        make, and ``ValueError`` for an unfinished run of this job with other settings or another source.
+        ``command`` (default: this process's arguments) is recorded for that error message.
+        """
+        if self.finished():
+            return False
         job_file = self.progress_dir / JOB_FILE
         if job_file.is_file():
             state = json.loads(job_file.read_text())

@@ -59,12 +59,21 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = module.main(rest)
     except Exception as err:  # noqa: BLE001  (classified below; anything else is re-raised)
-        message = user_error(err)
-        if message is None or os.environ.get("LEROBOT_NORMALS_TRACEBACK", "") not in ("", "0"):
+        if report_user_error(name, err) is None:
             raise
-        print(f"lerobot-normals {name}: error: {message}", file=sys.stderr)
         return 2
     return int(result or 0)
+
+
+def report_user_error(command: str, err: BaseException) -> int | None:
+    """For an error caused by the user's input (:func:`user_error`): print its one-paragraph message as
+    ``lerobot-normals <command>: error: ...`` and return 2. None for a bug, or with
+    ``LEROBOT_NORMALS_TRACEBACK=1``: the caller re-raises it."""
+    message = user_error(err)
+    if message is None or os.environ.get("LEROBOT_NORMALS_TRACEBACK", "") not in ("", "0"):
+        return None
+    print(f"lerobot-normals {command}: error: {message}", file=sys.stderr)
+    return 2
 
 
 def user_error(err: BaseException) -> str | None:

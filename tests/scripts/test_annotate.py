@@ -10,10 +10,13 @@ import sys
 import time
 from pathlib import Path
 
+import draccus
 import numpy as np
 import pytest
 import torch
 
+from lerobot_normals.datasets import annotate as annotation
+from lerobot_normals.datasets.derived import PROGRESS_DIR, UNIT_DELAY_ENV, encode_png
 from lerobot_normals.normals import decode_normals, intrinsics_from_fovy
 from lerobot_normals.normals.metrics import angular_error_deg
 from lerobot_normals.scripts import annotate as annotate_mod
@@ -53,7 +56,13 @@ def test_annotate_writes_exact_normals_and_keeps_source(video_source: Path, view
     out = tmp_path / "out"
     assert annotate_mod.main(args(video_source, out)) == 0
     assert tree_hashes(video_source) == before, "the source dataset must stay byte-identical"
-    assert not (out / annotate_mod.PROGRESS_DIR).exists()
+    assert not (out / PROGRESS_DIR).exists() and not (tmp_path / "out.partial").exists()
+    manifest = json.loads((out / annotation.MANIFEST).read_text())
+    assert manifest["keys"] == ["observation.normal"] and manifest["settings"]["fovy_deg"] == FOVY
+    # the same command on the finished output does nothing
+    finished = tree_hashes(out)
+    assert annotate_mod.main(args(video_source, out)) == 0
+    assert tree_hashes(out) == finished
 
     src = LeRobotDataset("test/normals_src", root=video_source, video_backend="pyav")
     ds = LeRobotDataset("test/normals_src_normals", root=out, video_backend="pyav")
@@ -93,15 +102,26 @@ def test_annotate_writes_exact_normals_and_keeps_source(video_source: Path, view
         assert not valid[0][bg].any()
 
 
-def test_rerun_on_finished_output_is_refused(video_source: Path, tmp_path: Path) -> None:
+def test_an_existing_output_that_is_not_this_annotation_is_refused(
+    video_source: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "out"
     out.mkdir()
     (out / "something.txt").write_text("x")
-    with pytest.raises(ValueError, match="already exists and is not an unfinished annotation"):
-        annotate_mod.annotate(
+    with pytest.raises(
+        FileExistsError, match="already exists and is not a finished `lerobot-normals annotate`"
+    ):
+        annotation.annotate(
             annotate_mod.AnnotateConfig(root=str(video_source), output_root=str(out), camera="front")
         )
     assert annotate_mod.main(args(video_source, out)) == 2
+    # an unfinished run of the earlier version (progress in <output_root>/.annotate) is named, not resumed
+    (out / "something.txt").unlink()
+    (out / ".annotate").mkdir()
+    with pytest.raises(
+        FileExistsError, match=r"\.annotate is an unfinished `lerobot-normals annotate` of an earlier"
+    ):
+        annotation.annotate(draccus.parse(annotate_mod.AnnotateConfig, args=args(video_source, out)))
 
 
 @pytest.mark.parametrize(
@@ -124,9 +144,9 @@ def test_rerun_on_finished_output_is_refused(video_source: Path, tmp_path: Path)
 )
 def test_bad_input_fails_before_any_work(video_source: Path, tmp_path: Path, extra, message) -> None:
     out = tmp_path / "out"
-    cfg = annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(video_source, out, *extra))
+    cfg = draccus.parse(annotate_mod.AnnotateConfig, args=args(video_source, out, *extra))
     with pytest.raises(ValueError, match=message):
-        annotate_mod.annotate(cfg)
+        annotation.annotate(cfg)
     assert not out.exists(), "nothing may be written before the inputs are checked"
 
 
@@ -137,11 +157,11 @@ def test_missing_depth_and_resolution_mismatch(tmp_path: Path, views) -> None:
         ValueError,
         match=r"needs the depth feature 'observation.images.front_depth'.*observation.images.front",
     ):
-        annotate_mod.annotate(cfg)
+        annotation.annotate(cfg)
     mismatch = build_dataset(tmp_path / "mismatch", views[:2], episodes=1, depth_hw=(24, 32))
     cfg = annotate_mod.AnnotateConfig(root=str(mismatch), output_root=str(tmp_path / "o2"), camera="front")
     with pytest.raises(ValueError, match=r"resolution mismatch.*\(48, 64\).*\(24, 32\)"):
-        annotate_mod.annotate(cfg)
+        annotation.annotate(cfg)
     assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
 
 
@@ -154,12 +174,13 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path: Path, views) -> None:
     assert annotate_mod.main(args(src, clean)) == 0
 
     killed = tmp_path / "killed"
-    env = {**os.environ, annotate_mod.FILE_DELAY_ENV: "2.0"}
+    work = tmp_path / "killed.partial"  # where the run works until it is complete
+    env = {**os.environ, UNIT_DELAY_ENV: "2.0"}
     cmd = [sys.executable, "-m", "lerobot_normals.scripts.annotate", *args(src, killed)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
-        while not list((killed / "data").glob("*/*.parquet")):
+        while not list((work / "data").glob("*/*.parquet")):
             assert proc.poll() is None, "annotate exited before it could be killed"
             assert time.monotonic() < deadline
             time.sleep(0.05)
@@ -169,13 +190,14 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path: Path, views) -> None:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
-    assert (killed / annotate_mod.PROGRESS_DIR / annotate_mod.PROGRESS_FILE).is_file()
-    assert len(list((killed / "data").glob("*/*.parquet"))) < 4
+    assert not killed.exists(), "output_root appears only when complete"
+    assert (work / PROGRESS_DIR / "job.json").is_file()
+    assert len(list((work / "data").glob("*/*.parquet"))) < 4
 
     # a different setting must not silently continue someone else's run
     with pytest.raises(ValueError, match="different source or with different settings"):
-        annotate_mod.annotate(
-            annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, killed, "--fovy_deg=50"))
+        annotation.annotate(
+            draccus.parse(annotate_mod.AnnotateConfig, args=args(src, killed, "--fovy_deg=50"))
         )
 
     assert annotate_mod.main(args(src, killed)) == 0
@@ -187,11 +209,11 @@ def test_validation_catches_corrupt_normals(tmp_path: Path, views) -> None:
     src = build_dataset(tmp_path / "src", views[:2], episodes=1)
     out = tmp_path / "out"
     assert annotate_mod.main(args(src, out)) == 0
-    plan = annotate_mod.plan_annotation(
-        annotate_mod.draccus.parse(annotate_mod.AnnotateConfig, args=args(src, tmp_path / "x"))
+    plan = annotation.plan_annotation(
+        draccus.parse(annotate_mod.AnnotateConfig, args=args(src, tmp_path / "x"))
     )
     plan.out_root = out
-    annotate_mod.validate_output(plan)  # the real output passes
+    annotation.validate_output(plan)  # the real output passes
     # overwrite one stored normal with a non-unit colour and check the validator objects
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -200,30 +222,16 @@ def test_validation_catches_corrupt_normals(tmp_path: Path, views) -> None:
     table = pq.read_table(path)
     cells = table.column("observation.normal").to_pylist()
     cells[1] = {
-        "bytes": annotate_mod._encode_png(np.full((H, W, 3), 128, np.uint8), 1),
+        "bytes": encode_png(np.full((H, W, 3), 128, np.uint8), 1),
         "path": cells[1]["path"],
     }
     i = table.schema.get_field_index("observation.normal")
     table = table.set_column(i, table.schema.field(i), pa.array(cells, type=table.schema.field(i).type))
     pq.write_table(table, path)
     with pytest.raises(RuntimeError, match=r"row 1 key observation.normal: \d+ pixels decode to non-unit"):
-        annotate_mod.validate_output(plan)
+        annotation.validate_output(plan)
     info = json.loads((out / "meta/info.json").read_text())
     assert info["features"]["observation.normal"]["info"]["estimator"] == "depth"
-
-
-def test_episode_stats_are_exact() -> None:
-    rng = np.random.default_rng(0)
-    frames = rng.integers(0, 256, (7, 3, 9, 11), dtype=np.uint8)
-    stats = annotate_mod._episode_image_stats(frames)
-    x = frames.transpose(1, 0, 2, 3).reshape(3, -1) / 255.0
-    np.testing.assert_allclose(stats["mean"].ravel(), x.mean(1))
-    np.testing.assert_allclose(stats["std"].ravel(), x.std(1))
-    np.testing.assert_allclose(stats["min"].ravel(), x.min(1))
-    np.testing.assert_allclose(stats["max"].ravel(), x.max(1))
-    for name, q in (("q01", 0.01), ("q50", 0.5), ("q99", 0.99)):
-        np.testing.assert_allclose(stats[name].ravel(), np.quantile(x, q, axis=1, method="inverted_cdf"))
-    assert stats["mean"].shape == (3, 1, 1) and stats["count"].tolist() == [7]
 
 
 def test_rgb_estimator_reads_video_frames(video_source: Path, tmp_path: Path) -> None:

@@ -17,10 +17,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import draccus
 import numpy as np
 import pytest
 import torch
 
+from lerobot_normals.datasets import annotate as annotation
+from lerobot_normals.datasets.derived import encode_png
 from lerobot_normals.scripts import annotate as annotate_mod
 from tests.scripts.annotate_data import FOVY, H, W, args, build_dataset, render_views, tree_hashes
 
@@ -69,7 +72,7 @@ def test_annotate_writes_the_normal_image_key(source: Path, annotated) -> None:
     assert image["names"] == normal["names"]
     assert image["info"] == {
         **normal["info"],
-        **annotate_mod.NORMAL_IMAGE_FEATURE_INFO,
+        **annotation.NORMAL_IMAGE_FEATURE_INFO,
         "same_pixels_as": NORMAL,
     }
     assert "(n + 1) / 2" in image["info"]["normal_image"]
@@ -120,7 +123,7 @@ def test_printed_input_features_select_rgb_normal_images_and_state(annotated) ->
     }
     assert json.loads(hint.group(1)) == expected  # no depth camera, no observation.normal
     info = json.loads((out / "meta/info.json").read_text())
-    assert annotate_mod.image_policy_input_features(info["features"]) == expected
+    assert annotation.image_policy_input_features(info["features"]) == expected
 
 
 def test_no_hint_and_no_image_key_without_the_option(source: Path, tmp_path: Path) -> None:
@@ -130,15 +133,15 @@ def test_no_hint_and_no_image_key_without_the_option(source: Path, tmp_path: Pat
 
 
 def test_resume_refuses_a_changed_option(source: Path, tmp_path: Path) -> None:
-    parse = annotate_mod.draccus.parse
+    parse = draccus.parse
     for started, resumed in ((), ("--normal_image_keys=true",)), (("--normal_image_keys=true",), ()):
         out = tmp_path / f"out{len(started)}"
-        plan = annotate_mod.plan_annotation(
+        plan = annotation.plan_annotation(
             parse(annotate_mod.AnnotateConfig, args=args(source, out, *started))
         )
-        annotate_mod._prepare_output(plan)  # an unfinished run, as a kill would leave it
+        plan.ds.open()  # an unfinished run, as a kill would leave it
         with pytest.raises(ValueError, match="different source or with different settings"):
-            annotate_mod.annotate(parse(annotate_mod.AnnotateConfig, args=args(source, out, *resumed)))
+            annotation.annotate(parse(annotate_mod.AnnotateConfig, args=args(source, out, *resumed)))
         assert not (out / "data").exists()
 
 
@@ -148,7 +151,7 @@ def test_bad_input_exits_2_or_names_the_problem(source: Path, annotated, tmp_pat
     err = capsys.readouterr().err
     assert "normal_image_keys" in err and "Traceback" not in err
     with pytest.raises(ValueError, match=r"--normal_image_keys must be true or false, got 'yes'"):
-        annotate_mod.annotate(
+        annotation.annotate(
             annotate_mod.AnnotateConfig(root=str(source), output_root=str(out), normal_image_keys="yes")
         )
     # the annotated dataset as a source: its normal image is no camera, neither named nor discovered
@@ -157,11 +160,11 @@ def test_bad_input_exits_2_or_names_the_problem(source: Path, annotated, tmp_pat
     with pytest.raises(
         ValueError, match=r"'observation.images.front_normal' holds normals as an image.*'front'"
     ):
-        annotate_mod.annotate(cfg)
+        annotation.annotate(cfg)
     cfg = annotate_mod.AnnotateConfig(root=str(annotated_root), output_root=str(out), normal_image_keys=True)
     # one camera found (front), so the key is the unsuffixed observation.normal, which exists already
     with pytest.raises(ValueError, match=r"already has a feature 'observation.normal'; nothing to annotate"):
-        annotate_mod.annotate(cfg)
+        annotation.annotate(cfg)
     assert not out.exists(), "nothing may be written before the inputs are checked"
 
 
@@ -171,18 +174,18 @@ def test_validation_catches_an_image_key_that_differs(source: Path, annotated, t
 
     out = tmp_path / "copy"
     shutil.copytree(annotated[0], out)
-    cfg = annotate_mod.draccus.parse(
+    cfg = draccus.parse(
         annotate_mod.AnnotateConfig, args=args(source, tmp_path / "x", "--normal_image_keys=true")
     )
-    plan = annotate_mod.plan_annotation(cfg)
+    plan = annotation.plan_annotation(cfg)
     plan.out_root = out
-    annotate_mod.validate_output(plan)  # the real output passes
+    annotation.validate_output(plan)  # the real output passes
     path = out / plan.data_files[0]
     table = pq.read_table(path)
     cells = table.column(IMG).to_pylist()
     # a valid encoding of another normal (a wall facing the camera): only the comparison can catch it
     wall = np.broadcast_to(np.array([128, 128, 0], np.uint8), (H, W, 3))
-    cells[1] = {"bytes": annotate_mod._encode_png(wall, 1), "path": cells[1]["path"]}
+    cells[1] = {"bytes": encode_png(wall, 1), "path": cells[1]["path"]}
     i = table.schema.get_field_index(IMG)
     pq.write_table(
         table.set_column(i, table.schema.field(i), pa.array(cells, type=table.schema.field(i).type)), path
@@ -190,7 +193,7 @@ def test_validation_catches_an_image_key_that_differs(source: Path, annotated, t
     with pytest.raises(
         RuntimeError, match=r"row 1 key observation.images.front_normal: differs from observation.normal"
     ):
-        annotate_mod.validate_output(plan)
+        annotation.validate_output(plan)
 
 
 def test_transform_on_the_annotated_dataset(annotated) -> None:

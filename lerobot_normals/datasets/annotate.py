@@ -1,0 +1,658 @@
+"""A copy of a LeRobotDataset with surface normals added (the work of ``lerobot-normals annotate``).
+
+What it writes: a NEW dataset (the source is only read) with every source feature copied as is
+(parquet columns carried over unchanged, video files copied byte for byte, same chunk/file layout,
+same episode metadata) plus ``observation.normal`` (one camera) or ``observation.normal.<cam>``
+(several), stored as lossless PNG ``image`` features (``encode_normals``: round((n+1)/2*255),
+invalid = 0), never as video, with per-episode and global stats so ``lerobot-train`` (which patches
+ImageNet stats into every camera key) can read it. The finished dataset carries
+``meta/normals_annotate.json`` (the settings and the source's fingerprint).
+
+Normals for LeRobot's own image policies (``normal_image_keys``): each camera's normals are also
+written as ``observation.images.<cam>_normal``, the same kind of lossless PNG ``image`` feature, which
+LeRobot reads back as a float (3, H, W) image in [0, 1], the storage encoding (n + 1) / 2 with invalid
+pixels 0, as it reads any camera. ACT, Diffusion Policy, VQ-BeT and SmolVLA take any
+``observation.images.<name>`` as a camera, and ``normal_estimation`` with ``image_keys`` gives the same
+values live. The pixels are stored twice, once per key, on purpose: a LeRobot v3 dataset holds one
+parquet column per feature and has no way to let two keys share one, and both keys are needed, because
+``observation.normal*`` is what this project reads (``visuo_normal``, ``pretrain``, the validation
+below) and its meaning stays as it is, while ``observation.images.<cam>_normal`` is the LeRobot camera
+convention (as ``<cam>_depth`` is for depth) that robots, env processors and LeRobot's policies follow.
+The cost is the normal PNG column once more, a copy of the same bytes (encoded once, written twice).
+LeRobot 0.6.1's policies take *every* image feature as a camera, so train them with the
+``--policy.input_features`` that :func:`image_policy_input_features` gives (the command prints it): RGB
+cameras, normal images and state, without the depth cameras (one channel, which ACT's ResNet cannot
+take) and without ``observation.normal*`` (the same pixels a second time).
+
+Why it is resumable and never leaves half a dataset: :mod:`lerobot_normals.datasets.derived`. Each
+source data file is one unit (its output parquet file, with its episodes' stats as the record);
+everything is checked before any work starts (:func:`plan_annotation`); the metadata is written last,
+the output is read back (:func:`validate_output`) and only then renamed to ``output_root``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lerobot_normals.datasets.derived import (
+    DerivedDataset,
+    check_output_root,
+    check_source_root,
+    decode_image,
+    encode_png,
+    merge_episode_records,
+    select_cameras,
+    stats_by_episode,
+    write_episode_stats,
+    write_global_stats,
+)
+from lerobot_normals.fileio import atomic_write
+
+__all__ = [
+    "MANIFEST",
+    "NORMAL_FEATURE_INFO",
+    "NORMAL_IMAGE_FEATURE_INFO",
+    "AnnotateOptions",
+    "annotate",
+    "image_policy_input_features",
+    "plan_annotation",
+    "validate_output",
+]
+
+logger = logging.getLogger("lerobot_normals.annotate")
+
+MANIFEST = "meta/normals_annotate.json"
+NORMAL_FEATURE_INFO = {
+    "normal_frame": "opencv (x right, y down, z forward), camera-facing",
+    "encoding": "uint8 round((n + 1) / 2 * 255); (0, 0, 0) = invalid; decode with lerobot_normals.normals.decode_normals",
+}
+# What a user of observation.images.<camera>_normal needs beyond NORMAL_FEATURE_INFO.
+NORMAL_IMAGE_FEATURE_INFO = {
+    "normal_image": "surface normals as a LeRobot camera image: LeRobot reads it as float (3, H, W) in [0, 1] "
+    "= (n + 1) / 2 (8-bit storage), invalid pixels 0; n ~ 2 * image - 1: decode_normals(image) renormalises and gives the validity mask",
+}
+# 8-bit storage moves a unit vector's length by at most ~0.0066; anything further is corrupt.
+UNIT_TOLERANCE = 0.02
+# The options that decide the output's bytes (a resume must agree on them).
+_OUTPUT_OPTIONS = (
+    "estimator",
+    "estimator_options",
+    "camera",
+    "intrinsics",
+    "fovy_deg",
+    "camera_model",
+    "distortion",
+    "png_compress_level",
+    "normal_image_keys",
+)
+
+
+@dataclass
+class AnnotateOptions:
+    """What to annotate and how (``lerobot-normals annotate``'s flags are ``--<field>=<value>``)."""
+
+    # Source dataset: a local root (with any repo_id) or a Hub repo id.
+    repo_id: str | None = None
+    root: str | None = None
+    # Where the new dataset goes (must not exist, unless it is a finished annotation of the same source with
+    # the same settings, which is left as it is); the work goes to <output_root>.partial until it is complete.
+    output_root: str | None = None
+    # repo id of the new dataset (default: <repo_id>_normals); used for --push_to_hub.
+    output_repo_id: str | None = None
+    # Registered estimator (depth | dsine | marigold) and its options, e.g. --estimator_options='{device: cpu}'.
+    estimator: str = "depth"
+    estimator_options: dict = field(default_factory=dict)
+    # Camera name(s), the suffix of observation.images.<camera>; comma separated for several.
+    # None = every RGB camera. One camera -> observation.normal, several -> observation.normal.<camera>.
+    camera: str | None = None
+    # Camera: a 3x3 pixel matrix at the image resolution (with its lens, --camera_model = pinhole |
+    # equidistant | opencv_fisheye, and --distortion = k1..k4 for opencv_fisheye), or a vertical FOV in
+    # degrees (pinhole). Neither: the camera recorded in the source's feature info (info.camera, which
+    # `lerobot-normals generate` writes), else a 60 degree FOV across the longer side is assumed.
+    intrinsics: list[list[float]] | None = None
+    fovy_deg: float | None = None
+    camera_model: str = "pinhole"
+    distortion: list[float] | None = None
+    # Frames per estimator call.
+    batch_size: int = 64
+    # zlib level of the PNG frames (lossless at every level; 1 is fastest).
+    png_compress_level: int = 1
+    # Skip the final read-back validation (not recommended).
+    skip_validation: bool = False
+    # Also write each camera's normals as observation.images.<camera>_normal (same PNG pixels as
+    # observation.normal*), the camera key LeRobot's own image policies (ACT, Diffusion, ...) take.
+    normal_image_keys: bool = False
+
+    def output_repo(self) -> str:
+        """The new dataset's repo id: ``output_repo_id``, else ``<source repo id>_normals``."""
+        return self.output_repo_id or f"{self.source_repo()}_normals"
+
+    def source_repo(self) -> str:
+        """The source's repo id: ``repo_id``, else ``local/<root folder name>``."""
+        return self.repo_id or f"local/{Path(self.root or '').name}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Planning and validation (everything that can fail does so before any work starts)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Plan:
+    cfg: AnnotateOptions
+    src_root: Path
+    out_root: Path
+    repo_id: str
+    out_repo_id: str
+    info: dict
+    cameras: list[str]
+    normal_keys: dict[str, str]  # camera -> output key
+    read_keys: dict[str, str]  # camera -> the source key the estimator reads
+    data_files: list[Path]  # relative to src_root
+    total_frames: int
+    ds: DerivedDataset
+    new_features: dict = field(default_factory=dict)
+    # camera -> observation.images.<camera>_normal (empty without --normal_image_keys)
+    normal_image_keys: dict[str, str] = field(default_factory=dict)
+    # camera -> the Camera its frames are estimated with (None: a 60 degree pinhole is assumed)
+    cameras_used: dict = field(default_factory=dict)
+
+
+def _load_source(cfg: AnnotateOptions) -> tuple[Any, Path]:
+    from lerobot.datasets import LeRobotDatasetMetadata
+
+    if cfg.repo_id is None and cfg.root is None:
+        raise ValueError(
+            "give the source dataset with --root=<local dataset dir> and/or --repo_id=<hub repo id>"
+        )
+    repo_id = cfg.source_repo()
+    if cfg.root is not None:
+        root = check_source_root(cfg.root, "--root")
+        return LeRobotDatasetMetadata(repo_id, root=root), root
+    # Hub dataset: let LeRobot download it into its cache (read-only for us).
+    from lerobot.datasets import LeRobotDataset
+
+    ds = LeRobotDataset(repo_id)
+    return ds.meta, Path(ds.root)
+
+
+def plan_annotation(cfg: AnnotateOptions) -> _Plan:
+    """Resolve and check every input; raises ValueError naming the offending flag or key. Writes nothing."""
+    from lerobot_normals.normals.cameras import Camera, check_camera_model
+    from lerobot_normals.normals.estimators import make_estimator
+    from lerobot_normals.transforms import (
+        IMAGE_PREFIX,
+        NormalAnnotator,
+        depth_key,
+        image_key,
+        normal_image_key,
+        normal_key,
+        recorded_cameras,
+    )
+
+    if cfg.output_root is None:
+        raise ValueError("--output_root is required: the annotated dataset is written to a new directory")
+    if cfg.batch_size < 1:
+        raise ValueError(f"--batch_size must be >= 1, got {cfg.batch_size}")
+    if not 0 <= cfg.png_compress_level <= 9:
+        raise ValueError(f"--png_compress_level must be in 0..9, got {cfg.png_compress_level}")
+    if cfg.intrinsics is not None and np.asarray(cfg.intrinsics, dtype=float).shape != (3, 3):
+        raise ValueError(f"--intrinsics must be a 3x3 matrix, got {cfg.intrinsics}")
+    if cfg.fovy_deg is not None and not 0 < cfg.fovy_deg < 180:
+        raise ValueError(f"--fovy_deg must be in (0, 180), got {cfg.fovy_deg}")
+    try:
+        check_camera_model(cfg.camera_model).check_coefficients(cfg.distortion)
+    except ValueError as err:
+        raise ValueError(f"--camera_model={cfg.camera_model} / --distortion: {err}") from err
+    if cfg.camera_model != "pinhole" and cfg.intrinsics is None:
+        raise ValueError(
+            f"--camera_model={cfg.camera_model} needs --intrinsics (that model's 3x3 matrix at the image "
+            "resolution); leave both unset to use the camera recorded in the source dataset"
+        )
+    if not isinstance(cfg.normal_image_keys, bool):
+        raise ValueError(
+            f"--normal_image_keys must be true or false, got {cfg.normal_image_keys!r}; true also writes "
+            "observation.images.<camera>_normal for LeRobot's image policies"
+        )
+    estimator = make_estimator(cfg.estimator, **cfg.estimator_options)  # validates name and options
+
+    meta, src_root = _load_source(cfg)
+    features = meta.features
+    depth_keys = list(meta.depth_keys)
+    out_root = check_output_root(src_root, cfg.output_root, "--output_root")
+
+    camera_keys = select_cameras(features, cfg.camera, "--camera")
+    legacy = [k for k in camera_keys if not k.startswith(IMAGE_PREFIX)]
+    if legacy:
+        raise ValueError(
+            f"--camera: {legacy} is not a camera named '{IMAGE_PREFIX}<camera>', which annotate needs to name the "
+            f"normal key after it; rename the feature, or give the cameras with --camera=<name>"
+        )
+    cameras = [k.removeprefix(IMAGE_PREFIX) for k in camera_keys]
+    multi = len(cameras) > 1
+    read_keys, normal_keys, image_keys = {}, {}, {}
+    for cam in cameras:
+        key = depth_key(cam) if estimator.requires_depth else image_key(cam)
+        if key not in features:
+            raise ValueError(
+                f"estimator {cfg.estimator!r} needs the depth feature {key!r} for camera {cam!r}, which the source "
+                f"dataset does not have; its camera features are {meta.camera_keys} (depth: {depth_keys})"
+            )
+        if estimator.requires_depth:
+            rgb_hw = tuple(features[image_key(cam)]["shape"][:2])
+            d_hw = tuple(features[key]["shape"][:2])
+            if rgb_hw != d_hw:
+                raise ValueError(
+                    f"resolution mismatch for camera {cam!r}: {image_key(cam)} is {rgb_hw} but {key} is {d_hw}"
+                )
+        out_key = normal_key(cam, multi)
+        if out_key in features:
+            raise ValueError(f"the source dataset already has a feature {out_key!r}; nothing to annotate")
+        read_keys[cam], normal_keys[cam] = key, out_key
+        if cfg.normal_image_keys:
+            image_keys[cam] = normal_image_key(cam)
+            if image_keys[cam] in features:
+                raise ValueError(
+                    f"the source dataset already has a feature {image_keys[cam]!r}, which "
+                    "--normal_image_keys=true would write; annotate without it or from a source without it"
+                )
+    if cfg.intrinsics is not None:
+        K = np.asarray(cfg.intrinsics, dtype=float)
+        for cam in cameras:
+            h, w = features[image_key(cam)]["shape"][:2]
+            if not (0 <= K[0, 2] <= w - 1 and 0 <= K[1, 2] <= h - 1):
+                raise ValueError(
+                    f"--intrinsics principal point ({K[0, 2]}, {K[1, 2]}) lies outside camera {cam!r}'s image "
+                    f"{w}x{h}; intrinsics must be given at the image resolution"
+                )
+
+    # The camera each frame is estimated with, resolved by the annotator itself (NormalAnnotator.camera_for:
+    # explicit intrinsics, the recorded camera, a FOV), and recorded with its normals.
+    recorded = recorded_cameras(features)
+    resolver = NormalAnnotator(
+        cfg.estimator,
+        cfg.estimator_options,
+        cameras,
+        cfg.intrinsics,
+        cfg.fovy_deg,
+        camera_model=cfg.camera_model,
+        distortion=cfg.distortion,
+        camera_info=recorded,
+    )
+    cameras_used: dict[str, Camera | None] = {}
+    for cam in cameras:
+        h, w = (int(v) for v in features[image_key(cam)]["shape"][:2])
+        used = resolver.camera_for(cam, h, w)
+        cameras_used[cam] = None if used is None else used.with_size(h, w)
+        if used is None:
+            logger.warning(
+                "camera %r: no intrinsics, no recorded camera and no FOV; assuming a 60 degree pinhole (give "
+                "--intrinsics or --fovy_deg for exact normals)",
+                cam,
+            )
+        else:
+            logger.info(
+                "camera %r: %s camera, intrinsics %s", cam, used.model, [list(r) for r in used.intrinsics]
+            )
+
+    data_files = sorted(p.relative_to(src_root) for p in (src_root / "data").glob("*/*.parquet"))
+    if not data_files:
+        raise ValueError(f"source dataset at {src_root} has no data files under data/*/*.parquet")
+    settings = {k: v for k, v in asdict(cfg).items() if k in _OUTPUT_OPTIONS}
+    settings["cameras"] = cameras
+    settings["cameras_used"] = {
+        c: None if used is None else used.to_info() for c, used in cameras_used.items()
+    }
+
+    new_features = {}
+    for cam in cameras:
+        h, w = features[image_key(cam)]["shape"][:2]
+        new_features[normal_keys[cam]] = {
+            "dtype": "image",
+            "shape": (int(h), int(w), 3),
+            "names": ["height", "width", "channels"],
+            "info": {
+                **NORMAL_FEATURE_INFO,
+                "estimator": cfg.estimator,
+                "source_camera": image_key(cam),
+                **({} if cameras_used[cam] is None else {"camera": cameras_used[cam].to_info()}),
+            },
+        }
+    for cam, key in image_keys.items():
+        spec = new_features[normal_keys[cam]]
+        new_features[key] = {
+            **spec,
+            "info": {**spec["info"], **NORMAL_IMAGE_FEATURE_INFO, "same_pixels_as": normal_keys[cam]},
+        }
+    repo_id = meta.repo_id
+    ds = DerivedDataset(
+        src_root,
+        out_root,
+        job="annotate",
+        settings=settings,
+        manifest=MANIFEST,
+        legacy=[out_root / ".annotate"],
+    )
+    return _Plan(
+        cfg=cfg,
+        src_root=src_root,
+        out_root=out_root,
+        repo_id=repo_id,
+        out_repo_id=cfg.output_repo_id or f"{repo_id}_normals",  # repo_id: the metadata's
+        info=json.loads((src_root / "meta/info.json").read_text()),
+        cameras=cameras,
+        normal_keys=normal_keys,
+        read_keys=read_keys,
+        data_files=data_files,
+        total_frames=int(meta.total_frames),
+        ds=ds,
+        new_features=new_features,
+        normal_image_keys=image_keys,
+        cameras_used=cameras_used,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading frames, estimating, encoding
+# ---------------------------------------------------------------------------------------------
+
+
+class _FrameSource:
+    """Reads the estimator's input key for rows of one source data file.
+
+    ``image`` features are decoded straight from the parquet bytes (fast); ``video`` features are
+    read through LeRobotDataset (which knows the video layout and depth quantisation).
+    """
+
+    def __init__(self, plan: _Plan) -> None:
+        self.plan = plan
+        self._dataset = None
+
+    @property
+    def dataset(self):  # type: ignore[no-untyped-def]
+        if self._dataset is None:
+            from lerobot.datasets import LeRobotDataset
+
+            self._dataset = LeRobotDataset(self.plan.repo_id, root=self.plan.src_root, depth_output_unit="m")
+        return self._dataset
+
+    def read(self, key: str, table: Any, rows: slice) -> torch.Tensor:  # noqa: F821
+        import torch
+
+        ft = self.plan.info["features"][key]
+        is_depth = bool((ft.get("info") or {}).get("is_depth_map"))
+        if ft["dtype"] == "image":
+            cells = table.column(key).slice(rows.start, rows.stop - rows.start).to_pylist()
+            arrays = [decode_image(c["bytes"]) for c in cells]
+            if is_depth:
+                unit = (ft.get("info") or {}).get("depth_unit") or (
+                    "m" if arrays[0].dtype.kind == "f" else "mm"
+                )
+                depth = np.stack([a.reshape(a.shape[0], a.shape[1]) for a in arrays]).astype(np.float32)
+                if unit == "mm":
+                    depth /= 1000.0
+                return torch.from_numpy(depth).unsqueeze(1)
+            rgb = np.stack(arrays)
+            return torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
+        # video: go through the dataset, one item per frame
+        index = table.column("index").slice(rows.start, rows.stop - rows.start).to_pylist()
+        frames = []
+        for idx in index:
+            item = self.dataset[int(idx)]
+            if int(item["index"]) != int(idx):
+                raise RuntimeError(f"source dataset position {idx} holds frame index {int(item['index'])}")
+            frames.append(item[key])
+        return torch.stack(frames).float()
+
+
+def _annotate_file(
+    plan: _Plan, rel: Path, dst: Path, source: _FrameSource, annotator: Any, pbar: Any
+) -> dict:
+    """One source data file -> its output parquet file (atomically); returns its per-episode stats."""
+    import datasets
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    import torch
+
+    from lerobot_normals.normals.codec import encode_normals
+
+    table = pq.read_table(plan.src_root / rel)
+    n = table.num_rows
+    frame_index = table.column("frame_index").to_numpy()
+    episode_index = table.column("episode_index").to_numpy()
+    encoded: dict[str, list[np.ndarray]] = {key: [] for key in plan.normal_keys.values()}
+    for start in range(0, n, plan.cfg.batch_size):
+        rows = slice(start, min(start + plan.cfg.batch_size, n))
+        for cam, out_key in plan.normal_keys.items():
+            x = source.read(plan.read_keys[cam], table, rows)
+            if annotator.estimator.requires_depth:
+                normals, valid = annotator.estimate(None, x, cam)
+            else:
+                normals, valid = annotator.estimate(x, None, cam)
+            q = encode_normals(normals, valid)  # (B, 3, H, W) uint8
+            encoded[out_key].append(q.numpy() if isinstance(q, torch.Tensor) else q)
+        pbar.update(rows.stop - rows.start)
+
+    # Keep the source's columns and Hugging Face feature types exactly; append the PNG image columns.
+    hf_features = datasets.Features.from_arrow_schema(table.schema)
+    for key in plan.new_features:
+        hf_features[key] = datasets.Image()
+    schema = hf_features.arrow_schema
+    # A normal image key holds its normal key's pixels: the same PNG bytes and stats, encoded once.
+    same_as = {
+        plan.normal_image_keys[cam]: key
+        for cam, key in plan.normal_keys.items()
+        if cam in plan.normal_image_keys
+    }
+    columns = []
+    written: dict[str, pa.Array] = {}
+    stats: dict[str, dict] = {}
+    for name in schema.names:
+        if name in same_as:
+            columns.append(written[same_as[name]])
+            stats[name] = stats[same_as[name]]
+        elif name in plan.new_features:
+            q = np.concatenate(encoded[name])
+            cells = [
+                {
+                    "bytes": encode_png(q[i].transpose(1, 2, 0), plan.cfg.png_compress_level),
+                    "path": f"frame-{int(frame_index[i]):06d}.png",
+                }
+                for i in range(n)
+            ]
+            written[name] = pa.array(cells, type=schema.field(name).type)
+            columns.append(written[name])
+            stats[name] = stats_by_episode(q, episode_index)
+        else:
+            columns.append(table.column(name))
+    out = pa.Table.from_arrays(columns, schema=schema)
+    atomic_write(dst, lambda tmp: pq.write_table(out, tmp, compression="snappy", use_dictionary=True))
+    return stats
+
+
+# ---------------------------------------------------------------------------------------------
+# Metadata, validation
+# ---------------------------------------------------------------------------------------------
+
+
+def _write_metadata(plan: _Plan) -> None:
+    ds = plan.ds
+    per_episode = merge_episode_records(ds.record(str(rel)) for rel in plan.data_files)
+    keys = list(plan.new_features)
+    write_episode_stats(ds, per_episode, keys)  # meta/episodes: source rows plus stats/<key>/<stat>
+    info = json.loads(json.dumps(plan.info))
+    for key, spec in plan.new_features.items():
+        info["features"][key] = {**spec, "shape": list(spec["shape"])}
+    atomic_write(ds.work / "meta" / "info.json", json.dumps(info, indent=4) + "\n")
+    write_global_stats(ds, per_episode, keys)
+
+
+# |v| of v = 2q/255 - 1 is |2q - 255| / 255, so "unit within tolerance" is a range on the integer sum
+# of squares, which a lookup table gives without any float or temporary arrays.
+_SQUARES = ((2 * np.arange(256, dtype=np.int32) - 255) ** 2).astype(np.int32)
+_UNIT_RANGE = (((1.0 - UNIT_TOLERANCE) * 255.0) ** 2, ((1.0 + UNIT_TOLERANCE) * 255.0) ** 2)
+
+
+def _check_unit_normals(cells: list[dict], rel: str, key: str, chunk: int = 256) -> None:
+    """Every stored pixel of these PNG cells decodes to a unit vector or is (0, 0, 0); bounded memory."""
+    lo, hi = _UNIT_RANGE
+    for start in range(0, len(cells), chunk):
+        q = np.stack([decode_image(c["bytes"]) for c in cells[start : start + chunk]])
+        sq = _SQUARES[q].sum(axis=-1, dtype=np.int32)
+        bad = ((sq < lo) | (sq > hi)) & q.any(axis=-1)
+        if bad.any():
+            i = int(np.flatnonzero(bad.reshape(len(q), -1).any(axis=1))[0])
+            raise RuntimeError(
+                f"validation: {rel} row {start + i} key {key}: {int(bad[i].sum())} pixels decode to non-unit vectors"
+            )
+
+
+def validate_output(plan: _Plan, root: Path | None = None) -> None:
+    """Read back the dataset at ``root`` (default: ``plan.out_root``): frame counts match the source,
+    every stored normal decodes to unit length or is invalid, and every normal image key holds exactly
+    its normal key's pixels."""
+    import pyarrow.parquet as pq
+    import torch
+    from lerobot.datasets import LeRobotDataset
+
+    root = plan.out_root if root is None else Path(root)
+    same_as = {plan.normal_image_keys[cam]: plan.normal_keys[cam] for cam in plan.normal_image_keys}
+    total = 0
+    for rel in plan.data_files:
+        src_rows = pq.read_metadata(plan.src_root / rel).num_rows
+        table = pq.read_table(root / rel, columns=list(plan.new_features))
+        if table.num_rows != src_rows:
+            raise RuntimeError(f"validation: {rel} has {table.num_rows} rows, the source has {src_rows}")
+        total += table.num_rows
+        for key in plan.new_features:
+            if key in same_as:
+                image, normal = table.column(key).to_pylist(), table.column(same_as[key]).to_pylist()
+                bad = [
+                    i for i, (a, b) in enumerate(zip(image, normal, strict=True)) if a["bytes"] != b["bytes"]
+                ]
+                if bad:
+                    raise RuntimeError(
+                        f"validation: {rel} row {bad[0]} key {key}: differs from {same_as[key]} "
+                        f"({len(bad)} rows); both must hold the same normals"
+                    )
+            else:
+                _check_unit_normals(table.column(key).to_pylist(), rel, key)
+    if total != plan.total_frames:
+        raise RuntimeError(f"validation: output has {total} frames, the source has {plan.total_frames}")
+    ds = LeRobotDataset(plan.out_repo_id, root=root)
+    if len(ds) != plan.total_frames:
+        raise RuntimeError(f"validation: LeRobotDataset reads {len(ds)} frames, expected {plan.total_frames}")
+    for idx in {0, len(ds) - 1}:
+        item = ds[idx]
+        for key, spec in plan.new_features.items():
+            h, w, _ = spec["shape"]
+            if key not in item or tuple(item[key].shape) != (3, h, w):
+                raise RuntimeError(f"validation: frame {idx} lacks {key!r} of shape (3, {h}, {w})")
+            if key in same_as and not torch.equal(item[key], item[same_as[key]]):
+                raise RuntimeError(f"validation: frame {idx}: LeRobot reads {key!r} unlike {same_as[key]!r}")
+
+
+def image_policy_input_features(features: dict[str, dict]) -> dict[str, dict]:
+    """``--policy.input_features`` for LeRobot's image policies (ACT, Diffusion, ...) on a dataset.
+
+    LeRobot 0.6.1 gives a policy every feature ``dataset_to_policy_features`` finds, and its image
+    policies take every VISUAL one as a camera. Kept here: the 3-channel cameras that are not
+    ``observation.normal*`` (RGB cameras and ``observation.images.<cam>_normal``) and the state /
+    environment-state vectors, with LeRobot's own types and (C, H, W) shapes, as JSON-ready dicts. Left
+    out: depth cameras (one channel; ACT's ResNet takes three) and ``observation.normal*`` (the same
+    pixels as the normal image keys, which would reach the policy as a second copy of each).
+    """
+    from lerobot.configs import FeatureType
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from lerobot_normals.transforms import DEPTH_SUFFIX, IMAGE_PREFIX, NORMAL_KEY
+
+    selected = {}
+    for key, ft in dataset_to_policy_features(features).items():
+        is_depth = bool((features[key].get("info") or {}).get("is_depth_map")) or (
+            key.startswith(IMAGE_PREFIX) and key.endswith(DEPTH_SUFFIX)
+        )
+        is_normal = key == NORMAL_KEY or key.startswith(NORMAL_KEY + ".")
+        if (
+            ft.type is FeatureType.VISUAL
+            and not (is_depth or is_normal)
+            and ft.shape[0] == 3
+            or ft.type in (FeatureType.STATE, FeatureType.ENV)
+        ):
+            selected[key] = {"type": ft.type.value, "shape": list(ft.shape)}
+    return selected
+
+
+# ---------------------------------------------------------------------------------------------
+# The job
+# ---------------------------------------------------------------------------------------------
+
+
+def annotate(cfg: AnnotateOptions) -> Path:
+    """Run (or resume, or find finished) the annotation; returns the output root. See the module docstring."""
+    import time
+
+    import pyarrow.parquet as pq
+    from tqdm import tqdm
+
+    from lerobot_normals.transforms import NormalAnnotator
+
+    plan = plan_annotation(cfg)
+    annotator = NormalAnnotator(
+        estimator=cfg.estimator,
+        estimator_options=cfg.estimator_options,
+        cameras=plan.cameras,
+        intrinsics=cfg.intrinsics,
+        fovy_deg=cfg.fovy_deg,
+        camera_model=cfg.camera_model,
+        distortion=cfg.distortion,
+        camera_info={cam: c for cam, c in plan.cameras_used.items() if c is not None},
+    )
+    ds = plan.ds
+    if ds.finished():
+        return plan.out_root
+    annotator.estimator.load()  # a learned estimator's missing weights fail here, before any output
+    if not ds.open():
+        return plan.out_root  # a killed run's last step (the rename) is done now
+
+    todo = [rel for rel in plan.data_files if not ds.is_done(str(rel))]
+    done_frames = sum(pq.read_metadata(ds.work / rel).num_rows for rel in plan.data_files if rel not in todo)
+    if ds.resumed:
+        logger.info(
+            "resuming: %d of %d data files already annotated",
+            len(plan.data_files) - len(todo),
+            len(plan.data_files),
+        )
+    source = _FrameSource(plan)
+    start = time.perf_counter()
+    with tqdm(
+        total=plan.total_frames,
+        initial=done_frames,
+        unit="frame",
+        desc=f"annotate ({cfg.estimator})",
+        dynamic_ncols=True,
+        smoothing=0.1,
+    ) as pbar:
+        for rel in todo:
+            ds.unit(str(rel), lambda dst, rel=rel: _annotate_file(plan, rel, dst, source, annotator, pbar))
+    elapsed = time.perf_counter() - start
+    rewritten = {str(rel) for rel in plan.data_files} | {"meta/info.json", "meta/stats.json"}
+    rewritten |= {
+        str(p.relative_to(plan.src_root)) for p in (plan.src_root / "meta/episodes").rglob("*.parquet")
+    }
+    for rel in ds.source_files(exclude=rewritten):
+        ds.copy(rel)
+    _write_metadata(plan)
+    if not cfg.skip_validation:
+        validate_output(plan, ds.work)
+    ds.publish({"keys": list(plan.new_features), "frames": plan.total_frames})
+    frames = plan.total_frames - done_frames
+    if frames and elapsed > 0:
+        logger.info("annotated %d frames in %.1f s (%.0f frames/s)", frames, elapsed, frames / elapsed)
+    return plan.out_root
