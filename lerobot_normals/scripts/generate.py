@@ -155,6 +155,7 @@ def generate(cfg: GenerateConfig) -> Path:
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+    from lerobot_normals.fileio import replace_dir
     from lerobot_normals.progress import emit, loop_line
 
     if cfg.root is None:
@@ -211,7 +212,7 @@ def generate(cfg: GenerateConfig) -> Path:
     finally:
         ds.finalize()
         sim.close()
-    partial.rename(root)
+    replace_dir(partial, root)  # one durable rename: root appears complete or not at all
     print(
         f"wrote {saved} episodes ({failures} expert failures skipped) of {cfg.task}/{cfg.appearance} "
         f"to {root} in {time.time() - t0:.0f} s"

@@ -20,7 +20,16 @@ from lerobot_normals.scripts import cli
         (["generate", "--appearance=dark", "--root=OUT"], "unknown appearance 'dark'"),
         (["study", "--preset=huge"], "unknown preset 'huge'; valid presets are"),
         (["augment", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
-        (["downsample", "--root", "MISSING", "--out-root", "OUT"], "is not a local LeRobotDataset folder"),
+        (["downsample", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
+        (["downsample", "--root", "MISSING", "--out-root", "OUT"], "--out-root is now --output_root"),
+        (
+            ["downsample", "--root=MISSING", "--output_root=OUT", "--actions=sum"],
+            "--actions='sum': expected one of",
+        ),
+        (
+            ["downsample", "--root=MISSING", "--output_root=OUT", "--fps=0"],
+            "--fps=0: expected a whole number",
+        ),
         (
             ["annotate", "--root=MISSING", "--output_root=OUT", "--camera_model=fish"],
             "unknown camera model 'fish'",

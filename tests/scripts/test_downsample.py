@@ -1,10 +1,12 @@
-"""lerobot_normals.scripts.downsample: 30 Hz xarm dataset -> 6 Hz with composed EE-frame deltas."""
+"""``lerobot-normals downsample`` (lerobot_normals.datasets.downsample): 30 Hz xarm dataset -> 6 Hz with composed
+EE-frame deltas."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from lerobot_normals.datasets.downsample import compose_actions, downsample_episode
 from lerobot_normals.geometry.pose import (
     compose_ee_delta,
     matrix_to_rpy,
@@ -12,7 +14,7 @@ from lerobot_normals.geometry.pose import (
     rpy_to_matrix,
 )
 from lerobot_normals.robots.xarm.config_xarm import ACTION_KEYS, STATE_KEYS
-from lerobot_normals.scripts.downsample import compose_actions, downsample_episode, main
+from lerobot_normals.scripts.downsample import main
 
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": (7,), "names": list(STATE_KEYS)},
@@ -89,7 +91,8 @@ def test_cli_writes_a_6hz_dataset(tmp_path):
         all_actions.append(actions)
     src.finalize()
 
-    assert main(["--root", str(tmp_path / "src"), "--out-root", str(tmp_path / "out"), "--fps", "6"]) == 0
+    assert main([f"--root={tmp_path / 'src'}", f"--output_root={tmp_path / 'out'}", "--fps=6"]) == 0
+    assert not (tmp_path / "out.partial").exists() and not (tmp_path / "out" / ".lerobot_normals").exists()
     out = LeRobotDataset("local/out", root=tmp_path / "out")
     assert out.fps == 6 and out.num_episodes == 2
     assert out.num_frames == 4 + 2  # 21 frames -> t = 0, 5, 10, 15; 12 frames -> t = 0, 5
@@ -103,6 +106,20 @@ def test_cli_writes_a_6hz_dataset(tmp_path):
     depth = np.moveaxis(out_m[2]["observation.images.wrist_depth"].numpy(), 0, -1)
     assert np.allclose(depth, depths[10], atol=2e-3)  # metres in, metres out (up to depth quantisation)
     with pytest.raises(ValueError, match="must divide"):
-        main(["--root", str(tmp_path / "src"), "--out-root", str(tmp_path / "out7"), "--fps", "7"])
+        main([f"--root={tmp_path / 'src'}", f"--output_root={tmp_path / 'out7'}", "--fps=7"])
+    assert not (tmp_path / "out7").exists() and not (tmp_path / "out7.partial").exists()
     with pytest.raises(FileExistsError):
-        main(["--root", str(tmp_path / "src"), "--out-root", str(tmp_path / "out")])
+        main([f"--root={tmp_path / 'src'}", f"--output_root={tmp_path / 'out'}"])
+    # a killed run's work folder (LeRobot's writer cannot resume it) is started over; a foreign one refused
+    from lerobot_normals.datasets.derived import PROGRESS_DIR
+
+    (tmp_path / "again.partial" / PROGRESS_DIR).mkdir(parents=True)
+    (tmp_path / "again.partial" / PROGRESS_DIR / "job.json").write_text('{"job": "downsample"}')
+    assert (
+        main([f"--root={tmp_path / 'src'}", f"--output_root={tmp_path / 'again'}", "--actions=states"]) == 0
+    )
+    assert LeRobotDataset("local/again", root=tmp_path / "again").num_frames == 4 + 2
+    (tmp_path / "foreign.partial").mkdir()
+    (tmp_path / "foreign.partial" / "x").write_text("someone's")
+    with pytest.raises(FileExistsError, match="not made by `lerobot-normals downsample`"):
+        main([f"--root={tmp_path / 'src'}", f"--output_root={tmp_path / 'foreign'}"])
