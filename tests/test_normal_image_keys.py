@@ -238,7 +238,7 @@ def test_visuo_normal_finds_its_one_rgb_camera_beside_a_normal_image() -> None:
 
 
 def test_augment_cli_and_ssl_reader_never_take_a_normal_image_for_rgb() -> None:
-    from lerobot_normals.scripts.augment import AugmentConfig, _resolve_cameras
+    from lerobot_normals.datasets.derived import select_cameras  # augment's (and annotate's) camera lookup
     from lerobot_normals.ssl.frames import resolve_camera
 
     image = {"dtype": "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
@@ -248,9 +248,9 @@ def test_augment_cli_and_ssl_reader_never_take_a_normal_image_for_rgb() -> None:
         "observation.normal": image,
         IMG: image,
     }
-    assert _resolve_cameras(AugmentConfig(root="x"), features) == ["observation.images.front"]
-    with pytest.raises(ValueError, match=r"observation.images.front_normal is a normal/depth/mask key"):
-        _resolve_cameras(AugmentConfig(root="x", camera="front_normal"), features)
+    assert select_cameras(features, None) == ["observation.images.front"]
+    with pytest.raises(ValueError, match=r"'observation.images.front_normal' holds normals as an image"):
+        select_cameras(features, "front_normal")
     depth_keys = ["observation.images.front_depth"]
     assert resolve_camera(features, None, depth_keys) == "front"  # one RGB camera, not two
     with pytest.raises(
