@@ -64,6 +64,7 @@ def ridge_r2(x: np.ndarray, y: np.ndarray, train: np.ndarray, lam: float) -> flo
 def main() -> None:
     from lerobot.datasets import LeRobotDataset
 
+    from lerobot_normals.normals.estimators import NormalEstimationSettings
     from lerobot_normals.policies.visuo_normal.encoders import _load_checkpoint_state_dict, build_resnet18
     from lerobot_normals.ssl.frames import load_frames
     from lerobot_normals.ssl.views import modality_channels
@@ -89,12 +90,11 @@ def main() -> None:
 
         intrinsics = fisheye_intrinsics(args.fisheye_size)
     needs_normals = modality_channels(args.modality)[1] > 0
+    estimation = NormalEstimationSettings("depth", intrinsics=intrinsics, fovy_deg=args.fovy_deg)
     frames = load_frames(
         ds,
         args.modality,
-        estimator="depth" if needs_normals else None,
-        intrinsics=intrinsics,
-        fovy_deg=args.fovy_deg,
+        estimation=estimation if needs_normals else None,
         recompute_normals=needs_normals,
         max_frames=args.max_frames,
         window=2,

@@ -23,12 +23,13 @@ how LeRobot's own image policies (ACT, Diffusion Policy, VQ-BeT, SmolVLA), which
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
 
+from lerobot_normals.normals.estimators import NormalEstimationSettings
 from lerobot_normals.transforms import IMAGE_PREFIX, NormalAnnotator, camera_names, image_key
 
 __all__ = ["NormalEstimationProcessorStep"]
@@ -36,44 +37,31 @@ __all__ = ["NormalEstimationProcessorStep"]
 
 @ProcessorStepRegistry.register("normal_estimation")
 @dataclass
-class NormalEstimationProcessorStep(ObservationProcessorStep):
+class NormalEstimationProcessorStep(ObservationProcessorStep, NormalEstimationSettings):
     """Adds surface normals estimated from each configured camera to the observation.
 
-    Fields: ``estimator`` (registered name: depth | dsine | marigold), ``estimator_options`` (its
-    keyword options), ``cameras`` (None = every ``observation.images.<cam>`` that is not a depth key or a
-    ``_normal`` image),
-    ``intrinsics`` (3x3 at the image resolution), ``fovy_deg`` (vertical FOV used when
-    ``intrinsics`` is None; if both are None a 60 degree FOV across the longer side is assumed),
-    ``overwrite`` (recompute an existing normal key), ``depth_unit`` ("m" | "mm", for float depth),
-    ``image_keys`` (also add ``observation.images.<cam>_normal``, see the module docstring),
-    ``camera_model`` / ``distortion`` (the lens of ``intrinsics``: ``pinhole``, ``equidistant`` or
-    ``opencv_fisheye`` with k1..k4; see :mod:`lerobot_normals.normals.cameras`).
+    Fields: the estimation settings, inherited from
+    :class:`~lerobot_normals.normals.estimators.NormalEstimationSettings` (``estimator``,
+    ``estimator_options``, ``intrinsics``, ``fovy_deg``, ``camera_model``, ``distortion``: declared and
+    checked there, so the saved JSON keeps these flat names), and the step's own: ``cameras`` (None =
+    every ``observation.images.<cam>`` that is not a depth key or a ``_normal`` image), ``overwrite``
+    (recompute an existing normal key), ``depth_unit`` ("m" | "mm", for float depth), ``image_keys``
+    (also add ``observation.images.<cam>_normal``, see the module docstring).
     """
 
-    estimator: str = "depth"
-    estimator_options: dict = field(default_factory=dict)
     cameras: list[str] | None = None
-    intrinsics: list[list[float]] | None = None
-    fovy_deg: float | None = None
     overwrite: bool = False
     depth_unit: str = "m"
     image_keys: bool = False
-    camera_model: str = "pinhole"
-    distortion: list[float] | None = None
 
     def __post_init__(self) -> None:
         # Validates every field now, so a bad config fails at construction, not at the first frame.
-        self._annotator = NormalAnnotator(
-            estimator=self.estimator,
-            estimator_options=self.estimator_options,
-            cameras=self.cameras,
-            intrinsics=self.intrinsics,
-            fovy_deg=self.fovy_deg,
+        self._annotator = NormalAnnotator.from_settings(
+            self,
+            self.cameras,
             overwrite=self.overwrite,
             depth_unit=self.depth_unit,
             image_keys=self.image_keys,
-            camera_model=self.camera_model,
-            distortion=self.distortion,
         )
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
@@ -81,16 +69,11 @@ class NormalEstimationProcessorStep(ObservationProcessorStep):
 
     def get_config(self) -> dict[str, Any]:
         return {
-            "estimator": self.estimator,
-            "estimator_options": dict(self.estimator_options),
+            **self.estimation_settings().to_dict(),
             "cameras": None if self.cameras is None else list(self.cameras),
-            "intrinsics": None if self.intrinsics is None else [list(map(float, r)) for r in self.intrinsics],
-            "fovy_deg": self.fovy_deg,
             "overwrite": self.overwrite,
             "depth_unit": self.depth_unit,
             "image_keys": self.image_keys,
-            "camera_model": self.camera_model,
-            "distortion": None if self.distortion is None else [float(c) for c in self.distortion],
         }
 
     def transform_features(

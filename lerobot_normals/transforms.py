@@ -29,8 +29,8 @@ import torch
 
 from lerobot_normals.normals.cameras import Camera, check_camera_model
 from lerobot_normals.normals.codec import encode_normals
-from lerobot_normals.normals.estimators import NormalEstimator, make_estimator
-from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov, intrinsics_from_fovy
+from lerobot_normals.normals.estimators import NormalEstimationSettings, NormalEstimator
+from lerobot_normals.normals.geometry import intrinsics_from_assumed_fov
 
 __all__ = [
     "IMAGE_PREFIX",
@@ -197,6 +197,10 @@ class NormalAnnotator:
     Which camera a frame is estimated with, first match wins: ``intrinsics`` (+ ``camera_model``,
     ``distortion``); the recorded ``camera_info``; a pinhole with ``fovy_deg``; a pinhole with a
     60-degree field of view (the estimator warns once).
+
+    The estimator and camera arguments are one
+    :class:`~lerobot_normals.normals.estimators.NormalEstimationSettings` (``self.settings``), which
+    checks them and owns the camera rule; :meth:`from_settings` builds an annotator from one.
     """
 
     def __init__(
@@ -222,8 +226,20 @@ class NormalAnnotator:
                 "True also adds observation.images.<camera>_normal for LeRobot's image policies"
             )
         self.image_keys = image_keys
-        self.estimator_name = estimator
-        self.estimator_options = dict(estimator_options or {})
+        # The estimator and camera settings: declared, checked and resolved by NormalEstimationSettings.
+        self.settings = NormalEstimationSettings(
+            estimator=estimator,
+            estimator_options=dict(estimator_options or {}),
+            intrinsics=None
+            if intrinsics is None
+            else torch.as_tensor(intrinsics, dtype=torch.float32).tolist(),
+            fovy_deg=None if fovy_deg is None else float(fovy_deg),
+            camera_model=str(camera_model),
+            distortion=None if distortion is None else [float(c) for c in distortion],
+        )
+        self.settings.check(registry=False)
+        self.estimator_name = self.settings.estimator
+        self.estimator_options = self.settings.estimator_options
         self.cameras = None if cameras is None else [str(c) for c in cameras]
         if self.cameras is not None:
             for cam in self.cameras:
@@ -236,34 +252,51 @@ class NormalAnnotator:
                         f"cameras: {cam!r} names the normal image {image_key(cam)!r}, not an RGB camera; "
                         f"give the camera it was computed from ({cam.removesuffix(NORMAL_IMAGE_SUFFIX)!r})"
                     )
-        self.intrinsics = None
-        if intrinsics is not None:
-            K = torch.as_tensor(intrinsics, dtype=torch.float32)
-            if K.shape != (3, 3):
-                raise ValueError(f"intrinsics: expected a 3x3 matrix, got shape {tuple(K.shape)}")
-            self.intrinsics = K
-        self.camera_model = str(camera_model)
-        self.distortion = check_camera_model(self.camera_model).check_coefficients(distortion)
-        if self.camera_model != "pinhole" and self.intrinsics is None:
-            raise ValueError(
-                f"camera_model={self.camera_model!r} needs intrinsics (that model's 3x3 matrix at the image "
-                "resolution); without them the recorded camera of the data, or a pinhole, is used"
-            )
+        s_ = self.settings
+        self.intrinsics = None if s_.intrinsics is None else torch.tensor(s_.intrinsics, dtype=torch.float32)
+        self.camera_model = s_.camera_model
+        self.distortion = check_camera_model(s_.camera_model).check_coefficients(s_.distortion)
         self.camera_info: dict[str, Camera] = {
             str(cam): c if isinstance(c, Camera) else Camera.from_info(c, where=f"camera_info[{cam!r}]")
             for cam, c in (camera_info or {}).items()
         }
-        self.fovy_deg = None if fovy_deg is None else float(fovy_deg)
+        self.fovy_deg = s_.fovy_deg
         self.overwrite = bool(overwrite)
         self.depth_unit = depth_unit
-        self._estimator: NormalEstimator | None = None
         # Validate the name and options now (cheap: learned backends load weights on first call).
-        self._estimator = make_estimator(self.estimator_name, **self.estimator_options)
+        self._estimator: NormalEstimator | None = self.settings.make_estimator()
+
+    @classmethod
+    def from_settings(
+        cls,
+        settings: NormalEstimationSettings,
+        cameras: Sequence[str] | None = None,
+        *,
+        overwrite: bool = False,
+        depth_unit: str = "m",
+        image_keys: bool = False,
+        camera_info: Mapping[str, Camera | Mapping[str, Any]] | None = None,
+    ) -> NormalAnnotator:
+        """An annotator for ``settings`` (any :class:`NormalEstimationSettings`, or a subclass of it)."""
+        s = settings.estimation_settings()
+        return cls(
+            s.estimator,
+            s.estimator_options,
+            cameras,
+            s.intrinsics,
+            s.fovy_deg,
+            overwrite,
+            depth_unit,
+            image_keys=image_keys,
+            camera_model=s.camera_model,
+            distortion=s.distortion,
+            camera_info=camera_info,
+        )
 
     @property
     def estimator(self) -> NormalEstimator:
         if self._estimator is None:
-            self._estimator = make_estimator(self.estimator_name, **self.estimator_options)
+            self._estimator = self.settings.make_estimator()
         return self._estimator
 
     def __getstate__(self) -> dict:
@@ -297,22 +330,8 @@ class NormalAnnotator:
         another image size is refused (its intrinsics would be wrong by the scale).
         """
         where = "image" if camera is None else image_key(camera)
-        if self.intrinsics is not None:
-            cam = Camera(self.camera_model, self.intrinsics.tolist(), self.distortion)
-            cx, cy = cam.intrinsics[0][2], cam.intrinsics[1][2]
-            if not (-0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
-                raise ValueError(
-                    f"intrinsics: principal point ({cx:g}, {cy:g}) lies outside {where}'s {width}x{height} "
-                    "image; intrinsics must be given at the image resolution"
-                )
-            return cam
         recorded = self.camera_info.get(camera) if camera is not None else None
-        if recorded is not None:
-            recorded.check_image(height, width, what=where)
-            return recorded
-        if self.fovy_deg is not None:
-            return Camera("pinhole", intrinsics_from_fovy(height, width, self.fovy_deg).tolist())
-        return None
+        return self.settings.camera_for(height, width, recorded, where)
 
     def camera_intrinsics(self, height: int, width: int, camera: str | None = None) -> torch.Tensor:
         """The 3x3 matrix of :meth:`camera_for` (a 60-degree pinhole when nothing is known)."""
@@ -397,7 +416,9 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
     storage encoding (n+1)/2 with invalid pixels 0), the form LeRobot's image policies take.
 
     Picklable (the estimator is rebuilt lazily in each DataLoader worker). Depth is read in the
-    wrapped dataset's ``depth_output_unit`` (LeRobot's default is millimetres).
+    wrapped dataset's ``depth_output_unit`` (LeRobot's default is millimetres). The estimator and camera
+    keywords are :class:`~lerobot_normals.normals.estimators.NormalEstimationSettings`' fields, checked
+    there; :meth:`from_settings` takes a settings object.
     """
 
     def __init__(
@@ -445,6 +466,27 @@ class NormalEstimationTransform(torch.utils.data.Dataset):
                         f"{estimator!r} estimator for camera {cam!r}; its camera features are {meta.camera_keys}"
                     )
             self.annotator.cameras = self.cameras
+
+    @classmethod
+    def from_settings(
+        cls,
+        dataset: Any | None,
+        settings: NormalEstimationSettings,
+        *,
+        cameras: Sequence[str] | None = None,
+        overwrite: bool = False,
+        depth_unit: str | None = None,
+        image_keys: bool = False,
+    ) -> NormalEstimationTransform:
+        """The transform for ``settings`` (a :class:`NormalEstimationSettings` or a subclass of it)."""
+        return cls(
+            dataset,
+            **settings.estimation_settings().to_dict(),
+            cameras=cameras,
+            overwrite=overwrite,
+            depth_unit=depth_unit,
+            image_keys=image_keys,
+        )
 
     @property
     def normal_keys(self) -> list[str]:

@@ -53,6 +53,7 @@ from lerobot_normals.datasets.derived import (
     write_global_stats,
 )
 from lerobot_normals.fileio import atomic_write
+from lerobot_normals.normals.estimators.settings import ESTIMATION_FIELDS, NormalEstimationSettings
 
 __all__ = [
     "MANIFEST",
@@ -79,6 +80,8 @@ NORMAL_IMAGE_FEATURE_INFO = {
 }
 # 8-bit storage moves a unit vector's length by at most ~0.0066; anything further is corrupt.
 UNIT_TOLERANCE = 0.02
+# How annotate's users spell the estimation settings (its flags are the field names).
+_FLAGS = {name: f"--{name}" for name in ESTIMATION_FIELDS}
 # The options that decide the output's bytes (a resume must agree on them).
 _OUTPUT_OPTIONS = (
     "estimator",
@@ -94,8 +97,15 @@ _OUTPUT_OPTIONS = (
 
 
 @dataclass
-class AnnotateOptions:
-    """What to annotate and how (``lerobot-normals annotate``'s flags are ``--<field>=<value>``)."""
+class AnnotateOptions(NormalEstimationSettings):
+    """What to annotate and how (``lerobot-normals annotate``'s flags are ``--<field>=<value>``).
+
+    The estimator and camera settings (``--estimator``, ``--estimator_options``, ``--intrinsics``,
+    ``--fovy_deg``, ``--camera_model``, ``--distortion``) are inherited from
+    :class:`~lerobot_normals.normals.estimators.NormalEstimationSettings`, which declares and checks them
+    for every user of an estimator; with neither intrinsics nor a FOV, the camera recorded in the source's
+    feature info (``info.camera``, which ``lerobot-normals generate`` writes) is used.
+    """
 
     # Source dataset: a local root (with any repo_id) or a Hub repo id.
     repo_id: str | None = None
@@ -105,20 +115,9 @@ class AnnotateOptions:
     output_root: str | None = None
     # repo id of the new dataset (default: <repo_id>_normals); used for --push_to_hub.
     output_repo_id: str | None = None
-    # Registered estimator (depth | dsine | marigold) and its options, e.g. --estimator_options='{device: cpu}'.
-    estimator: str = "depth"
-    estimator_options: dict = field(default_factory=dict)
     # Camera name(s), the suffix of observation.images.<camera>; comma separated for several.
     # None = every RGB camera. One camera -> observation.normal, several -> observation.normal.<camera>.
     camera: str | None = None
-    # Camera: a 3x3 pixel matrix at the image resolution (with its lens, --camera_model = pinhole |
-    # equidistant | opencv_fisheye, and --distortion = k1..k4 for opencv_fisheye), or a vertical FOV in
-    # degrees (pinhole). Neither: the camera recorded in the source's feature info (info.camera, which
-    # `lerobot-normals generate` writes), else a 60 degree FOV across the longer side is assumed.
-    intrinsics: list[list[float]] | None = None
-    fovy_deg: float | None = None
-    camera_model: str = "pinhole"
-    distortion: list[float] | None = None
     # Frames per estimator call.
     batch_size: int = 64
     # zlib level of the PNG frames (lossless at every level; 1 is fastest).
@@ -184,8 +183,7 @@ def _load_source(cfg: AnnotateOptions) -> tuple[Any, Path]:
 
 def plan_annotation(cfg: AnnotateOptions) -> _Plan:
     """Resolve and check every input; raises ValueError naming the offending flag or key. Writes nothing."""
-    from lerobot_normals.normals.cameras import Camera, check_camera_model
-    from lerobot_normals.normals.estimators import make_estimator
+    from lerobot_normals.normals.cameras import Camera
     from lerobot_normals.transforms import (
         IMAGE_PREFIX,
         NormalAnnotator,
@@ -202,25 +200,13 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
         raise ValueError(f"--batch_size must be >= 1, got {cfg.batch_size}")
     if not 0 <= cfg.png_compress_level <= 9:
         raise ValueError(f"--png_compress_level must be in 0..9, got {cfg.png_compress_level}")
-    if cfg.intrinsics is not None and np.asarray(cfg.intrinsics, dtype=float).shape != (3, 3):
-        raise ValueError(f"--intrinsics must be a 3x3 matrix, got {cfg.intrinsics}")
-    if cfg.fovy_deg is not None and not 0 < cfg.fovy_deg < 180:
-        raise ValueError(f"--fovy_deg must be in (0, 180), got {cfg.fovy_deg}")
-    try:
-        check_camera_model(cfg.camera_model).check_coefficients(cfg.distortion)
-    except ValueError as err:
-        raise ValueError(f"--camera_model={cfg.camera_model} / --distortion: {err}") from err
-    if cfg.camera_model != "pinhole" and cfg.intrinsics is None:
-        raise ValueError(
-            f"--camera_model={cfg.camera_model} needs --intrinsics (that model's 3x3 matrix at the image "
-            "resolution); leave both unset to use the camera recorded in the source dataset"
-        )
+    cfg.check(flags=_FLAGS, registry=False)  # the estimation settings (the estimator itself just below)
     if not isinstance(cfg.normal_image_keys, bool):
         raise ValueError(
             f"--normal_image_keys must be true or false, got {cfg.normal_image_keys!r}; true also writes "
             "observation.images.<camera>_normal for LeRobot's image policies"
         )
-    estimator = make_estimator(cfg.estimator, **cfg.estimator_options)  # validates name and options
+    estimator = cfg.make_estimator()  # validates the name and the options
 
     meta, src_root = _load_source(cfg)
     features = meta.features
@@ -262,29 +248,10 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
                     f"the source dataset already has a feature {image_keys[cam]!r}, which "
                     "--normal_image_keys=true would write; annotate without it or from a source without it"
                 )
-    if cfg.intrinsics is not None:
-        K = np.asarray(cfg.intrinsics, dtype=float)
-        for cam in cameras:
-            h, w = features[image_key(cam)]["shape"][:2]
-            if not (0 <= K[0, 2] <= w - 1 and 0 <= K[1, 2] <= h - 1):
-                raise ValueError(
-                    f"--intrinsics principal point ({K[0, 2]}, {K[1, 2]}) lies outside camera {cam!r}'s image "
-                    f"{w}x{h}; intrinsics must be given at the image resolution"
-                )
-
     # The camera each frame is estimated with, resolved by the annotator itself (NormalAnnotator.camera_for:
     # explicit intrinsics, the recorded camera, a FOV), and recorded with its normals.
     recorded = recorded_cameras(features)
-    resolver = NormalAnnotator(
-        cfg.estimator,
-        cfg.estimator_options,
-        cameras,
-        cfg.intrinsics,
-        cfg.fovy_deg,
-        camera_model=cfg.camera_model,
-        distortion=cfg.distortion,
-        camera_info=recorded,
-    )
+    resolver = NormalAnnotator.from_settings(cfg, cameras, camera_info=recorded)
     cameras_used: dict[str, Camera | None] = {}
     for cam in cameras:
         h, w = (int(v) for v in features[image_key(cam)]["shape"][:2])
@@ -604,15 +571,8 @@ def annotate(cfg: AnnotateOptions) -> Path:
     from lerobot_normals.transforms import NormalAnnotator
 
     plan = plan_annotation(cfg)
-    annotator = NormalAnnotator(
-        estimator=cfg.estimator,
-        estimator_options=cfg.estimator_options,
-        cameras=plan.cameras,
-        intrinsics=cfg.intrinsics,
-        fovy_deg=cfg.fovy_deg,
-        camera_model=cfg.camera_model,
-        distortion=cfg.distortion,
-        camera_info={cam: c for cam, c in plan.cameras_used.items() if c is not None},
+    annotator = NormalAnnotator.from_settings(
+        cfg, plan.cameras, camera_info={cam: c for cam, c in plan.cameras_used.items() if c is not None}
     )
     ds = plan.ds
     if ds.finished():

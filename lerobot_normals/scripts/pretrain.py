@@ -24,6 +24,7 @@ from typing import Any
 import draccus
 import torch
 
+from lerobot_normals.normals.estimators import NormalEstimationSettings
 from lerobot_normals.ssl.methods import SSL_METHODS, check_method_options
 from lerobot_normals.ssl.pretrain import PretrainSettings
 from lerobot_normals.ssl.views import MODALITIES
@@ -56,7 +57,8 @@ class PretrainConfig:
     # Estimator for normals when the dataset stores none (e.g. depth), its options, and the camera model
     # (3x3 intrinsics at the image resolution with their lens, --camera_model = pinhole | equidistant |
     # opencv_fisheye and --distortion = k1..k4, or a vertical FOV; neither: the camera recorded in the
-    # dataset's info.camera, else a 60-degree pinhole is assumed).
+    # dataset's info.camera, else a 60-degree pinhole is assumed). NormalEstimationSettings' fields, flat
+    # under the names users type; normal_estimation() builds and checks the settings object from them.
     normal_estimator: str | None = None
     normal_estimator_options: dict[str, Any] = field(default_factory=dict)
     intrinsics: list[list[float]] | None = None
@@ -84,6 +86,30 @@ class PretrainConfig:
     save_freq: int = 500
     # Go on with an interrupted run in --output_dir (same settings).
     resume: bool = False
+
+    def normal_estimation(self) -> NormalEstimationSettings | None:
+        """The estimator settings (checked, errors naming these flags); None without ``--normal_estimator``."""
+        settings = NormalEstimationSettings(
+            estimator=self.normal_estimator or "depth",
+            estimator_options=dict(self.normal_estimator_options),
+            intrinsics=self.intrinsics,
+            fovy_deg=self.fovy_deg,
+            camera_model=self.camera_model,
+            distortion=self.distortion,
+        )
+        settings.check(flags=_ESTIMATOR_FLAGS, registry=self.normal_estimator is not None)
+        return None if self.normal_estimator is None else settings
+
+
+# How pretrain's flags spell NormalEstimationSettings' fields.
+_ESTIMATOR_FLAGS = {
+    "estimator": "--normal_estimator",
+    "estimator_options": "--normal_estimator_options",
+    "intrinsics": "--intrinsics",
+    "fovy_deg": "--fovy_deg",
+    "camera_model": "--camera_model",
+    "distortion": "--distortion",
+}
 
 
 def _load_dataset(opts: PretrainDatasetOptions) -> Any:
@@ -155,17 +181,13 @@ def run(cfg: PretrainConfig) -> Path:
     # build the method once first: its options are checked before the frames are read, and its window
     # (consecutive frames per sample) decides which frames to keep
     window = check_method_options(cfg.method, cfg.modality, dict(cfg.method_options)).window
+    estimation = cfg.normal_estimation()  # checked before the dataset is read
     dataset = _load_dataset(cfg.dataset)
     frames = load_frames(
         dataset,
         cfg.modality,
         cfg.camera,
-        estimator=cfg.normal_estimator,
-        estimator_options=cfg.normal_estimator_options,
-        intrinsics=cfg.intrinsics,
-        fovy_deg=cfg.fovy_deg,
-        camera_model=cfg.camera_model,
-        distortion=cfg.distortion,
+        estimation=estimation,
         recompute_normals=cfg.recompute_normals,
         max_frames=cfg.max_frames,
         window=window,

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from lerobot_normals.normals import decode_normals, encode_normals
+from lerobot_normals.normals.estimators import NormalEstimationSettings
 from lerobot_normals.ssl.views import modality_channels
 from lerobot_normals.transforms import (
     IMAGE_PREFIX,
@@ -149,12 +150,7 @@ def load_frames(
     modality: str,
     camera: str | None = None,
     *,
-    estimator: str | None = None,
-    estimator_options: dict[str, Any] | None = None,
-    intrinsics: list[list[float]] | None = None,
-    fovy_deg: float | None = None,
-    camera_model: str = "pinhole",
-    distortion: list[float] | None = None,
+    estimation: NormalEstimationSettings | None = None,
     recompute_normals: bool = False,
     max_frames: int | None = None,
     window: int = 1,
@@ -163,10 +159,11 @@ def load_frames(
 ) -> FrameSet:
     """Read the frames ``modality`` needs from a ``LeRobotDataset`` (or anything with its ``meta`` and items).
 
-    Normals: the stored feature if there is one (unless ``recompute_normals``); otherwise ``estimator``
-    (e.g. ``depth``, with the camera's ``intrinsics`` (+ ``camera_model``, ``distortion``) or ``fovy_deg``;
-    neither: the camera recorded in the dataset's feature info) is required and run on each batch of
-    frames. Recompute them when the policy will estimate its own live, so both see the same normals.
+    Normals: the stored feature if there is one (unless ``recompute_normals``); otherwise ``estimation``
+    (:class:`~lerobot_normals.normals.estimators.NormalEstimationSettings`: the estimator, e.g. ``depth``,
+    and the camera's intrinsics with their lens or a FOV; neither: the camera recorded in the dataset's
+    feature info) is required and run on each batch of frames. Recompute them when the policy will
+    estimate its own live, so both see the same normals.
     ``window`` > 1 (methods that learn from consecutive frames) keeps runs of consecutive frames when
     subsampling to ``max_frames`` and reads each frame's episode.
     """
@@ -176,7 +173,7 @@ def load_frames(
     depth_keys = list(getattr(meta, "depth_keys", []) or [])
     camera = resolve_camera(features, camera, depth_keys)
     n_cameras = len(camera_names(list(features), depth_keys))
-    if recompute_normals and estimator is None:
+    if recompute_normals and estimation is None:
         raise ValueError(
             "recompute_normals needs an estimator to recompute them with (e.g. --normal_estimator=depth)"
         )
@@ -185,22 +182,14 @@ def load_frames(
     )
     annotate = None
     if n_normal and stored_normals is None:
-        if estimator is None:
+        if estimation is None:
             raise ValueError(
                 f"modality {modality!r} needs normals, and the dataset has no 'observation.normal' feature for "
                 f"camera {camera!r}; add them with `lerobot-normals annotate`, or name an estimator to compute "
                 "them while reading (e.g. --normal_estimator=depth with the camera's --intrinsics)"
             )
-        annotate = NormalEstimationTransform(
-            dataset,
-            estimator=estimator,
-            estimator_options=estimator_options,
-            cameras=[camera],
-            intrinsics=intrinsics,
-            fovy_deg=fovy_deg,
-            camera_model=camera_model,
-            distortion=distortion,
-            overwrite=True,
+        annotate = NormalEstimationTransform.from_settings(
+            dataset, estimation, cameras=[camera], overwrite=True
         )
         annotate.annotator.estimator.load()  # missing learned weights fail before any frame is read
         out_key = annotate.normal_keys[0]
@@ -232,7 +221,9 @@ def load_frames(
             if annotate is not None:
                 normals = annotate(batch)[out_key]
                 if not torch.isfinite(normals).all():
-                    raise ValueError(f"estimator {estimator!r} gave non-finite normals for camera {camera!r}")
+                    raise ValueError(
+                        f"estimator {estimation.estimator!r} gave non-finite normals for camera {camera!r}"
+                    )
                 normal_parts.append(encode_normals(normals))
             else:
                 normal_parts.append(_as_uint8(batch[stored_normals], stored_normals))

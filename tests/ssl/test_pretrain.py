@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lerobot_normals.normals import decode_normals
+from lerobot_normals.normals.estimators import NormalEstimationSettings
 from lerobot_normals.scripts import pretrain as cli
 from lerobot_normals.ssl.frames import FrameSet, load_frames, select_frames
 from lerobot_normals.ssl.methods import BYOL
@@ -48,15 +49,19 @@ def test_frames_are_the_stored_or_estimated_normals(data_root):
 
     from lerobot_normals.transforms import NormalEstimationTransform
 
-    estimated = load_frames(ds, "normal", estimator="depth", fovy_deg=60.0)
+    estimated = load_frames(ds, "normal", estimation=NormalEstimationSettings("depth", fovy_deg=60.0))
     # the estimator only fills missing normals, so with stored ones it must not be used...
     assert torch.equal(estimated.normals, stored.normals)
     # ...and on a dataset without them (or when asked to recompute) it gives what the dataset transform gives
     reference = NormalEstimationTransform(
         ds, estimator="depth", cameras=["wrist"], fovy_deg=60.0, overwrite=True
     )[5]
-    from_depth = load_frames(_without_normals(ds), "normal", estimator="depth", fovy_deg=60.0)
-    recomputed = load_frames(ds, "normal", estimator="depth", fovy_deg=60.0, recompute_normals=True)
+    from_depth = load_frames(
+        _without_normals(ds), "normal", estimation=NormalEstimationSettings("depth", fovy_deg=60.0)
+    )
+    recomputed = load_frames(
+        ds, "normal", estimation=NormalEstimationSettings("depth", fovy_deg=60.0), recompute_normals=True
+    )
     assert torch.equal(recomputed.normals, from_depth.normals)
     assert not torch.equal(recomputed.normals, stored.normals)
     assert torch.allclose(from_depth.batch(torch.tensor([5]))[0], reference["observation.normal"], atol=0.01)
@@ -278,7 +283,7 @@ def test_learned_estimator_gives_the_normals_of_an_rgb_only_dataset(rgb_only_roo
     from lerobot_normals.normals import encode_normals, make_estimator
 
     ds = _dataset(rgb_only_root)
-    frames = load_frames(ds, "early", estimator="marigold", estimator_options=tiny_marigold_options)
+    frames = load_frames(ds, "early", estimation=NormalEstimationSettings("marigold", tiny_marigold_options))
     assert len(frames) == 12 and frames.image_size == (32, 32)
     # one estimator call over every frame (the loader's batch holds them all), as load_frames makes it
     rgb = torch.stack([ds[i]["observation.images.high"] for i in range(len(ds))])
@@ -290,7 +295,7 @@ def test_learned_estimator_gives_the_normals_of_an_rgb_only_dataset(rgb_only_roo
         match=r"no feature \['observation.images.high_depth'\] needed by the 'depth' "
         r"estimator for camera 'high'",
     ):
-        load_frames(ds, "normal", estimator="depth")
+        load_frames(ds, "normal", estimation=NormalEstimationSettings("depth"))
 
 
 def test_cli_pretrains_on_learned_normals_and_offline_is_one_clear_error(
@@ -349,7 +354,7 @@ def test_learned_estimator_reads_the_chosen_camera_s_rgb(tmp_path, make_dataset,
         n_frames=4,
     )
     ds = _dataset(root)
-    options = {"estimator": "marigold", "estimator_options": tiny_marigold_options}
+    options = {"estimation": NormalEstimationSettings("marigold", tiny_marigold_options)}
     with pytest.raises(ValueError, match=r"the dataset has 2 RGB cameras \['high', 'wrist'\]; choose one"):
         load_frames(ds, "normal", **options)
     est = make_estimator("marigold", **tiny_marigold_options)

@@ -23,12 +23,15 @@ from lerobot_normals.normals.estimators.base import (
 from lerobot_normals.normals.estimators.depth import DepthNormalEstimator
 from lerobot_normals.normals.estimators.dsine import DSINEEstimator
 from lerobot_normals.normals.estimators.marigold import MarigoldEstimator
+from lerobot_normals.normals.estimators.settings import ESTIMATION_FIELDS, NormalEstimationSettings
 
 __all__ = [
+    "ESTIMATION_FIELDS",
     "ESTIMATOR_REGISTRY",
     "DSINEEstimator",
     "DepthNormalEstimator",
     "MarigoldEstimator",
+    "NormalEstimationSettings",
     "NormalEstimator",
     "WeightsDownloadError",
     "available_estimators",

@@ -21,7 +21,12 @@ from typing import Any
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import CosineDecayWithWarmupSchedulerConfig
 
-from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY, NormalEstimator, available_estimators
+from lerobot_normals.normals.estimators import (
+    ESTIMATOR_REGISTRY,
+    NormalEstimationSettings,
+    NormalEstimator,
+    available_estimators,
+)
 from lerobot_normals.optim import FusedAdamWConfig
 
 FUSION_MODES = ("rgb", "normal", "early", "late")
@@ -32,6 +37,15 @@ OBS_IMAGE = "observation.image"
 OBS_IMAGES_PREFIX = "observation.images."
 OBS_NORMAL = "observation.normal"
 DEPTH_SUFFIX = "_depth"
+# How the live estimator's settings (NormalEstimationSettings' fields) are spelled on lerobot-train's command line.
+NORMAL_ESTIMATOR_FLAGS = {
+    "estimator": "--policy.normal_estimator",
+    "estimator_options": "--policy.normal_estimator_options",
+    "intrinsics": "--policy.normal_estimator_intrinsics",
+    "fovy_deg": "--policy.normal_estimator_fovy_deg",
+    "camera_model": "--policy.normal_estimator_camera_model",
+    "distortion": "--policy.normal_estimator_distortion",
+}
 
 
 def is_normal_key(key: str) -> bool:
@@ -127,7 +141,9 @@ class VisuoNormalConfig(PreTrainedConfig):
     spatial_layer: int = 4
     spatial_keypoints: int = 32
 
-    # Live normal estimation (processor step inserted when set).
+    # Live normal estimation (processor step inserted when set): NormalEstimationSettings' fields under a
+    # normal_estimator prefix, flat because that is what users type and what saved configs hold; the settings
+    # object (normal_estimation) checks them and resolves the camera.
     normal_estimator: str | None = None
     normal_estimator_options: dict[str, Any] = field(default_factory=dict)
     # Unit of float depth in observation.images.<camera>_depth: "m" for live envs/robots; LeRobot datasets
@@ -223,27 +239,34 @@ class VisuoNormalConfig(PreTrainedConfig):
             raise ValueError(f"greenscreen_p: expected a probability in [0, 1], got {self.greenscreen_p}")
         if self.random_shift_pad < 0:
             raise ValueError(f"random_shift_pad: expected >= 0, got {self.random_shift_pad}")
-        if self.normal_estimator_camera_model is not None or self.normal_estimator_distortion:
-            from lerobot_normals.normals.cameras import check_camera_model
-
-            model = self.normal_estimator_camera_model or "pinhole"
-            try:
-                check_camera_model(model).check_coefficients(self.normal_estimator_distortion)
-            except ValueError as err:
-                raise ValueError(
-                    f"normal_estimator_camera_model / normal_estimator_distortion: {err}"
-                ) from err
-            if model != "pinhole" and self.normal_estimator_intrinsics is None:
-                raise ValueError(
-                    f"normal_estimator_camera_model={model!r} needs --policy.normal_estimator_intrinsics (that "
-                    "model's 3x3 matrix at the image resolution); leave both unset to use the camera recorded "
-                    "with the dataset"
-                )
+        # The live estimator's settings: checked by NormalEstimationSettings, as for every estimator user (its
+        # name is looked up when the policy is built, normal_estimator_class, so configs load without it).
+        self._estimation_settings().check(flags=NORMAL_ESTIMATOR_FLAGS, registry=False)
         visual = self.normalization_mapping.get("VISUAL", NormalizationMode.IDENTITY)
         if visual not in (NormalizationMode.IDENTITY, NormalizationMode.MEAN_STD):
             raise ValueError(
                 f"normalization_mapping['VISUAL'] must be IDENTITY or MEAN_STD (RGB only), got {visual}"
             )
+
+    def _estimation_settings(self) -> NormalEstimationSettings:
+        return NormalEstimationSettings(
+            estimator=self.normal_estimator or "depth",
+            estimator_options=dict(self.normal_estimator_options),
+            intrinsics=self.normal_estimator_intrinsics,
+            fovy_deg=self.normal_estimator_fovy_deg,
+            camera_model=self.normal_estimator_camera_model or "pinhole",
+            distortion=self.normal_estimator_distortion,
+        )
+
+    @property
+    def normal_estimation(self) -> NormalEstimationSettings | None:
+        """The live estimator's settings, built from the flat ``normal_estimator*`` fields; None when off.
+
+        The fields stay flat (``--policy.normal_estimator=depth``, and every saved config.json holds them
+        so); :class:`~lerobot_normals.normals.estimators.NormalEstimationSettings` checks them and resolves
+        the camera, as it does for every other user of an estimator.
+        """
+        return None if self.normal_estimator is None else self._estimation_settings()
 
     def set_dataset_feature_metadata(self, features: dict[str, dict]) -> None:
         """LeRobot's hook (``make_policy``, before the processors are built): adopt the recorded camera.

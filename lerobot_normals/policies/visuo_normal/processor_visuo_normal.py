@@ -91,15 +91,10 @@ def _make_normal_estimation_step(config: VisuoNormalConfig):
         ) from err
     cam = config.camera_name
     return NormalEstimationProcessorStep(
-        estimator=config.normal_estimator,
-        estimator_options=dict(config.normal_estimator_options),
+        **config.normal_estimation.to_dict(),
         cameras=None if cam is None else [cam],
-        intrinsics=config.normal_estimator_intrinsics,
-        fovy_deg=config.normal_estimator_fovy_deg,
         overwrite=False,
         depth_unit=config.normal_estimator_depth_unit,
-        camera_model=config.normal_estimator_camera_model or "pinhole",
-        distortion=config.normal_estimator_distortion,
     )
 
 
