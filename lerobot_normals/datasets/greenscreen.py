@@ -41,7 +41,7 @@ from lerobot_normals.datasets.derived import (
 )
 from lerobot_normals.fileio import atomic_write
 
-__all__ = ["MANIFEST", "AugmentOptions", "augment_dataset"]
+__all__ = ["MANIFEST", "AugmentOptions", "augment_dataset", "preview_augmentation"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,7 +67,7 @@ class AugmentOptions:
     mask_is_foreground: bool = False
     p: float = 1.0  # probability per frame
     seed: int = 0
-    key_rgb: list[int] | None = None  # default KEY_GREEN_RGB (lerobot_normals.constants); pass "[r,g,b]"
+    key_rgb: list[int] | None = None  # default: estimated per frame (augment/keying.py); "[r,g,b]": fixed
     tol_inner: float = 30.0
     tol_outer: float = 48.0
     spill: bool = True
@@ -88,13 +88,11 @@ def _option_names() -> set[str]:
 
 def _build_augmenter(opts: AugmentOptions):  # noqa: ANN202  (a GreenScreenAugmenter)
     from lerobot_normals.augment.processor import build_augmenter
-    from lerobot_normals.constants import KEY_GREEN_RGB
 
     aug = build_augmenter(
         p=opts.p, backgrounds=opts.backgrounds, background_dir=opts.background_dir, mask_source=opts.mask_source,
-        key_rgb=opts.key_rgb if opts.key_rgb is not None else KEY_GREEN_RGB, tol_inner=opts.tol_inner,
-        tol_outer=opts.tol_outer, morph_radius=1, feather_sigma=0.7, spill=opts.spill, spill_band=2,
-        min_key_fraction=0.002,
+        key_rgb=opts.key_rgb, tol_inner=opts.tol_inner, tol_outer=opts.tol_outer, morph_radius=1,
+        feather_sigma=0.7, spill=opts.spill, spill_band=2, min_key_fraction=0.002,
     )  # fmt: skip
     if opts.mask_source == "given":
         aug.mask_source.foreground = opts.mask_is_foreground
@@ -221,8 +219,8 @@ def _process_video(
     return {"stats": stats, "augmenter": _since(_counters(aug), before)}
 
 
-def augment_dataset(opts: AugmentOptions) -> Path:
-    """Build (or resume, or find finished) the augmented copy; returns ``output_root``."""
+def _plan(opts: AugmentOptions) -> tuple[Path, Path, dict, list[str], Any]:
+    """Check every option before any work: (source, output_root, info, camera keys, augmenter)."""
     import json
 
     source = check_source_root(opts.root, "--root")
@@ -236,7 +234,23 @@ def augment_dataset(opts: AugmentOptions) -> Path:
     if opts.mask_key is not None and opts.mask_key not in features:
         raise ValueError(f"--mask_key={opts.mask_key}: mask key {opts.mask_key!r} is not in the dataset")
     keys = [k for k in select_cameras(features, opts.camera, "--camera") if k != opts.mask_key]
-    aug = _build_augmenter(opts)  # checks the background and keying options before any work
+    return source, out, info, keys, _build_augmenter(opts)  # the augmenter checks background and keying
+
+
+def preview_augmentation(opts: AugmentOptions, n: int) -> Path:
+    """The keying of ``n`` frames as a contact sheet, ``<output_root>.preview.png``, instead of the copy
+    (:func:`lerobot_normals.augment.preview.write_preview`); nothing else is written. Returns its path."""
+    from lerobot_normals.augment.preview import write_preview
+
+    source, out, _, keys, aug = _plan(opts)
+    mask_key = opts.mask_key if opts.mask_source == "given" else None
+    return write_preview(source, keys, aug, n, f"{out}.preview.png", mask_key=mask_key, seed=opts.seed)
+
+
+def augment_dataset(opts: AugmentOptions) -> Path:
+    """Build (or resume, or find finished) the augmented copy; returns ``output_root``."""
+    source, out, info, keys, aug = _plan(opts)
+    features = info["features"]
     ds = DerivedDataset(
         source,
         out,

@@ -17,18 +17,20 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_normals.datasets.greenscreen import AugmentOptions, augment_dataset
+from lerobot_normals.datasets.greenscreen import AugmentOptions, augment_dataset, preview_augmentation
 
 __all__ = ["AugmentConfig", "augment_dataset", "main"]
 
 
 @dataclass
 class AugmentConfig(AugmentOptions):
-    """Flags of ``lerobot-normals augment``: the copy's options (:class:`AugmentOptions`) and the upload."""
+    """Flags of ``lerobot-normals augment``: the copy's options (:class:`AugmentOptions`), the upload and
+    ``--preview`` (a contact sheet of the keying instead of the copy)."""
 
     repo_id: str | None = None  # repo id of the copy (for --push_to_hub); default "<source repo>_greenscreen"
     push_to_hub: bool = False
     private: bool = False
+    preview: int = 0  # N > 0: write a contact sheet of N frames to <output_root>.preview.png, no dataset
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,6 +38,10 @@ def main(argv: list[str] | None = None) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     cfg = draccus.parse(config_class=AugmentConfig, args=argv)
+    if cfg.preview:  # the keying of a few frames as a PNG, instead of the copy (augment/preview.py)
+        out = preview_augmentation(cfg, cfg.preview)
+        print(f"preview contact sheet written to {out}; no dataset was written")
+        return 0
     out = augment_dataset(cfg)
     print(f"augmented copy written to {out}")
     if cfg.push_to_hub:
