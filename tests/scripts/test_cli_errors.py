@@ -70,6 +70,6 @@ def test_policy_config_errors_are_logged_for_lerobot_train(caplog) -> None:
     with caplog.at_level(logging.ERROR), pytest.raises(ValueError, match="fusion: expected one of"):
         VisuoNormalConfig(fusion="rgbd")
     assert (
-        "--policy.type=visuo_normal: fusion: expected one of ('rgb', 'normal', 'early', 'late'), got 'rgbd'"
+        "--policy.type=visuo_normal: fusion: expected one of ('rgb', 'normal', 'early', 'late', 'none'), got 'rgbd'"
         in caplog.text
     )
