@@ -5,12 +5,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from test_augment_cli import _make_dataset, _tree_digest
 
 from lerobot_normals.augment.compose import GreenScreenAugmenter
 from lerobot_normals.augment.preview import contact_sheet, frame_indices, preview_frames
 from lerobot_normals.augment.realscreen import physical_screen_frame
 from lerobot_normals.scripts.augment import main
+from tests.augment.test_augment_cli import _make_dataset, _tree_digest
 
 
 class _View:

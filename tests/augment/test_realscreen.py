@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from gs_helpers import iou
 
 from lerobot_normals.augment.keying import ChromaKeyConfig, ChromaKeyer, rgb_to_cbcr_np
 from lerobot_normals.augment.realscreen import (
@@ -18,6 +17,7 @@ from lerobot_normals.augment.realscreen import (
     physical_screen_episode,
     physical_screen_frame,
 )
+from tests.augment.gs_helpers import iou
 
 
 def _ious(keyer: ChromaKeyer, frames) -> np.ndarray:

@@ -20,7 +20,16 @@ from lerobot_normals.scripts import cli
         (["generate", "--appearance=dark", "--root=OUT"], "unknown appearance 'dark'"),
         (["study", "--preset=huge"], "unknown preset 'huge'; valid presets are"),
         (["augment", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
-        (["downsample", "--root", "MISSING", "--out-root", "OUT"], "is not a local LeRobotDataset folder"),
+        (["downsample", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
+        (["downsample", "--root", "MISSING", "--out-root", "OUT"], "--out-root is now --output_root"),
+        (
+            ["downsample", "--root=MISSING", "--output_root=OUT", "--actions=sum"],
+            "--actions='sum': expected one of",
+        ),
+        (
+            ["downsample", "--root=MISSING", "--output_root=OUT", "--fps=0"],
+            "--fps=0: expected a whole number",
+        ),
         (
             ["annotate", "--root=MISSING", "--output_root=OUT", "--camera_model=fish"],
             "unknown camera model 'fish'",
@@ -61,6 +70,6 @@ def test_policy_config_errors_are_logged_for_lerobot_train(caplog) -> None:
     with caplog.at_level(logging.ERROR), pytest.raises(ValueError, match="fusion: expected one of"):
         VisuoNormalConfig(fusion="rgbd")
     assert (
-        "--policy.type=visuo_normal: fusion: expected one of ('rgb', 'normal', 'early', 'late'), got 'rgbd'"
+        "--policy.type=visuo_normal: fusion: expected one of ('rgb', 'normal', 'early', 'late', 'none'), got 'rgbd'"
         in caplog.text
     )
