@@ -440,6 +440,8 @@ _COLOURS = {
     ("late", True): (213, 94, 0),
     ("normal", False): (0, 158, 115),
     ("normal", True): (0, 100, 70),
+    ("none", False): (204, 121, 167),
+    ("none", True): (150, 70, 120),
 }
 
 

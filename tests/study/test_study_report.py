@@ -147,3 +147,24 @@ def test_policy_line_names_the_pretraining_method() -> None:
         "no augmentation), then trained end to end (not frozen, unlike the paper)"
     )
     assert _encoder_text({}) == "frozen randomly initialised ResNet-18"
+
+
+def test_every_fusion_of_the_grid_is_drawn_and_tabled(tmp_path) -> None:
+    """A blind (fusion none) cell beside rgb: a colour in the plot, a row, and its difference to rgb."""
+    from lerobot_normals.study.grid import FUSIONS
+    from lerobot_normals.study.report import _COLOURS, FUSION_TITLES
+
+    assert {(f, a) for f in FUSIONS for a in (False, True)} <= set(_COLOURS)
+    assert set(FUSIONS) <= set(FUSION_TITLES)
+    records = [
+        EvalRecord("plug_in_socket", "rgb", False, 0, "train", (True, True, False, False)),
+        EvalRecord("plug_in_socket", "none", False, 0, "train", (True, False, False, False)),
+    ]
+    out = write_report(StudyResults("fake", records, {"preset": "vision"}), tmp_path)
+    md = out["markdown"].read_text()
+    assert "| Plug in socket | none | no | 25% " in md
+    # none − rgb on the same episodes: 1/4 − 2/4 = −25 points
+    section = md.split("## Normals against RGB, seed by seed")[1]
+    assert "| Plug in socket | none | no | -25 (mean -25) |" in section
+    img = Image.open(out["plot"]).convert("RGB")
+    assert _COLOURS[("none", False)] in {c for _, c in img.getcolors(1 << 16)}
