@@ -21,12 +21,13 @@ from __future__ import annotations
 import logging
 import tempfile
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from lerobot_normals.constants import KEY_GREEN_RGB
 from lerobot_normals.datasets.derived import (
     DerivedDataset,
     check_output_root,
@@ -68,6 +69,13 @@ class AugmentOptions:
     p: float = 1.0  # probability per frame
     seed: int = 0
     key_rgb: list[int] | None = None  # default: estimated per frame (augment/keying.py); "[r,g,b]": fixed
+    # "normalized" (default: luminance-normalised chroma, tolerances rel_*, for real unevenly lit screens)
+    # or "absolute" (plain CbCr distance, tol_*: with --key_rgb=[0,177,64] the old studio keyer)
+    chroma: str = "normalized"
+    rel_inner: float = 0.35
+    rel_outer: float = 0.6
+    # what the screen is near, for the per-frame key estimate ([0,71,187] for a blue screen)
+    nominal_rgb: list[int] = field(default_factory=lambda: list(KEY_GREEN_RGB))
     tol_inner: float = 30.0
     tol_outer: float = 48.0
     spill: bool = True
@@ -92,7 +100,8 @@ def _build_augmenter(opts: AugmentOptions):  # noqa: ANN202  (a GreenScreenAugme
     aug = build_augmenter(
         p=opts.p, backgrounds=opts.backgrounds, background_dir=opts.background_dir, mask_source=opts.mask_source,
         key_rgb=opts.key_rgb, tol_inner=opts.tol_inner, tol_outer=opts.tol_outer, morph_radius=1,
-        feather_sigma=0.7, spill=opts.spill, spill_band=2, min_key_fraction=0.002,
+        feather_sigma=0.7, spill=opts.spill, spill_band=2, min_key_fraction=0.002, chroma=opts.chroma,
+        rel_inner=opts.rel_inner, rel_outer=opts.rel_outer, nominal_rgb=opts.nominal_rgb,
     )  # fmt: skip
     if opts.mask_source == "given":
         aug.mask_source.foreground = opts.mask_is_foreground

@@ -266,3 +266,21 @@ def test_augmented_camera_stats_are_exact_per_episode_and_global(image_dataset, 
     assert [r[wrist] for r in episodes] == [r[wrist] for r in src_rows]
     manifest = json.loads((out / greenscreen.MANIFEST).read_text())
     assert manifest["augmented_keys"] == [key] and manifest["augmenter"]["frames_seen"] == 6
+
+
+def test_the_studio_keyer_is_reachable_from_the_command_line(image_dataset, tmp_path):
+    """--chroma=absolute --key_rgb=[0,177,64] is the old fixed-key keyer; a bad mode is refused up front."""
+    out = tmp_path / "studio"
+    argv = [f"--root={image_dataset}", f"--output_root={out}", "--camera=front"]
+    assert main([*argv, "--chroma=absolute", "--key_rgb=[0,177,64]", "--tol_inner=30", "--tol_outer=48"]) == 0
+    src, dst = _load(image_dataset), _load(out)
+    # the fixture's screen is the sim's exact key green, so the fixed key replaces it in every frame
+    assert all(
+        not (src[i]["observation.images.front"] == dst[i]["observation.images.front"]).all()
+        for i in range(len(src))
+    )
+    with pytest.raises(ValueError, match="chroma"):
+        main(
+            [f"--root={image_dataset}", f"--output_root={tmp_path / 'bad'}", "--camera=front", "--chroma=hsv"]
+        )
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.partial").exists()
