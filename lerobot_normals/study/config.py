@@ -152,9 +152,11 @@ class StudyConfig:
     # the training scene: "randomized" (textures, colours and lights drawn anew each episode) or
     # "fixed" (one draw in every episode, as the paper's lab); held-out backgrounds are the same for both
     scene: str = "randomized"
-    # the fixture's pose: "nominal" (the same in every demo and condition but geometry_shift, so the robot
-    # state alone can tell where it is) or "varied" (drawn from the geometry-shift range in every demo
-    # and condition, so the wrist image must)
+    # the fixture's pose (grid.PLACEMENTS): "nominal" (the same in every demo and condition but
+    # geometry_shift, so the robot state alone can tell where it is), "varied" (drawn from the geometry-
+    # shift range in every demo and condition, the start box following it), "varied_beyond" (the same
+    # range, the start around the nominal pose, the geometry shift beyond the range) or "wide" (that with
+    # the offset range at +-30 mm)
     placement: str | None = None  # None: the preset's, else "nominal"
     # the task's opening: gap between the held object and its fixture's opening, per side, in mm (None: each
     # task's own, 0.9 plug / 0.5 USB / 1.12 card, unless the preset sets one); demos and every condition use it
