@@ -1,6 +1,7 @@
 """What the wrist camera sees of each task: is the fixture in view, and how many pixels is its clearance?
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_task_geometry.py [--seeds 20] [--clearance_mm 3]
+        [--shift_xy_mm 30] [--shift_range 1 1.5] [--start_frame nominal]
 
 For the vision regime (issue 18) the image must locate the fixture, so it has to be in view from the
 start pose, and the policy has to resolve the clearance. Per task, over ``--seeds`` resets with the
@@ -14,7 +15,9 @@ spread (standard deviation, mean of u and v) of the entrance's pixel at the star
 image says about where the fixture is. The start box is defined in the fixture's frame, so the start
 pose follows a varied fixture and the image sees only the start offset's share of it.
 ``--clearance_mm`` builds every task with that opening instead (the study's ``--clearance_mm``), so the
-footprint of a widened opening is read the same way.
+footprint of a widened opening is read the same way; ``--shift_xy_mm``, ``--shift_range`` and
+``--start_frame`` set the placement as the sim's options of those names (the study's ``wide``:
+``--shift_xy_mm 30 --start_frame nominal``, its geometry shift adding ``--shift_range 1 1.5``).
 """
 
 from __future__ import annotations
@@ -42,15 +45,30 @@ def main() -> None:
     parser.add_argument(
         "--clearance_mm", type=float, default=None, help="opening per side (default: each task's)"
     )
+    parser.add_argument(
+        "--shift_xy_mm", type=float, default=None, help="fixture offset half range (default 15)"
+    )
+    parser.add_argument("--shift_range", type=float, nargs=2, default=(0.0, 1.0), help="lo hi fractions")
+    parser.add_argument("--start_frame", default="fixture", help="fixture | nominal")
     args = parser.parse_args()
     gap = None if args.clearance_mm is None else args.clearance_mm / 1000.0
+    sim_kwargs = {
+        "geometry_shift": True,
+        "clearance": gap,
+        "shift_xy": None if args.shift_xy_mm is None else args.shift_xy_mm / 1000.0,
+        "shift_range": tuple(args.shift_range),
+        "start_frame": args.start_frame,
+    }
     opening = "the tasks' own openings" if gap is None else f"{args.clearance_mm:g} mm per side"
-    print(f"{args.seeds} resets per task, fixture pose varied, {opening}; clearance = the lateral tolerance")
+    print(
+        f"{args.seeds} resets per task, fixture pose varied (offset {args.shift_xy_mm or 'the task'} mm, range "
+        f"{list(args.shift_range)}, start frame {args.start_frame}), {opening}; clearance = the lateral tolerance"
+    )
     header = f"{'task':<16}{'px':>4}{'in view':>9}{'off-axis deg':>14}{'fixture px %':>14}"
     print(header + f"{'d start mm':>12}{'clear px start':>16}{'clear px hover':>16}{'entrance px sd':>16}")
     for task in TASK_NAMES:
         for size in (64, 128):
-            with XArmInsertionSim(task, image_size=size, geometry_shift=True, clearance=gap) as sim:
+            with XArmInsertionSim(task, image_size=size, **sim_kwargs) as sim:
                 cam = sim.camera
                 f = cam.intrinsics[0][0]  # pixels per radian on the axis (r = f theta)
                 clearance = sim.task.lateral_tolerance

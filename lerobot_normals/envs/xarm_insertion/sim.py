@@ -66,8 +66,9 @@ MAX_SHIFT_SCALE = 2.0
 #: where a task's start box is defined: ``fixture``, in the (possibly shifted) fixture's frame, so the
 #: start pose follows the fixture and the robot state at the start tells where it is; ``nominal``, in
 #: the frame of the fixture's nominal pose, so the start pose says nothing of a shift and only the
-#: image can (the fixture stays in view: a start 30 mm off plus a 22 mm shift is 28 degrees off-axis
-#: at the start height, inside the 100-degree fisheye)
+#: image can (the fixture stays in view: with the offset at +-30 mm the entrance is at most 19 degrees
+#: off-axis from the start pose, 27 degrees at 30-45 mm, inside the 100-degree fisheye; measured with
+#: benchmarks/bench_task_geometry.py)
 START_FRAMES: tuple[str, ...] = ("fixture", "nominal")
 
 
