@@ -22,6 +22,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")
+# One OpenMP/MKL thread in this process (torch reads these when it is first imported, after this file) and
+# in every subprocess a test starts (lerobot-train, lerobot-eval, the study's workers inherit os.environ).
+# Why: the suite's tensors are tiny, so a second intra-op thread buys nothing, and on a loaded 2-core
+# machine (other jobs, or the other pytest-xdist worker) OpenMP threads spin-wait on each other: a quick
+# study training cell took 103 s with the default 2 threads and 65 s with 1 (same load, 2026-12-17).
+# Tests about threading set their thread count themselves.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 

@@ -135,12 +135,16 @@ def _child(queue):
 
 def test_thread_pool_survives_fork():
     """A forked DataLoader worker must not wait on the parent's (absent) pool threads."""
-    torch.set_num_threads(2)
-    depth_to_normals(torch.full((4, 1, 8, 8), 2.0), intrinsics_from_fovy(8, 8, 60.0), backend="native")
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(queue,))
-    proc.start()
-    proc.join(timeout=60)
-    assert proc.exitcode == 0
-    assert queue.get(timeout=5) == pytest.approx(-1.0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # a pool of two threads in the parent; restored so later tests keep theirs
+    try:
+        depth_to_normals(torch.full((4, 1, 8, 8), 2.0), intrinsics_from_fovy(8, 8, 60.0), backend="native")
+        ctx = mp.get_context("fork")
+        queue = ctx.Queue()
+        proc = ctx.Process(target=_child, args=(queue,))
+        proc.start()
+        proc.join(timeout=60)
+        assert proc.exitcode == 0
+        assert queue.get(timeout=5) == pytest.approx(-1.0)
+    finally:
+        torch.set_num_threads(threads)

@@ -38,6 +38,10 @@ def quick_study(tmp_path_factory) -> SimpleNamespace:
         "--train.pretrain_steps=3",
         "--train.pretrain_batch_size=4",
         "--train.pretrain_options={hidden_dim: 64, projection_dim: 32}",
+        # one DataLoader worker, not the default two: lerobot-train spawns its workers and each imports
+        # LeRobot afresh (~14 CPU-s, the cost of a whole 20-step cell on a 2-core machine); one still runs
+        # the study's training through a spawned worker, with the patched dataset reader unpickled there
+        "--train.num_workers=1",
     ]
     assert main(argv) == 0
     return SimpleNamespace(work=work, results=results, argv=argv)
