@@ -7,6 +7,11 @@ export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_DISABLE_TELEMETRY := 1
 PYTEST_ARGS ?=
+# Two pytest-xdist workers, one test module at a time each (module-scoped fixtures such as the quick study
+# run once), longest modules first (tests/conftest.py). Two because the target is a 2-core machine and
+# much of the suite waits on subprocesses; PYTEST_WORKERS=0 runs it in one process, =auto one per core.
+PYTEST_WORKERS ?= 2
+PYTEST_XDIST := -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 .PHONY: venv demo test test-slow bench lint clean
 
@@ -24,10 +29,10 @@ demo: $(STAMP)
 	$(VENV)/bin/lerobot-normals demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q $(PYTEST_XDIST) $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
-	RUN_SLOW=1 $(PY) -m pytest -q $(PYTEST_ARGS)
+	RUN_SLOW=1 $(PY) -m pytest -q $(PYTEST_XDIST) $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done

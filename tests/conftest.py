@@ -33,8 +33,32 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 
+#: The longest test modules, longest first (seconds in a serial run on the loaded 2-core VM, 2026-12-17).
+#: Under pytest-xdist (`make test`: two workers, one module at a time each) they are handed out before
+#: the rest: a long module started last would leave the other worker idle until it ends, and the quick
+#: study alone is almost a third of the suite. Only the order changes; a module missing here runs later.
+LONGEST_MODULES = (
+    "tests/study/test_study_quick.py",  # 208
+    "tests/policies/test_visuo_normal_learned_cli.py",  # 71
+    "tests/policies/test_visuo_normal_cli.py",  # 46
+    "tests/policies/test_visuo_normal_policy.py",  # 40
+    "tests/scripts/test_annotate.py",  # 35
+    "tests/ssl/test_pretrain.py",  # 34
+    "tests/scripts/test_annotate_normal_images.py",  # 32
+    "tests/robots/test_xarm_rollout.py",  # 28
+    "tests/robots/test_xarm_robot_sim.py",  # 24
+    "tests/test_transform.py",  # 21
+    "tests/policies/test_visuo_normal_live_estimators.py",  # 20
+    "tests/test_plugin.py",  # 18
+    "tests/envs/test_xarm_sim.py",  # 17
+    "tests/teleoperators/test_xarm_keyboard_and_registration.py",  # 16
+)
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if hasattr(config, "workerinput"):  # a pytest-xdist worker: every worker sorts the same way
+        rank = {path: i for i, path in enumerate(LONGEST_MODULES)}
+        items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))  # stable
     if os.environ.get("RUN_SLOW") == "1":
         return
     skip = pytest.mark.skip(reason="slow test: run with RUN_SLOW=1 (make test-slow)")
