@@ -15,12 +15,21 @@ PYTEST_XDIST := -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 .PHONY: venv demo test test-slow bench lint clean
 
+# The installer: uv by default (the same packages as pip resolves here, installed in 1.5 min against pip's
+# 4.7 min on the 2-core VM, 2026-12-17: parallel downloads of the 3 GB torch build). uv reads no pip.conf:
+# behind a private index, set UV_INDEX_URL, or install with pip: `make test INSTALLER=pip`.
+INSTALLER ?= uv
+
 $(PY):
 	@PY312=$$(tools/find-python3.12) && echo "creating $(VENV) with $$PY312" && "$$PY312" -m venv $(VENV)
-	$(PY) -m pip install --upgrade pip setuptools wheel
+	$(PY) -m pip install --upgrade pip setuptools wheel $(if $(filter uv,$(INSTALLER)),uv)
 
 $(STAMP): $(PY) pyproject.toml
+ifeq ($(INSTALLER),uv)
+	$(VENV)/bin/uv pip install --python $(PY) -e '.[dev]'
+else
 	$(PY) -m pip install -e '.[dev]'
+endif
 	@touch $(STAMP)
 
 venv: $(STAMP)
