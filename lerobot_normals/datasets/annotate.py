@@ -19,6 +19,8 @@ parquet column per feature and has no way to let two keys share one, and both ke
 below) and its meaning stays as it is, while ``observation.images.<cam>_normal`` is the LeRobot camera
 convention (as ``<cam>_depth`` is for depth) that robots, env processors and LeRobot's policies follow.
 The cost is the normal PNG column once more, a copy of the same bytes (encoded once, written twice).
+A source that has normal keys already (``lerobot-normals generate`` stores the sim's rendered ones) is
+refused unless ``overwrite``, which recomputes them with the chosen estimator in the copy.
 LeRobot 0.6.1's policies take *every* image feature as a camera, so train them with the
 ``--policy.input_features`` that :func:`image_policy_input_features` gives (the command prints it): RGB
 cameras, normal images and state, without the depth cameras (one channel, which ACT's ResNet cannot
@@ -127,6 +129,10 @@ class AnnotateOptions(NormalEstimationSettings):
     # Also write each camera's normals as observation.images.<camera>_normal (same PNG pixels as
     # observation.normal*), the camera key LeRobot's own image policies (ACT, Diffusion, ...) take.
     normal_image_keys: bool = False
+    # Recompute the normal keys the source already has (observation.normal[.<camera>], and with
+    # --normal_image_keys the image keys), replacing their pixels, stats and feature info in the copy: e.g.
+    # a generated dataset's rendered normals redone with --estimator. Without it such a source is refused.
+    overwrite: bool = False
 
     def output_repo(self) -> str:
         """The new dataset's repo id: ``output_repo_id``, else ``<source repo id>_normals``."""
@@ -201,6 +207,8 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
     if not 0 <= cfg.png_compress_level <= 9:
         raise ValueError(f"--png_compress_level must be in 0..9, got {cfg.png_compress_level}")
     cfg.check(flags=_FLAGS, registry=False)  # the estimation settings (the estimator itself just below)
+    if not isinstance(cfg.overwrite, bool):
+        raise ValueError(f"--overwrite must be true or false, got {cfg.overwrite!r}")
     if not isinstance(cfg.normal_image_keys, bool):
         raise ValueError(
             f"--normal_image_keys must be true or false, got {cfg.normal_image_keys!r}; true also writes "
@@ -238,12 +246,15 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
                     f"resolution mismatch for camera {cam!r}: {image_key(cam)} is {rgb_hw} but {key} is {d_hw}"
                 )
         out_key = normal_key(cam, multi)
-        if out_key in features:
-            raise ValueError(f"the source dataset already has a feature {out_key!r}; nothing to annotate")
+        if out_key in features and not cfg.overwrite:
+            raise ValueError(
+                f"the source dataset already has a feature {out_key!r}; nothing to annotate (--overwrite=true "
+                "recomputes it with --estimator)"
+            )
         read_keys[cam], normal_keys[cam] = key, out_key
         if cfg.normal_image_keys:
             image_keys[cam] = normal_image_key(cam)
-            if image_keys[cam] in features:
+            if image_keys[cam] in features and not cfg.overwrite:
                 raise ValueError(
                     f"the source dataset already has a feature {image_keys[cam]!r}, which "
                     "--normal_image_keys=true would write; annotate without it or from a source without it"
@@ -272,6 +283,8 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
     if not data_files:
         raise ValueError(f"source dataset at {src_root} has no data files under data/*/*.parquet")
     settings = {k: v for k, v in asdict(cfg).items() if k in _OUTPUT_OPTIONS}
+    if cfg.overwrite:  # recorded only when set, so annotations made before the option keep their settings
+        settings["overwrite"] = True
     settings["cameras"] = cameras
     settings["cameras_used"] = {
         c: None if used is None else used.to_info() for c, used in cameras_used.items()

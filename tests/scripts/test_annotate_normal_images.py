@@ -168,6 +168,37 @@ def test_bad_input_exits_2_or_names_the_problem(source: Path, annotated, tmp_pat
     assert not out.exists(), "nothing may be written before the inputs are checked"
 
 
+def test_overwrite_recomputes_the_normal_keys_a_source_has(source: Path, annotated, tmp_path: Path) -> None:
+    """--overwrite=true on a source holding both keys (here from a 60 degree camera) redoes them with the
+    given camera: the copy holds what annotating the plain source with that camera gives, in both keys."""
+    import pyarrow.parquet as pq
+
+    def argv(src: Path, out: Path, *extra: str) -> list[str]:
+        camera = f"--fovy_deg={FOVY / 2}"
+        return [a if not a.startswith("--fovy_deg=") else camera for a in args(src, out, *extra)]
+
+    fresh, redone = tmp_path / "fresh", tmp_path / "redone"
+    assert annotate_mod.main(argv(source, fresh, "--normal_image_keys=true")) == 0
+    with pytest.raises(ValueError, match=r"--overwrite=true recomputes it"):
+        annotation.annotate(
+            draccus.parse(
+                annotate_mod.AnnotateConfig, args=argv(annotated[0], redone, "--normal_image_keys=true")
+            )
+        )
+    assert annotate_mod.main(argv(annotated[0], redone, "--normal_image_keys=true", "--overwrite=true")) == 0
+    rel = sorted((fresh / "data").glob("*/*.parquet"))[0].relative_to(fresh)
+    old = pq.read_table(annotated[0] / rel, columns=[NORMAL]).column(NORMAL).to_pylist()
+    want = pq.read_table(fresh / rel, columns=[NORMAL]).column(NORMAL).to_pylist()
+    assert old != want  # the other camera gives other normals, so the check below can fail
+    for key in (NORMAL, IMG):
+        assert pq.read_table(redone / rel, columns=[key]).column(key).to_pylist() == want, key
+    info = json.loads((redone / "meta/info.json").read_text())["features"]
+    fresh_info = json.loads((fresh / "meta/info.json").read_text())["features"]
+    assert info[NORMAL] == fresh_info[NORMAL] and info[IMG] == fresh_info[IMG]
+    stats = json.loads((redone / "meta/stats.json").read_text())
+    assert stats[NORMAL] == json.loads((fresh / "meta/stats.json").read_text())[NORMAL]
+
+
 def test_validation_catches_an_image_key_that_differs(source: Path, annotated, tmp_path: Path) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
