@@ -19,11 +19,18 @@ same layout: the storage encoding round((n + 1) / 2 * 255) / 255 with invalid pi
 LeRobot reads from a dataset annotated with ``lerobot-normals annotate --normal_image_keys=true``. It is
 how LeRobot's own image policies (ACT, Diffusion Policy, VQ-BeT, SmolVLA), which take any
 ``observation.images.<name>`` as a camera, get normals live (record, rollout, eval) as in training.
+
+LeRobot's CLIs cannot add a step to a built-in policy's pipeline, but they load any registered step
+from a checkpoint's ``policy_preprocessor.json``: :func:`insert_preprocessor_step` puts the step there,
+before ``normalizer_processor`` (the normal image must exist before it is normalised with the
+dataset's stats of that key).
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
@@ -32,7 +39,10 @@ from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
 from lerobot_normals.normals.estimators import NormalEstimationSettings
 from lerobot_normals.transforms import IMAGE_PREFIX, NormalAnnotator, camera_names, image_key
 
-__all__ = ["NormalEstimationProcessorStep"]
+__all__ = ["NormalEstimationProcessorStep", "insert_preprocessor_step", "PREPROCESSOR_FILE"]
+
+#: the file LeRobot saves a policy's preprocessor pipeline to, in its ``pretrained_model`` directory
+PREPROCESSOR_FILE = "policy_preprocessor.json"
 
 
 @ProcessorStepRegistry.register("normal_estimation")
@@ -105,3 +115,47 @@ class NormalEstimationProcessorStep(ObservationProcessorStep, NormalEstimationSe
                     type=FeatureType.VISUAL, shape=(3, int(height), int(width))
                 )
         return {**features, PipelineFeatureType.OBSERVATION: obs}
+
+
+def insert_preprocessor_step(
+    pretrained_dir: str | Path,
+    step: NormalEstimationProcessorStep,
+    before: str = "normalizer_processor",
+    config_filename: str = PREPROCESSOR_FILE,
+) -> Path:
+    """Insert ``step`` into a saved policy preprocessor, just before the step registered as ``before``.
+
+    ``pretrained_dir`` is a checkpoint's ``pretrained_model`` directory (LeRobot's ``make_pre_post_processors``
+    with ``pretrained_path`` then loads the step with the others). Idempotent: a file that holds this
+    step with this config already is left as it is, so a rerun after a kill is safe; one holding a
+    ``normal_estimation`` step with another config is refused (two steps would compute the keys twice).
+    Returns the file's path; the file is replaced atomically.
+    """
+    from lerobot_normals.fileio import atomic_write
+
+    path = Path(pretrained_dir) / config_filename
+    if not path.is_file():
+        raise ValueError(
+            f"insert_preprocessor_step: no {config_filename} in {pretrained_dir}; give a checkpoint's "
+            "pretrained_model directory (e.g. outputs/<run>/checkpoints/last/pretrained_model)"
+        )
+    pipeline = json.loads(path.read_text())
+    steps = pipeline.get("steps", [])
+    names = [s.get("registry_name") for s in steps]
+    entry = {"registry_name": "normal_estimation", "config": json.loads(json.dumps(step.get_config()))}
+    if "normal_estimation" in names:
+        held = steps[names.index("normal_estimation")]
+        if held.get("config") == entry["config"]:
+            return path
+        raise ValueError(
+            f"insert_preprocessor_step: {path} has a normal_estimation step already, with config "
+            f"{held.get('config')}; remove it first to insert one with {entry['config']}"
+        )
+    if before not in names:
+        raise ValueError(
+            f"insert_preprocessor_step: {path} has no step {before!r} to insert before; its steps are {names}"
+        )
+    steps.insert(names.index(before), entry)
+    pipeline["steps"] = steps
+    atomic_write(path, json.dumps(pipeline, indent=4))
+    return path

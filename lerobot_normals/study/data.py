@@ -1,22 +1,35 @@
-"""Data step: scripted-expert demos of one task and appearance, via ``lerobot-normals generate``.
+"""Data steps: scripted-expert demos of one task and appearance (``lerobot-normals generate``), and for
+the ``act_normal`` rows their copy with the wrist normals as a camera image (``lerobot-normals annotate``).
 
 RGB is stored as PNG images rather than AV1 video (``--video=false``): lossless, so the policy trains
 on exactly the pixels the env renders at eval time, and much faster to read on CPU than seeking video.
+
+LeRobot's ACT reads normals only as a camera, ``observation.images.wrist_normal``, which it cannot compute
+during training (no processor hook for built-in policies), so :func:`ensure_normal_images` writes them
+once per dataset with the study's estimator through the camera recorded with the data (annotate's
+``--normal_image_keys=true``; ``--overwrite=true`` recomputes the rendered ``observation.normal`` that
+generate stored, so both keys hold the estimator's normals), beside the demos, shared by every
+``act_normal`` cell of that data. At evaluation the same estimator makes them live
+(:func:`lerobot_normals.study.train.add_live_normal_images`), bit for bit what annotate stores.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from pathlib import Path
 
 from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
 from lerobot_normals.geometry.pose import STATE_CONVENTION
-from lerobot_normals.study.grid import PLACEMENTS, dataset_dir
+from lerobot_normals.study.grid import PLACEMENTS, dataset_dir, normal_images_dir
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["ensure_dataset"]
+__all__ = ["ensure_dataset", "ensure_normal_images", "NORMAL_IMAGE_CAMERA"]
+
+#: the camera whose normals the act_normal rows see as an image (the sim's only one)
+NORMAL_IMAGE_CAMERA = "wrist"
 
 logger = logging.getLogger(__name__)
 
@@ -100,4 +113,61 @@ def ensure_dataset(
         },
     )
     logger.info("data %s: generated in %.0f s", base.name, wall)
+    return root
+
+
+def ensure_normal_images(
+    data_dir: str | Path, estimator: str = "depth", estimator_options: dict | None = None
+) -> Path:
+    """Return the root of ``data_dir``'s dataset with ``observation.images.wrist_normal`` added (module
+    docstring), annotating it unless its marker exists; a killed annotation resumes (annotate works in
+    ``<root>.partial``). Redone when the demos were regenerated since (the data marker's time differs)."""
+    data_dir = Path(data_dir)
+    if not is_done(data_dir):
+        raise ValueError(
+            f"normal images: the dataset {data_dir} is not generated yet; run its data step first"
+        )
+    source = Path(read_marker(data_dir)["root"])
+    made_at = read_marker(data_dir)["finished_at"]
+    base = normal_images_dir(data_dir, estimator)
+    root = base / "dataset"
+    settings = {
+        "estimator": estimator,
+        "estimator_options": dict(estimator_options or {}),
+        "camera": NORMAL_IMAGE_CAMERA,
+    }
+    if is_done(base):
+        recorded = read_marker(base)
+        if recorded.get("source_finished_at") == made_at:
+            if {k: recorded.get(k) for k in settings} != settings:
+                raise ValueError(
+                    f"normal images {base}: made with { ({k: recorded.get(k) for k in settings}) }, now "
+                    f"{settings} are asked; use a new --name (or --work_dir) for a study with other settings, "
+                    f"or delete {base} to redo them"
+                )
+            logger.info("normal images %s: done, reused", base.name)
+            return Path(recorded["root"])
+        logger.info("normal images %s: its demos were regenerated since; annotating them again", base.name)
+        shutil.rmtree(base)
+    options = (
+        [f"--estimator_options={json.dumps(settings['estimator_options'])}"] if estimator_options else []
+    )
+    cmd = python_module_cmd(
+        "lerobot_normals.scripts.cli",
+        "annotate",
+        f"--root={source}",
+        f"--repo_id=local/{source.parent.name}",
+        f"--output_root={root}",
+        f"--estimator={estimator}",
+        *options,
+        f"--camera={NORMAL_IMAGE_CAMERA}",  # no intrinsics: the camera recorded with the data
+        "--normal_image_keys=true",
+        "--overwrite=true",
+    )
+    wall = run_logged(cmd, base / "annotate.log", what=f"normal images {data_dir.name}")
+    write_marker(
+        base,
+        {"root": str(root), "source": str(source), "source_finished_at": made_at, "wall_s": wall, **settings},
+    )
+    logger.info("normal images %s: annotated in %.0f s", base.name, wall)
     return root

@@ -1,5 +1,8 @@
 """Evaluation step: a cell's policy on each condition (train scene, held-out appearance, geometry shift).
 
+visuo_normal and LeRobot's ACT rows alike: the policy, its processors and the env's flags come from the
+checkpoint and the condition; nothing here depends on the policy type.
+
 All pending conditions of a cell run in one subprocess (:mod:`.worker`), through LeRobot's eval loop.
 Episode seeds depend only on (condition, training seed), never on the fusion or augmentation, so
 every row of a table is scored on the same initial states (paired comparison).
@@ -57,7 +60,9 @@ def ensure_evaluated(
     for cond in todo:
         # normals=False: the env then gives RGB + depth only, as an RGB-D camera does, and the policy
         # estimates its normals live with its saved estimator and camera, exactly as in training (the
-        # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them)
+        # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them). The same for
+        # every row: act_normal's saved preprocessor holds the normal_estimation step that makes its normal
+        # image from this depth (train.add_live_normal_images), act reads the RGB and state and leaves the depth
         env = {
             "task": cell.task,
             "image_size": int(image_size),

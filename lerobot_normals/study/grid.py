@@ -8,6 +8,16 @@ The training scene is a study setting (:data:`SCENES`): ``randomized`` draws the
 appearance anew each episode (domain randomisation), ``fixed`` shows one draw of it in every episode,
 as a real lab scene does. Demos and the ``train`` and ``geometry_shift`` conditions use it alike.
 
+Most rows are the project's ``visuo_normal`` policy, one per ``--policy.fusion``. Two are LeRobot's
+own ACT (:data:`ACT_FUSIONS`), trained end to end from a random-init ResNet-18: ``act`` on the wrist
+RGB and the state, ``act_normal`` on the wrist RGB, the wrist normals as one more camera
+(``observation.images.wrist_normal``) and the state; the most direct test, for LeRobot users, of
+whether normals make a policy's vision robust to a new background. ACT has no augmented row: the
+augmented rows replace the green background inside visuo_normal's own training step
+(``--policy.greenscreen_p``, a fresh draw each time a frame is read), which ACT lacks, and an offline
+replacement (``lerobot-normals augment``) would be one fixed draw per frame, another recipe; training
+ACT on the green-screen rendering without any replacement would be no augmentation at all.
+
 The fixture placement is another (:data:`PLACEMENTS`): ``nominal`` puts the fixture at the task's
 nominal pose in every demo and condition but ``geometry_shift``, so the robot state alone can tell
 where it is; ``varied`` draws its pose from the geometry-shift range in every demo and condition, so
@@ -23,6 +33,8 @@ from pathlib import Path
 __all__ = [
     "FUSIONS",
     "IMAGE_FUSIONS",
+    "ACT_FUSIONS",
+    "NORMAL_FUSIONS",
     "TASKS",
     "SCENES",
     "PLACEMENTS",
@@ -35,12 +47,18 @@ __all__ = [
     "data_appearance",
     "condition_env_kwargs",
     "dataset_dir",
+    "normal_images_dir",
 ]
 
-#: ``none`` is the blind baseline: the robot state alone, no image (``--policy.fusion=none``)
-FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal", "none")
-#: the fusions that see the image
-IMAGE_FUSIONS: tuple[str, ...] = FUSIONS[:4]
+#: ``none`` is the blind baseline: the robot state alone, no image (``--policy.fusion=none``); ``act`` and
+#: ``act_normal`` are LeRobot's ACT on the wrist RGB, and on the wrist RGB + normal image (module docstring)
+FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal", "none", "act", "act_normal")
+#: the visuo_normal fusions that see the image
+IMAGE_FUSIONS: tuple[str, ...] = ("rgb", "early", "late", "normal")
+#: the rows trained as LeRobot's ACT (``--policy.type=act``), not as ``visuo_normal``
+ACT_FUSIONS: tuple[str, ...] = ("act", "act_normal")
+#: the rows whose policy reads normals (estimated from the wrist depth or RGB with the study's estimator)
+NORMAL_FUSIONS: tuple[str, ...] = ("normal", "early", "late", "act_normal")
 TASKS: tuple[str, ...] = ("plug_in_socket", "usb_insertion", "card_swipe")
 #: evaluation condition -> env options: the training scene, unseen backgrounds/textures, shifted geometry,
 #: and every background surface one flat key green (an uninformative background; the augmented rows
@@ -170,7 +188,9 @@ def expand_grid(
 ) -> list[Cell]:
     """All cells, validated and de-duplicated, in a stable order (task, aug, fusion, seed).
 
-    The blind fusion ``none`` gets no augmented cell when the grid also has plain ones (it sees no image).
+    The blind fusion ``none`` gets no augmented cell when the grid also has plain ones (it sees no image);
+    the ACT rows never get one (the module docstring says why), so a grid of augmented rows only cannot
+    have them.
     """
     check_scene(scene)
     check_placement(placement)
@@ -180,6 +200,12 @@ def expand_grid(
             raise ValueError(f"unknown {name}(s) {bad}; valid: {list(valid)}")
     if not (tasks and fusions and augs and seeds):
         raise ValueError("the grid is empty: tasks, fusions, augs and seeds all need at least one value")
+    act = [f for f in dict.fromkeys(fusions) if f in ACT_FUSIONS]
+    if act and False not in augs:
+        raise ValueError(
+            f"fusions {act} have no augmented row (ACT has no green-screen replacement step), and augs="
+            f"{list(augs)} asks for augmented rows only; add false to --grid.augs (e.g. --grid.augs='[false,true]')"
+        )
     seen: dict[Cell, None] = {}
     for task, aug, fusion, seed in itertools.product(
         dict.fromkeys(tasks),
@@ -190,6 +216,8 @@ def expand_grid(
         if fusion == "none" and aug and False in augs:
             # the blind policy never sees an image: its augmented row would differ from the plain one only
             # by the rendering of images it ignores, so a grid with both keeps the plain one
+            continue
+        if fusion in ACT_FUSIONS and aug:
             continue
         seen[Cell(task=task, fusion=fusion, aug=aug, seed=int(seed), scene=scene, placement=placement)] = None
     return list(seen)
@@ -217,3 +245,10 @@ def dataset_dir(
         varied = f"_{placement}"
     gap = "" if clearance_mm is None else f"_c{float(clearance_mm):g}mm"
     return Path(work_dir) / "data" / f"{task}_{appearance}{varied}{gap}_ep{episodes}_px{image_size}"
+
+
+def normal_images_dir(data_dir: str | Path, estimator: str) -> Path:
+    """Beside a dataset's directory (:func:`dataset_dir`): its copy with the wrist normals as a camera image
+    (``observation.images.wrist_normal``, by ``estimator``), which the ``act_normal`` cells train on."""
+    data_dir = Path(data_dir)
+    return data_dir.with_name(f"{data_dir.name}_normal_images_{estimator}")

@@ -44,6 +44,9 @@ FUSION_ENCODERS: dict[str, tuple[tuple[str, str], ...]] = {
     "early": (("rgb_encoder_path", "early"),),
     "late": (("rgb_encoder_path", "rgb"), ("normal_encoder_path", "normal")),
     "none": (),
+    # LeRobot's ACT rows: their backbone is ACT's own, never pretrained by the study
+    "act": (),
+    "act_normal": (),
 }
 
 

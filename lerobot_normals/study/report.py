@@ -4,6 +4,9 @@ The paper's tables are real-robot results, 10 trials per cell. Ours pool every e
 cell over its training seeds and give a 95% Wilson interval, so a row's uncertainty is visible.
 Paper table 1 (background changed at test time) maps to our ``heldout`` condition and table 2 (the
 standard scene) to ``train``; "Visuo-Normal" rows are early fusion, as in the paper.
+
+LeRobot's ACT rows (``act``, ``act_normal``) are no row of the paper's tables; they appear in the full
+tables and plot, and in their own paired table, ACT with normals minus ACT without, seed by seed.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lerobot_normals.study.grid import CONDITIONS, FUSIONS, TASKS
+from lerobot_normals.study.grid import ACT_FUSIONS, CONDITIONS, FUSIONS, TASKS
 from lerobot_normals.study.stats import Rate, rate
 
 __all__ = ["PAPER", "EvalRecord", "StudyResults", "pool", "write_report", "render_markdown", "plot_png"]
@@ -61,6 +64,8 @@ FUSION_TITLES = {
     "late": "Visuo-Normal BC (late)",
     "normal": "Normal-only BC (normal)",
     "none": "Blind BC, state only (none)",
+    "act": "LeRobot ACT, RGB (act)",
+    "act_normal": "LeRobot ACT, RGB + normal image (act_normal)",
 }
 
 #: The paper's real-robot successes out of 10: table -> row -> task -> k.
@@ -178,8 +183,10 @@ def _seed_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
     return lines
 
 
-def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
-    """Each fusion minus rgb (same task, aug, seed and condition), in points, seed by seed.
+def _vs_table(
+    records: list[EvalRecord], conditions: list[str], base: str, fusions: tuple[str, ...]
+) -> list[str]:
+    """Each of ``fusions`` minus ``base`` (same task, aug, seed and condition), in points, seed by seed.
 
     Within a seed and condition every row is scored on the same initial states, so these differences are
     paired; their spread over seeds is the honest measure of whether a fusion helps.
@@ -190,16 +197,16 @@ def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]
     }
     seeds = sorted({r.seed for r in records})
     lines = [
-        "| Task | Fusion − rgb | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
+        f"| Task | Fusion − {base} | Aug | " + " | ".join(CONDITION_TITLES[c] for c in conditions) + " |",
         "|---|---|---|" + "---|" * len(conditions),
     ]
-    for t, f, a in _rows((t, f, a) for (t, f, a, _c, _s) in rates if f != "rgb"):
+    for t, f, a in _rows((t, f, a) for (t, f, a, _c, _s) in rates if f in fusions):
         vals = []
         for c in conditions:
             diffs = [
-                rates[(t, f, a, c, sd)] - rates[(t, "rgb", a, c, sd)]
+                rates[(t, f, a, c, sd)] - rates[(t, base, a, c, sd)]
                 for sd in seeds
-                if (t, f, a, c, sd) in rates and (t, "rgb", a, c, sd) in rates
+                if (t, f, a, c, sd) in rates and (t, base, a, c, sd) in rates
             ]
             vals.append(
                 f"{', '.join(f'{d:+.0f}' for d in diffs)} (mean {sum(diffs) / len(diffs):+.0f})"
@@ -209,6 +216,41 @@ def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]
         if any(v != "not run" for v in vals):
             lines.append(_row(t, f, a, vals))
     return lines if len(lines) > 2 else []
+
+
+def _vs_rgb_table(records: list[EvalRecord], conditions: list[str]) -> list[str]:
+    """The visuo_normal fusions minus its rgb row (:func:`_vs_table`); the ACT rows have their own table."""
+    others = tuple(f for f in FUSIONS if f != "rgb" and f not in ACT_FUSIONS)
+    return _vs_table(records, conditions, "rgb", others)
+
+
+def _policy_lines(fusions: set[str], s: dict[str, Any]) -> list[str]:
+    """The setting line of the visuo_normal rows (none when the study has ACT rows only)."""
+    if fusions and fusions <= set(ACT_FUSIONS):
+        return []
+    which = " (the visuo_normal rows)" if fusions & set(ACT_FUSIONS) else ""
+    return [
+        f"- Policy{which}: `visuo_normal`, {_encoder_text(s)}, transformer action-chunking head "
+        f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, "
+        f"batch {s.get('batch_size')}, trained with LeRobot's `lerobot-train`"
+        + (f"; policy options {s['policy_options']}." if s.get("policy_options") else "."),
+    ]
+
+
+def _act_lines(fusions: set[str], s: dict[str, Any]) -> list[str]:
+    """The setting line of LeRobot's ACT rows (none when the study has none)."""
+    if not fusions & set(ACT_FUSIONS):
+        return []
+    n_act = s.get("n_action_steps") or s.get("chunk_size")
+    return [
+        "- ACT rows: LeRobot's own `act` policy (its default transformer and CVAE), a randomly initialised "
+        f"ResNet-18 trained end to end, chunk {s.get('chunk_size')} ({n_act} actions run per chunk), learning "
+        f"rate {s.get('lr')} for the head and the backbone alike, the same steps, batch and seeds; `act` "
+        "sees the wrist RGB and the state, `act_normal` also the wrist normals as a camera image "
+        "(`observation.images.wrist_normal`, annotated once from the recorded depth by the study's "
+        "estimator, and made live by the same `normal_estimation` step at evaluation); no augmented "
+        "row (ACT has no green-screen replacement step).",
+    ]
 
 
 def _head_text(head: dict | None) -> str:
@@ -292,6 +334,7 @@ def render_markdown(results: StudyResults) -> str:
     tasks = _tasks(results.records)
     conditions = [c for c in CONDITIONS if any(r.condition == c for r in results.records)]
     s = results.settings
+    fusions = {r.fusion for r in results.records}
     out = [f"# Robustness study `{results.name}` (simulation)", ""]
     # The paper's size: 50 demos per task, and (pooled over several seeds) at least 50 episodes per cell.
     full_size = (
@@ -328,10 +371,8 @@ def render_markdown(results: StudyResults) -> str:
         f"- Training scene: {SCENE_TEXT.get(s.get('scene', 'randomized'), s.get('scene'))}",
         f"- Fixture placement: {PLACEMENT_TEXT.get(s.get('placement', 'nominal'), s.get('placement'))}",
         *_geometry_lines(s),
-        f"- Policy: `visuo_normal`, {_encoder_text(s)}, transformer action-chunking head "
-        f"({_head_text(s.get('head'))}chunk {s.get('chunk_size')}), MSE; {s.get('steps')} training steps, batch {s.get('batch_size')}, "
-        f"trained with LeRobot's `lerobot-train`"
-        + (f"; policy options {s['policy_options']}." if s.get("policy_options") else "."),
+        *_policy_lines(fusions, s),
+        *_act_lines(fusions, s),
         f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '').rstrip('.')}.",
         f"- Augmented rows train on demos rendered with a green screen, whose background is keyed out and "
         f"replaced by procedural textures with probability {s.get('greenscreen_p')} per frame.",
@@ -373,6 +414,17 @@ def render_markdown(results: StudyResults) -> str:
             *vs_rgb,
             "",
         ]
+    vs_act = _vs_table(results.records, conditions, "act", ("act_normal",))
+    if vs_act:
+        out += [
+            "## LeRobot's ACT with normals against ACT, seed by seed (percentage points)",
+            "",
+            "act_normal's success rate minus act's with the same training seed and condition (the same "
+            "initial states), one number per seed.",
+            "",
+            *vs_act,
+            "",
+        ]
     out += [
         "![success rates](study.png)",
         "",
@@ -381,7 +433,7 @@ def render_markdown(results: StudyResults) -> str:
         c = s["compute_s"]
         out += [
             f"Time the finished cells took, summed over every run that made them: {c['total'] / 60:.1f} min "
-            f"(data generation {c['data'] / 60:.1f}, "
+            f"(data generation and annotation {c['data'] / 60:.1f}, "
             + (f"encoder pretraining {c['pretrain'] / 60:.1f}, " if c.get("pretrain") else "")
             + f"training {c['train'] / 60:.1f}, evaluation rollouts "
             f"{c['eval'] / 60:.1f}).",
@@ -442,6 +494,11 @@ _COLOURS = {
     ("normal", True): (0, 100, 70),
     ("none", False): (204, 121, 167),
     ("none", True): (150, 70, 120),
+    # ACT has no augmented row; its aug colours keep the plot drawable whatever the records hold
+    ("act", False): (240, 228, 66),
+    ("act", True): (170, 160, 30),
+    ("act_normal", False): (117, 112, 179),
+    ("act_normal", True): (70, 60, 140),
 }
 
 

@@ -4,7 +4,8 @@ Every step is skipped when its marker exists, so rerunning the same command afte
 adding seeds or conditions) only does what is missing. A failing cell is logged and the report is
 written from the cells that finished, unless ``fail_fast``.
 
-The console gets one line per stage (data, pretrain, train, eval) of each cell: ``[cell 3/8] <cell>:
+The console gets one line per stage (data, normal images for the ``act_normal`` rows, pretrain, train,
+eval) of each cell: ``[cell 3/8] <cell>:
 train done in 2.1 min (elapsed 7.4 min, about 12 min left)``, a stage that runs announcing itself
 first, one already finished saying ``reused``; the steps' own progress is echoed in between (see
 ``subproc.run_logged``). The time left is :func:`lerobot_normals.progress.time_left` of the stages
@@ -24,9 +25,9 @@ from typing import Any
 
 from lerobot_normals.progress import describe_left, emit, format_duration, time_left
 from lerobot_normals.study.config import StudyConfig
-from lerobot_normals.study.data import ensure_dataset
+from lerobot_normals.study.data import ensure_dataset, ensure_normal_images
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
-from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid
+from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid, normal_images_dir
 from lerobot_normals.study.markers import is_done, read_marker
 from lerobot_normals.study.pretrain import cell_encoders, ensure_pretrained, pretrain_settings
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
@@ -182,7 +183,7 @@ class _StudyProgress:
     still to run (:meth:`pending`); unknown until each kind still to run has run once.
     """
 
-    STAGES = ("data", "pretrain", "train", "eval")
+    STAGES = ("data", "normal images", "pretrain", "train", "eval")
 
     def __init__(self, cfg: StudyConfig, work: Path, cells: list[Cell], settings: TrainSettings) -> None:
         self.cfg, self.work, self.cells, self.settings = cfg, work, cells, settings
@@ -197,11 +198,13 @@ class _StudyProgress:
         """
         cfg, work, rest = self.cfg, self.work, self.cells[index - 1 :]
         datasets = {_data_dir(cfg, work, c) for c in rest}
+        annotated = {_normal_images_dir(cfg, work, c) for c in rest if c.fusion == "act_normal"}
         encoders = {
             d for c in rest if will_pretrain(c, work, self.settings) for d in _pretrain_dirs(cfg, work, c)
         }
         return {
             "data": sum(not is_done(d) for d in datasets),
+            "normal images": sum(not is_done(d) for d in annotated),
             "pretrain": sum(not is_done(d) for d in encoders),
             "train": sum(not is_done(c.train_dir(work)) for c in rest),
             "eval": sum(
@@ -261,6 +264,11 @@ def _data_dir(cfg: StudyConfig, work: Path, cell: Cell) -> Path:
     )
 
 
+def _normal_images_dir(cfg: StudyConfig, work: Path, cell: Cell) -> Path:
+    """The directory of the annotated copy of ``cell``'s demos (``act_normal`` trains on it)."""
+    return normal_images_dir(_data_dir(cfg, work, cell), cfg.estimator)
+
+
 def _cell_finished(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
     """Trained and evaluated on every condition (reusing it costs nothing)."""
     return is_done(cell.train_dir(work)) and all(is_done(cell.eval_dir(work, c)) for c in cfg.eval.conditions)
@@ -274,7 +282,9 @@ def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[st
     Evaluation counts the rollouts only (LeRobot's ``eval_s``), not loading the policy.
     """
     data_s = train_s = eval_s = 0.0
-    for base in {_data_dir(cfg, work, c) for c in cells}:
+    data_dirs = {_data_dir(cfg, work, c) for c in cells}
+    data_dirs |= {_normal_images_dir(cfg, work, c) for c in cells if c.fusion == "act_normal"}
+    for base in data_dirs:  # data: the demos' generation and the normal images' annotation
         data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
     encoders = {d for c in cells for d in _pretrain_dirs(cfg, work, c) if is_done(d)}
     pretrain_s = sum((float(read_marker(d).get("wall_s") or 0.0) for d in encoders), 0.0)
@@ -332,6 +342,12 @@ def _run_cell(
             placement=cell.placement,
             clearance_mm=cfg.clearance_mm,
         )
+    if cell.fusion == "act_normal":
+        # ACT reads the normals as a camera image, written once per dataset (data.ensure_normal_images)
+        with _stage(progress, "normal images", is_done(_normal_images_dir(cfg, work, cell))):
+            root = ensure_normal_images(
+                _data_dir(cfg, work, cell), cfg.estimator, dict(cfg.estimator_options)
+            )
     if settings.pretrain:
         # before training, so it has its own line; ensure_trained then finds the encoders done
         needed = will_pretrain(cell, work, settings)

@@ -1,7 +1,21 @@
-"""Training step: one ``visuo_normal`` policy per cell, through LeRobot's ``lerobot-train``.
+"""Training step: one policy per cell, through LeRobot's ``lerobot-train``.
 
 Each cell trains in its own subprocess (:mod:`.worker`), so memory is released between cells and a
 killed run resumes from its last LeRobot checkpoint (``--resume=true``) instead of starting over.
+
+Most cells train ``visuo_normal`` (:func:`train_argv`). The ACT rows (``grid.ACT_FUSIONS``) train LeRobot's
+own ACT (:func:`act_train_argv`) with the study's steps, batch, seed, chunk (``chunk_size``,
+``n_action_steps``) and learning rate (``optimizer_lr`` and, as ACT's defaults keep them equal,
+``optimizer_lr_backbone``), from a random-init ResNet-18 (``pretrained_backbone_weights=null``: the
+study's encoders start random too, and offline there are no ImageNet weights) trained end to end, ACT's
+other settings at LeRobot's defaults. The study's visuo_normal-only settings (``freeze_encoder``,
+``pretrain``, ``policy_options``, ``greenscreen_p``) do not apply to them. ``--policy.input_features``
+names exactly what each row sees (LeRobot 0.6 would otherwise hand ACT every image feature, depth and
+``observation.normal`` included): the wrist RGB and the state, and for ``act_normal`` the wrist normal
+image (:func:`lerobot_normals.study.data.ensure_normal_images`). After training, the ``act_normal``
+checkpoint gets the live ``normal_estimation`` step in its saved preprocessor
+(:func:`add_live_normal_images`), so ``lerobot-eval`` makes the normal image from the env's depth, as
+annotate made it from the recorded depth.
 """
 
 from __future__ import annotations
@@ -13,7 +27,7 @@ from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 from lerobot_normals.geometry.pose import STATE_CONVENTION
-from lerobot_normals.study.grid import Cell
+from lerobot_normals.study.grid import ACT_FUSIONS, NORMAL_FUSIONS, Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.pretrain import encoder_flags, ensure_pretrained
 from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_commit
@@ -21,6 +35,9 @@ from lerobot_normals.study.subproc import python_module_cmd, run_logged, source_
 __all__ = [
     "TrainSettings",
     "train_argv",
+    "act_train_argv",
+    "act_input_features",
+    "add_live_normal_images",
     "ensure_trained",
     "will_pretrain",
     "policy_head",
@@ -174,7 +191,9 @@ def train_argv(
     not one of the settings a finished cell is checked against. ``encoder_paths`` ({policy path field:
     file}) loads pretrained encoders; without it they are randomly initialised.
     """
-    uses_normals = cell.fusion in ("normal", "early", "late")
+    if cell.fusion in ACT_FUSIONS:
+        raise ValueError(f"train_argv: {cell.id} is an ACT row; its flags are act_train_argv's")
+    uses_normals = cell.fusion in NORMAL_FUSIONS
     argv = [
         "--policy.type=visuo_normal",
         f"--policy.fusion={cell.fusion}",
@@ -188,18 +207,7 @@ def train_argv(
         # augmented batches differ every epoch and a trained encoder changes every step, so cached
         # features would be stale
         f"--policy.feature_cache={'false' if cell.aug or not s.freeze_encoder else 'true'}",
-        "--dataset.repo_id=local/study",
-        f"--dataset.root={Path(dataset_root).resolve()}",
-        "--dataset.use_imagenet_stats=false",
-        "--dataset.video_backend=pyav",
-        f"--steps={s.steps}",
-        f"--batch_size={s.batch_size}",
-        f"--num_workers={int(num_workers)}",
-        f"--save_freq={max(1, min(s.steps, 5000))}",
-        f"--log_freq={s.log_freq}",
-        f"--seed={1000 + cell.seed}",
-        f"--output_dir={Path(out_dir).resolve()}",
-        "--wandb.enable=false",
+        *_common_flags(cell, dataset_root, out_dir, s, num_workers),
     ]
     if uses_normals:
         argv += [
@@ -224,6 +232,105 @@ def train_argv(
     return argv
 
 
+#: the keys an ACT row reads: fusion -> (wrist RGB, [normal image,] state)
+ACT_INPUTS = {
+    "act": ("observation.images.wrist", "observation.state"),
+    "act_normal": ("observation.images.wrist", "observation.images.wrist_normal", "observation.state"),
+}
+
+
+def act_input_features(cell: Cell, dataset_root: str | Path) -> dict[str, dict]:
+    """``--policy.input_features`` of an ACT row: its :data:`ACT_INPUTS`, typed and shaped as LeRobot reads
+    them from the dataset (``annotate.image_policy_input_features``: no depth, no ``observation.normal``)."""
+    from lerobot_normals.datasets.annotate import image_policy_input_features
+
+    info = json.loads((Path(dataset_root) / "meta" / "info.json").read_text())
+    available = image_policy_input_features(info["features"])
+    missing = [k for k in ACT_INPUTS[cell.fusion] if k not in available]
+    if missing:
+        raise ValueError(
+            f"train {cell.id}: the dataset at {dataset_root} has no {missing} (it has {sorted(available)}); "
+            "act_normal trains on the annotated copy (data.ensure_normal_images)"
+        )
+    return {k: available[k] for k in ACT_INPUTS[cell.fusion]}
+
+
+def act_train_argv(
+    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int = 0
+) -> list[str]:
+    """The ``lerobot-train --policy.type=act`` flags of an ACT row (module docstring)."""
+    if cell.fusion not in ACT_FUSIONS:
+        raise ValueError(f"act_train_argv: {cell.id} is not an ACT row ({list(ACT_FUSIONS)})")
+    if cell.aug:
+        raise ValueError(f"act_train_argv: {cell.id}: ACT rows have no augmented cell (see grid)")
+    return [
+        "--policy.type=act",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.pretrained_backbone_weights=null",
+        f"--policy.input_features={json.dumps(act_input_features(cell, dataset_root))}",
+        f"--policy.chunk_size={s.chunk_size}",
+        f"--policy.n_action_steps={s.chunk_size if s.n_action_steps is None else s.n_action_steps}",
+        f"--policy.optimizer_lr={s.lr}",
+        f"--policy.optimizer_lr_backbone={s.lr}",
+        *_common_flags(cell, dataset_root, out_dir, s, num_workers),
+    ]
+
+
+def _common_flags(
+    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int
+) -> list[str]:
+    """The data, schedule and output flags every cell's ``lerobot-train`` shares."""
+    return [
+        "--dataset.repo_id=local/study",
+        f"--dataset.root={Path(dataset_root).resolve()}",
+        "--dataset.use_imagenet_stats=false",
+        "--dataset.video_backend=pyav",
+        f"--steps={s.steps}",
+        f"--batch_size={s.batch_size}",
+        f"--num_workers={int(num_workers)}",
+        f"--save_freq={max(1, min(s.steps, 5000))}",
+        f"--log_freq={s.log_freq}",
+        f"--seed={1000 + cell.seed}",
+        f"--output_dir={Path(out_dir).resolve()}",
+        "--wandb.enable=false",
+    ]
+
+
+def add_live_normal_images(policy_dir: str | Path, dataset_root: str | Path, s: TrainSettings) -> Path:
+    """Put the ``normal_estimation`` step that makes ``observation.images.wrist_normal`` live into an
+    ``act_normal`` checkpoint's ``policy_preprocessor.json``, before its normalizer: the study's estimator,
+    the camera annotate used for the training images (recorded in that feature's ``info.camera``), depth
+    in metres (the env's), ``image_keys`` on and ``overwrite`` on (whatever the env gives, the policy
+    sees the estimator's normals, as in training). Idempotent; returns the file."""
+    from lerobot_normals.normals.cameras import Camera
+    from lerobot_normals.processor import NormalEstimationProcessorStep, insert_preprocessor_step
+    from lerobot_normals.study.data import NORMAL_IMAGE_CAMERA
+    from lerobot_normals.transforms import normal_image_key
+
+    key = normal_image_key(NORMAL_IMAGE_CAMERA)
+    features = json.loads((Path(dataset_root) / "meta" / "info.json").read_text())["features"]
+    recorded = (features.get(key, {}).get("info") or {}).get("camera")
+    if recorded is None:
+        raise ValueError(
+            f"add_live_normal_images: {dataset_root} has no camera recorded with {key!r}; give the dataset "
+            "annotate wrote (data.ensure_normal_images)"
+        )
+    camera = Camera.from_info(recorded, f"{key} info.camera")
+    step = NormalEstimationProcessorStep(
+        estimator=s.estimator,
+        estimator_options=dict(s.estimator_options or {}),
+        intrinsics=[list(row) for row in camera.intrinsics],
+        camera_model=camera.model,
+        distortion=list(camera.distortion) or None,
+        cameras=[NORMAL_IMAGE_CAMERA],
+        overwrite=True,
+        depth_unit="m",
+        image_keys=True,
+    )
+    return insert_preprocessor_step(policy_dir, step)
+
+
 def _resume_config(cell: Cell, work_dir: str | Path) -> Path:
     """The train config of the cell's last LeRobot checkpoint (a killed training resumes from it)."""
     last = cell.train_dir(work_dir) / "run" / "checkpoints" / "last"
@@ -232,8 +339,9 @@ def _resume_config(cell: Cell, work_dir: str | Path) -> Path:
 
 def will_pretrain(cell: Cell, work_dir: str | Path, s: TrainSettings) -> bool:
     """Whether :func:`ensure_trained` needs the cell's pretrained encoders: with ``s.pretrain``, when the
-    cell is neither trained nor resuming from a checkpoint (a resumed run keeps the encoders it has)."""
-    if not s.pretrain or is_done(cell.train_dir(work_dir)):
+    cell is neither trained nor resuming from a checkpoint (a resumed run keeps the encoders it has).
+    Never for the ACT rows: they train their own random-init backbone."""
+    if not s.pretrain or cell.fusion in ACT_FUSIONS or is_done(cell.train_dir(work_dir)):
         return False
     return not _resume_config(cell, work_dir).is_file()
 
@@ -261,9 +369,14 @@ def ensure_trained(
     else:
         if run_dir.exists():
             shutil.rmtree(run_dir)
-        encoders = ensure_pretrained(cell, work_dir, dataset_root, s) if s.pretrain else None
-        argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders)
-    spec = {"argv": argv, "recompute_normals": cell.fusion in ("normal", "early", "late")}
+        if cell.fusion in ACT_FUSIONS:
+            argv = act_train_argv(cell, dataset_root, run_dir, s, num_workers)
+        else:
+            encoders = ensure_pretrained(cell, work_dir, dataset_root, s) if s.pretrain else None
+            argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders)
+    # visuo_normal estimates its normals live in training; ACT reads the annotated image
+    recompute = cell.fusion in NORMAL_FUSIONS and cell.fusion not in ACT_FUSIONS
+    spec = {"argv": argv, "recompute_normals": recompute}
     cell_dir.mkdir(parents=True, exist_ok=True)
     spec_path = cell_dir / "train_spec.json"
     spec_path.write_text(json.dumps(spec, indent=2))
@@ -276,6 +389,8 @@ def ensure_trained(
     policy_dir = (run_dir / "checkpoints" / "last" / "pretrained_model").resolve()
     if not (policy_dir / "model.safetensors").is_file():
         raise RuntimeError(f"train {cell.id}: no checkpoint at {policy_dir}; see {cell_dir / 'train.log'}")
+    if cell.fusion == "act_normal":
+        add_live_normal_images(policy_dir, dataset_root, s)
     write_marker(
         cell_dir,
         {

@@ -9,6 +9,7 @@ from draccus.utils import ParsingError
 from lerobot_normals.study.config import PRESETS, EvalOptions, StudyConfig, TrainOptions
 from lerobot_normals.study.evaluate import eval_seed
 from lerobot_normals.study.grid import (
+    ACT_FUSIONS,
     CONDITIONS,
     FUSIONS,
     PLACEMENTS,
@@ -23,13 +24,36 @@ from lerobot_normals.study.grid import (
 
 def test_full_grid_is_the_product() -> None:
     cells = expand_grid(TASKS, FUSIONS, [False, True], [0, 1, 2])
-    assert len(cells) == 3 * (4 * 2 + 1) * 3  # the blind fusion sees no image: no augmented cell
+    # the blind fusion sees no image and ACT has no green-screen step: neither has an augmented cell
+    assert len(cells) == 3 * (4 * 2 + 1 + 2) * 3
     assert len({c.id for c in cells}) == len(cells)
     assert {c.fusion for c in cells} == set(FUSIONS)
     assert {(c.aug, c.appearance) for c in cells} == {(False, "train"), (True, "greenscreen")}
-    assert not [c for c in cells if c.fusion == "none" and c.aug]
+    assert not [c for c in cells if c.fusion in ("none", *ACT_FUSIONS) and c.aug]
     # asked for alone, the augmented blind cell is kept (the grid would be empty otherwise)
     assert [c.aug for c in expand_grid(["plug_in_socket"], ["none"], [True], [0])] == [True]
+
+
+def test_act_rows_are_plain_cells_with_their_own_ids() -> None:
+    cells = expand_grid(["plug_in_socket"], ["rgb", "act", "act_normal"], [False, True], [0])
+    assert [c.id for c in cells] == [
+        "plug_in_socket/rgb-noaug/seed0",
+        "plug_in_socket/act-noaug/seed0",
+        "plug_in_socket/act_normal-noaug/seed0",
+        "plug_in_socket/rgb-aug/seed0",
+    ]
+    assert len({c.train_dir("w") for c in cells}) == len(cells)
+    # augmented rows only: an ACT row would have no cell at all, which is refused with the fix
+    with pytest.raises(ValueError, match=r"\['act_normal'\] have no augmented row.*add false to --grid.augs"):
+        expand_grid(["plug_in_socket"], ["rgb", "act_normal"], [True], [0])
+
+
+def test_normal_images_sit_beside_their_demos_keyed_by_estimator(tmp_path) -> None:
+    from lerobot_normals.study.grid import normal_images_dir
+
+    data = dataset_dir(tmp_path, "plug_in_socket", "train", 50, 64)
+    depth, dsine = normal_images_dir(data, "depth"), normal_images_dir(data, "dsine")
+    assert depth.parent == data.parent and depth.name.startswith(data.name) and depth != dsine
 
 
 def test_grid_subsets_dedupe_and_keep_order() -> None:
