@@ -31,6 +31,7 @@ register_gym_envs()
 _RAW_DEPTH = f"{OBS_STR}.wrist_depth"
 _DEPTH = f"{OBS_IMAGES}.wrist_depth"
 _NORMAL = f"{OBS_STR}.normal"
+_NORMAL_IMAGE = f"{OBS_IMAGES}.wrist_normal"
 
 
 @dataclass
@@ -89,6 +90,12 @@ class XArmInsertionEnvConfig(EnvConfig):
     distractors: bool = False
     # also expose the wrist normals (from the rendered depth) as observation.normal, as generated datasets hold
     normals: bool = True
+    # declare observation.images.wrist_normal among the env's features, which the env does not render: a
+    # policy that takes it as a camera (LeRobot's ACT trained on `annotate --normal_image_keys=true` data)
+    # gets it from the normal_estimation step (image_keys) in its saved preprocessor, from the wrist
+    # depth. Without it, lerobot-eval's feature check (make_policy) refuses such a policy: its cameras,
+    # wrist and wrist_normal, and the env's, wrist and wrist_depth, are neither a subset of the other.
+    normal_image: bool = False
     episode_length: int = DEFAULT_EPISODE_STEPS
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
@@ -99,6 +106,7 @@ class XArmInsertionEnvConfig(EnvConfig):
             "wrist": f"{OBS_IMAGES}.wrist",
             "wrist_depth": _DEPTH,
             "normal": _NORMAL,
+            "wrist_normal": _NORMAL_IMAGE,
         }
     )
 
@@ -138,6 +146,8 @@ class XArmInsertionEnvConfig(EnvConfig):
             }
             if self.normals:
                 self.features["normal"] = PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 3))
+            if self.normal_image:
+                self.features["wrist_normal"] = PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 3))
 
     @property
     def package_name(self) -> str:

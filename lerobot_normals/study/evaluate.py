@@ -1,7 +1,9 @@
 """Evaluation step: a cell's policy on each condition (train scene, held-out appearance, geometry shift).
 
-visuo_normal and LeRobot's ACT rows alike: the policy, its processors and the env's flags come from the
-checkpoint and the condition; nothing here depends on the policy type.
+visuo_normal and LeRobot's ACT rows alike: the env gives RGB and depth (``normals=False``) and the policy's
+saved preprocessor estimates whatever normals it reads. The one difference: ``act_normal``'s env also
+declares ``observation.images.wrist_normal`` (``normal_image``), the camera its preprocessor adds, which
+LeRobot's feature check (``make_policy``) would otherwise miss among the env's cameras.
 
 All pending conditions of a cell run in one subprocess (:mod:`.worker`), through LeRobot's eval loop.
 Episode seeds depend only on (condition, training seed), never on the fusion or augmentation, so
@@ -69,6 +71,9 @@ def ensure_evaluated(
             "normals": False,
             **condition_env_kwargs(cond, cell.scene, cell.placement),
         }
+        if cell.fusion == "act_normal":
+            # declares the normal image its preprocessor makes, so LeRobot's feature check takes the policy
+            env["normal_image"] = True
         if episode_length is not None:
             env["episode_length"] = int(episode_length)
         if clearance_mm is not None:
