@@ -121,8 +121,10 @@ class TrainOptions:
     # actions executed from each predicted chunk before the policy looks again (None: the whole chunk,
     # chunk_size, open loop); fewer closes the visual loop more often at the cost of more policy calls
     n_action_steps: int | None = None
-    # extra lerobot-train policy flags, e.g. --train.policy_options='{n_layers: 2, dim_feedforward: 512}'
-    # (a result setting: cells trained with other options are never reused)
+    # extra lerobot-train policy flags of the visuo_normal cells, e.g. --train.policy_options='{n_layers: 2,
+    # dim_feedforward: 512}' (a result setting: cells trained with other options are never reused). The ACT
+    # rows (fusions act, act_normal) take none of these, nor freeze_encoder, pretrain or greenscreen_p:
+    # they train LeRobot's ACT at its defaults with a random-init backbone, end to end (see study.train)
     policy_options: dict[str, Any] | None = None  # None: the preset's, else {}
 
 
