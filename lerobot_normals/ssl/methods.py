@@ -34,7 +34,7 @@ __all__ = [
     "make_ssl_method",
     "check_method_options",
     "target_ema",
-    "off_diagonal_covariance",
+    "off_diagonal_covariance_mean",
 ]
 
 SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
@@ -173,13 +173,24 @@ class BYOL(SSLMethod):
                 b_t.copy_(b_o)
 
 
-def off_diagonal_covariance(x: Tensor) -> Tensor:
-    """VICReg's covariance term: squared off-diagonal covariances of (N, D) features, summed, over D."""
+def off_diagonal_covariance_mean(x: Tensor) -> Tensor:
+    """DynaMo's covariance term: the mean of the squared off-diagonal covariances of (N, D) features.
+
+    DynaMo (``jeffacce/dynamo_ssl``, ``models/ssl/dynamo.py``) takes ``off_diag(torch.cov(x.T))`` (VICReg's
+    ``off_diagonal``, which keeps the D * (D - 1) off-diagonal entries and drops the diagonal) and
+    ``.square().mean()``: a sum over D * (D - 1) entries. VICReg's own term divides that sum by D, which
+    is D - 1 = 511 times stronger at D = 512; this project used VICReg's form until recipe 2 of
+    :class:`DynaMo`. Covariances are unbiased (N - 1), as ``torch.cov`` computes them.
+    """
     n, d = x.shape
+    if d < 2:
+        raise ValueError(
+            f"x: the covariance term needs features of >= 2 dimensions, got shape {tuple(x.shape)}"
+        )
     x = x - x.mean(dim=0)
     cov = x.T @ x / max(n - 1, 1)
     off = cov - torch.diag(torch.diagonal(cov))
-    return off.pow(2).sum() / d
+    return off.pow(2).sum() / (d * (d - 1))
 
 
 class _CausalTransformer(nn.Module):
@@ -219,7 +230,8 @@ class DynaMo(SSLMethod):
     transformers); a covariance penalty keeps the embedding from collapsing. No augmentation, no labels.
 
     Sizes follow DynaMo's Franka Kitchen setting: window 2, a 64-d latent action, transformers of 6
-    layers, 6 heads, width 120, covariance weight 0.04; gradients clipped at norm 0.1.
+    layers, 6 heads, width 120, covariance weight 0.04 on DynaMo's own term (the *mean* of the squared
+    off-diagonal covariances, :func:`off_diagonal_covariance_mean`); gradients clipped at norm 0.1.
     ``greenscreen_p`` keys out a green background and replaces it, with one background per window so
     the frames of a window still differ by the motion alone.
     """
@@ -271,4 +283,4 @@ class DynaMo(SSLMethod):
         latent_action = self.inverse_dynamics(embedding)  # step t sees frames <= t
         prediction = self.forward_dynamics(torch.cat([embedding[:, :-1], latent_action[:, 1:]], dim=-1))
         dynamics = 1.0 - F.cosine_similarity(prediction, embedding[:, 1:].detach(), dim=-1).mean()
-        return dynamics + self.covariance_weight * off_diagonal_covariance(embedding.flatten(0, 1))
+        return dynamics + self.covariance_weight * off_diagonal_covariance_mean(embedding.flatten(0, 1))

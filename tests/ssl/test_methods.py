@@ -12,7 +12,7 @@ from lerobot_normals.ssl.methods import (
     SSL_METHODS,
     DynaMo,
     make_ssl_method,
-    off_diagonal_covariance,
+    off_diagonal_covariance_mean,
     register_ssl_method,
     target_ema,
 )
@@ -88,12 +88,43 @@ def test_registry():
         register_ssl_method("byol")(BYOL)
 
 
-def test_off_diagonal_covariance_matches_hand_computed_values():
+def test_off_diagonal_covariance_is_dynamo_s_mean_over_the_off_diagonal_entries():
     a = torch.tensor([1.0, -1.0, 1.0, -1.0])
-    # two identical unit-variance columns: off-diagonal covariances 4/3 each, (2 * (4/3)^2) / 2
-    assert off_diagonal_covariance(torch.stack([a, a], 1)).item() == pytest.approx((4 / 3) ** 2)
     b = torch.tensor([1.0, 1.0, -1.0, -1.0])  # uncorrelated with a
-    assert off_diagonal_covariance(torch.stack([a, b], 1)).item() == pytest.approx(0.0, abs=1e-12)
+    # columns (a, b, a), N = 4: cov(a, a) = 4 / 3 (unbiased), cov(a, b) = cov(b, a) = 0, so the only
+    # nonzero off-diagonal entries are (0, 2) and (2, 0), 4/3 each. DynaMo's off_diag(cov).square().mean()
+    # averages the D (D - 1) = 6 off-diagonal entries: 2 (4/3)^2 / 6 = 16/27 (VICReg's sum / D gives
+    # 32/27). float32 holds 4/3 to 6e-8 relative and the sum has 9 terms: rel 1e-6 covers it.
+    x = torch.stack([a, b, a], 1)
+    assert off_diagonal_covariance_mean(x).item() == pytest.approx(16 / 27, rel=1e-6)
+    assert off_diagonal_covariance_mean(torch.stack([a, b], 1)).item() == pytest.approx(0.0, abs=1e-12)
+    # against torch.cov and an explicit off-diagonal mask, on random features of DynaMo's width
+    torch.manual_seed(0)
+    e = torch.randn(16, 512, dtype=torch.float64)
+    cov = torch.cov(e.T)
+    off = cov[~torch.eye(512, dtype=torch.bool)]
+    assert off.numel() == 512 * 511
+    # float64: both sum the same 261,632 squares in another order, ~1e-16 relative each: rel 1e-12
+    assert off_diagonal_covariance_mean(e).item() == pytest.approx(off.square().mean().item(), rel=1e-12)
+    with pytest.raises(ValueError, match=r"x: the covariance term needs features of >= 2 dimensions"):
+        off_diagonal_covariance_mean(torch.randn(4, 1))
+
+
+def test_dynamo_loss_adds_0_04_times_dynamo_s_covariance_mean():
+    torch.manual_seed(0)
+    dynamo = make_ssl_method("dynamo", "rgb", **TINY_DYNAMO)
+    assert dynamo.covariance_weight == 0.04
+    frames = torch.rand(4, 2, 3, 32, 32)
+    with torch.no_grad():  # train mode: batch statistics, so the encoder's output is the same each call
+        with_term = dynamo.loss(frames)
+        dynamo.covariance_weight = 0.0
+        without = dynamo.loss(frames)
+        embedding = dynamo.encoder(frames.flatten(0, 1))
+    expected = 0.04 * off_diagonal_covariance_mean(embedding)
+    # the two losses differ by the term alone; float32 losses near 1 are exact to ~1e-7, so atol 1e-6
+    # (VICReg's form, 511x larger at D = 512, misses by orders of magnitude more)
+    assert (with_term - without).item() == pytest.approx(expected.item(), abs=1e-6)
+    assert expected.item() > 1e-5  # the term is not vanishing, so the check above has teeth
 
 
 TINY_DYNAMO = {"dim": 24, "n_layers": 2, "n_heads": 2, "latent_action_dim": 8}
