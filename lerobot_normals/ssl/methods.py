@@ -33,6 +33,7 @@ __all__ = [
     "register_ssl_method",
     "make_ssl_method",
     "check_method_options",
+    "method_recipe",
     "target_ema",
     "off_diagonal_covariance_mean",
 ]
@@ -49,6 +50,11 @@ def make_ssl_method(name: str, modality: str, **options: Any) -> SSLMethod:
     return SSL_METHODS.build(name, modality, **options)
 
 
+def method_recipe(name: str) -> int:
+    """The current :attr:`SSLMethod.recipe` of the registered method ``name``."""
+    return SSL_METHODS.get_class(name).recipe
+
+
 def check_method_options(name: str, modality: str, options: dict[str, Any]) -> SSLMethod:
     """Build the method once, so that bad options fail now, before any data is read; a ValueError names them."""
     try:
@@ -61,6 +67,10 @@ class SSLMethod(nn.Module, ABC):
     """A pretraining objective around one ResNet-18 trunk (``self.encoder``)."""
 
     name: ClassVar[str] = ""
+    #: version of what the method computes (its loss, its views): bumped by a change that makes its
+    #: encoders a different recipe. Pretraining settings, encoder metadata and the study's encoder cache
+    #: record it, so an encoder of an older recipe is never resumed or reused as this one.
+    recipe: ClassVar[int] = 1
     encoder: nn.Module
     #: consecutive frames per sample: 1 = single frames (B, C, H, W), else windows (B, window, C, H, W)
     window: int = 1
@@ -179,7 +189,7 @@ def off_diagonal_covariance_mean(x: Tensor) -> Tensor:
     DynaMo (``jeffacce/dynamo_ssl``, ``models/ssl/dynamo.py``) takes ``off_diag(torch.cov(x.T))`` (VICReg's
     ``off_diagonal``, which keeps the D * (D - 1) off-diagonal entries and drops the diagonal) and
     ``.square().mean()``: a sum over D * (D - 1) entries. VICReg's own term divides that sum by D, which
-    is D - 1 = 511 times stronger at D = 512; this project used VICReg's form until recipe 2 of
+    is D - 1 = 511 times stronger at D = 512; this project used VICReg's form in recipe 1 of
     :class:`DynaMo`. Covariances are unbiased (N - 1), as ``torch.cov`` computes them.
     """
     n, d = x.shape
@@ -237,6 +247,8 @@ class DynaMo(SSLMethod):
     """
 
     grad_clip_norm = 0.1
+    #: 1: VICReg's covariance term (sum / D, 511x DynaMo's at D = 512); 2: DynaMo's own (mean)
+    recipe = 2
 
     def __init__(
         self,

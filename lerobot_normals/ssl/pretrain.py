@@ -6,7 +6,8 @@ Writes into ``output_dir``:
   with its modality and input channels in the file's metadata. It is what
   ``--policy.encoder_init=path --policy.{rgb,normal}_encoder_path=...`` loads (for early fusion the
   6-channel encoder goes in ``rgb_encoder_path``).
-* ``pretrain_config.json`` (the settings), ``log.jsonl`` (loss per logged step).
+* ``pretrain_config.json`` (the settings, with the method's ``recipe``: :attr:`SSLMethod.recipe`),
+  ``log.jsonl`` (loss per logged step).
 * ``checkpoint.pt`` while it runs, every ``save_freq`` steps: a killed run resumes from it with the
   same settings and ends with the same weights as an uninterrupted one. It is removed at the end.
 
@@ -69,8 +70,24 @@ class PretrainSettings:
     method_options: dict[str, Any] = field(default_factory=dict)
     # the frames: where they came from (recorded, and checked on resume)
     source: dict[str, Any] = field(default_factory=dict)
+    # the method's recipe (SSLMethod.recipe); None: this code's. A run recorded without one (recipe 1,
+    # before it was recorded) or with another differs from these settings, so it is never resumed as this.
+    recipe: int | None = None
 
     def __post_init__(self) -> None:
+        from lerobot_normals.ssl.methods import SSL_METHODS, method_recipe
+
+        if (
+            self.method in SSL_METHODS
+        ):  # an unknown method is refused where it is built, naming the known ones
+            current = method_recipe(self.method)
+            if self.recipe is None:
+                self.recipe = current
+            elif self.recipe != current:
+                raise ValueError(
+                    f"recipe: {self.method!r} is recipe {current} in this code, not {self.recipe}; an encoder of "
+                    "another recipe cannot be made (or resumed) here: leave recipe unset to pretrain this one"
+                )
         for name in ("steps", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
@@ -232,6 +249,7 @@ def pretrain(
         "modality": settings.modality,
         "in_channels": str(method.in_channels),
         "steps": str(settings.steps),
+        "recipe": str(settings.recipe),
         "input_space": "rgb float [0, 1]; normals float [-1, 1], OpenCV camera frame, invalid 0",
     }
     state = method.encoder_state_dict()

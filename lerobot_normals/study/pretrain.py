@@ -9,7 +9,10 @@ recomputed with the study's estimator (from the wrist depth for ``depth``, from 
 learned one), as the policy computes its own, and the
 augmented rows replace the green background in every view, as their policy training does. Encoders
 are shared by the cells that need the same one (rgb and late fusion share the RGB encoder), kept in
-``<work_dir>/pretrain/`` and reused when their settings match; a killed pretraining resumes.
+``<work_dir>/pretrain/`` and reused when their settings and their method's recipe
+(:attr:`~lerobot_normals.ssl.methods.SSLMethod.recipe`, recorded in the marker and in every cell's
+``pretrain`` settings) match; a killed pretraining resumes. An encoder of an older recipe (e.g. DynaMo's
+covariance term before recipe 2) is refused, not reused.
 """
 
 from __future__ import annotations
@@ -60,7 +63,19 @@ def pretrain_settings(train: Any) -> dict[str, Any] | None:
     }
     if train.pretrain_by_modality:  # recorded only when given: studies from before it keep their settings
         recorded["modality_methods"] = dict(train.pretrain_by_modality)
+    # the recipe of each method used (SSLMethod.recipe): cells trained on encoders of an older recipe
+    # recorded none, so they no longer match and are never reused as this recipe
+    recorded["recipes"] = {
+        m: method_recipe(m) for m in sorted({train.pretrain, *recorded.get("modality_methods", {}).values()})
+    }
     return recorded
+
+
+def method_recipe(method: str) -> int:
+    """The current recipe of ``method`` (:attr:`lerobot_normals.ssl.methods.SSLMethod.recipe`)."""
+    from lerobot_normals.ssl.methods import method_recipe as recipe
+
+    return recipe(method)
 
 
 def modality_method(pretrain: dict[str, Any], modality: str) -> str:
@@ -139,12 +154,21 @@ def ensure_pretrained(
     out: dict[str, Path] = {}
     for field_name, modality, directory in cell_encoders(cell, work_dir, dataset_root, settings.pretrain):
         argv = pretrain_argv(cell, modality, dataset_root, directory / "run", settings)
+        method = modality_method(settings.pretrain, modality)
+        recipe = method_recipe(method)
         if is_done(directory):
             recorded = read_marker(directory)
             if recorded.get("argv") != argv:
                 raise ValueError(
                     f"pretrain {directory}: finished with other settings ({recorded.get('argv')}) than now ({argv}); "
                     "use a new --name (or --work_dir) for a study with other settings"
+                )
+            made = recorded.get("recipe", 1)  # encoders made before recipes were recorded are recipe 1
+            if made != recipe:
+                raise ValueError(
+                    f"pretrain {directory}: its encoder is {method} recipe {made}, this code pretrains recipe "
+                    f"{recipe} (see SSLMethod.recipe), so it is not reused as this one; use a new --name (or "
+                    f"--work_dir) for a study of this recipe, or delete {directory} to pretrain it again"
                 )
             logger.info("pretrain %s: done, reused", directory)
         else:
@@ -164,6 +188,7 @@ def ensure_pretrained(
                 {
                     "argv": argv,
                     "modality": modality,
+                    "recipe": recipe,
                     "wall_s": wall,
                     "resumed": resume,
                     "encoder": str((directory / "run" / ENCODER_FILE).resolve()),

@@ -265,8 +265,9 @@ def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
         == 0
     )
     meta = read_encoder_metadata(out / ENCODER_FILE)
-    assert meta["method"] == "dynamo" and meta["modality"] == "rgb"
-    assert json.loads((out / "pretrain_config.json").read_text())["method_options"]["window"] == 3
+    assert meta["method"] == "dynamo" and meta["modality"] == "rgb" and meta["recipe"] == "2"
+    recorded = json.loads((out / "pretrain_config.json").read_text())
+    assert recorded["method_options"]["window"] == 3 and recorded["recipe"] == 2
     cfg = VisuoNormalConfig(fusion="rgb", encoder_init="path", rgb_encoder_path=str(out / ENCODER_FILE))
     VisuoNormalEncoder(cfg)  # loads
 
@@ -363,3 +364,27 @@ def test_learned_estimator_reads_the_chosen_camera_s_rgb(tmp_path, make_dataset,
         assert frames.image_size == (size, size)
         rgb = torch.stack([ds[i][f"observation.images.{cam}"] for i in range(len(ds))])
         assert torch.equal(frames.normals, encode_normals(est(rgb)[0])), cam
+
+
+def test_a_run_of_an_older_recipe_is_not_resumed_as_this_one(tmp_path):
+    from dataclasses import asdict
+
+    from lerobot_normals.ssl.methods import DynaMo
+    from lerobot_normals.ssl.pretrain import CONFIG_FILE, PretrainSettings, _prepare
+
+    settings = PretrainSettings(method="dynamo", modality="rgb")
+    assert settings.recipe == DynaMo.recipe == 2  # filled in from the method
+    # a run killed before recipes were recorded: its settings lack the field (it was recipe 1)
+    out = tmp_path / "old"
+    out.mkdir()
+    old = {k: v for k, v in asdict(settings).items() if k != "recipe"}
+    (out / CONFIG_FILE).write_text(json.dumps(old))
+    with pytest.raises(ValueError, match=r"--resume=true: .* was started with other settings"):
+        _prepare(out, settings, resume=True)
+    (out / CONFIG_FILE).write_text(json.dumps({**old, "recipe": 1}))  # or recorded as recipe 1
+    with pytest.raises(ValueError, match=r"--resume=true: .* was started with other settings"):
+        _prepare(out, settings, resume=True)
+    (out / CONFIG_FILE).write_text(json.dumps(asdict(settings)))  # the same recipe resumes (no checkpoint)
+    assert _prepare(out, settings, resume=True) is None
+    with pytest.raises(ValueError, match=r"recipe: 'dynamo' is recipe 2 in this code, not 1"):
+        PretrainSettings(method="dynamo", modality="rgb", recipe=1)

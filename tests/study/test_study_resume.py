@@ -538,3 +538,36 @@ def test_source_commit_is_dirty_only_for_changes_to_the_package(monkeypatch) -> 
         "--",
         ".",
     ]  # scoped to the package
+
+
+def _rewrite_marker(path: Path, edit) -> None:
+    payload = json.loads(path.read_text())
+    edit(payload)
+    path.write_text(json.dumps(payload))
+
+
+def test_encoders_and_cells_of_an_older_pretraining_recipe_are_refused_not_reused(tmp_path, fake) -> None:
+    """A DynaMo encoder made with the old covariance term (recipe 1, which recorded no recipe) is not
+    this code's DynaMo: neither it nor a cell trained on it is reused."""
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    cfg.train.pretrain, cfg.fail_fast = "dynamo", True
+    runner.run_study(cfg)
+    work = tmp_path / "work"
+    (encoder_marker,) = (work / "pretrain").rglob(MARKER)
+    assert json.loads(encoder_marker.read_text())["recipe"] == 2
+    train_marker = work / "train" / "plug_in_socket" / "rgb-noaug" / "seed0" / MARKER
+    assert json.loads(train_marker.read_text())["settings"]["pretrain"]["recipes"] == {"dynamo": 2}
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert fake.calls == []  # same recipe: all reused
+
+    # as the markers of a study run before recipes were recorded read
+    _rewrite_marker(encoder_marker, lambda m: m.pop("recipe"))
+    _rewrite_marker(train_marker, lambda m: m["settings"]["pretrain"].pop("recipes"))
+    with pytest.raises(ValueError, match="other settings"):  # the trained cell
+        runner.run_study(cfg)
+    shutil.rmtree(train_marker.parent)  # no trained cell: the cached encoder itself is refused
+    with pytest.raises(ValueError, match=r"its encoder is dynamo recipe 1, this code pretrains recipe 2"):
+        runner.run_study(cfg)
+    assert not any("pretrain" in call for call in fake.calls)  # and not silently redone over either
