@@ -118,10 +118,14 @@ class BYOL(SSLMethod):
     """BYOL: an online encoder + projector + predictor regresses a slow (EMA) target's projection of
     another view of the same frame; no negatives.
 
-    Views come from :class:`~lerobot_normals.ssl.views.ViewAugmentation`: spatial only for normals,
-    spatial plus colour for RGB. ``augmentation`` holds its options (e.g. ``{"crop_scale": [0.5, 1]}``);
-    ``greenscreen_p`` keys out a green background and gives each view its own.
+    Views come from :class:`~lerobot_normals.ssl.views.ViewAugmentation`: spatial only for normals
+    (flip, random resized crop) plus the paper's 3x3 Gaussian blur (sigma in [1, 2], p 0.2), spatial plus
+    colour for RGB. ``augmentation`` holds its options (e.g. ``{"crop_scale": [0.5, 1]}``,
+    ``{"normal_blur_p": 0}``); ``greenscreen_p`` keys out a green background and gives each view its own.
     """
+
+    #: 1: normal views without blur; 2: with the paper's blur of normal maps
+    recipe = 2
 
     def __init__(
         self,
@@ -141,7 +145,7 @@ class BYOL(SSLMethod):
         aug = dict(augmentation or {})
         if greenscreen_p:
             aug["greenscreen_p"] = greenscreen_p
-        for key in ("crop_scale", "crop_ratio", "blur_sigma"):
+        for key in ("crop_scale", "crop_ratio", "blur_sigma", "normal_blur_sigma"):
             if key in aug:
                 aug[key] = tuple(aug[key])
         self.views = ViewAugmentation(modality, **aug)

@@ -14,6 +14,18 @@ green-screen background replacement (for frames rendered or filmed in front of a
 view gets its own background, so the encoder learns to ignore it). Normals get spatial
 changes only, by construction: their values are geometry, and a colour change of a normal map is no
 longer a normal map.
+
+Normals do get the paper's Gaussian blur (its BYOL on normal maps, ``train_surface_enc_byol.py``:
+3x3 kernel, sigma drawn in [1, 2], p 0.2, after the flip and before the random resized crop, which is
+where :class:`ViewAugmentation` applies it too), as :class:`NormalBlur`: kornia's ``gaussian_blur2d``
+on each channel of the vectors, reflect padding like torchvision's. The paper blurs the (n + 1) / 2
+encoding as an image; the blur is linear with weights summing to 1, so that is exactly the blur of the
+vectors, re-encoded. It is then **renormalised** (the paper's is not): a blurred vector is shorter where
+normals disagree (20% at a 90 degree crease, sigma 1), a length that only pretraining views would
+carry, since the policy sees unit normals (and this module's crop renormalises for the same reason).
+Renormalised, the blur is the normal map of a smoothed surface; its direction is the paper's blur
+exactly. Invalid pixels stay 0, and their zeros only shorten a valid neighbour's sum, so after
+renormalising they do not bend its direction.
 """
 
 from __future__ import annotations
@@ -21,12 +33,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import kornia.augmentation as K
+import kornia.filters
 import torch
 from torch import Tensor
 
 from lerobot_normals.normals.spatial import hflip_normals
 
-__all__ = ["MODALITIES", "RGBGreenScreen", "ViewAugmentation", "flip_horizontal", "modality_channels"]
+__all__ = [
+    "MODALITIES",
+    "NormalBlur",
+    "RGBGreenScreen",
+    "ViewAugmentation",
+    "flip_horizontal",
+    "modality_channels",
+]
 
 #: modality -> (RGB channels, normal channels) of the encoder input
 MODALITIES: dict[str, tuple[int, int]] = {"rgb": (3, 0), "normal": (0, 3), "early": (3, 3)}
@@ -81,6 +101,54 @@ class RGBGreenScreen:
 
 
 @dataclass
+class NormalBlur:
+    """The paper's Gaussian blur of a normal map (3x3, sigma uniform in ``sigma``, probability ``p``),
+    per channel, renormalised, invalid pixels kept 0 (the module docstring says why).
+
+    ``draw`` makes the random choices (uses torch's global RNG: one ``rand`` for the decisions, one for
+    the sigmas) and ``apply`` blurs with them, so a test can redraw them; calling it does both.
+    """
+
+    p: float = 0.2
+    sigma: tuple[float, float] = (1.0, 2.0)
+    kernel_size: int = 3
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.p <= 1.0:
+            raise ValueError(f"normal_blur_p: expected a probability in [0, 1], got {self.p}")
+        lo, hi = self.sigma
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"normal_blur_sigma: expected 0 < min <= max, got {self.sigma}")
+
+    def draw(self, batch: int, device: torch.device | str = "cpu") -> tuple[Tensor, Tensor]:
+        """(which samples are blurred (B,) bool, the sigma of each (B,))."""
+        lo, hi = self.sigma
+        blurred = torch.rand(batch, device=device) < self.p
+        sigma = lo + (hi - lo) * torch.rand(batch, device=device)
+        return blurred, sigma
+
+    def apply(self, normals: Tensor, blurred: Tensor, sigma: Tensor) -> Tensor:
+        """Blur the samples ``blurred`` of (B, 3, H, W) unit normals with their ``sigma``."""
+        if not bool(blurred.any()):
+            return normals
+        picked = normals[blurred]
+        s = sigma[blurred].to(picked.dtype)
+        k = self.kernel_size
+        out = kornia.filters.gaussian_blur2d(
+            picked, (k, k), torch.stack([s, s], dim=-1), border_type="reflect"
+        )
+        length = out.norm(dim=1, keepdim=True)
+        valid = (picked.abs().sum(1, keepdim=True) > 0) & (length > 1e-6)
+        out = torch.where(valid, out / length.clamp_min(1e-6), torch.zeros_like(out))
+        result = normals.clone()
+        result[blurred] = out
+        return result
+
+    def __call__(self, normals: Tensor) -> Tensor:
+        return self.apply(normals, *self.draw(normals.shape[0], normals.device))
+
+
+@dataclass
 class ViewAugmentation:
     """Draws one random view per sample of a batch (BYOL's two views are two calls).
 
@@ -94,9 +162,12 @@ class ViewAugmentation:
         color_jitter_p, brightness, contrast, saturation, hue: colour jitter of the RGB channels.
         grayscale_p: probability of turning the RGB channels gray.
         blur_p, blur_sigma: Gaussian blur of the RGB channels (3x3 kernel, as fits 64-128 px).
+        normal_blur_p, normal_blur_sigma: the paper's Gaussian blur of the normal channels
+            (:class:`NormalBlur`: 3x3, sigma in [1, 2], p 0.2), before the crop; 0 turns it off.
         greenscreen_p, greenscreen_backgrounds: probability of keying out a green background and
             replacing it (a :mod:`lerobot_normals.augment` background source), before the crop.
-    Photometric probabilities are ignored for ``normal`` (there are no RGB channels).
+    Photometric probabilities are ignored for ``normal`` (there are no RGB channels), the normal blur
+    for ``rgb``. The paper's crop is torchvision's default scale (0.08, 1): ``crop_scale=(0.08, 1.0)``.
     """
 
     modality: str = "normal"
@@ -112,6 +183,8 @@ class ViewAugmentation:
     grayscale_p: float = 0.2
     blur_p: float = 0.2
     blur_sigma: tuple[float, float] = (0.1, 2.0)
+    normal_blur_p: float = 0.2
+    normal_blur_sigma: tuple[float, float] = (1.0, 2.0)
     greenscreen_p: float = 0.0
     greenscreen_backgrounds: str = "procedural"
 
@@ -123,7 +196,9 @@ class ViewAugmentation:
         for name in ("crop_p", "flip_p", "color_jitter_p", "grayscale_p", "blur_p", "greenscreen_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: expected a probability in [0, 1], got {getattr(self, name)}")
-        self._photometric = self._greenscreen = None
+        self._photometric = self._greenscreen = self.normal_blur = None
+        if self.n_normal and self.normal_blur_p > 0:
+            self.normal_blur = NormalBlur(self.normal_blur_p, tuple(self.normal_blur_sigma))
         if self.greenscreen_p > 0:
             self._greenscreen = RGBGreenScreen(
                 self.modality, self.greenscreen_p, self.greenscreen_backgrounds
@@ -150,6 +225,8 @@ class ViewAugmentation:
         b, _, h, w = x.shape
         if self._greenscreen is not None:
             x = self._greenscreen(x)
+        if self.normal_blur is not None:  # the paper's order: (flip,) blur, then the crop
+            x = torch.cat([x[:, : self.n_rgb], self.normal_blur(x[:, self.n_rgb :])], dim=1)
         parts = [x]
         if self.n_normal:  # carry the validity mask through the resampling
             normals = x[:, self.n_rgb :]
