@@ -77,10 +77,23 @@ class SSLMethod(nn.Module, ABC):
     #: gradient-norm clip the method was designed with (None: no clipping)
     grad_clip_norm: float | None = None
 
-    def __init__(self, modality: str) -> None:
+    def __init__(self, modality: str, input_normalization: str = "none") -> None:
         super().__init__()
+        from lerobot_normals.policies.visuo_normal.encoders import InputNormalization
+
         self.modality = modality
         self.in_channels = sum(modality_channels(modality))
+        # the policy's --policy.input_normalization, inside the method as inside the policy's encoders:
+        # views are drawn from raw frames, then normalised for the trunks (the paper's Normalize comes last)
+        self.input_norm = InputNormalization(modality, input_normalization)
+
+    @property
+    def input_normalization(self) -> str:
+        return self.input_norm.mode
+
+    def embed(self, x: Tensor, encoder: nn.Module | None = None) -> Tensor:
+        """``encoder`` (default: the trunk) on (N, C, H, W) frames in the encoder's input space, normalised."""
+        return (self.encoder if encoder is None else encoder)(self.input_norm(x))
 
     @abstractmethod
     def loss(self, frames: Tensor) -> Tensor:
@@ -136,8 +149,9 @@ class BYOL(SSLMethod):
         ema_base: float = 0.99,
         greenscreen_p: float = 0.0,
         augmentation: dict[str, Any] | None = None,
+        input_normalization: str = "none",
     ) -> None:
-        super().__init__(modality)
+        super().__init__(modality, input_normalization)
         if not 0.0 <= ema_base < 1.0:
             raise ValueError(f"ema_base: expected a decay in [0, 1), got {ema_base}")
         from lerobot_normals.policies.visuo_normal.encoders import build_resnet18
@@ -170,9 +184,9 @@ class BYOL(SSLMethod):
         if frames.shape[0] < 2:
             raise ValueError("BYOL needs a batch of at least 2 frames (its MLPs use batch norm)")
         views = torch.cat([self.views(frames), self.views(frames)])
-        prediction = self.predictor(self.projector(self.encoder(views)))
+        prediction = self.predictor(self.projector(self.embed(views)))
         with torch.no_grad():
-            target = self.target_projector(self.target_encoder(views))
+            target = self.target_projector(self.embed(views, self.target_encoder))
         p1, p2 = prediction.chunk(2)
         t1, t2 = target.chunk(2)
         return (self.regression_loss(p1, t2) + self.regression_loss(p2, t1)).mean()
@@ -247,7 +261,9 @@ class DynaMo(SSLMethod):
     layers, 6 heads, width 120, covariance weight 0.04 on DynaMo's own term (the *mean* of the squared
     off-diagonal covariances, :func:`off_diagonal_covariance_mean`); gradients clipped at norm 0.1.
     ``greenscreen_p`` keys out a green background and replaces it, with one background per window so
-    the frames of a window still differ by the motion alone.
+    the frames of a window still differ by the motion alone. ``input_normalization`` (both methods):
+    the policy's ``--policy.input_normalization`` (``none`` | ``paper``), which the exported encoder
+    records and the policy must match.
     """
 
     grad_clip_norm = 0.1
@@ -265,8 +281,9 @@ class DynaMo(SSLMethod):
         n_heads: int = 6,
         covariance_weight: float = 0.04,
         greenscreen_p: float = 0.0,
+        input_normalization: str = "none",
     ) -> None:
-        super().__init__(modality)
+        super().__init__(modality, input_normalization)
         if window < 2:
             raise ValueError(f"window: DynaMo predicts the next frame, so it needs >= 2 frames, got {window}")
         if dim % n_heads:
@@ -295,7 +312,7 @@ class DynaMo(SSLMethod):
             raise ValueError("DynaMo needs a batch of at least 2 windows (the encoder uses batch norm)")
         if self._greenscreen is not None:  # one decision and one background per window
             frames = self._greenscreen(frames)
-        embedding = self.encoder(frames.flatten(0, 1)).view(b, t, -1)
+        embedding = self.embed(frames.flatten(0, 1)).view(b, t, -1)
         latent_action = self.inverse_dynamics(embedding)  # step t sees frames <= t
         prediction = self.forward_dynamics(torch.cat([embedding[:, :-1], latent_action[:, 1:]], dim=-1))
         dynamics = 1.0 - F.cosine_similarity(prediction, embedding[:, 1:].detach(), dim=-1).mean()

@@ -250,6 +250,7 @@ def pretrain(
         "in_channels": str(method.in_channels),
         "steps": str(settings.steps),
         "recipe": str(settings.recipe),
+        "input_normalization": method.input_normalization,
         "input_space": "rgb float [0, 1]; normals float [-1, 1], OpenCV camera frame, invalid 0",
     }
     state = method.encoder_state_dict()

@@ -123,6 +123,18 @@ def pretrain_argv(
     options = method_options(p, method)
     if cell.aug and modality != "normal":
         options["greenscreen_p"] = settings.greenscreen_p
+    # the policy's input normalisation (--train.policy_options='{input_normalization: paper}') is the
+    # pretraining's too: an encoder must see its inputs as the policy will. Added only when set, so the
+    # flags (and the cache) of studies without it are unchanged.
+    norm = (getattr(settings, "policy_options", None) or {}).get("input_normalization", "none")
+    if norm != "none":
+        if options.get("input_normalization", norm) != norm:
+            raise ValueError(
+                f"train.pretrain_options: input_normalization={options['input_normalization']!r} for {method}, "
+                f"but train.policy_options has input_normalization={norm!r}; the encoders must be pretrained "
+                "with the policy's: drop the one in pretrain_options"
+            )
+        options["input_normalization"] = norm
     argv = [
         f"--dataset.root={Path(dataset_root).resolve()}",
         "--dataset.repo_id=local/study",

@@ -176,3 +176,29 @@ def test_dynamo_green_screen_gives_one_background_per_window():
     assert torch.equal(x[:, :, 3:], frames[:, :, 3:])
     with pytest.raises(ValueError, match="has no RGB channels"):
         make_ssl_method("dynamo", "normal", greenscreen_p=0.5, **TINY_DYNAMO)
+
+
+@pytest.mark.parametrize("name, options", [("byol", SMALL), ("dynamo", TINY_DYNAMO)])
+def test_paper_input_normalization_is_the_policy_s_inside_the_method(name, options):
+    """The trunk sees the policy's (x - mean) / std (RGB ImageNet, normals on (n + 1) / 2), as the policy's
+    encoders give it; ``none`` feeds it the frames as they are."""
+    from lerobot_normals.policies.visuo_normal.encoders import InputNormalization
+
+    torch.manual_seed(0)
+    method = make_ssl_method(name, "early", input_normalization="paper", **options).eval()
+    assert method.input_normalization == "paper"
+    x = torch.cat(
+        [torch.rand(2, 3, 32, 32), torch.nn.functional.normalize(torch.randn(2, 3, 32, 32), dim=1)], 1
+    )
+    mean = torch.tensor([0.485, 0.456, 0.406, 0.4583, 0.5643, 0.8529]).view(6, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225, 0.1479, 0.3041, 0.07]).view(6, 1, 1)
+    by_hand = (torch.cat([x[:, :3], (x[:, 3:] + 1.0) / 2.0], 1) - mean) / std
+    with torch.no_grad():
+        # same float32 operations as InputNormalization, same trunk: bit for bit
+        assert torch.equal(method.embed(x), method.encoder(by_hand))
+        assert torch.equal(method.embed(x), method.encoder(InputNormalization("early", "paper")(x)))
+        plain = make_ssl_method(name, "early", **options).eval()
+        assert plain.input_normalization == "none"
+        plain.encoder.load_state_dict(method.encoder.state_dict())
+        assert torch.equal(plain.embed(x), method.encoder(x))
+    assert "input_norm.mean" not in method.state_dict()  # no state: resumable checkpoints keep their keys

@@ -248,7 +248,10 @@ def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
     from lerobot_normals.policies.visuo_normal.encoders import VisuoNormalEncoder
 
     out = tmp_path / "dynamo"
-    options = "--method_options={window: 3, dim: 24, n_layers: 1, n_heads: 2, latent_action_dim: 8}"
+    options = (
+        "--method_options={window: 3, dim: 24, n_layers: 1, n_heads: 2, latent_action_dim: 8, "
+        "input_normalization: paper}"
+    )
     assert (
         cli.main(
             [
@@ -268,8 +271,14 @@ def test_dynamo_cli_on_episode_windows(tmp_path, data_root):
     assert meta["method"] == "dynamo" and meta["modality"] == "rgb" and meta["recipe"] == "2"
     recorded = json.loads((out / "pretrain_config.json").read_text())
     assert recorded["method_options"]["window"] == 3 and recorded["recipe"] == 2
-    cfg = VisuoNormalConfig(fusion="rgb", encoder_init="path", rgb_encoder_path=str(out / ENCODER_FILE))
+    assert meta["input_normalization"] == "paper"
+    path = str(out / ENCODER_FILE)
+    cfg = VisuoNormalConfig(
+        fusion="rgb", encoder_init="path", rgb_encoder_path=path, input_normalization="paper"
+    )
     VisuoNormalEncoder(cfg)  # loads
+    with pytest.raises(ValueError, match=r"set --policy.input_normalization=paper"):  # the policy must match
+        VisuoNormalEncoder(VisuoNormalConfig(fusion="rgb", encoder_init="path", rgb_encoder_path=path))
 
 
 @pytest.fixture(scope="module")

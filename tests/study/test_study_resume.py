@@ -571,3 +571,21 @@ def test_encoders_and_cells_of_an_older_pretraining_recipe_are_refused_not_reuse
     with pytest.raises(ValueError, match=r"its encoder is dynamo recipe 1, this code pretrains recipe 2"):
         runner.run_study(cfg)
     assert not any("pretrain" in call for call in fake.calls)  # and not silently redone over either
+
+
+def test_pretraining_takes_the_policy_s_input_normalization() -> None:
+    from lerobot_normals.study.grid import Cell
+
+    cell = Cell(task="plug_in_socket", fusion="late", aug=False, seed=0)
+    pretrain = {"method": "byol", "steps": 2, "batch_size": 2, "lr": 1e-3, "method_options": {}}
+
+    def options(**kwargs) -> dict:
+        s = train.TrainSettings(steps=1, batch_size=2, pretrain=pretrain, **kwargs)
+        argv = study_pretrain.pretrain_argv(cell, "normal", "/d/dataset", "/o", s)
+        return json.loads(next(a.split("=", 1)[1] for a in argv if a.startswith("--method_options=")))
+
+    assert options() == {}  # unset: the flags of studies from before the option
+    assert options(policy_options={"input_normalization": "paper"}) == {"input_normalization": "paper"}
+    pretrain["method_options"] = {"input_normalization": "none"}
+    with pytest.raises(ValueError, match=r"the encoders must be pretrained with the policy's"):
+        options(policy_options={"input_normalization": "paper"})

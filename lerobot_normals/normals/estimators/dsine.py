@@ -21,6 +21,7 @@ import math
 import torch
 import torch.nn.functional as F
 
+from lerobot_normals.constants import IMAGENET_RGB_MEAN, IMAGENET_RGB_STD
 from lerobot_normals.normals.conventions import to_canonical
 from lerobot_normals.normals.estimators._loading import cuda_to_device, download_error, offline_errors
 from lerobot_normals.normals.estimators.base import (
@@ -37,8 +38,9 @@ logger = logging.getLogger(__name__)
 
 DSINE_HUB_REPO = "hugoycj/DSINE-hub"
 DSINE_WEIGHTS_URL = "https://huggingface.co/camenduru/DSINE/resolve/main/dsine.pt"
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
+# DSINE's RGB input statistics: ImageNet's, declared once in lerobot_normals.constants
+IMAGENET_MEAN = IMAGENET_RGB_MEAN
+IMAGENET_STD = IMAGENET_RGB_STD
 
 
 def pad_to_multiple(height: int, width: int, multiple: int = 32) -> tuple[int, int, int, int]:

@@ -21,6 +21,7 @@ from typing import Any
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_normals.constants import INPUT_NORMALIZATIONS
 from lerobot_normals.normals.estimators import (
     ESTIMATOR_REGISTRY,
     NormalEstimationSettings,
@@ -94,6 +95,12 @@ class VisuoNormalConfig(PreTrainedConfig):
             them in the torch hub cache when offline) or ``path`` (``rgb_encoder_path`` /
             ``normal_encoder_path``; for ``early`` the fused encoder is read from ``rgb_encoder_path``).
         freeze_encoder: keep encoders frozen and in eval mode (BatchNorm statistics frozen too).
+        input_normalization: ``none`` (default: RGB in [0, 1], normals in [-1, 1] reach the trunks as they
+            are, as every checkpoint before the option) or ``paper`` (the paper's code: RGB with ImageNet's
+            statistics, normals' (n + 1) / 2 encoding with mean (.4583, .5643, .8529), std (.1479, .3041,
+            .07)), applied inside the encoders (:class:`.encoders.InputNormalization`), as SSL pretraining
+            applies it; an exported pretrained encoder must have been made with the same (checked).
+            ``paper`` normalises RGB itself, so it needs ``normalization_mapping['VISUAL']=IDENTITY``.
         channels_last: run frozen encoders in channels-last memory format (faster on a CPU); trained
             encoders stay contiguous, since LeRobot saves their optimizer state with safetensors.
         normal_estimator: registered estimator run live when a frame arrives without normals: ``"depth"``
@@ -121,7 +128,8 @@ class VisuoNormalConfig(PreTrainedConfig):
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
-            # Images reach the encoders as float [0, 1]; normals are never normalised (see processor).
+            # Images reach the encoders as float [0, 1]; the processor never normalises normals (see
+            # processor); input_normalization="paper" normalises both inside the encoders.
             "VISUAL": NormalizationMode.IDENTITY,
             "STATE": NormalizationMode.MEAN_STD,
             "ACTION": NormalizationMode.MEAN_STD,
@@ -135,6 +143,8 @@ class VisuoNormalConfig(PreTrainedConfig):
     rgb_encoder_path: str | None = None
     normal_encoder_path: str | None = None
     freeze_encoder: bool = True
+    # "none" | "paper": the encoders' own input normalisation (saved with the config; see the docstring)
+    input_normalization: str = "none"
     late_fusion_hidden_dim: int = 512
     use_state: bool = True
     channels_last: bool = True
@@ -252,6 +262,16 @@ class VisuoNormalConfig(PreTrainedConfig):
         if visual not in (NormalizationMode.IDENTITY, NormalizationMode.MEAN_STD):
             raise ValueError(
                 f"normalization_mapping['VISUAL'] must be IDENTITY or MEAN_STD (RGB only), got {visual}"
+            )
+        if self.input_normalization not in INPUT_NORMALIZATIONS:
+            raise ValueError(
+                f"input_normalization: expected one of {INPUT_NORMALIZATIONS}, got {self.input_normalization!r}"
+            )
+        if self.input_normalization == "paper" and visual is NormalizationMode.MEAN_STD:
+            raise ValueError(
+                "input_normalization='paper' normalises RGB inside the encoders (ImageNet statistics), and "
+                "normalization_mapping['VISUAL']=MEAN_STD would normalise it a second time; set VISUAL to "
+                "IDENTITY (the default) or --policy.input_normalization=none"
             )
 
     def _estimation_settings(self) -> NormalEstimationSettings:

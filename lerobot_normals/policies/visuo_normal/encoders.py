@@ -8,6 +8,15 @@ Weights: random (the paper's real-world setting), torchvision's ImageNet ones, o
 torchvision ResNet-18 keys (``lerobot-normals pretrain`` exports one). Used by the policy and by
 ``ssl/`` (which builds its encoders exactly as the policy does), so it imports no policy code.
 ``random_shift`` is the DrQ/BAKU spatial augmentation applied to RGB and normals alike.
+
+Input normalisation (``input_normalization``, :class:`InputNormalization`) happens here, inside the
+encoders, so the policy and the SSL methods (which pretrain the same trunks) normalise alike, and a saved
+policy carries it in its config: ``none`` (default) feeds the trunks RGB in [0, 1] and normals in
+[-1, 1] as they come, as every checkpoint and result before the option did; ``paper`` is what the
+paper's code does (``resnet_more_channel.py``, its BYOL config): RGB ``(x - mean) / std`` with ImageNet's
+statistics, normals ``((n + 1) / 2 - mean) / std`` with its DSINE normals' statistics of that
+encoding (``lerobot_normals.constants``). Invalid normals (0) become 0.5 in the encoding, as a DSINE map
+has none to tell. The statistics are non-persistent buffers: state dicts keep torchvision's keys.
 """
 
 from __future__ import annotations
@@ -19,9 +28,60 @@ import torch.nn.functional as F  # noqa: N812
 import torchvision
 from torch import Tensor, nn
 
+from lerobot_normals.constants import (
+    IMAGENET_RGB_MEAN,
+    IMAGENET_RGB_STD,
+    INPUT_NORMALIZATIONS,
+    PAPER_NORMAL_MEAN,
+    PAPER_NORMAL_STD,
+)
 from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
 
-__all__ = ["FEATURE_DIM", "RESNET18_IMAGENET_URL", "VisuoNormalEncoder", "build_resnet18", "random_shift"]
+__all__ = [
+    "FEATURE_DIM",
+    "RESNET18_IMAGENET_URL",
+    "InputNormalization",
+    "VisuoNormalEncoder",
+    "build_resnet18",
+    "random_shift",
+]
+
+#: trunk input -> (RGB channels, normal channels), RGB first (the SSL modalities)
+_TRUNK_CHANNELS = {"rgb": (3, 0), "normal": (0, 3), "early": (3, 3)}
+
+
+class InputNormalization(nn.Module):
+    """An encoder's input normalisation (``none`` | ``paper``) for a trunk that reads ``modality``.
+
+    ``modality``: ``rgb`` (3 RGB channels), ``normal`` (3 normal channels) or ``early`` (RGB then normals,
+    6 channels). ``none`` returns its input itself; ``paper`` maps RGB channels x to ``(x - mean) / std``
+    (ImageNet) and normal channels n to ``((n + 1) / 2 - mean) / std`` (the paper's statistics).
+    """
+
+    def __init__(self, modality: str, mode: str = "none") -> None:
+        super().__init__()
+        if mode not in INPUT_NORMALIZATIONS:
+            raise ValueError(f"input_normalization: expected one of {INPUT_NORMALIZATIONS}, got {mode!r}")
+        if modality not in _TRUNK_CHANNELS:
+            raise ValueError(f"modality: expected one of {list(_TRUNK_CHANNELS)}, got {modality!r}")
+        self.mode = mode
+        self.n_rgb, self.n_normal = _TRUNK_CHANNELS[modality]
+        mean = list(IMAGENET_RGB_MEAN) * bool(self.n_rgb) + list(PAPER_NORMAL_MEAN) * bool(self.n_normal)
+        std = list(IMAGENET_RGB_STD) * bool(self.n_rgb) + list(PAPER_NORMAL_STD) * bool(self.n_normal)
+        self.register_buffer("mean", torch.tensor(mean).view(-1, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std).view(-1, 1, 1), persistent=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.mode == "none":
+            return x
+        if self.n_normal:  # normals in [-1, 1] -> the paper's (n + 1) / 2 encoding
+            normals = (x[:, self.n_rgb :] + 1.0) / 2.0
+            x = torch.cat([x[:, : self.n_rgb], normals], dim=1) if self.n_rgb else normals
+        return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
+
+    def extra_repr(self) -> str:
+        return f"mode={self.mode!r}, rgb_channels={self.n_rgb}, normal_channels={self.n_normal}"
+
 
 FEATURE_DIM = 512  # ResNet-18 after global average pooling
 RESNET18_IMAGENET_URL = "https://download.pytorch.org/models/resnet18-f37072fd.pth"
@@ -89,6 +149,27 @@ def _load_checkpoint_state_dict(path: str | Path) -> dict[str, Tensor]:
             key = key.split(".", 1)[1]
         out[key] = value
     return out
+
+
+def _check_pretrained_normalization(path: str | Path | None, mode: str) -> None:
+    """An encoder ``lerobot-normals pretrain`` exported saw its inputs normalised one way; the policy must
+    normalise the same way. Exports record it (``input_normalization``; older ones, which did not, saw
+    ``none``); other checkpoints record nothing and are not checked."""
+    if path is None or Path(path).suffix != ".safetensors" or not Path(path).is_file():
+        return
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = dict(f.metadata() or {})
+    if "method" not in meta:  # not an export of lerobot-normals pretrain
+        return
+    made = meta.get("input_normalization", "none")
+    if made != mode:
+        raise ValueError(
+            f"{path} was pretrained ({meta['method']}) with input_normalization={made!r} but the policy has "
+            f"input_normalization={mode!r}: set --policy.input_normalization={made}, so the encoder sees its "
+            "inputs as it learned them, or pretrain it again with the policy's"
+        )
 
 
 def build_resnet18(
@@ -171,6 +252,7 @@ class VisuoNormalEncoder(nn.Module):
                 return None
             if config.encoder_init == "imagenet":
                 return _imagenet_state_dict()
+            _check_pretrained_normalization(path, config.input_normalization)
             return _load_checkpoint_state_dict(path)
 
         self.rgb_encoder = self.normal_encoder = self.fused_encoder = None
@@ -186,6 +268,14 @@ class VisuoNormalEncoder(nn.Module):
             self.fused_encoder = build_resnet18(
                 6, weights(config.rgb_encoder_path, "early"), source=str(config.rgb_encoder_path)
             )
+        # one input normalisation per trunk (no state: checkpoints keep their keys)
+        self.input_norms = nn.ModuleDict(
+            {
+                name: InputNormalization(modality, config.input_normalization)
+                for name, modality in (("rgb", "rgb"), ("normal", "normal"), ("fused", "early"))
+                if getattr(self, f"{name}_encoder") is not None
+            }
+        )
         if self.fusion == "late":
             self.fusion_mlp = nn.Sequential(
                 nn.Linear(2 * FEATURE_DIM, config.late_fusion_hidden_dim),
@@ -228,7 +318,9 @@ class VisuoNormalEncoder(nn.Module):
             return (self.raw_dim,)
         return (sum(self._map_channels), *self._map_hw)
 
-    def _run(self, net: nn.Module, x: Tensor) -> Tensor:
+    def _run(self, name: str, x: Tensor) -> Tensor:
+        net = getattr(self, f"{name}_encoder")
+        x = self.input_norms[name](x)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         if self.pooling == "avg":
@@ -245,13 +337,13 @@ class VisuoNormalEncoder(nn.Module):
         if not self.has_images:
             raise RuntimeError("fusion='none' has no image encoder")
         if self.fusion == "rgb":
-            return self._run(self.rgb_encoder, rgb)
+            return self._run("rgb", rgb)
         if self.fusion == "normal":
-            return self._run(self.normal_encoder, normals)
+            return self._run("normal", normals)
         if self.fusion == "early":
-            return self._run(self.fused_encoder, torch.cat([rgb, normals], dim=1))
+            return self._run("fused", torch.cat([rgb, normals], dim=1))
         dim = -1 if self.pooling == "avg" else 1  # vectors side by side, or maps channel-stacked
-        return torch.cat([self._run(self.rgb_encoder, rgb), self._run(self.normal_encoder, normals)], dim=dim)
+        return torch.cat([self._run("rgb", rgb), self._run("normal", normals)], dim=dim)
 
     def fuse(self, raw: Tensor) -> Tensor:
         """(..., *raw_shape) frozen features -> (..., FEATURE_DIM): the trainable part of the encoder."""

@@ -134,11 +134,13 @@ class VisuoNormalPolicy(PreTrainedPolicy):
 
         if (
             config.encoder_init == "imagenet"
+            and config.input_normalization == "none"
             and config.normalization_mapping.get("VISUAL") is NormalizationMode.IDENTITY
         ):
             logger.warning(
-                "visuo_normal: ImageNet encoders expect ImageNet-normalised RGB; set normalization_mapping "
-                "VISUAL=MEAN_STD and keep --dataset.use_imagenet_stats=true (normals are never normalised)"
+                "visuo_normal: ImageNet encoders expect ImageNet-normalised RGB; set "
+                "--policy.input_normalization=paper (ImageNet statistics inside the encoder), or "
+                "normalization_mapping VISUAL=MEAN_STD with --dataset.use_imagenet_stats=true"
             )
         # feature maps (spatial pooling) are 8-32x larger than pooled vectors: kept in float16
         store = torch.float32 if config.pooling == "avg" else torch.float16
