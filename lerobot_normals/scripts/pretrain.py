@@ -6,8 +6,8 @@
     lerobot-train --policy.type=visuo_normal --policy.fusion=normal --policy.encoder_init=path \
         --policy.normal_encoder_path=outputs/byol_normal/encoder.safetensors ...
 
-``--method``: ``byol`` (two augmented views of a frame: spatial only for normals, spatial and colour
-for RGB) or ``dynamo`` (windows of consecutive frames, no augmentation; the paper's RGB method).
+``--method``: ``byol`` (two augmented views of a frame: spatial only for normals, with the paper's
+blur, spatial and colour for RGB) or ``dynamo`` (windows of consecutive frames, no augmentation; the paper's RGB method).
 ``--modality``: ``normal``, ``rgb`` or ``early`` (RGB + normals stacked, the early-fusion encoder). Normals are
 read from the dataset's ``observation.normal`` feature, or computed with ``--normal_estimator`` when
 it has none. See :mod:`lerobot_normals.ssl.pretrain` for what is written and how a killed run resumes.

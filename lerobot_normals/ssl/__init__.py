@@ -1,6 +1,7 @@
 """Self-supervised pretraining of the ``visuo_normal`` encoders (``lerobot-normals pretrain``).
 
-* :mod:`.views`: random views; spatial only for normals (a flip negates n_x), colour too for RGB;
+* :mod:`.views`: random views; spatial only for normals (a flip negates n_x) plus the paper's blur, colour
+  too for RGB;
 * :mod:`.methods`: the methods behind a registry (``byol``, ``dynamo``), each around one ResNet-18;
 * :mod:`.frames`: a dataset camera's frames held in memory (normals stored or estimated), sampled
   singly or in windows of consecutive frames;
@@ -18,7 +19,7 @@ from lerobot_normals.ssl.methods import (
     target_ema,
 )
 from lerobot_normals.ssl.pretrain import ENCODER_FILE, PretrainSettings, pretrain, read_encoder_metadata
-from lerobot_normals.ssl.views import MODALITIES, ViewAugmentation, flip_horizontal
+from lerobot_normals.ssl.views import MODALITIES, NormalBlur, ViewAugmentation, flip_horizontal
 
 __all__ = [
     "BYOL",
@@ -26,6 +27,7 @@ __all__ = [
     "ENCODER_FILE",
     "FrameSet",
     "MODALITIES",
+    "NormalBlur",
     "PretrainSettings",
     "SSLMethod",
     "SSL_METHODS",

@@ -1,5 +1,6 @@
 """Pretraining views: the flip is a real mirror of the geometry, crops keep RGB and normals aligned,
-normals get spatial changes only and stay unit vectors, invalid pixels stay invalid."""
+normals get spatial changes only (and the paper's blur, torchvision's per channel, renormalised) and
+stay unit vectors, invalid pixels stay invalid."""
 
 from __future__ import annotations
 
