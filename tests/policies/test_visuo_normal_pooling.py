@@ -38,10 +38,19 @@ def _batch(n: int = 6, seed: int = 1) -> dict[str, torch.Tensor]:
     }
 
 
-@pytest.mark.parametrize(("fusion", "layer", "shape"), [("late", 4, (1024, 2, 2)), ("rgb", 3, (256, 4, 4))])
+@pytest.mark.parametrize(
+    ("fusion", "layer", "shape"),
+    [
+        ("late", 4, (1024, 2, 2)),
+        ("rgb", 3, (256, 4, 4)),
+        ("normal", 2, (128, 8, 8)),
+        ("early", 1, (64, 16, 16)),
+    ],
+)
 def test_feature_maps_are_cached_in_float16_and_predictions_use_exactly_them(fusion, layer, shape) -> None:
     policy = _policy(fusion=fusion, pooling="spatial_softmax", spatial_layer=layer)
-    # stage 3 is stride 16, stage 4 stride 32: 64 px -> 4 x 4 and 2 x 2 maps (channels of both trunks for late)
+    # stage k is stride 2^(k+1) (conv1 and the max pool halve twice, stages 2-4 once each): 64 px -> 16, 8, 4
+    # and 2 px square maps of 64, 128, 256 and 512 channels (channels of both trunks for late)
     assert policy.encoder.raw_shape == shape
     policy.train()
     batch = _batch()
@@ -109,7 +118,7 @@ def test_average_pooling_is_unchanged() -> None:
 def test_bad_pooling_settings_are_refused() -> None:
     with pytest.raises(ValueError, match=r"pooling: expected one of \('avg', 'spatial_softmax'\), got 'max'"):
         VisuoNormalConfig(pooling="max")
-    with pytest.raises(ValueError, match="spatial_layer: expected 3 or 4"):
-        VisuoNormalConfig(pooling="spatial_softmax", spatial_layer=2)
+    with pytest.raises(ValueError, match="spatial_layer: expected 1, 2, 3 or 4.*got 5"):
+        VisuoNormalConfig(pooling="spatial_softmax", spatial_layer=5)
     with pytest.raises(ValueError, match="spatial_keypoints: expected >= 1"):
         VisuoNormalConfig(pooling="spatial_softmax", spatial_keypoints=0)

@@ -114,7 +114,8 @@ class VisuoNormalConfig(PreTrainedConfig):
             global average pooling, which tells the head little about *where* things are. ``spatial_softmax``
             (robomimic, Diffusion Policy): a learnable 1x1 conv to ``spatial_keypoints`` maps, their
             soft-argmax image coordinates (LeRobot's ``SpatialSoftmax``), then Linear + ReLU to 512, on the
-            output of ResNet stage ``spatial_layer`` (3: stride 16, 4: stride 32). The pooling is trained
+            output of ResNet stage ``spatial_layer`` (1: stride 4, 2: stride 8, 3: stride 16, 4: stride 32;
+            a 16x16, 8x8, 4x4 or 2x2 map of a 64 px image). The pooling is trained
             while the trunk stays frozen, so the feature cache stores the frozen feature *maps* (float16).
         feature_cache: cache frozen-encoder features by dataset frame ``index`` during training.
         random_shift_pad: DrQ/BAKU-style random shift (pixels of replicate padding) applied identically to
@@ -221,9 +222,9 @@ class VisuoNormalConfig(PreTrainedConfig):
             )
         if self.pooling not in POOLINGS:
             raise ValueError(f"pooling: expected one of {POOLINGS}, got {self.pooling!r}")
-        if self.spatial_layer not in (3, 4):
+        if self.spatial_layer not in (1, 2, 3, 4):
             raise ValueError(
-                f"spatial_layer: expected 3 or 4 (the ResNet-18 stage whose feature map is pooled), "
+                f"spatial_layer: expected 1, 2, 3 or 4 (the ResNet-18 stage whose feature map is pooled), "
                 f"got {self.spatial_layer!r}"
             )
         if self.spatial_keypoints < 1:
