@@ -2,7 +2,7 @@
 
 Preset-able fields default to None and take the preset's value unless given on the command line, so
 ``--preset=quick --train.steps=100`` means "the quick preset, but 100 steps". A preset's ``study``
-section sets top-level fields (``placement``, ``clearance_mm``) the same way.
+section sets top-level fields (``scene``, ``placement``, ``clearance_mm``) the same way.
 """
 
 from __future__ import annotations
@@ -49,13 +49,15 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
         "eval": {"n_episodes": 50, "conditions": ["train", "heldout", "geometry_shift"], "batch_size": 10},
     },
-    # The vision regime (issue 18): the fixture's pose drawn anew in every demo and episode over +-30 mm
+    # The vision regime (issue 18): one fixed training scene, as the paper's lab (held-out backgrounds are
+    # then new to every row; frozen rgb reached 12% there against 0-4% in a randomised scene, pilots in
+    # results/README.md), the fixture's pose drawn anew in every demo and episode over +-30 mm
     # (yaw, tilt too) with the start pose around its nominal pose, so only the wrist image can locate it,
     # a 3 mm opening the image can resolve, the geometry shift beyond the training range, and the blind
     # (state-only) baseline beside the paper's fusions. PROVISIONAL: its sizes are being chosen from the
     # pilots in results/README.md; see README "Results" for what has run.
     "vision": {
-        "study": {"placement": "wide", "clearance_mm": 3.0},
+        "study": {"scene": "fixed", "placement": "wide", "clearance_mm": 3.0},
         "grid": {
             "tasks": ["plug_in_socket", "usb_insertion"],
             "fusions": ["rgb", "early", "late", "normal", "none"],
@@ -153,7 +155,7 @@ class StudyConfig:
     estimator_options: dict[str, Any] = field(default_factory=dict)
     # the training scene: "randomized" (textures, colours and lights drawn anew each episode) or
     # "fixed" (one draw in every episode, as the paper's lab); held-out backgrounds are the same for both
-    scene: str = "randomized"
+    scene: str | None = None  # None: the preset's, else "randomized"
     # the fixture's pose (grid.PLACEMENTS): "nominal" (the same in every demo and condition but
     # geometry_shift, so the robot state alone can tell where it is), "varied" (drawn from the geometry-
     # shift range in every demo and condition, the start box following it), "varied_beyond" (the same
@@ -217,6 +219,8 @@ class StudyConfig:
         # fields a preset may set but none did: their defaults
         if self.placement is None:
             self.placement = "nominal"
+        if self.scene is None:
+            self.scene = "randomized"
         if self.train.freeze_encoder is None:
             self.train.freeze_encoder = True
         if self.train.policy_options is None:

@@ -218,14 +218,14 @@ def test_clearance_keys_its_data_and_is_checked_against_every_task() -> None:
 
 def test_the_vision_preset_sets_its_placement_and_opening_and_flags_still_win() -> None:
     cfg = StudyConfig(preset="vision")
-    assert cfg.placement == "wide" and cfg.clearance_mm == 3.0
+    assert cfg.scene == "fixed" and cfg.placement == "wide" and cfg.clearance_mm == 3.0
     assert "none" in cfg.grid.fusions and set(cfg.eval.conditions) == set(CONDITIONS)
     assert cfg.train.freeze_encoder is True and cfg.train.policy_options == {}
-    mine = StudyConfig(preset="vision", placement="varied", clearance_mm=2.0)
-    assert mine.placement == "varied" and mine.clearance_mm == 2.0
+    mine = StudyConfig(preset="vision", scene="randomized", placement="varied", clearance_mm=2.0)
+    assert mine.scene == "randomized" and mine.placement == "varied" and mine.clearance_mm == 2.0
     # the other presets keep the tasks as designed
     paper = StudyConfig(preset="paper")
-    assert paper.placement == "nominal" and paper.clearance_mm is None
+    assert paper.scene == "randomized" and paper.placement == "nominal" and paper.clearance_mm is None
     # a preset's values are copied, never shared: editing one config leaves the preset alone
     cfg.grid.fusions.append("x")
     assert "x" not in PRESETS["vision"]["grid"]["fusions"]
