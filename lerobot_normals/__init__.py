@@ -35,7 +35,7 @@ _REGISTERING_MODULES: list[str] = [
     "lerobot_normals.optim",  # --optimizer.type=fused_adamw
     "lerobot_normals.policies.visuo_normal.configuration_visuo_normal",  # --policy.type=visuo_normal
     "lerobot_normals.policies.visuo_normal.processor_visuo_normal",
-    "lerobot_normals.envs.configs",  # --env.type=xarm_insertion (+ gym registration)
+    "lerobot_normals.envs.configs",  # --env.type=xarm_insertion / franka_kitchen (+ gym registration)
     "lerobot_normals.augment.processor",  # green-screen ProcessorStep
     "lerobot_normals.robots.xarm",  # --robot.type=xarm
     "lerobot_normals.teleoperators",  # --teleop.type=vr / xarm_keyboard / xarm_expert

@@ -40,25 +40,42 @@ class RenderedFrame:
 
 
 class CameraRenderer:
-    """Renders one MuJoCo camera. Depth beyond the far plane (the background) is reported as 0."""
+    """Renders one MuJoCo camera. Depth beyond the far plane (the background) is reported as 0.
+
+    ``camera`` is a model camera (name or id) or a ``mujoco.MjvCamera`` of type ``mjCAMERA_FREE``
+    (a viewpoint the model does not define, e.g. Franka Kitchen's); a free camera's vertical field of
+    view is the model's ``<visual><global fovy>``, so its intrinsics stay exact. ``skybox=False``
+    leaves the skybox out of the colour image (its pixels are background either way: depth 0).
+    """
 
     def __init__(
         self,
         model: mujoco.MjModel,
-        camera: str | int,
+        camera: str | int | mujoco.MjvCamera,
         height: int,
         width: int,
         *,
         profile: str = "fast",
+        skybox: bool = True,
     ) -> None:
         if profile not in RENDER_PROFILES:
             raise ValueError(f"unknown render profile {profile!r}; expected one of {sorted(RENDER_PROFILES)}")
-        cam_id = (
-            camera
-            if isinstance(camera, int)
-            else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-        )
-        if cam_id < 0 or cam_id >= model.ncam:
+        self._free_camera: mujoco.MjvCamera | None = None
+        if isinstance(camera, mujoco.MjvCamera):
+            if camera.type != mujoco.mjtCamera.mjCAMERA_FREE:
+                raise ValueError(
+                    f"camera: an MjvCamera must be of type mjCAMERA_FREE, got {camera.type!r}; "
+                    "pass a model camera by name or id instead"
+                )
+            self._free_camera = camera
+            cam_id = -1
+        else:
+            cam_id = (
+                camera
+                if isinstance(camera, int)
+                else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            )
+        if self._free_camera is None and (cam_id < 0 or cam_id >= model.ncam):
             names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
             raise ValueError(f"camera {camera!r} not found in the model; cameras are {names}")
         if height > model.vis.global_.offheight or width > model.vis.global_.offwidth:
@@ -77,12 +94,16 @@ class CameraRenderer:
         flags = self._renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.profile.shadows)
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.profile.reflections)
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = int(skybox)
         extent = model.stat.extent
         self._far = float(model.vis.map.zfar * extent)
 
     @property
     def intrinsics(self) -> np.ndarray:
-        fovy = float(self.model.cam_fovy[self.camera_id])
+        if self._free_camera is not None:
+            fovy = float(self.model.vis.global_.fovy)
+        else:
+            fovy = float(self.model.cam_fovy[self.camera_id])
         return intrinsics_from_fovy(self.height, self.width, fovy, dtype=torch.float64).numpy()
 
     def render(
@@ -99,7 +120,7 @@ class CameraRenderer:
         back to two passes if this MuJoCo's Renderer lacks the attributes it needs.
         """
         r = self._renderer
-        r.update_scene(data, camera=self.camera_id)
+        r.update_scene(data, camera=self.camera_id if self._free_camera is None else self._free_camera)
         if one_pass is None:
             one_pass = self.profile.multisamples == 0 and not self.profile.reflections
         both = self._render_rgb_depth() if one_pass else None
