@@ -1,6 +1,6 @@
 """The distribution is discovered by LeRobot's plugin scan, and that scan is what registers our names.
 
-Contract: a LeRobot CLI process knows ``--policy.type=visuo_normal``, ``--env.type=xarm_insertion``,
+Contract: a LeRobot CLI process knows ``--policy.type=visuo_normal``, ``--env.type=xarm_insertion|franka_kitchen``,
 ``--robot.type=xarm``, ``--teleop.type=vr|xarm_keyboard|xarm_expert`` and the processor steps
 ``normal_estimation``, ``normal_decode`` and ``greenscreen_augment`` only because
 ``register_third_party_plugins()`` imported ``lerobot_policy_normals``. Why a fresh subprocess: this
@@ -22,7 +22,7 @@ import lerobot_normals
 # registry -> the names our plugin must add to it (what a user types after --<registry>.type=).
 EXPECTED = {
     "policy": ["visuo_normal"],
-    "env": ["xarm_insertion"],
+    "env": ["xarm_insertion", "franka_kitchen"],
     "robot": ["xarm"],
     "teleop": ["vr", "xarm_keyboard", "xarm_expert"],
     "processor_step": ["normal_estimation", "normal_decode", "greenscreen_augment"],

@@ -1,0 +1,237 @@
+"""Franka Kitchen env: observations, the completion score, the step limit, normals, LeRobot's make_env.
+
+Contract (lerobot_normals/envs/franka_kitchen/gym_env.py): 9-d state and action; RGB, metric depth
+(0 on background) and stored-form normals at any image size; reward = tasks completed that step, each
+counted once; ``is_success`` from 4 completions; truncation at 280 steps. Task completion is set by
+writing the element's goal into the sim state, as gymnasium-robotics' threshold reads it. Images are
+small (32-64 px) except the one check that 128 and 224 build, to keep the module fast.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+import lerobot_normals.envs.configs  # noqa: F401  (registers franka_kitchen and its gym id)
+from lerobot_normals.envs.configs import FrankaKitchenEnvConfig
+from lerobot_normals.envs.franka_kitchen import TASK_NAMES
+from lerobot_normals.envs.franka_kitchen.camera import free_camera_to_world_opencv
+from lerobot_normals.envs.franka_kitchen.gym_env import GYM_ID, FrankaKitchenEnv
+from lerobot_normals.normals import decode_normals, depth_to_normals, intrinsics_from_fovy
+
+ZERO = np.zeros(9, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = FrankaKitchenEnv(image_size=32)
+    yield e
+    e.close()
+
+
+def _complete(env: FrankaKitchenEnv, *tasks: str) -> None:
+    """Put each task's element at its goal (gymnasium-robotics' own indices and goals)."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+    for task in tasks:
+        env.data.qpos[OBS_ELEMENT_INDICES[task]] = OBS_ELEMENT_GOALS[task]
+    mujoco.mj_forward(env.model, env.data)
+
+
+def test_the_threshold_is_gymnasium_robotics_own() -> None:
+    from gymnasium_robotics.envs.franka_kitchen import kitchen_env
+
+    assert kitchen_env.BONUS_THRESH == 0.3  # what the module docstring and the note state
+    assert set(kitchen_env.OBS_ELEMENT_GOALS) == set(TASK_NAMES)
+
+
+@pytest.mark.parametrize("size", [128, 224])
+def test_reset_shapes_and_dtypes_at_the_sizes_used(size: int) -> None:
+    e = FrankaKitchenEnv(image_size=size, normals=False)
+    try:
+        obs, info = e.reset(seed=0)
+        assert obs["pixels"]["front"].shape == (size, size, 3) and obs["pixels"]["front"].dtype == np.uint8
+        assert obs["front_depth"].shape == (size, size, 1) and obs["front_depth"].dtype == np.float32
+        assert info == {"is_success": False, "n_completed": 0}
+    finally:
+        e.close()
+
+
+def test_reset_and_step_observations(env: FrankaKitchenEnv) -> None:
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    assert obs["agent_pos"].shape == (9,) and obs["agent_pos"].dtype == np.float32
+    # the state is the robot's qpos (up to the env's observation noise, 0.01 x its amplitude)
+    np.testing.assert_allclose(obs["agent_pos"], env.data.qpos[:9], atol=0.02)
+    depth = obs["front_depth"][..., 0]
+    assert depth.max() < 20.0  # the far plane (333 m) never leaks through: background is 0
+    assert 0.9 < (depth > 0).mean() < 1.0  # most of the view is kitchen, a little is background
+    assert np.array_equal(obs["normal"].any(-1), obs["normal"].any(-1) & (depth > 0))  # normals need depth
+    assert (
+        env.action_space.shape == (9,)
+        and env.action_space.low.min() == -1
+        and env.action_space.high.max() == 1
+    )
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    assert (reward, terminated, truncated, info) == (
+        0.0,
+        False,
+        False,
+        {"is_success": False, "n_completed": 0},
+    )
+    with pytest.raises(ValueError, match="action: expected 9"):
+        env.step(np.zeros(7))
+
+
+def test_reward_counts_each_completion_once(env: FrankaKitchenEnv) -> None:
+    env.reset(seed=0)
+    _complete(env, "microwave")
+    _, reward, terminated, _, info = env.step(ZERO)
+    assert reward == 1.0 and info["n_completed"] == 1 and env.completed == ["microwave"]
+    _, reward, _, _, info = env.step(ZERO)  # still open, but already counted
+    assert reward == 0.0 and info["n_completed"] == 1 and not terminated
+    _complete(env, "slide cabinet", "light switch")
+    _, reward, _, _, info = env.step(ZERO)
+    assert reward == 2.0 and info["n_completed"] == 3 and not info["is_success"]
+    # a reset starts the count again
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(ZERO)
+    assert reward == 0.0 and info["n_completed"] == 0
+
+
+def test_success_at_four_and_termination_at_seven(env: FrankaKitchenEnv) -> None:
+    env.reset(seed=0)
+    _complete(env, "microwave", "slide cabinet", "light switch")
+    _, _, _, _, info = env.step(ZERO)
+    assert not info["is_success"]
+    _complete(env, "bottom burner")
+    _, reward, terminated, _, info = env.step(ZERO)
+    assert reward == 1.0 and info["is_success"] and info["n_completed"] == 4 and not terminated
+    _complete(env, "top burner", "hinge cabinet", "kettle")
+    _, reward, terminated, _, info = env.step(ZERO)
+    assert reward == 3.0 and info["n_completed"] == 7 and terminated
+
+
+def test_truncates_at_280_steps() -> None:
+    e = gym.make(GYM_ID, image_size=16, depth=False, normals=False)
+    try:
+        assert e.spec.max_episode_steps == 280
+        e.reset(seed=0)
+        cached = e.unwrapped.renderer.render(e.unwrapped.data)
+        e.unwrapped.renderer.render = lambda *a, **k: cached  # the limit is about steps, not pixels
+        for k in range(1, 281):
+            _, _, terminated, truncated, _ = e.step(ZERO)
+            assert not terminated and truncated == (k == 280), k
+    finally:
+        e.close()
+
+
+def test_floor_normals_match_the_analytic_plane() -> None:
+    """Normals from the env's depth on the floor (the plane z = 0, world normal +z) against that plane.
+
+    Tolerance, derived: on a plane the inverse-depth differences are exact, so the only error is the
+    depth's own. One ulp (2^-24, relative) of depth on both pixels of a difference turns the normal by
+    at most sqrt(2) f (2 x 2^-24) rad, with f = 0.5 H / tan(fovy / 2) the focal length in pixels:
+    0.0014 degrees at 64 px. The measured worst floor pixel is 0.020 degrees (about 14 ulps: the
+    rasterizer's interpolation of the reverse-Z buffer); 0.1 degrees allows 70 ulps, a relative depth
+    error of 4e-6, and is still far below what wrong intrinsics cost: the same depth through DSINE's
+    assumed 60-degree field of view instead of the camera's 45 errs by degrees (checked below).
+    """
+    e = FrankaKitchenEnv(image_size=64, depth=True, normals=True)
+    try:
+        obs, _ = e.reset(seed=0)
+        frame = e.renderer.render(e.data, segmentation=True)
+        assert np.array_equal(frame.depth, obs["front_depth"][..., 0])
+        floor = frame.segmentation == mujoco.mj_name2id(e.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        interior = floor.copy()  # both neighbours on each axis are floor too
+        interior[1:] &= floor[:-1]
+        interior[:-1] &= floor[1:]
+        interior[:, 1:] &= floor[:, :-1]
+        interior[:, :-1] &= floor[:, 1:]
+        assert interior.sum() > 50
+        rot, _ = free_camera_to_world_opencv(e.renderer._renderer.scene)
+        plane_cam = torch.from_numpy(rot.T @ np.array([0.0, 0.0, 1.0])).float()  # world +z in camera axes
+
+        def floor_error_deg(intrinsics: np.ndarray) -> np.ndarray:
+            n, valid = depth_to_normals(
+                torch.from_numpy(frame.depth)[None, None], torch.from_numpy(intrinsics)
+            )
+            assert bool(valid[0, 0][torch.from_numpy(interior)].all())
+            cos = torch.einsum("chw,c->hw", n[0], plane_cam).clamp(-1, 1)
+            return torch.rad2deg(torch.arccos(cos)).numpy()[interior]
+
+        f = 0.5 * 64 / math.tan(math.radians(float(e.model.vis.global_.fovy)) / 2)
+        ulp_deg = math.degrees(math.sqrt(2) * f * 2 * 2.0**-24)
+        assert 70 * ulp_deg < 0.11
+        err = floor_error_deg(frame.intrinsics)
+        assert float(err.max()) < 0.1, float(err.max())
+        wrong = intrinsics_from_fovy(64, 64, 60.0, dtype=torch.float64).numpy()
+        assert float(np.median(floor_error_deg(wrong))) > 1.0
+        # the env's stored-form normals decode to the same vectors (8-bit quantisation only: < 0.4 deg)
+        decoded, dvalid = decode_normals(torch.from_numpy(obs["normal"]).permute(2, 0, 1))
+        cos = torch.einsum("chw,c->hw", decoded, plane_cam).clamp(-1, 1)
+        assert bool(dvalid[0][torch.from_numpy(interior)].all())
+        assert float(torch.rad2deg(torch.arccos(cos)).numpy()[interior].max()) < 0.5
+    finally:
+        e.close()
+
+
+def test_make_env_through_lerobot() -> None:
+    from lerobot.envs.configs import EnvConfig
+    from lerobot.envs.factory import make_env, make_env_config
+    from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+
+    assert "franka_kitchen" in EnvConfig.get_known_choices()
+    cfg = make_env_config("franka_kitchen", image_size=32)
+    feats = env_to_policy_features(cfg)
+    assert feats["observation.state"].shape == (9,) and feats["action"].shape == (9,)
+    assert feats["observation.images.front"].shape == (3, 32, 32)
+    assert feats["observation.images.front_depth"].shape == (1, 32, 32)
+    assert feats["observation.normal"].shape == (3, 32, 32)
+    env = make_env(cfg, n_envs=1)["franka_kitchen"][0]
+    try:
+        obs, _ = env.reset(seed=[0])
+        assert env.call("_max_episode_steps")[0] == 280
+        pre, _ = cfg.get_env_processors()
+        out = pre(preprocess_observation(obs))
+        for key, feat in feats.items():
+            if key != "action":
+                assert tuple(out[key].shape) == (1, *feat.shape), key
+        np.testing.assert_allclose(
+            out["observation.images.front_depth"][0, 0].numpy(), obs["front_depth"][0, ..., 0]
+        )
+        assert float(out["observation.normal"].min()) >= 0.0 and float(out["observation.normal"].max()) <= 1.0
+        _, reward, _, _, info = env.step(np.zeros((1, 9), dtype=np.float32))
+        assert reward.shape == (1,) and info["is_success"].shape == (1,)
+    finally:
+        env.close()
+
+
+def test_without_depth_or_normals_the_features_follow() -> None:
+    cfg = FrankaKitchenEnvConfig(image_size=32, depth=False, normals=False)
+    assert set(cfg.features) == {"action", "agent_pos", "front"}
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("task", "microwave", "task must be 'all'"),
+        ("image_size", 8, "image_size must be in"),
+        ("image_size", 4096, "image_size must be in"),
+        ("fps", 30, "fps must be 12"),
+        ("episode_length", 0, "episode_length must be >= 1"),
+        ("render_profile", "pretty", "unknown render_profile"),
+        ("robot_noise_ratio", -1.0, "robot_noise_ratio must be >= 0"),
+        ("object_noise_ratio", float("nan"), "object_noise_ratio must be >= 0"),
+        ("render_mode", "human", "render_mode must be 'rgb_array'"),
+    ],
+)
+def test_bad_config_values_name_the_field(field: str, value, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        FrankaKitchenEnvConfig(**{field: value})
