@@ -7,7 +7,7 @@ Same run, same process, 128 px by default, DynaMo's camera, the ``fast`` profile
   baseline the research note measured), and ``CameraRenderer``'s one pass (both buffers of one draw);
 - the colour draw with the robot's visual meshes hidden (a diagnostic: where the draw's time goes);
 - env steps/s of ``FrankaKitchenEnv`` (physics + one-pass RGB + depth), then with its normals too,
-  and through LeRobot's ``make_env`` (the vector env ``lerobot-eval`` steps), with the env
+  then with the robot's meshes in 10 mm cells (``robot_mesh_cell_mm=10``), and through LeRobot's ``make_env`` (the vector env ``lerobot-eval`` steps), with the env
   preprocessor applied to each observation.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_kitchen_env.py --steps 40
@@ -97,6 +97,14 @@ def measure(steps: int, image_size: int) -> dict[str, float]:
         key = f"env_normals_{normals}"
         out[key] = _rate(lambda e=env: e.step(zero), steps, key)
         env.close()
+    env = FrankaKitchenEnv(image_size=image_size, depth=True, normals=False, robot_mesh_cell_mm=10.0)
+    env.reset(seed=0)
+    out["robot_triangles_coarse"] = float(env.robot_triangles[1])
+    out["render_one_pass_coarse"] = _rate(
+        lambda: env.renderer.render(env.data), steps, "render_one_pass_coarse"
+    )
+    out["env_coarse"] = _rate(lambda: env.step(zero), steps, "env_coarse")
+    env.close()
 
     from lerobot.envs.factory import make_env
     from lerobot.envs.utils import preprocess_observation
@@ -140,12 +148,18 @@ def main() -> None:
             f"FrankaKitchenEnv steps/s, RGB + depth{' + normals' if normals else ''}: {rate:.1f} "
             f"= {rate / base:.2f}x the two-pass step, {rate / r['render_one_pass']:.2f} of its render rate"
         )
+    print(
+        f"robot meshes in 10 mm cells ({r['robot_triangles_coarse']:.0f} triangles): one pass "
+        f"{r['render_one_pass_coarse']:.1f}/s = {r['render_one_pass_coarse'] / r['render_one_pass']:.2f}x; "
+        f"env RGB + depth {r['env_coarse']:.1f} steps/s = {r['env_coarse'] / base:.2f}x the two-pass step"
+    )
     print(f"make_env (SyncVectorEnv) + env preprocessor, RGB + depth: {r['make_env']:.1f} steps/s")
     c = _CPU
     print(
         "per CPU-second of this process (what an idle core would give): "
         f"physics {c['physics']:.1f}, two passes {c['render_two_pass']:.1f}, one pass {c['render_one_pass']:.1f}, "
         f"env RGB + depth {c['env_normals_False']:.1f}, + normals {c['env_normals_True']:.1f}, "
+        f"coarse robot: one pass {c['render_one_pass_coarse']:.1f}, env {c['env_coarse']:.1f}, "
         f"make_env {c['make_env']:.1f}"
     )
     print(f"load average at the end: {os.getloadavg()[0]:.2f}")

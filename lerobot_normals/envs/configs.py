@@ -25,6 +25,7 @@ from lerobot_normals.envs.franka_kitchen import DEFAULT_EPISODE_STEPS as KITCHEN
 from lerobot_normals.envs.franka_kitchen import STATE_NAMES as KITCHEN_STATE_NAMES
 from lerobot_normals.envs.franka_kitchen.gym_env import GYM_ID as KITCHEN_GYM_ID
 from lerobot_normals.envs.franka_kitchen.gym_env import check_image_size as check_kitchen_image_size
+from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
 from lerobot_normals.envs.franka_kitchen.gym_env import register_gym_env as register_kitchen_gym_env
 from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
 from lerobot_normals.envs.xarm_insertion.fisheye import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
@@ -216,6 +217,9 @@ class FrankaKitchenEnvConfig(EnvConfig):
     render_profile: str = "fast"
     robot_noise_ratio: float = 0.01  # gymnasium-robotics' observation noise, kept as the original ran
     object_noise_ratio: float = 0.0005
+    # render the robot from meshes clustered in cells of this size (None: the full meshes, as DynaMo's
+    # images were made); 10 halves the render's cost at 128 px (envs/franka_kitchen/meshes.py)
+    robot_mesh_cell_mm: float | None = None
     episode_length: int = KITCHEN_EPISODE_STEPS
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
@@ -250,6 +254,7 @@ class FrankaKitchenEnvConfig(EnvConfig):
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.render_mode != "rgb_array":
             raise ValueError(f"render_mode must be 'rgb_array', got {self.render_mode!r}")
+        check_robot_mesh_cell_mm(self.robot_mesh_cell_mm)
         n = int(self.image_size)
         if not self.features:
             self.features = {
@@ -282,6 +287,7 @@ class FrankaKitchenEnvConfig(EnvConfig):
             "render_mode": self.render_mode,
             "robot_noise_ratio": float(self.robot_noise_ratio),
             "object_noise_ratio": float(self.object_noise_ratio),
+            "robot_mesh_cell_mm": self.robot_mesh_cell_mm,
             "max_episode_steps": int(self.episode_length),
         }
 

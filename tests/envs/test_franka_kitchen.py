@@ -182,6 +182,35 @@ def test_floor_normals_match_the_analytic_plane() -> None:
         e.close()
 
 
+def test_coarse_robot_meshes_change_the_render_only_a_little_and_the_physics_not_at_all() -> None:
+    from lerobot_normals.envs.franka_kitchen.meshes import cluster_visual_meshes, robot_visual_geoms
+
+    full = FrankaKitchenEnv(image_size=64, normals=False)
+    coarse = FrankaKitchenEnv(image_size=64, normals=False, robot_mesh_cell_mm=10.0)
+    try:
+        before, after = coarse.robot_triangles
+        assert before > 130_000 and after < before / 5
+        a, _ = full.reset(seed=4)
+        b, _ = coarse.reset(seed=4)
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            action = rng.uniform(-1, 1, 9).astype(np.float32)
+            a, *_ = full.step(action)
+            b, *_ = coarse.step(action)
+        assert np.array_equal(full.data.qpos, coarse.data.qpos) and np.array_equal(
+            a["agent_pos"], b["agent_pos"]
+        )
+        diff = np.abs(a["pixels"]["front"].astype(int) - b["pixels"]["front"].astype(int))
+        assert diff.mean() < 2.0 and (diff.max(-1) > 10).mean() < 0.05
+        assert (np.abs(a["front_depth"] - b["front_depth"]) > 0.01).mean() < 0.02
+        kitchen_floor = [g for g in range(full.model.ngeom) if full.model.geom_contype[g]][:1]
+        with pytest.raises(ValueError, match="collide"):
+            cluster_visual_meshes(full.model, kitchen_floor + robot_visual_geoms(full.model), 0.01)
+    finally:
+        full.close()
+        coarse.close()
+
+
 def test_make_env_through_lerobot() -> None:
     from lerobot.envs.configs import EnvConfig
     from lerobot.envs.factory import make_env, make_env_config
@@ -230,6 +259,7 @@ def test_without_depth_or_normals_the_features_follow() -> None:
         ("robot_noise_ratio", -1.0, "robot_noise_ratio must be >= 0"),
         ("object_noise_ratio", float("nan"), "object_noise_ratio must be >= 0"),
         ("render_mode", "human", "render_mode must be 'rgb_array'"),
+        ("robot_mesh_cell_mm", 0.0, "robot_mesh_cell_mm must be None"),
     ],
 )
 def test_bad_config_values_name_the_field(field: str, value, match: str) -> None:

@@ -29,7 +29,9 @@ Contract (DynaMo's ``KitchenAllV0`` protocol, /work/shared/research/kitchen.md):
   (their segmentation-style pass skips lighting and textures), so two passes capped the env near
   9 steps/s and one pass lifts the step to the colour draw plus physics (benchmarks/RESULTS.md). Most
   of that draw is the robot: its 13 visual meshes hold 134k of the scene's 142k triangles (the
-  colour draw runs 80 frames/s with them hidden).
+  colour draw runs 2.2x as fast with them hidden). ``robot_mesh_cell_mm`` (off by default) coarsens
+  them for rendering only (:mod:`.meshes`): 10 mm halves the render's CPU time at 0.35/255 mean
+  change in the image.
 """
 
 from __future__ import annotations
@@ -63,6 +65,14 @@ def check_image_size(image_size: int) -> int:
     return int(image_size)
 
 
+def check_robot_mesh_cell_mm(cell_mm: float | None) -> float | None:
+    if cell_mm is not None and not (np.isfinite(cell_mm) and 0.0 < float(cell_mm) <= 100.0):
+        raise ValueError(
+            f"robot_mesh_cell_mm must be None (the full meshes) or in (0, 100] mm, got {cell_mm!r}"
+        )
+    return None if cell_mm is None else float(cell_mm)
+
+
 class FrankaKitchenEnv(gym.Env):
     """All 7 kitchen tasks, any order; reward = completions that step, success at 4 (module docstring)."""
 
@@ -77,6 +87,7 @@ class FrankaKitchenEnv(gym.Env):
         render_mode: str | None = "rgb_array",
         robot_noise_ratio: float = 0.01,
         object_noise_ratio: float = 0.0005,
+        robot_mesh_cell_mm: float | None = None,
     ) -> None:
         super().__init__()
         from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
@@ -95,6 +106,12 @@ class FrankaKitchenEnv(gym.Env):
             object_noise_ratio=float(object_noise_ratio),
         )
         self.model, self.data = self.kitchen.model, self.kitchen.data
+        self.robot_triangles: tuple[int, int] | None = None
+        if robot_mesh_cell_mm is not None:  # before the renderer: its context uploads the meshes
+            from lerobot_normals.envs.franka_kitchen.meshes import cluster_visual_meshes, robot_visual_geoms
+
+            cell = check_robot_mesh_cell_mm(robot_mesh_cell_mm) / 1000.0
+            self.robot_triangles = cluster_visual_meshes(self.model, robot_visual_geoms(self.model), cell)
         self.camera = free_camera()
         self.renderer = CameraRenderer(self.model, self.camera, n, n, profile=render_profile, skybox=False)
         self.image_size = n
