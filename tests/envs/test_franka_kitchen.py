@@ -10,6 +10,10 @@ small (32-64 px) except the one check that 128 and 224 build, to keep the module
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import mujoco
@@ -265,3 +269,38 @@ def test_without_depth_or_normals_the_features_follow() -> None:
 def test_bad_config_values_name_the_field(field: str, value, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         FrankaKitchenEnvConfig(**{field: value})
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_an_untrained_policy_in_the_kitchen(tmp_path) -> None:
+    """The README's ``lerobot-eval --env.type=franka_kitchen`` line, end to end (a short episode)."""
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+    cfg = VisuoNormalConfig(fusion="late", device="cpu", push_to_hub=False)
+    policy = make_policy(cfg, env_cfg=FrankaKitchenEnvConfig(image_size=64, episode_length=4))
+    pre, post = make_pre_post_processors(cfg)
+    for obj in (policy, pre, post):
+        obj.save_pretrained(tmp_path / "model")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+    proc = subprocess.run(
+        [
+            str(Path(sys.executable).with_name("lerobot-eval")),
+            f"--policy.path={tmp_path / 'model'}",
+            "--env.type=franka_kitchen",
+            "--env.image_size=64",
+            "--env.episode_length=4",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            "--policy.device=cpu",
+            f"--output_dir={tmp_path / 'eval'}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-6000:]
+    assert "'avg_sum_reward': 0.0" in proc.stdout + proc.stderr  # an untrained policy completes nothing
