@@ -1,0 +1,230 @@
+"""Scripted Franka Kitchen expert (a start): damped least-squares IK with gravity feed-forward, and one
+grasp-or-push primitive per task, for generating demonstrations where the human ones are unreachable.
+
+Controller (:class:`JointVelocityIK`), as the research note's feasibility study found necessary: the
+env's action a sets the position target qpos + 2 a dt (dt = 0.08 s), so a joint velocity v is a = v / 2.
+Each step solves damped least squares (lambda 0.05) on the ``end_effector`` site's 6-d Jacobian over the
+7 arm joints for a position step capped at 0.5 m/s and half the orientation error, adds a null-space
+pull (gain 0.2) toward the home posture, and adds the **gravity feed-forward** qfrc_bias / kp / dt: a
+position actuator holds q only where kp (target - q) = qfrc_bias, and without it the arm sags.
+
+Primitives (:data:`PRIMITIVES`), from the sites and joints of gymnasium-robotics' model, all with the
+gripper pointing +y as it starts (its fingers close vertically):
+
+- ``slide cabinet``: fingers closed, in front of the handle's -x side, push +x by 0.45 m;
+- ``light switch``: fingers closed, on the +x side of the switch, push -x by 0.15 m;
+- ``bottom burner`` / ``top burner``: grasp the knob, turn the hand 0.85 rad about +y, release;
+- ``microwave``: hand pitched down 0.6 rad, grasp the handle, follow the door's arc about its hinge to
+  -0.9 rad (the goal is -0.75), release.
+
+Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17, load average 5.7; a seed
+changes only the env's observation noise, the start state is fixed): each task alone 5/5 seeds
+(slide cabinet in 79 steps on average, light switch 69, bottom burner 68, top burner 68, microwave
+81), nothing else completed by the way. Chains of 4 with a return to the start pose between tasks:
+3 of 4 on every seed of the three chains tried, because the 280 steps run out before the fourth.
+Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only just within
+the threshold, and its hinge-cabinet grip slipped), and chains that fit 280 steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+__all__ = ["JointVelocityIK", "Phase", "PRIMITIVES", "KitchenExpert", "EXPERT_TASKS"]
+
+_EE_SITE = "end_effector"
+_MICROWAVE_HINGE = "microwave"  # joint name; the door's hinge axis is +z through its anchor
+
+
+def _rot(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q, np.asarray(axis, dtype=np.float64), float(angle))
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, q)
+    return mat.reshape(3, 3)
+
+
+class JointVelocityIK:
+    """End-effector pose targets -> the env's 9-d joint-velocity actions (module docstring)."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        dt: float,
+        *,
+        damping: float = 0.05,
+        max_speed: float = 0.5,
+        null_gain: float = 0.2,
+    ) -> None:
+        self.model, self.data, self.dt = model, data, float(dt)
+        self.site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, _EE_SITE)
+        if self.site < 0:
+            raise ValueError(f"model has no {_EE_SITE!r} site; is it gymnasium-robotics' kitchen model?")
+        self.kp = model.actuator_gainprm[:7, 0].copy()
+        self.damping, self.max_speed, self.null_gain = damping, max_speed, null_gain
+        self.set_home()
+
+    def set_home(self) -> None:
+        """The current arm posture and hand orientation become the null-space target and ``R0``."""
+        self.q_home = self.data.qpos[:7].copy()
+        self.R0 = self.ee_rotation()
+
+    def ee_position(self) -> np.ndarray:
+        return self.data.site_xpos[self.site].copy()
+
+    def ee_rotation(self) -> np.ndarray:
+        return self.data.site_xmat[self.site].reshape(3, 3).copy()
+
+    def action(self, position: np.ndarray, rotation: np.ndarray, gripper: float) -> np.ndarray:
+        """One step toward ``position`` (m, world) and ``rotation`` (3x3); ``gripper`` +1 opens, -1 closes."""
+        m, d = self.model, self.data
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jacp, jacr, self.site)
+        jac = np.vstack([jacp[:, :7], jacr[:, :7]])
+        dp = np.asarray(position, dtype=np.float64) - d.site_xpos[self.site]
+        cap = self.max_speed * self.dt
+        if np.linalg.norm(dp) > cap:
+            dp *= cap / np.linalg.norm(dp)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, (rotation @ self.ee_rotation().T).reshape(-1))
+        rot_err = np.zeros(3)
+        mujoco.mju_quat2Vel(rot_err, quat, 1.0)
+        jjt = jac @ jac.T + self.damping**2 * np.eye(6)
+        dq = jac.T @ np.linalg.solve(jjt, np.concatenate([dp, 0.5 * rot_err]))
+        null = np.eye(7) - jac.T @ np.linalg.solve(jjt, jac)
+        dq += null @ (self.null_gain * (self.q_home - d.qpos[:7]))
+        velocity = dq / self.dt + d.qfrc_bias[:7] / self.kp / self.dt  # gravity feed-forward
+        out = np.empty(9)
+        out[:7] = velocity / 2.0
+        out[7:] = gripper
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+
+@dataclass
+class Phase:
+    """Go to ``position`` with ``rotation`` and ``gripper`` for at most ``steps`` steps (or until within ``tol``)."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    gripper: float
+    steps: int
+    tol: float = 0.0
+
+
+def _site(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> np.ndarray:
+    return data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)].copy()
+
+
+def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
+    h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
+    r = ik.R0
+    return [
+        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.01),
+        Phase(h, r, -1.0, 25, 0.01),
+        Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01),
+        Phase(h + [0.45, -0.15, 0], r, -1.0, 8, 0.02),
+    ]
+
+
+def _light_switch(ik: JointVelocityIK) -> list[Phase]:
+    h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
+    r = ik.R0
+    return [
+        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.01),
+        Phase(h, r, -1.0, 25, 0.01),
+        Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01),
+        Phase(h + [-0.15, -0.15, 0], r, -1.0, 8, 0.02),
+    ]
+
+
+def _knob(site: str) -> Callable[[JointVelocityIK], list[Phase]]:
+    def plan(ik: JointVelocityIK) -> list[Phase]:
+        h = _site(ik.model, ik.data, site)
+        r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
+        return [
+            Phase(h + [0, -0.15, 0], r, 1.0, 25, 0.01),
+            Phase(h, r, 1.0, 15, 0.005),
+            Phase(h, r, -1.0, 4),
+            Phase(h, turned, -1.0, 12),
+            Phase(h, turned, 1.0, 3),
+            Phase(h + [0, -0.12, 0], turned, 1.0, 8),
+        ]
+
+    return plan
+
+
+def _microwave(ik: JointVelocityIK) -> list[Phase]:
+    m, d = ik.model, ik.data
+    joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _MICROWAVE_HINGE)
+    anchor = d.xanchor[joint].copy()
+    h = _site(m, d, "microhandle_site")
+    pitched = _rot((1, 0, 0), -0.6) @ ik.R0
+    phases = [
+        Phase(h + [0, -0.15, 0.05], pitched, 1.0, 30, 0.01),
+        Phase(h, pitched, 1.0, 15, 0.005),
+        Phase(h, pitched, -1.0, 4),
+    ]
+    for angle in np.linspace(-0.1, -0.9, 9):  # follow the door's arc about its hinge
+        rz = _rot((0, 0, 1), angle)
+        phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, -1.0, 4, 0.01))
+    rz = _rot((0, 0, 1), -0.9)
+    phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, 1.0, 3))
+    return phases
+
+
+PRIMITIVES: dict[str, Callable[[JointVelocityIK], list[Phase]]] = {
+    "slide cabinet": _slide_cabinet,
+    "light switch": _light_switch,
+    "bottom burner": _knob("knob2_site"),
+    "top burner": _knob("knob4_site"),
+    "microwave": _microwave,
+}
+EXPERT_TASKS: tuple[str, ...] = tuple(PRIMITIVES)
+
+
+class KitchenExpert:
+    """Runs the primitives of ``tasks`` in order, returning to the start pose between them.
+
+    ``model``/``data``/``dt``: the kitchen's (``FrankaKitchenEnv.model``, ``.data``, 0.08). Build it right
+    after ``reset``: the start pose is the home posture. ``action()`` gives the next action; ``done``
+    turns true when every phase has run.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, dt: float, tasks: list[str]) -> None:
+        unknown = [t for t in tasks if t not in PRIMITIVES]
+        if unknown:
+            raise ValueError(f"tasks: no primitive for {unknown}; the expert has {list(EXPERT_TASKS)}")
+        self.ik = JointVelocityIK(model, data, dt)
+        self.home = self.ik.ee_position()
+        self.tasks = list(tasks)
+        self._phases: list[Phase] = []
+        self._steps_in_phase = 0
+        self.done = False
+
+    def _next_phase(self) -> Phase | None:
+        while not self._phases:
+            if not self.tasks:
+                return None
+            task = self.tasks.pop(0)
+            self._phases = PRIMITIVES[task](self.ik)
+            if self.tasks:  # back to the start pose before the next task
+                self._phases.append(Phase(self.home, self.ik.R0, -1.0, 25, 0.02))
+        return self._phases[0]
+
+    def action(self) -> np.ndarray:
+        phase = self._next_phase()
+        if phase is None:
+            self.done = True
+            return self.ik.action(self.ik.ee_position(), self.ik.ee_rotation(), -1.0)
+        out = self.ik.action(phase.position, phase.rotation, phase.gripper)
+        self._steps_in_phase += 1
+        reached = phase.tol > 0 and np.linalg.norm(self.ik.ee_position() - phase.position) < phase.tol
+        if reached or self._steps_in_phase >= phase.steps:
+            self._phases.pop(0)
+            self._steps_in_phase = 0
+        return out
