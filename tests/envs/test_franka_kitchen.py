@@ -304,3 +304,36 @@ def test_lerobot_eval_runs_an_untrained_policy_in_the_kitchen(tmp_path) -> None:
     )
     assert proc.returncode == 0, proc.stderr[-6000:]
     assert "'avg_sum_reward': 0.0" in proc.stdout + proc.stderr  # an untrained policy completes nothing
+
+
+@pytest.mark.parametrize("task", ["light switch", "bottom burner"])
+def test_the_scripted_expert_completes_a_task(task: str) -> None:
+    """Physics only (no images): the primitive completes its task and nothing else, within 280 steps."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
+
+    from lerobot_normals.envs.franka_kitchen.expert import KitchenExpert
+
+    env = KitchenEnv(tasks_to_complete=list(TASK_NAMES))
+    try:
+        env.reset(seed=1)
+        expert = KitchenExpert(env.model, env.data, env.robot_env.dt, [task])
+        total = 0.0
+        for _ in range(280):
+            if expert.done:
+                break
+            _, reward, *_ = env.step(expert.action())
+            total += reward
+        assert expert.done and total == 1.0 and env.episode_task_completions == [task]
+    finally:
+        env.close()
+
+
+def test_the_expert_names_the_tasks_it_lacks() -> None:
+    from lerobot_normals.envs.franka_kitchen.expert import KitchenExpert
+
+    e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
+    try:
+        with pytest.raises(ValueError, match=r"tasks: no primitive for \['kettle'\]"):
+            KitchenExpert(e.model, e.data, 0.08, ["microwave", "kettle"])
+    finally:
+        e.close()

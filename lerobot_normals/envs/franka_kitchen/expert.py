@@ -17,13 +17,22 @@ gripper pointing +y as it starts (its fingers close vertically):
 - ``microwave``: hand pitched down 0.6 rad, grasp the handle, follow the door's arc about its hinge to
   -0.9 rad (the goal is -0.75), release.
 
-Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17, load average 5.7; a seed
-changes only the env's observation noise, the start state is fixed): each task alone 5/5 seeds
-(slide cabinet in 79 steps on average, light switch 69, bottom burner 68, top burner 68, microwave
-81), nothing else completed by the way. Chains of 4 with a return to the start pose between tasks:
-3 of 4 on every seed of the three chains tried, because the 280 steps run out before the fourth.
-Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only just within
-the threshold, and its hinge-cabinet grip slipped), and chains that fit 280 steps.
+Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17, load average 5.0; a seed
+changes only the env's observation noise, the start state is fixed, so this says nothing yet about
+other start states):
+
+- each task alone: 5/5 seeds (slide cabinet in 76 steps on average, light switch 66, bottom burner 65,
+  top burner 65, microwave 79), nothing else completed by the way;
+- chains of 4, each task starting from where the last retreated: bottom burner -> top burner ->
+  light switch -> slide cabinet 4/4 on 5/5 seeds (222 steps), bottom burner -> top burner -> slide
+  cabinet -> light switch 4/4 on 5/5 (240 steps); the chains that start with the microwave fail
+  after it: microwave -> bottom burner -> top burner -> light switch 3/4 on every seed,
+  microwave -> light switch -> slide cabinet -> bottom burner 2/4 (280 steps).
+
+Going back to the start pose between tasks (``return_home=True``) made every chain run out of its 280
+steps at 3/4. Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only
+just within the threshold, and its hinge-cabinet grip slipped), transitions out of the microwave, and
+recording demonstrations with it.
 """
 
 from __future__ import annotations
@@ -124,10 +133,10 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.01),
+        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.02),
         Phase(h, r, -1.0, 25, 0.01),
         Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01),
-        Phase(h + [0.45, -0.15, 0], r, -1.0, 8, 0.02),
+        Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
     ]
 
 
@@ -135,10 +144,10 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.01),
+        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.02),
         Phase(h, r, -1.0, 25, 0.01),
         Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01),
-        Phase(h + [-0.15, -0.15, 0], r, -1.0, 8, 0.02),
+        Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
     ]
 
 
@@ -147,12 +156,12 @@ def _knob(site: str) -> Callable[[JointVelocityIK], list[Phase]]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
         return [
-            Phase(h + [0, -0.15, 0], r, 1.0, 25, 0.01),
+            Phase(h + [0, -0.15, 0], r, 1.0, 25, 0.02),
             Phase(h, r, 1.0, 15, 0.005),
             Phase(h, r, -1.0, 4),
             Phase(h, turned, -1.0, 12),
             Phase(h, turned, 1.0, 3),
-            Phase(h + [0, -0.12, 0], turned, 1.0, 8),
+            Phase(h + [0, -0.12, 0], turned, 1.0, 5),
         ]
 
     return plan
@@ -165,7 +174,7 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     h = _site(m, d, "microhandle_site")
     pitched = _rot((1, 0, 0), -0.6) @ ik.R0
     phases = [
-        Phase(h + [0, -0.15, 0.05], pitched, 1.0, 30, 0.01),
+        Phase(h + [0, -0.15, 0.05], pitched, 1.0, 30, 0.02),
         Phase(h, pitched, 1.0, 15, 0.005),
         Phase(h, pitched, -1.0, 4),
     ]
@@ -188,20 +197,30 @@ EXPERT_TASKS: tuple[str, ...] = tuple(PRIMITIVES)
 
 
 class KitchenExpert:
-    """Runs the primitives of ``tasks`` in order, returning to the start pose between them.
+    """Runs the primitives of ``tasks`` in order; each starts from wherever the last one retreated to
+    (``return_home=True`` goes back to the start pose between tasks, which costs ~25 steps each).
 
     ``model``/``data``/``dt``: the kitchen's (``FrankaKitchenEnv.model``, ``.data``, 0.08). Build it right
     after ``reset``: the start pose is the home posture. ``action()`` gives the next action; ``done``
     turns true when every phase has run.
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, dt: float, tasks: list[str]) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        dt: float,
+        tasks: list[str],
+        *,
+        return_home: bool = False,
+    ) -> None:
         unknown = [t for t in tasks if t not in PRIMITIVES]
         if unknown:
             raise ValueError(f"tasks: no primitive for {unknown}; the expert has {list(EXPERT_TASKS)}")
         self.ik = JointVelocityIK(model, data, dt)
         self.home = self.ik.ee_position()
         self.tasks = list(tasks)
+        self.return_home = return_home
         self._phases: list[Phase] = []
         self._steps_in_phase = 0
         self.done = False
@@ -212,7 +231,7 @@ class KitchenExpert:
                 return None
             task = self.tasks.pop(0)
             self._phases = PRIMITIVES[task](self.ik)
-            if self.tasks:  # back to the start pose before the next task
+            if self.tasks and self.return_home:  # back to the start pose before the next task
                 self._phases.append(Phase(self.home, self.ik.R0, -1.0, 25, 0.02))
         return self._phases[0]
 
