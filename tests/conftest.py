@@ -40,6 +40,7 @@ import pytest  # noqa: E402
 LONGEST_MODULES = (
     "tests/study/test_study_quick.py",  # 208
     "tests/policies/test_visuo_normal_learned_cli.py",  # 71
+    "tests/envs/test_franka_kitchen.py",  # 74 (one run, not the suite's serial pass)
     "tests/policies/test_visuo_normal_cli.py",  # 46
     "tests/policies/test_visuo_normal_policy.py",  # 40
     "tests/scripts/test_annotate.py",  # 35

@@ -116,7 +116,10 @@ class CameraRenderer:
         renders. In the ``fast`` profile this is bit-identical (tests/envs/test_rendering.py) and 1.36x
         the frames/s at the sim's 256 px render on the 2-core VM (185 against 136, 2026-12-17). With
         multisampling or reflections (``default``) the colour pass's depth buffer differs (resolved
-        samples, mirrored geometry), so None (the default) uses one pass only where it is exact. Falls
+        samples, mirrored geometry), so None (the default) uses one pass only where it is exact.
+        One difference stays in every profile: the colour pass writes no depth for transparent geoms
+        (alpha < 1), so one pass sees through them, where the depth render draws them opaque
+        (Franka Kitchen's microwave glass; the xArm scenes have none). Falls
         back to two passes if this MuJoCo's Renderer lacks the attributes it needs.
         """
         r = self._renderer

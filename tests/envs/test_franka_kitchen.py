@@ -93,6 +93,20 @@ def test_reset_and_step_observations(env: FrankaKitchenEnv) -> None:
         env.step(np.zeros(7))
 
 
+def test_one_pass_equals_two_passes_except_behind_glass(env: FrankaKitchenEnv) -> None:
+    """The colour pass writes no depth for transparent geoms (the microwave's glass, alpha 0.25), so one
+    pass sees through them; ``mujoco.Renderer``'s depth pass draws them opaque. Elsewhere: identical."""
+    env.reset(seed=2)
+    one = env.renderer.render(env.data)
+    two = env.renderer.render(env.data, segmentation=True, one_pass=False)
+    m = env.model
+    alpha = np.where(m.geom_matid >= 0, m.mat_rgba[m.geom_matid, 3], 1.0) * m.geom_rgba[:, 3]
+    glass = np.isin(two.segmentation, np.flatnonzero(alpha < 1.0))
+    assert np.array_equal(one.rgb, two.rgb)
+    assert np.array_equal(one.depth[~glass], two.depth[~glass]) and (one.depth > 0).mean() > 0.9
+    assert glass.any() and bool((one.depth[glass] >= two.depth[glass]).all())  # behind the glass, not on it
+
+
 def test_reward_counts_each_completion_once(env: FrankaKitchenEnv) -> None:
     env.reset(seed=0)
     _complete(env, "microwave")

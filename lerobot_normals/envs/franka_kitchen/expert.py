@@ -29,8 +29,8 @@ other start states):
   after it: microwave -> bottom burner -> top burner -> light switch 3/4 on every seed,
   microwave -> light switch -> slide cabinet -> bottom burner 2/4 (280 steps).
 
-Going back to the start pose between tasks (``return_home=True``) made every chain run out of its 280
-steps at 3/4. Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only
+The first version (back to the start pose between tasks, now ``return_home=True``, with longer
+retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain. Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only
 just within the threshold, and its hinge-cabinet grip slipped), transitions out of the microwave, and
 recording demonstrations with it.
 """

@@ -24,11 +24,11 @@ Contract (DynaMo's ``KitchenAllV0`` protocol, /work/shared/research/kitchen.md):
   project's stored form round((n+1)/2*255), invalid = 0, as the xArm suite emits them.
 - **Camera:** DynaMo's fixed free camera (:mod:`.camera`), rendered offscreen with the project's
   ``fast`` profile (no shadows, reflections, multisampling) and no skybox. The colour and depth
-  buffers come from **one** draw (``CameraRenderer``'s one-pass path, bit-identical to two passes in
-  this profile): at 128 px on the 2-core VM a colour draw cost 36-54 ms and a depth pass 20-40 ms
-  (their segmentation-style pass skips lighting and textures), so two passes capped the env near
-  9 steps/s and one pass lifts the step to the colour draw plus physics (benchmarks/RESULTS.md). Most
-  of that draw is the robot: its 13 visual meshes hold 134k of the scene's 142k triangles (the
+  buffers come from **one** draw (``CameraRenderer``'s one-pass path: identical to two passes in this
+  profile except behind the microwave's glass, which the depth then sees through, as the colour does): at 128 px on the 2-core VM (load 2.4-3.8) a colour draw cost 43-53 ms and
+  ``mujoco.Renderer``'s depth pass 20 ms more (a second draw of the same geometry, lighting and
+  textures off), so one pass leaves the step the colour draw plus physics: 1.5x the two passes per
+  CPU-second (benchmarks/RESULTS.md). Most of that draw is the robot: its 10 visual meshes hold 134k of the scene's 142k triangles (the
   colour draw runs 2.2x as fast with them hidden). ``robot_mesh_cell_mm`` (off by default) coarsens
   them for rendering only (:mod:`.meshes`): 10 mm halves the render's CPU time at 0.35/255 mean
   change in the image.
