@@ -17,18 +17,21 @@ gripper pointing +y as it starts (its fingers close vertically):
 - ``microwave``: hand pitched down 0.6 rad, grasp the handle, follow the door's arc about its hinge to
   -0.9 rad (the goal is -0.75), release.
 
-Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17, load average 5.0; a seed
-changes only the env's observation noise, the start state is fixed, so this says nothing yet about
-other start states):
+Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:45 UTC, load average 4.0;
+a seed changes only the env's observation noise, the start state is fixed, so this says nothing yet
+about other start states):
 
-- each task alone: 5/5 seeds (slide cabinet in 76 steps on average, light switch 66, bottom burner 65,
-  top burner 65, microwave 79), nothing else completed by the way;
+- each task alone: 5/5 seeds (slide cabinet in 79 steps on average, light switch 66, bottom burner 67,
+  top burner 69, microwave 79), nothing else completed by the way;
 - chains of 4, each task starting from where the last retreated: bottom burner -> top burner ->
-  light switch -> slide cabinet 4/4 on 5/5 seeds (222 steps), bottom burner -> top burner -> slide
-  cabinet -> light switch 4/4 on 5/5 (240 steps); the chains that start with the microwave fail
-  after it: microwave -> bottom burner -> top burner -> light switch 3/4 on every seed,
-  microwave -> light switch -> slide cabinet -> bottom burner 2/4 (280 steps).
+  light switch -> slide cabinet 4/4 on 5/5 seeds (226 steps); microwave -> bottom burner -> top
+  burner -> light switch 4/4 on 5/5 (258-259 steps); bottom burner -> top burner -> slide cabinet ->
+  light switch 4/4 on 5/5 (247 steps); microwave -> light switch -> slide cabinet -> bottom burner
+  3/4 on every seed (the 280 steps run out before the fourth).
 
+Phases that end on a tolerance also wait for the hand's orientation (within 0.1 rad), and the moves
+to a pre-approach point may take 45 steps: with 25, the task after the microwave failed (its grasp
+closed 19 cm short of the knob) and those chains reached 3/4 and 2/4.
 The first version (back to the start pose between tasks, now ``return_home=True``, with longer
 retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain. Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only
 just within the threshold, and its hinge-cabinet grip slipped), transitions out of the microwave, and
@@ -47,6 +50,17 @@ __all__ = ["JointVelocityIK", "Phase", "PRIMITIVES", "KitchenExpert", "EXPERT_TA
 
 _EE_SITE = "end_effector"
 _MICROWAVE_HINGE = "microwave"  # joint name; the door's hinge axis is +z through its anchor
+
+
+#: the move to a task's pre-approach point ends when within its tolerance; this caps it (the arm makes
+#: ~2 cm a step, and the microwave is ~0.7 m from the knobs)
+_TRANSIT_STEPS = 45
+_ROTATION_TOL = 0.1  # rad: a phase with a tolerance also waits for the hand's orientation
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle (rad) of the rotation between two rotation matrices."""
+    return float(np.arccos(np.clip((np.trace(a @ b.T) - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def _rot(axis: tuple[float, float, float], angle: float) -> np.ndarray:
@@ -133,7 +147,7 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.02),
+        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, r, -1.0, 25, 0.01),
         Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
@@ -144,7 +158,7 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, 25, 0.02),
+        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, r, -1.0, 25, 0.01),
         Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01),
         Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
@@ -156,7 +170,7 @@ def _knob(site: str) -> Callable[[JointVelocityIK], list[Phase]]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
         return [
-            Phase(h + [0, -0.15, 0], r, 1.0, 25, 0.02),
+            Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, 0.02),
             Phase(h, r, 1.0, 15, 0.005),
             Phase(h, r, -1.0, 4),
             Phase(h, turned, -1.0, 12),
@@ -174,7 +188,7 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     h = _site(m, d, "microhandle_site")
     pitched = _rot((1, 0, 0), -0.6) @ ik.R0
     phases = [
-        Phase(h + [0, -0.15, 0.05], pitched, 1.0, 30, 0.02),
+        Phase(h + [0, -0.15, 0.05], pitched, 1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, pitched, 1.0, 15, 0.005),
         Phase(h, pitched, -1.0, 4),
     ]
@@ -242,7 +256,11 @@ class KitchenExpert:
             return self.ik.action(self.ik.ee_position(), self.ik.ee_rotation(), -1.0)
         out = self.ik.action(phase.position, phase.rotation, phase.gripper)
         self._steps_in_phase += 1
-        reached = phase.tol > 0 and np.linalg.norm(self.ik.ee_position() - phase.position) < phase.tol
+        reached = (
+            phase.tol > 0
+            and np.linalg.norm(self.ik.ee_position() - phase.position) < phase.tol
+            and _angle(phase.rotation, self.ik.ee_rotation()) < _ROTATION_TOL
+        )
         if reached or self._steps_in_phase >= phase.steps:
             self._phases.pop(0)
             self._steps_in_phase = 0
