@@ -33,8 +33,9 @@ __all__ = [
     "register_ssl_method",
     "make_ssl_method",
     "check_method_options",
+    "method_recipe",
     "target_ema",
-    "off_diagonal_covariance",
+    "off_diagonal_covariance_mean",
 ]
 
 SSL_METHODS: Registry[SSLMethod] = Registry("SSL method")
@@ -49,6 +50,11 @@ def make_ssl_method(name: str, modality: str, **options: Any) -> SSLMethod:
     return SSL_METHODS.build(name, modality, **options)
 
 
+def method_recipe(name: str) -> int:
+    """The current :attr:`SSLMethod.recipe` of the registered method ``name``."""
+    return SSL_METHODS.get_class(name).recipe
+
+
 def check_method_options(name: str, modality: str, options: dict[str, Any]) -> SSLMethod:
     """Build the method once, so that bad options fail now, before any data is read; a ValueError names them."""
     try:
@@ -61,16 +67,33 @@ class SSLMethod(nn.Module, ABC):
     """A pretraining objective around one ResNet-18 trunk (``self.encoder``)."""
 
     name: ClassVar[str] = ""
+    #: version of what the method computes (its loss, its views): bumped by a change that makes its
+    #: encoders a different recipe. Pretraining settings, encoder metadata and the study's encoder cache
+    #: record it, so an encoder of an older recipe is never resumed or reused as this one.
+    recipe: ClassVar[int] = 1
     encoder: nn.Module
     #: consecutive frames per sample: 1 = single frames (B, C, H, W), else windows (B, window, C, H, W)
     window: int = 1
     #: gradient-norm clip the method was designed with (None: no clipping)
     grad_clip_norm: float | None = None
 
-    def __init__(self, modality: str) -> None:
+    def __init__(self, modality: str, input_normalization: str = "none") -> None:
         super().__init__()
+        from lerobot_normals.policies.visuo_normal.encoders import InputNormalization
+
         self.modality = modality
         self.in_channels = sum(modality_channels(modality))
+        # the policy's --policy.input_normalization, inside the method as inside the policy's encoders:
+        # views are drawn from raw frames, then normalised for the trunks (the paper's Normalize comes last)
+        self.input_norm = InputNormalization(modality, input_normalization)
+
+    @property
+    def input_normalization(self) -> str:
+        return self.input_norm.mode
+
+    def embed(self, x: Tensor, encoder: nn.Module | None = None) -> Tensor:
+        """``encoder`` (default: the trunk) on (N, C, H, W) frames in the encoder's input space, normalised."""
+        return (self.encoder if encoder is None else encoder)(self.input_norm(x))
 
     @abstractmethod
     def loss(self, frames: Tensor) -> Tensor:
@@ -108,10 +131,14 @@ class BYOL(SSLMethod):
     """BYOL: an online encoder + projector + predictor regresses a slow (EMA) target's projection of
     another view of the same frame; no negatives.
 
-    Views come from :class:`~lerobot_normals.ssl.views.ViewAugmentation`: spatial only for normals,
-    spatial plus colour for RGB. ``augmentation`` holds its options (e.g. ``{"crop_scale": [0.5, 1]}``);
-    ``greenscreen_p`` keys out a green background and gives each view its own.
+    Views come from :class:`~lerobot_normals.ssl.views.ViewAugmentation`: spatial only for normals
+    (flip, random resized crop) plus the paper's 3x3 Gaussian blur (sigma in [1, 2], p 0.2), spatial plus
+    colour for RGB. ``augmentation`` holds its options (e.g. ``{"crop_scale": [0.5, 1]}``,
+    ``{"normal_blur_p": 0}``); ``greenscreen_p`` keys out a green background and gives each view its own.
     """
+
+    #: 1: normal views without blur; 2: with the paper's blur of normal maps
+    recipe = 2
 
     def __init__(
         self,
@@ -122,8 +149,9 @@ class BYOL(SSLMethod):
         ema_base: float = 0.99,
         greenscreen_p: float = 0.0,
         augmentation: dict[str, Any] | None = None,
+        input_normalization: str = "none",
     ) -> None:
-        super().__init__(modality)
+        super().__init__(modality, input_normalization)
         if not 0.0 <= ema_base < 1.0:
             raise ValueError(f"ema_base: expected a decay in [0, 1), got {ema_base}")
         from lerobot_normals.policies.visuo_normal.encoders import build_resnet18
@@ -131,7 +159,7 @@ class BYOL(SSLMethod):
         aug = dict(augmentation or {})
         if greenscreen_p:
             aug["greenscreen_p"] = greenscreen_p
-        for key in ("crop_scale", "crop_ratio", "blur_sigma"):
+        for key in ("crop_scale", "crop_ratio", "blur_sigma", "normal_blur_sigma"):
             if key in aug:
                 aug[key] = tuple(aug[key])
         self.views = ViewAugmentation(modality, **aug)
@@ -156,9 +184,9 @@ class BYOL(SSLMethod):
         if frames.shape[0] < 2:
             raise ValueError("BYOL needs a batch of at least 2 frames (its MLPs use batch norm)")
         views = torch.cat([self.views(frames), self.views(frames)])
-        prediction = self.predictor(self.projector(self.encoder(views)))
+        prediction = self.predictor(self.projector(self.embed(views)))
         with torch.no_grad():
-            target = self.target_projector(self.target_encoder(views))
+            target = self.target_projector(self.embed(views, self.target_encoder))
         p1, p2 = prediction.chunk(2)
         t1, t2 = target.chunk(2)
         return (self.regression_loss(p1, t2) + self.regression_loss(p2, t1)).mean()
@@ -173,13 +201,24 @@ class BYOL(SSLMethod):
                 b_t.copy_(b_o)
 
 
-def off_diagonal_covariance(x: Tensor) -> Tensor:
-    """VICReg's covariance term: squared off-diagonal covariances of (N, D) features, summed, over D."""
+def off_diagonal_covariance_mean(x: Tensor) -> Tensor:
+    """DynaMo's covariance term: the mean of the squared off-diagonal covariances of (N, D) features.
+
+    DynaMo (``jeffacce/dynamo_ssl``, ``models/ssl/dynamo.py``) takes ``off_diag(torch.cov(x.T))`` (VICReg's
+    ``off_diagonal``, which keeps the D * (D - 1) off-diagonal entries and drops the diagonal) and
+    ``.square().mean()``: a sum over D * (D - 1) entries. VICReg's own term divides that sum by D, which
+    is D - 1 = 511 times stronger at D = 512; this project used VICReg's form in recipe 1 of
+    :class:`DynaMo`. Covariances are unbiased (N - 1), as ``torch.cov`` computes them.
+    """
     n, d = x.shape
+    if d < 2:
+        raise ValueError(
+            f"x: the covariance term needs features of >= 2 dimensions, got shape {tuple(x.shape)}"
+        )
     x = x - x.mean(dim=0)
     cov = x.T @ x / max(n - 1, 1)
     off = cov - torch.diag(torch.diagonal(cov))
-    return off.pow(2).sum() / d
+    return off.pow(2).sum() / (d * (d - 1))
 
 
 class _CausalTransformer(nn.Module):
@@ -219,12 +258,17 @@ class DynaMo(SSLMethod):
     transformers); a covariance penalty keeps the embedding from collapsing. No augmentation, no labels.
 
     Sizes follow DynaMo's Franka Kitchen setting: window 2, a 64-d latent action, transformers of 6
-    layers, 6 heads, width 120, covariance weight 0.04; gradients clipped at norm 0.1.
+    layers, 6 heads, width 120, covariance weight 0.04 on DynaMo's own term (the *mean* of the squared
+    off-diagonal covariances, :func:`off_diagonal_covariance_mean`); gradients clipped at norm 0.1.
     ``greenscreen_p`` keys out a green background and replaces it, with one background per window so
-    the frames of a window still differ by the motion alone.
+    the frames of a window still differ by the motion alone. ``input_normalization`` (both methods):
+    the policy's ``--policy.input_normalization`` (``none`` | ``paper``), which the exported encoder
+    records and the policy must match.
     """
 
     grad_clip_norm = 0.1
+    #: 1: VICReg's covariance term (sum / D, 511x DynaMo's at D = 512); 2: DynaMo's own (mean)
+    recipe = 2
 
     def __init__(
         self,
@@ -237,8 +281,9 @@ class DynaMo(SSLMethod):
         n_heads: int = 6,
         covariance_weight: float = 0.04,
         greenscreen_p: float = 0.0,
+        input_normalization: str = "none",
     ) -> None:
-        super().__init__(modality)
+        super().__init__(modality, input_normalization)
         if window < 2:
             raise ValueError(f"window: DynaMo predicts the next frame, so it needs >= 2 frames, got {window}")
         if dim % n_heads:
@@ -267,8 +312,8 @@ class DynaMo(SSLMethod):
             raise ValueError("DynaMo needs a batch of at least 2 windows (the encoder uses batch norm)")
         if self._greenscreen is not None:  # one decision and one background per window
             frames = self._greenscreen(frames)
-        embedding = self.encoder(frames.flatten(0, 1)).view(b, t, -1)
+        embedding = self.embed(frames.flatten(0, 1)).view(b, t, -1)
         latent_action = self.inverse_dynamics(embedding)  # step t sees frames <= t
         prediction = self.forward_dynamics(torch.cat([embedding[:, :-1], latent_action[:, 1:]], dim=-1))
         dynamics = 1.0 - F.cosine_similarity(prediction, embedding[:, 1:].detach(), dim=-1).mean()
-        return dynamics + self.covariance_weight * off_diagonal_covariance(embedding.flatten(0, 1))
+        return dynamics + self.covariance_weight * off_diagonal_covariance_mean(embedding.flatten(0, 1))

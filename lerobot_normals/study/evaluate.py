@@ -1,5 +1,10 @@
 """Evaluation step: a cell's policy on each condition (train scene, held-out appearance, geometry shift).
 
+visuo_normal and LeRobot's ACT rows alike: the env gives RGB and depth (``normals=False``) and the policy's
+saved preprocessor estimates whatever normals it reads. The one difference: ``act_normal``'s env also
+declares ``observation.images.wrist_normal`` (``normal_image``), the camera its preprocessor adds, which
+LeRobot's feature check (``make_policy``) would otherwise miss among the env's cameras.
+
 All pending conditions of a cell run in one subprocess (:mod:`.worker`), through LeRobot's eval loop.
 Episode seeds depend only on (condition, training seed), never on the fusion or augmentation, so
 every row of a table is scored on the same initial states (paired comparison).
@@ -57,13 +62,18 @@ def ensure_evaluated(
     for cond in todo:
         # normals=False: the env then gives RGB + depth only, as an RGB-D camera does, and the policy
         # estimates its normals live with its saved estimator and camera, exactly as in training (the
-        # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them)
+        # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them). The same for
+        # every row: act_normal's saved preprocessor holds the normal_estimation step that makes its normal
+        # image from this depth (train.add_live_normal_images), act reads the RGB and state and leaves the depth
         env = {
             "task": cell.task,
             "image_size": int(image_size),
             "normals": False,
             **condition_env_kwargs(cond, cell.scene, cell.placement),
         }
+        if cell.fusion == "act_normal":
+            # declares the normal image its preprocessor makes, so LeRobot's feature check takes the policy
+            env["normal_image"] = True
         if episode_length is not None:
             env["episode_length"] = int(episode_length)
         if clearance_mm is not None:
