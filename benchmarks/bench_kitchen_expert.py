@@ -19,6 +19,8 @@ from lerobot_normals.envs.franka_kitchen import DEFAULT_EPISODE_STEPS, TASK_NAME
 from lerobot_normals.envs.franka_kitchen.expert import EXPERT_TASKS, KitchenExpert
 
 CHAINS = (
+    ("kettle", "bottom burner", "top burner", "slide cabinet"),
+    ("kettle", "bottom burner", "top burner", "light switch"),
     ("bottom burner", "top burner", "light switch", "slide cabinet"),
     ("microwave", "bottom burner", "top burner", "light switch"),
     ("bottom burner", "top burner", "slide cabinet", "light switch"),

@@ -320,7 +320,7 @@ def test_lerobot_eval_runs_an_untrained_policy_in_the_kitchen(tmp_path) -> None:
     assert "'avg_sum_reward': 0.0" in proc.stdout + proc.stderr  # an untrained policy completes nothing
 
 
-@pytest.mark.parametrize("task", ["light switch", "bottom burner"])
+@pytest.mark.parametrize("task", ["light switch", "bottom burner", "kettle"])
 def test_the_scripted_expert_completes_a_task(task: str) -> None:
     """Physics only (no images): the primitive completes its task and nothing else, within 280 steps."""
     from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
@@ -347,7 +347,7 @@ def test_the_expert_names_the_tasks_it_lacks() -> None:
 
     e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
     try:
-        with pytest.raises(ValueError, match=r"tasks: no primitive for \['kettle'\]"):
-            KitchenExpert(e.model, e.data, 0.08, ["microwave", "kettle"])
+        with pytest.raises(ValueError, match=r"tasks: no primitive for \['hinge cabinet'\]"):
+            KitchenExpert(e.model, e.data, 0.08, ["microwave", "hinge cabinet"])
     finally:
         e.close()

@@ -15,27 +15,31 @@ gripper pointing +y as it starts (its fingers close vertically):
 - ``light switch``: fingers closed, on the +x side of the switch, push -x by 0.15 m;
 - ``bottom burner`` / ``top burner``: grasp the knob, turn the hand 0.85 rad about +y, release;
 - ``microwave``: hand pitched down 0.6 rad, grasp the handle, follow the door's arc about its hinge to
-  -0.9 rad (the goal is -0.75), release.
+  -0.9 rad (the goal is -0.75), release;
+- ``kettle``: hand pitched down 0.7 rad, fingers closed, push it from the robot's side 0.47 m along +y
+  onto the back burner. The score counts the kettle once its 7-d pose passes within 0.3 of the goal;
+  where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
+  nearest the chosen one, in the sweep that chose it; it also yaws as it slides).
 
-Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:45 UTC, load average 4.0;
+Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8;
 a seed changes only the env's observation noise, the start state is fixed, so this says nothing yet
 about other start states):
 
-- each task alone: 5/5 seeds (slide cabinet in 79 steps on average, light switch 66, bottom burner 67,
-  top burner 69, microwave 79), nothing else completed by the way;
-- chains of 4, each task starting from where the last retreated: bottom burner -> top burner ->
-  light switch -> slide cabinet 4/4 on 5/5 seeds (226 steps); microwave -> bottom burner -> top
-  burner -> light switch 4/4 on 5/5 (258-259 steps); bottom burner -> top burner -> slide cabinet ->
-  light switch 4/4 on 5/5 (247 steps); microwave -> light switch -> slide cabinet -> bottom burner
+- each task alone: 5/5 seeds (kettle in 69 steps on average, slide cabinet 79, light switch 66,
+  bottom burner 67, top burner 69, microwave 79), nothing else completed by the way;
+- chains of 4, each task starting from where the last retreated, 4/4 on 5/5 seeds: kettle -> bottom
+  burner -> top burner -> slide cabinet (235-236 steps), kettle -> bottom burner -> top burner ->
+  light switch (224-225), bottom burner -> top burner -> light switch -> slide cabinet (226),
+  microwave -> bottom burner -> top burner -> light switch (258-259), bottom burner -> top burner ->
+  slide cabinet -> light switch (247); microwave -> light switch -> slide cabinet -> bottom burner
   3/4 on every seed (the 280 steps run out before the fourth).
 
 Phases that end on a tolerance also wait for the hand's orientation (within 0.1 rad), and the moves
 to a pre-approach point may take 45 steps: with 25, the task after the microwave failed (its grasp
 closed 19 cm short of the knob) and those chains reached 3/4 and 2/4.
 The first version (back to the start pose between tasks, now ``return_home=True``, with longer
-retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain. Not done: the kettle and the hinge cabinet (the note's prototype pushed the kettle only
-just within the threshold, and its hinge-cabinet grip slipped), transitions out of the microwave, and
-recording demonstrations with it.
+retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain. Not done: the hinge cabinet (the note's prototype's grip slipped at 0.64 rad of the 1.15 it
+needs), start states other than the env's one, and recording demonstrations with it.
 """
 
 from __future__ import annotations
@@ -200,7 +204,20 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     return phases
 
 
+def _kettle(ik: JointVelocityIK) -> list[Phase]:
+    m, d = ik.model, ik.data
+    k = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "kettle")].copy() + np.array([-0.02, 0.0, 0.11])
+    pitched = _rot((1, 0, 0), -0.7) @ ik.R0
+    return [  # push it from behind (the robot's side) onto the back burner, fingers closed
+        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, 0.02),
+        Phase(k + [0, -0.17, 0], pitched, -1.0, 20, 0.01),
+        Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01),
+        Phase(k + [0.04, 0.10, 0.1], pitched, -1.0, 8, 0.02),
+    ]
+
+
 PRIMITIVES: dict[str, Callable[[JointVelocityIK], list[Phase]]] = {
+    "kettle": _kettle,
     "slide cabinet": _slide_cabinet,
     "light switch": _light_switch,
     "bottom burner": _knob("knob2_site"),
