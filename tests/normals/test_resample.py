@@ -57,3 +57,24 @@ def test_bad_input() -> None:
     with pytest.raises(ValueError, match="focal_px"):
         resample_depth(np.zeros((H, W)), *maps, focal_px=0.0)
     assert torch.is_tensor(torch.from_numpy(resample_depth(np.zeros((H, W)), *maps, focal_px=F)))
+
+
+def test_depth_resampler_is_bit_identical_to_resample_depth() -> None:
+    """The fixed-map fast path (the sim's fisheye) against the straightforward function: same bytes."""
+    from lerobot_normals.normals.resample import DepthResampler
+
+    rng = np.random.default_rng(0)
+    near, far = _plane(SRC, -0.5), _plane(SRC, -1.5)
+    depth = np.where(np.arange(W) < W // 2 + 0.3, near, far).astype(np.float32)
+    depth[40:44, 20:30] = 0.0  # a hole
+    depth[10, 10], depth[11, 70], depth[50, 5] = np.nan, np.inf, -1.0  # invalid samples
+    noisy = (depth * (1 + 1e-3 * rng.standard_normal(depth.shape))).astype(np.float32)
+    for maps in (resize_maps((0, 0, W, H), (37, 53)), resize_maps((10, 6, 100, 75), (32, 40))):
+        fast = DepthResampler(*maps, (H, W), F)
+        for d in (depth, noisy, depth.astype(np.float64), noisy[..., None]):
+            ref = resample_depth(d, *maps, focal_px=F)
+            out = fast(d)
+            assert out.dtype == ref.dtype == np.float32 and out.shape == ref.shape
+            assert np.array_equal(out.view(np.uint32), ref.view(np.uint32))
+    with pytest.raises(ValueError, match="source this resampler was built for"):
+        fast(depth[:-1])

@@ -51,6 +51,7 @@ class EquidistantFisheye:
     render_scale: float = 2.0
     pinhole_size: int = field(init=False)
     pinhole_fovy_deg: float = field(init=False)
+    _depth_resampler: object = field(init=False, default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if (
@@ -117,14 +118,17 @@ class EquidistantFisheye:
         """(m, m) z-depth of the pinhole render (0 = nothing hit) -> the fisheye's (n, n) z-depth.
 
         Inverse depth bilinear within a surface, nearest across edges: see
-        :func:`lerobot_normals.normals.resample.resample_depth`.
+        :func:`lerobot_normals.normals.resample.resample_depth` (run here through a
+        :class:`~lerobot_normals.normals.resample.DepthResampler` built once: bit-identical, faster).
         """
-        from lerobot_normals.normals.resample import resample_depth
-
         m = self.pinhole_size
         if np.shape(depth)[:2] != (m, m):
             raise ValueError(f"depth: expected the ({m}, {m}) pinhole render, got shape {np.shape(depth)}")
-        return resample_depth(depth, self.map_x, self.map_y, self.pinhole_focal)
+        if self._depth_resampler is None:  # the map is fixed: its taps and weights are computed once
+            from lerobot_normals.normals.resample import DepthResampler
+
+            self._depth_resampler = DepthResampler(self.map_x, self.map_y, (m, m), self.pinhole_focal)
+        return self._depth_resampler(depth)
 
     def remap_nearest(self, image: np.ndarray) -> np.ndarray:
         """Depth, normals (H, W, 3 float), masks and ids: nearest neighbour, never blended."""
