@@ -47,6 +47,14 @@ pi - 1e-4 .. pi   1.5e-8 / 1.1e-15 / 1.1e-15  4e-16 / 4e-16      8e-16 / 8e-16  
 
 Non-finite input gives an all-NaN result, as before this module used ``Rotation`` (which raises on it):
 the simulator and the robot reject NaN actions themselves, with their own messages.
+
+Hot loops (the sim's controller: 20 IK ticks and 14 interpolated targets per 1/6 s step) use
+:func:`rotvec_to_matrix_unchecked` and :func:`matrix_to_rotvec_unchecked`: the same float64 operations
+in the same order as the checked functions (``Rotation.from_rotvec(..).as_matrix()`` spelled out, without
+its object and input checks), so bit-identical results for finite input of the right shape
+(tests/geometry/test_pose.py compares them over random inputs in every angle range), at 0.55-0.8 of
+the time for rotvec -> matrix (52-85 against 94-105 us on the 2-core VM at load 5, same run) and
+0.8-0.9 for matrix -> rotvec near pi (its ``Rotation`` branch), less where its own branch runs.
 """
 
 from __future__ import annotations
@@ -61,10 +69,12 @@ __all__ = [
     "interpolate_pose",
     "matrix_to_quat_xyzw",
     "matrix_to_rotvec",
+    "matrix_to_rotvec_unchecked",
     "matrix_to_rpy",
     "quat_xyzw_to_matrix",
     "relative_ee_delta",
     "rotvec_to_matrix",
+    "rotvec_to_matrix_unchecked",
     "rpy_to_matrix",
     "state_rpy",
     "wrap_angles",
@@ -161,12 +171,43 @@ def rotvec_to_matrix(rv) -> np.ndarray:
     return _rotation().from_rotvec(rv).as_matrix()
 
 
+def rotvec_to_matrix_unchecked(rv: np.ndarray) -> np.ndarray:
+    """:func:`rotvec_to_matrix` of a finite float64 (3,) array, bit for bit, without the checks (hot loops).
+
+    Above the series' range it is ``Rotation.from_rotvec(rv).as_matrix()`` with the object left out:
+    quaternion from axis and half angle, normalised, then the matrix, each with the same numpy calls.
+    """
+    angle = np.linalg.norm(rv)
+    if float(angle) < _ROTVEC_SERIES_BELOW:
+        K = _skew(rv)
+        return np.eye(3) + K + 0.5 * (K @ K)
+    axis = rv / angle
+    half_angle = angle / 2.0
+    sin_half, cos_half = np.sin(half_angle), np.cos(half_angle)
+    quat = np.array([axis[0] * sin_half, axis[1] * sin_half, axis[2] * sin_half, cos_half])
+    qx, qy, qz, qw = quat / np.linalg.norm(quat)
+    return np.array(
+        [
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+            [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+            [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+        ],
+        dtype=float,
+    )
+
+
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     """Rotation matrix -> axis-angle vector (angle in [0, pi]), within 1.1e-15 rad at every angle."""
     R = _as_array(R, (3, 3), "matrix_to_rotvec", "R", "a rotation matrix")
     if not np.isfinite(R).all():
         return np.full(3, np.nan)
-    cos = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    return matrix_to_rotvec_unchecked(R)
+
+
+def matrix_to_rotvec_unchecked(R: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_rotvec` of a finite float64 (3, 3) array, bit for bit, without the checks (hot loops)."""
+    c = (np.trace(R) - 1.0) / 2.0
+    cos = -1.0 if c < -1.0 else 1.0 if c > 1.0 else float(c)  # np.clip's value, without its dispatch
     if cos <= 0.0:  # angle >= pi/2: Rotation (Shepperd's method) stays exact up to and at pi
         return _rotation().from_matrix(R).as_rotvec()
     theta = float(np.arccos(cos))

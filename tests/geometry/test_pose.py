@@ -25,10 +25,12 @@ from lerobot_normals.geometry.pose import (
     interpolate_pose,
     matrix_to_quat_xyzw,
     matrix_to_rotvec,
+    matrix_to_rotvec_unchecked,
     matrix_to_rpy,
     quat_xyzw_to_matrix,
     relative_ee_delta,
     rotvec_to_matrix,
+    rotvec_to_matrix_unchecked,
     rpy_to_matrix,
     state_rpy,
     wrap_angles,
@@ -175,6 +177,21 @@ def test_conversions_are_exact_at_every_angle(angles: str) -> None:
             if float(angle) < 1e-4:  # the vector part, relative: tiny angles keep their digits
                 assert np.abs(got_q[:3] - q[:3]).max() <= 1e-15 * np.abs(q[:3]).max() + 1e-300
             assert np.abs(quat_xyzw_to_matrix(q) - R).max() <= 2e-15
+
+
+@pytest.mark.parametrize("angles", list(RANGES))
+def test_unchecked_conversions_are_bit_identical_to_the_checked_ones(angles: str) -> None:
+    """The hot-loop variants (the sim's controller) give the same bits as the checked functions."""
+    rng = np.random.default_rng(100 + sorted(RANGES).index(angles))
+    for _ in range(300):
+        angle = float(RANGES[angles](rng.uniform()))
+        axis = rng.normal(size=3)
+        rv = axis / np.linalg.norm(axis) * angle
+        R = rotvec_to_matrix(rv)
+        noisy = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal, as IK errors are
+        assert np.array_equal(rotvec_to_matrix_unchecked(rv), R)
+        for m in (R, noisy, R.T @ noisy):
+            assert np.array_equal(matrix_to_rotvec_unchecked(m), matrix_to_rotvec(m))
 
 
 def test_quaternion_round_trip_and_w_non_negative() -> None:

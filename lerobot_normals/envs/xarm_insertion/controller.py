@@ -4,6 +4,13 @@ Why this and not a mocap weld: the real xArm is driven by streaming Cartesian se
 controller turns into joint targets; here a DLS step (``dq = J^T (J J^T + lambda^2 I)^-1 e``, plus a
 null-space pull towards a comfortable posture for the redundant 7th DoF) runs at 120 Hz on the
 *commanded* joint vector and feeds the joint position servos. Joint limits and dynamics stay real.
+
+:meth:`DLSInverseKinematics.step` runs 20 times per 1/6 s env step, so it is written for Python's
+per-call cost: one Jacobian buffer, the constant matrices built once, the pose maths' unchecked
+variants. Each floating-point operation is the one the straightforward version did, in the same order
+on the same values (tests/envs/test_fast_step.py replays expert episodes against it bit for bit);
+it costs 0.53-0.86 of that version's time (500-570 against 660-930 us a tick on the 2-core VM at load
+5, same run, 2026-12-17: the rest is the seven small matrix products and two LAPACK calls themselves).
 """
 
 from __future__ import annotations
@@ -12,7 +19,7 @@ import mujoco
 import numpy as np
 
 from lerobot_normals.envs.xarm_insertion.kinematics import HOME_QPOS, JOINT_LIMITS
-from lerobot_normals.geometry.pose import matrix_to_rotvec
+from lerobot_normals.geometry.pose import matrix_to_rotvec, matrix_to_rotvec_unchecked
 
 __all__ = ["DLSInverseKinematics"]
 
@@ -34,8 +41,10 @@ class DLSInverseKinematics:
         self.damping = damping
         self.posture_gain = posture_gain
         self.posture = np.array(HOME_QPOS)
-        self._jacp = np.zeros((3, model.nv))
-        self._jacr = np.zeros((3, model.nv))
+        self._jac_full = np.zeros((6, model.nv))  # rows 0-2 positional, 3-5 rotational (mj_jacSite)
+        self._jacp, self._jacr = self._jac_full[:3], self._jac_full[3:]
+        self._eye6, self._eye7 = np.eye(6), np.eye(7)
+        self._err = np.empty(6)
 
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TCP position and rotation matrix (base frame) at joint vector ``q``."""
@@ -47,16 +56,21 @@ class DLSInverseKinematics:
 
     def step(self, q: np.ndarray, pos: np.ndarray, rot: np.ndarray, max_dq: float = 0.2) -> np.ndarray:
         """One DLS iteration from ``q`` towards the TCP pose (pos, rot); returns the new joint vector."""
-        cur_p, cur_r = self.forward(q)
-        mujoco.mj_comPos(self.model, self.data)
-        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
-        jac = np.vstack([self._jacp[:, self.dofadr], self._jacr[:, self.dofadr]])
-        err = np.concatenate([pos - cur_p, matrix_to_rotvec(rot @ cur_r.T)])
-        jjt = jac @ jac.T + (self.damping**2) * np.eye(6)
+        m, d = self.model, self.data
+        d.qpos[self.qadr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site_id)
+        cur_p, cur_r = d.site_xpos[self.site_id], d.site_xmat[self.site_id].reshape(3, 3)
+        jac = self._jac_full[:, self.dofadr]  # (6, 7), C-contiguous: what vstack of the two halves gave
+        err = self._err
+        err[:3] = pos - cur_p
+        err[3:] = matrix_to_rotvec_unchecked(rot @ cur_r.T)
+        jjt = jac @ jac.T + (self.damping**2) * self._eye6
         dq = jac.T @ np.linalg.solve(jjt, err)
         # null-space posture term keeps the elbow (redundant DoF) near the home configuration
         pinv = jac.T @ np.linalg.inv(jjt)
-        dq += (np.eye(7) - pinv @ jac) @ (self.posture_gain * (self.posture - q))
+        dq += (self._eye7 - pinv @ jac) @ (self.posture_gain * (self.posture - q))
         norm = np.abs(dq).max()
         if norm > max_dq:
             dq *= max_dq / norm

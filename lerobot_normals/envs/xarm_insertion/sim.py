@@ -38,7 +38,7 @@ from lerobot_normals.envs.xarm_insertion.scene import CONTROL_HZ, N_DISTRACTORS,
 from lerobot_normals.envs.xarm_insertion.tasks import TaskSpec, get_task, tip_in_fixture
 from lerobot_normals.geometry.pose import (
     matrix_to_rotvec,
-    rotvec_to_matrix,
+    rotvec_to_matrix_unchecked,
     rpy_to_matrix,
     state_rpy,
 )
@@ -320,16 +320,23 @@ class XArmInsertionSim:
             else _FINGER_OPEN * (1.0 - self._gripper_cmd)
         )
         per_tick = N_SUBSTEPS // _IK_TICKS
+        goal = None  # the target at s = 1, computed once: ticks 14-20 share it
+        swipe = self.task.kind == "swipe"
         for k in range(1, _IK_TICKS + 1):
             # the target reaches the goal at 70% of the period; the servos settle in the remainder
             s = min(1.0, k / (0.7 * _IK_TICKS))
-            pos = start_pos + s * (goal_pos - start_pos)
-            rot = rotvec_to_matrix(s * rot_step) @ start_rot
+            if s < 1.0 or goal is None:
+                pos = start_pos + s * (goal_pos - start_pos)
+                rot = rotvec_to_matrix_unchecked(s * rot_step) @ start_rot
+                if s == 1.0:
+                    goal = pos, rot
+            else:
+                pos, rot = goal
             self._q_cmd = self.ik.step(self._q_cmd, pos, rot)
             d.ctrl[self._arm_act] = self._q_cmd
-            for _ in range(per_tick):
-                mujoco.mj_step(m, d)
-            self._update_swipe()
+            mujoco.mj_step(m, d, per_tick)  # the same substeps as per_tick calls, in one
+            if swipe:
+                self._update_swipe()
         self._steps += 1
         self._frame_cache = None
         return a.astype(np.float32)
