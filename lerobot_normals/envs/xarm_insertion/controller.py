@@ -19,9 +19,16 @@ import mujoco
 import numpy as np
 
 from lerobot_normals.envs.xarm_insertion.kinematics import HOME_QPOS, JOINT_LIMITS
-from lerobot_normals.geometry.pose import matrix_to_rotvec, matrix_to_rotvec_unchecked
+from lerobot_normals.geometry.pose import matrix_to_rotvec_unchecked
 
 __all__ = ["DLSInverseKinematics"]
+
+try:  # the LAPACK gufuncs behind np.linalg.solve / inv, called without their per-call checks (20-40 us a tick)
+    from numpy.linalg import _umath_linalg
+
+    _GUFUNCS = (_umath_linalg.solve1, _umath_linalg.inv)
+except (ImportError, AttributeError):  # another numpy: the public functions (the same results, slower)
+    _GUFUNCS = None
 
 
 class DLSInverseKinematics:
@@ -67,14 +74,22 @@ class DLSInverseKinematics:
         err[:3] = pos - cur_p
         err[3:] = matrix_to_rotvec_unchecked(rot @ cur_r.T)
         jjt = jac @ jac.T + (self.damping**2) * self._eye6
-        dq = jac.T @ np.linalg.solve(jjt, err)
+        # with damping > 0, J J^T + damping^2 I is positive definite: never singular, so no check is lost
+        if _GUFUNCS is not None and self.damping > 0:
+            solve1, inv = _GUFUNCS
+            dq = jac.T @ solve1(jjt, err, signature="dd->d")
+            jjt_inv = inv(jjt, signature="d->d")
+        else:  # np.linalg's checks raise LinAlgError on a singular matrix
+            dq = jac.T @ np.linalg.solve(jjt, err)
+            jjt_inv = np.linalg.inv(jjt)
         # null-space posture term keeps the elbow (redundant DoF) near the home configuration
-        pinv = jac.T @ np.linalg.inv(jjt)
+        pinv = jac.T @ jjt_inv
         dq += (self._eye7 - pinv @ jac) @ (self.posture_gain * (self.posture - q))
         norm = np.abs(dq).max()
         if norm > max_dq:
             dq *= max_dq / norm
-        return np.clip(q + dq, self.lower, self.upper)
+        # np.clip's values, without its dispatch
+        return np.minimum(np.maximum(q + dq, self.lower), self.upper)
 
     def solve(
         self, q0: np.ndarray, pos: np.ndarray, rot: np.ndarray, iters: int = 200, tol: float = 1e-6
@@ -84,7 +99,7 @@ class DLSInverseKinematics:
         for _ in range(iters):
             q = self.step(q, pos, rot)
             p, r = self.forward(q)
-            if np.linalg.norm(p - pos) < tol and np.linalg.norm(matrix_to_rotvec(rot @ r.T)) < 1e-5:
+            if np.linalg.norm(p - pos) < tol and np.linalg.norm(matrix_to_rotvec_unchecked(rot @ r.T)) < 1e-5:
                 break
         p, _ = self.forward(q)
         return q, float(np.linalg.norm(p - pos))
