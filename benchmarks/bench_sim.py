@@ -5,11 +5,21 @@ for the ``fast`` and ``default`` render profiles in the same run, their ratio, a
 expert's success rate per task over ``--seeds`` resets (with the demo noise that ``generate`` uses).
 
 Then the step's cost against its own render (issue 18's target: the env step through LeRobot's
-``make_env`` at >= 0.8 of the rate of its offscreen RGB + depth render): renders/s of the wrist
-camera (one pass, the fast profile), env steps/s through ``make_env`` with and without the env's
-normals, and the physics-and-IK part alone, in the same run.
+``make_env`` at >= 0.8 of the rate of its offscreen RGB + depth render), per ``--sizes``: renders/s of
+the env's own wrist camera (the default pass: one in the fast profile), env steps/s through
+``make_env`` with and without the env's normals, and the physics-and-IK part alone (``apply_action``).
+The env is driven by the scripted expert (so the contact-rich insertion is in the mix, resets after
+success), and only ``env.step`` is timed (not the expert). A step that ends an episode also runs
+LeRobot's autoreset (``SAME_STEP``: a full reset, IK to the start pose included); those are left out
+of the steps/s and printed apart, in seconds. Renders and steps alternate in ``--blocks`` blocks so
+that a change of load on the shared machine hits both alike.
+
+``--against TREE`` measures the same in the source tree TREE (a directory holding ``lerobot_normals``,
+e.g. ``git archive <commit> lerobot_normals | tar -x -C TREE``), alternating child processes of the
+two trees ``--rounds`` times in one invocation: before/after under the same load.
 
     .venv/bin/python benchmarks/bench_sim.py --seeds 100 --steps 200
+    .venv/bin/python benchmarks/bench_sim.py --steps-only --against /tmp/base --rounds 2
 """
 
 from __future__ import annotations
@@ -37,42 +47,135 @@ def steps_per_second(profile: str, steps: int, task: str = "plug_in_socket") -> 
         return steps / (time.perf_counter() - t0)
 
 
-def render_and_step_rates(steps: int, image_size: int = 128) -> dict[str, float]:
-    """Per second, same run: wrist renders (RGB + depth), physics + IK alone, and make_env steps."""
+def _vector_env(image_size: int, normals: bool):
     from lerobot.envs.factory import make_env
 
     import lerobot_normals
     from lerobot_normals.envs.configs import XArmInsertionEnvConfig
 
     lerobot_normals.register_all()
+    cfg = XArmInsertionEnvConfig(image_size=image_size, normals=normals)
+    return next(iter(next(iter(make_env(cfg, n_envs=1, use_async_envs=False).values())).values()))
+
+
+def render_and_step_rates(steps: int, image_size: int = 128, blocks: int = 4) -> dict[str, float]:
+    """Per second, same run: the env's wrist renders, physics + IK alone, and make_env steps (expert-driven)."""
     out: dict[str, float] = {}
+    per = max(1, steps // blocks)
+    for normals in (False, True):
+        env = _vector_env(image_size, normals)
+        sim = env.envs[0].unwrapped.sim
+        seed = 0
+        env.reset(seed=seed)
+        sim.renderer.render(sim.data)
+        t_render = t_step = t_end = 0.0
+        n_steps = n_end = 0
+        for _ in range(blocks):
+            t0 = time.perf_counter()
+            for _ in range(per):
+                sim.renderer.render(sim.data)
+            t_render += time.perf_counter() - t0
+            for _ in range(per):
+                action = sim.expert_action().astype(np.float32)[None]
+                t0 = time.perf_counter()
+                _, _, terminated, truncated, _ = env.step(action)
+                dt = time.perf_counter() - t0
+                if terminated.any() or truncated.any():  # LeRobot's SAME_STEP autoreset ran inside this step
+                    t_end, n_end = t_end + dt, n_end + 1
+                    seed += 1
+                    env.reset(seed=seed)
+                else:
+                    t_step, n_steps = t_step + dt, n_steps + 1
+        out[f"render_normals_{normals}"] = blocks * per / t_render
+        out[f"env_normals_{normals}"] = n_steps / t_step
+        out[f"end_step_s_normals_{normals}"] = t_end / n_end if n_end else float("nan")
+        env.close()
     with XArmInsertionSim("plug_in_socket", image_size=image_size) as sim:
         sim.reset(seed=0)
-        sim.renderer.render(sim.data)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            sim.renderer.render(sim.data)
-        out["render"] = steps / (time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        for k in range(steps):
-            sim.apply_action(sim.expert_action())
+        t_phys = 0.0
+        for k in range(blocks * per):
+            action = sim.expert_action()
+            t0 = time.perf_counter()
+            sim.apply_action(action)
+            t_phys += time.perf_counter() - t0
             if sim.is_success():
                 sim.reset(seed=k)
-        out["physics"] = steps / (time.perf_counter() - t0)
-    for normals in (False, True):
-        cfg = XArmInsertionEnvConfig(image_size=image_size, normals=normals)
-        env = next(iter(next(iter(make_env(cfg, n_envs=1, use_async_envs=False).values())).values()))
-        env.reset(seed=0)
-        action = np.zeros((1, 7), dtype=np.float32)
-        action[0, 6] = 1.0  # keep the grasp
-        t0 = time.perf_counter()
-        for k in range(steps):
-            _, _, terminated, truncated, _ = env.step(action)
-            if terminated.any() or truncated.any():
-                env.reset(seed=k)
-        out[f"env_normals_{normals}"] = steps / (time.perf_counter() - t0)
-        env.close()
+        out["physics"] = blocks * per / t_phys
     return out
+
+
+def _print_rates(size: int, r: dict[str, float], label: str = "") -> None:
+    tag = f"[{label}] " if label else ""
+    print(
+        f"{tag}{size} px: renders/s (wrist RGB + depth, the env's own renderer) {r['render_normals_False']:.1f}; "
+        f"physics + IK alone {r['physics']:.1f}/s"
+    )
+    for normals in (False, True):
+        rate, render = r[f"env_normals_{normals}"], r[f"render_normals_{normals}"]
+        state = "on " if normals else "off"
+        print(
+            f"{tag}{size} px: make_env steps/s, env normals {state}: {rate:.1f} = {rate / render:.2f} of the "
+            f"render rate ({render:.1f}/s in its blocks); a step ending an episode (+ autoreset) "
+            f"{r[f'end_step_s_normals_{normals}']:.2f} s"
+        )
+
+
+def _against(args: argparse.Namespace) -> None:
+    """Alternate child processes of this tree and ``--against``'s, the same measurement in each."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    trees = {"this": str(Path(__file__).resolve().parents[1]), "against": str(Path(args.against).resolve())}
+    if not (Path(trees["against"]) / "lerobot_normals").is_dir():
+        raise SystemExit(
+            f"--against: {trees['against']} holds no lerobot_normals package; pass a source tree"
+        )
+    print(f"this tree: {trees['this']}; against: {trees['against']}")
+    print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    results: dict[str, list[dict]] = {name: [] for name in trees}
+    for round_ in range(args.rounds):
+        for name, tree in trees.items() if round_ % 2 == 0 else reversed(trees.items()):
+            env = dict(os.environ, PYTHONPATH=tree)
+            cmd = [
+                sys.executable,
+                __file__,
+                "--child-json",
+                "--steps",
+                str(args.steps),
+                "--blocks",
+                str(args.blocks),
+            ]
+            cmd += ["--sizes", *map(str, args.sizes)]
+            line = subprocess.run(
+                cmd, env=env, check=True, capture_output=True, text=True
+            ).stdout.splitlines()[-1]
+            res = json.loads(line)
+            results[name].append(res)
+            for size in args.sizes:
+                _print_rates(size, res[str(size)], f"{name}, round {round_ + 1}")
+    print(f"load average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    for size in args.sizes:
+        for normals in (False, True):
+            key = f"env_normals_{normals}"
+            ratios = {
+                name: [r[str(size)][key] / r[str(size)][f"render_normals_{normals}"] for r in rs]
+                for name, rs in results.items()
+            }
+            state = "on " if normals else "off"
+            print(
+                f"{size} px, env normals {state}: step/render ratio this "
+                + ", ".join(f"{v:.2f}" for v in ratios["this"])
+                + " against "
+                + ", ".join(f"{v:.2f}" for v in ratios["against"])
+                + "; steps/s this/against "
+                + ", ".join(
+                    f"{a[str(size)][key] / b[str(size)][key]:.2f}x"
+                    for a, b in zip(results["this"], results["against"], strict=True)
+                )
+            )
 
 
 def expert_success(task: str, seeds: int, noise: float) -> tuple[float, float]:
@@ -97,23 +200,30 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--noise", type=float, default=1.0)
     parser.add_argument("--skip-success", action="store_true")
+    parser.add_argument("--steps-only", action="store_true", help="only the step-against-render rows")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[128], help="image sizes of those rows")
+    parser.add_argument("--blocks", type=int, default=4)
+    parser.add_argument("--against", help="a source tree to measure the same rows in, alternating")
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--child-json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    fast = steps_per_second("fast", args.steps)
-    default = steps_per_second("default", max(20, args.steps // 4))
-    print(
-        f"env steps/s at 128x128 (RGB + depth): fast {fast:.1f}, default {default:.1f}, ratio {fast / default:.1f}x"
-    )
-    r = render_and_step_rates(max(30, args.steps // 2))
-    print(
-        f"renders/s (wrist RGB + depth, one pass): {r['render']:.1f}; physics + IK alone: {r['physics']:.1f}/s"
-    )
-    for normals in (False, True):
-        rate = r[f"env_normals_{normals}"]
-        state = "on " if normals else "off"
+    if args.child_json:
+        import json
+
+        print(json.dumps({str(n): render_and_step_rates(args.steps, n, args.blocks) for n in args.sizes}))
+        return
+    if args.against:
+        _against(args)
+        return
+    if not args.steps_only:
+        fast = steps_per_second("fast", args.steps)
+        default = steps_per_second("default", max(20, args.steps // 4))
         print(
-            f"make_env steps/s, env normals {state}: {rate:.1f} = {rate / r['render']:.2f} of the render rate"
+            f"env steps/s at 128x128 (RGB + depth): fast {fast:.1f}, default {default:.1f}, ratio {fast / default:.1f}x"
         )
-    if args.skip_success:
+    for size in args.sizes:
+        _print_rates(size, render_and_step_rates(max(30, args.steps // 2), size, args.blocks))
+    if args.skip_success or args.steps_only:
         return
     for task in TASK_NAMES:
         rate, length = expert_success(task, args.seeds, args.noise)
