@@ -90,17 +90,38 @@ def render_and_step_rates(steps: int, image_size: int = 128, blocks: int = 4) ->
         out[f"env_normals_{normals}"] = n_steps / t_step
         out[f"end_step_s_normals_{normals}"] = t_end / n_end if n_end else float("nan")
         env.close()
+    import mujoco
+
+    from lerobot_normals.envs.xarm_insertion import sim as sim_module
+
+    mj_time = [0.0]
+
+    class _TimedMujoco:  # the sim module's ``mujoco`` with mj_step timed: MuJoCo's own C physics
+        def __getattr__(self, name):
+            return getattr(mujoco, name)
+
+        @staticmethod
+        def mj_step(*args):
+            t0 = time.perf_counter()
+            mujoco.mj_step(*args)
+            mj_time[0] += time.perf_counter() - t0
+
     with XArmInsertionSim("plug_in_socket", image_size=image_size) as sim:
         sim.reset(seed=0)
         t_phys = 0.0
-        for k in range(blocks * per):
-            action = sim.expert_action()
-            t0 = time.perf_counter()
-            sim.apply_action(action)
-            t_phys += time.perf_counter() - t0
-            if sim.is_success():
-                sim.reset(seed=k)
+        sim_module.mujoco = _TimedMujoco()
+        try:
+            for k in range(blocks * per):
+                action = sim.expert_action()
+                t0 = time.perf_counter()
+                sim.apply_action(action)
+                t_phys += time.perf_counter() - t0
+                if sim.is_success():
+                    sim.reset(seed=k)
+        finally:
+            sim_module.mujoco = mujoco
         out["physics"] = blocks * per / t_phys
+        out["mj_step_ms"] = 1000 * mj_time[0] / (blocks * per)
     return out
 
 
@@ -108,7 +129,9 @@ def _print_rates(size: int, r: dict[str, float], label: str = "") -> None:
     tag = f"[{label}] " if label else ""
     print(
         f"{tag}{size} px: renders/s (wrist RGB + depth, the env's own renderer) {r['render_normals_False']:.1f}; "
-        f"physics + IK alone {r['physics']:.1f}/s"
+        f"physics + IK alone {r['physics']:.1f}/s ({1000 / r['physics']:.1f} ms, of which MuJoCo's mj_step "
+        f"{r['mj_step_ms']:.1f} ms: the step/render ratio cannot pass "
+        f"{1 / (1 + r['mj_step_ms'] * r['render_normals_False'] / 1000):.2f} while physics is unchanged)"
     )
     for normals in (False, True):
         rate, render = r[f"env_normals_{normals}"], r[f"render_normals_{normals}"]
