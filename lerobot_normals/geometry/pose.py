@@ -52,8 +52,8 @@ Hot loops (the sim's controller: 20 IK ticks and 14 interpolated targets per 1/6
 :func:`rotvec_to_matrix_unchecked` and :func:`matrix_to_rotvec_unchecked`: the same float64 operations
 in the same order as the checked functions (``Rotation.from_rotvec(..).as_matrix()`` spelled out, without
 its object and input checks), so bit-identical results for finite input of the right shape
-(tests/geometry/test_pose.py compares them over random inputs in every angle range), at 0.55-0.8 of
-the time for rotvec -> matrix (52-85 against 94-105 us on the 2-core VM at load 5, same run) and
+(tests/geometry/test_pose.py compares them over random inputs in every angle range), at 0.53-0.58 of
+the time for rotvec -> matrix (64-70 against 120 us on the shared 2-core VM, same process) and
 0.8-0.9 for matrix -> rotvec near pi (its ``Rotation`` branch), less where its own branch runs.
 """
 
@@ -185,7 +185,7 @@ def rotvec_to_matrix_unchecked(rv: np.ndarray) -> np.ndarray:
     half_angle = angle / 2.0
     sin_half, cos_half = np.sin(half_angle), np.cos(half_angle)
     quat = np.array([axis[0] * sin_half, axis[1] * sin_half, axis[2] * sin_half, cos_half])
-    qx, qy, qz, qw = quat / np.linalg.norm(quat)
+    qx, qy, qz, qw = (quat / np.linalg.norm(quat)).tolist()  # Python floats: the same IEEE products, cheaper
     return np.array(
         [
             [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
