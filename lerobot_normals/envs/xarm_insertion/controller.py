@@ -9,8 +9,9 @@ null-space pull towards a comfortable posture for the redundant 7th DoF) runs at
 per-call cost: one Jacobian buffer, the constant matrices built once, the pose maths' unchecked
 variants. Each floating-point operation is the one the straightforward version did, in the same order
 on the same values (tests/envs/test_fast_step.py replays expert episodes against it bit for bit);
-it costs 0.53-0.86 of that version's time (500-570 against 660-930 us a tick on the 2-core VM at load
-5, same run, 2026-12-17: the rest is the seven small matrix products and two LAPACK calls themselves).
+it costs 0.44 of that version's time (385 against 879 us a tick, same process, 2-core VM at load 6.7,
+2026-12-17); what is left is the seven small matrix products and two LAPACK calls themselves, the
+LAPACK gufuncs called directly (np.linalg's wrappers spent 20-40 us a call on checks and an errstate).
 """
 
 from __future__ import annotations
