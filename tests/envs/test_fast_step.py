@@ -118,3 +118,36 @@ def test_fisheye_depth_fast_path_equals_resample_depth_on_rendered_frames() -> N
                     ref = _reference_depth(sim)
                     assert (ref > 0).mean() > 0.5  # real surfaces, and edges between them
                     assert np.array_equal(obs["wrist_depth"].view(np.uint32), ref.view(np.uint32))
+
+
+def test_encoded_normals_on_one_torch_thread_equal_the_threaded_computation() -> None:
+    """``encoded_normals`` runs torch on one thread; the straightforward computation on two gives the same bytes."""
+    import torch
+
+    from lerobot_normals.normals import depth_to_normals, encode_normals
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with XArmInsertionSim("plug_in_socket", image_size=64) as sim:
+            for seed in (0, 4):
+                sim.reset(seed=seed)
+                for _ in range(seed):
+                    sim.apply_action(sim.expert_action())
+                frame = sim.renderer.render(sim.data)
+                n, valid = depth_to_normals(
+                    torch.from_numpy(frame.depth)[None, None], torch.from_numpy(frame.intrinsics)
+                )
+                fe = sim.fisheye
+                n_fe = fe.remap_nearest(np.ascontiguousarray(n[0].permute(1, 2, 0).numpy()))
+                v_fe = fe.remap_nearest(valid[0, 0].numpy().astype(np.uint8)).astype(bool)
+                n_fe[~v_fe] = 0.0
+                q = encode_normals(
+                    torch.from_numpy(n_fe).permute(2, 0, 1).contiguous(), torch.from_numpy(v_fe)[None]
+                )
+                ref = np.ascontiguousarray(q.permute(1, 2, 0).numpy())
+                out = sim.encoded_normals()
+                assert torch.get_num_threads() == 2  # restored
+                assert (ref > 0).any(axis=-1).mean() > 0.5 and np.array_equal(out, ref)
+    finally:
+        torch.set_num_threads(previous)
