@@ -15,11 +15,12 @@ streams of the same seed, so one seed gives the same geometry under every appear
 Speed (issue 18): evaluation rollouts dominate the study's cost, so :meth:`XArmInsertionSim.apply_action`
 keeps its Python small (the IK tick written for call cost, the interpolated target's end computed once,
 four substeps per ``mj_step`` call) and the fisheye depth goes through a precomputed resampler; the render
-is one pass. All of it is bit-identical to the straightforward step (tests/envs/test_fast_step.py). With
-normals off the ``make_env`` step runs at 0.41-0.43 of its render rate at 64 px and 0.50-0.60 at 128 px
-(0.31-0.34 and 0.40-0.43 before, same run, load 5.4: benchmarks/RESULTS.md). The rest is MuJoCo's own
-physics (80 substeps of the elliptic-cone contacts, 15 % of the step) and the IK's 20 ticks of small
-numpy products (16-20 %); with the physics unchanged the ratio could not pass 0.56-0.73 at 64 px.
+is one pass, the normals run torch on one thread. All of it is bit-identical to the straightforward step
+(tests/envs/test_fast_step.py). With normals off the ``make_env`` step runs at 0.43 of its render rate
+at 64 px and 0.56-0.57 at 128 px (0.33 and 0.46-0.49 before, same run, load 4.4: benchmarks/RESULTS.md).
+The rest is MuJoCo's own physics (80 substeps of the elliptic-cone contacts, about 15 % of the step)
+and the IK's 20 ticks of small numpy products (16-20 %); with the physics unchanged the ratio could not
+pass 0.61-0.70 at 64 px.
 """
 
 from __future__ import annotations
