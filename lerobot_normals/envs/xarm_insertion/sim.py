@@ -11,10 +11,21 @@ camera (emulated fisheye) and the Cartesian controller, and speaks the real robo
 
 Geometry (start pose, fixture shift, distractor placement) and appearance draw from independent random
 streams of the same seed, so one seed gives the same geometry under every appearance set.
+
+Speed (issue 18): evaluation rollouts dominate the study's cost, so :meth:`XArmInsertionSim.apply_action`
+keeps its Python small (the IK tick written for call cost, the interpolated target's end computed once,
+four substeps per ``mj_step`` call) and the fisheye depth goes through a precomputed resampler; the render
+is one pass, the normals run torch on one thread. All of it is bit-identical to the straightforward step
+(tests/envs/test_fast_step.py). With normals off the ``make_env`` step runs at 0.43 of its render rate
+at 64 px and 0.56-0.57 at 128 px (0.33 and 0.46-0.49 before, same run, load 4.4: benchmarks/RESULTS.md).
+The rest is MuJoCo's own physics (80 substeps of the elliptic-cone contacts, about 15 % of the step)
+and the IK's 20 ticks of small numpy products (16-20 %); with the physics unchanged the ratio could not
+pass 0.61-0.70 at 64 px.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import mujoco
@@ -38,7 +49,7 @@ from lerobot_normals.envs.xarm_insertion.scene import CONTROL_HZ, N_DISTRACTORS,
 from lerobot_normals.envs.xarm_insertion.tasks import TaskSpec, get_task, tip_in_fixture
 from lerobot_normals.geometry.pose import (
     matrix_to_rotvec,
-    rotvec_to_matrix,
+    rotvec_to_matrix_unchecked,
     rpy_to_matrix,
     state_rpy,
 )
@@ -93,6 +104,25 @@ def check_shift_range(shift_range) -> tuple[float, float]:
             f"geometry-shift range), got {shift_range!r}"
         )
     return lo, hi
+
+
+@contextlib.contextmanager
+def _one_torch_thread():
+    """torch on one thread for the per-frame normals: elementwise ops and 3-channel sums per pixel, so
+    the same bytes on any thread count (tests/envs/test_fast_step.py), and 0.11-0.15 of the time: 2.9
+    against 19.6 ms at 64 px, 12.2 against 106 at 128 (2-core VM at load 4.3, same process), where two
+    OpenMP threads spin-wait for each other on the shared CPU."""
+    import torch
+
+    previous = torch.get_num_threads()
+    if previous == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 class XArmInsertionSim:
@@ -320,16 +350,23 @@ class XArmInsertionSim:
             else _FINGER_OPEN * (1.0 - self._gripper_cmd)
         )
         per_tick = N_SUBSTEPS // _IK_TICKS
+        goal = None  # the target at s = 1, computed once: ticks 14-20 share it
+        swipe = self.task.kind == "swipe"
         for k in range(1, _IK_TICKS + 1):
             # the target reaches the goal at 70% of the period; the servos settle in the remainder
             s = min(1.0, k / (0.7 * _IK_TICKS))
-            pos = start_pos + s * (goal_pos - start_pos)
-            rot = rotvec_to_matrix(s * rot_step) @ start_rot
+            if s < 1.0 or goal is None:
+                pos = start_pos + s * (goal_pos - start_pos)
+                rot = rotvec_to_matrix_unchecked(s * rot_step) @ start_rot
+                if s == 1.0:
+                    goal = pos, rot
+            else:
+                pos, rot = goal
             self._q_cmd = self.ik.step(self._q_cmd, pos, rot)
             d.ctrl[self._arm_act] = self._q_cmd
-            for _ in range(per_tick):
-                mujoco.mj_step(m, d)
-            self._update_swipe()
+            mujoco.mj_step(m, d, per_tick)  # the same substeps as per_tick calls, in one
+            if swipe:
+                self._update_swipe()
         self._steps += 1
         self._frame_cache = None
         return a.astype(np.float32)
@@ -386,8 +423,9 @@ class XArmInsertionSim:
 
         frame = self._render()
         depth = torch.from_numpy(frame.depth)[None, None]
-        n, valid = depth_to_normals(depth, torch.from_numpy(frame.intrinsics))
-        n_hw = np.ascontiguousarray(n[0].permute(1, 2, 0).numpy())
+        with _one_torch_thread():
+            n, valid = depth_to_normals(depth, torch.from_numpy(frame.intrinsics))
+            n_hw = np.ascontiguousarray(n[0].permute(1, 2, 0).numpy())
         n_fe = self.fisheye.remap_nearest(n_hw)
         v_fe = self.fisheye.remap_nearest(valid[0, 0].numpy().astype(np.uint8)).astype(bool)
         n_fe[~v_fe] = 0.0
@@ -402,9 +440,10 @@ class XArmInsertionSim:
         n, valid = self.normals()
         # encoded channel-first (contiguous) and transposed after: the same values, but torch's
         # channel-last reduction ran 30 ms a frame with 2 threads on a shared CPU, against 0.8 ms
-        chw = torch.from_numpy(n).permute(2, 0, 1).contiguous()
-        q = encode_normals(chw, torch.from_numpy(valid)[None])
-        return np.ascontiguousarray(q.permute(1, 2, 0).numpy())
+        with _one_torch_thread():
+            chw = torch.from_numpy(n).permute(2, 0, 1).contiguous()
+            q = encode_normals(chw, torch.from_numpy(valid)[None])
+            return np.ascontiguousarray(q.permute(1, 2, 0).numpy())
 
     def render(self) -> np.ndarray:
         """RGB frame for videos (the wrist view)."""
