@@ -21,6 +21,12 @@ from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION
 from lerobot_normals.scripts.study import main
 from lerobot_normals.study.markers import MARKER
 
+# The first test carries the whole study (the module fixture): 3.5 min on the idle 2-core VM, 10+ min
+# (past the suite's 600 s) when the VM also ran a training job beside `make test`'s two workers
+# (2026-12-17). Machines differ 2-3x in speed, so this module gets 3x the idle time of the study and
+# its rerun, rather than the suite's per-test 600 s.
+pytestmark = pytest.mark.timeout(1800)
+
 
 def _markers(root: Path) -> dict[str, int]:
     return {str(p.relative_to(root)): p.stat().st_mtime_ns for p in root.rglob(MARKER)}
