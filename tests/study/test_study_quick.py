@@ -23,8 +23,8 @@ from lerobot_normals.study.markers import MARKER
 
 # The first test carries the whole study (the module fixture): 3.5 min on the idle 2-core VM, 10+ min
 # (past the suite's 600 s) when the VM also ran a training job beside `make test`'s two workers
-# (2026-12-17). Machines differ 2-3x in speed, so this module gets 3x the idle time of the study and
-# its rerun, rather than the suite's per-test 600 s.
+# (2026-12-17). So this module gets 1800 s, not the suite's per-test 600 s: the idle 3.5 min times the
+# 3x by which machines differ in speed times the 3x of a loaded VM (31 min).
 pytestmark = pytest.mark.timeout(1800)
 
 
