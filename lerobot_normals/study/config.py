@@ -50,8 +50,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "eval": {"n_episodes": 50, "conditions": ["train", "heldout", "geometry_shift"], "batch_size": 10},
     },
     # The vision regime (issue 18): one fixed training scene, as the paper's lab (held-out backgrounds are
-    # then new to every row; frozen rgb reached 12% there against 0-4% in a randomised scene, pilots in
-    # results/README.md), the fixture's pose drawn anew in every demo and episode over +-30 mm
+    # then new to every row; frozen rgb reached 12% there, where in a randomised scene frozen normals and
+    # the blind policy stayed at 2-4%: pilots in results/README.md), the fixture's pose drawn anew in
+    # every demo and episode over +-30 mm
     # (yaw, tilt too) with the start pose around its nominal pose, so only the wrist image can locate it,
     # a 3 mm opening the image can resolve, the geometry shift beyond the training range, and the blind
     # (state-only) baseline beside the paper's fusions. PROVISIONAL: its sizes are being chosen from the
