@@ -7,6 +7,8 @@ depth and normals are identical between the two. Train and evaluate with the sam
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import mujoco  # headless (EGL) default is set in lerobot_normals/__init__.py
@@ -15,7 +17,14 @@ import torch
 
 from lerobot_normals.normals.geometry import intrinsics_from_fovy
 
-__all__ = ["RENDER_PROFILES", "RenderProfile", "CameraRenderer", "RenderedFrame", "camera_to_world_opencv"]
+__all__ = [
+    "RENDER_PROFILES",
+    "RenderProfile",
+    "CameraRenderer",
+    "RenderedFrame",
+    "camera_to_world_opencv",
+    "one_torch_thread",
+]
 
 
 @dataclass(frozen=True)
@@ -187,3 +196,20 @@ def camera_to_world_opencv(
     del model
     rot = data.cam_xmat[camera_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
     return rot, data.cam_xpos[camera_id].copy()
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """torch on one thread for an env's per-frame normals (both sims use it): elementwise ops and
+    3-channel sums per pixel, so the same bytes on any thread count (tests/envs/test_fast_step.py), and
+    0.11-0.15 of the time: 2.9 against 19.6 ms at 64 px, 12.2 against 106 at 128 (xArm sim, 2-core VM at
+    load 4.3, same process), where two OpenMP threads spin-wait for each other on the shared CPU."""
+    previous = torch.get_num_threads()
+    if previous == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)

@@ -184,11 +184,13 @@ def encoded_normals(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     """Stored-form normals uint8 (H,W,3) from z-depth (H,W) metres (0 = invalid) and 3x3 intrinsics."""
     import torch
 
+    from lerobot_normals.envs.rendering import one_torch_thread
     from lerobot_normals.normals import depth_to_normals, encode_normals
 
-    n, valid = depth_to_normals(torch.from_numpy(depth)[None, None], torch.from_numpy(intrinsics))
-    q = encode_normals(n[0], valid[0])  # channel-first: torch's channel-last reduction is far slower
-    return np.ascontiguousarray(q.permute(1, 2, 0).numpy())
+    with one_torch_thread():  # the same bytes, without two OpenMP threads spin-waiting on a shared CPU
+        n, valid = depth_to_normals(torch.from_numpy(depth)[None, None], torch.from_numpy(intrinsics))
+        q = encode_normals(n[0], valid[0])  # channel-first: torch's channel-last reduction is far slower
+        return np.ascontiguousarray(q.permute(1, 2, 0).numpy())
 
 
 def register_gym_env() -> None:

@@ -25,14 +25,13 @@ pass 0.61-0.70 at 64 px.
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import mujoco
 import numpy as np
 
 from lerobot_normals.constants import KEY_GREEN_RGB, XARM_ACTION_NAMES, XARM_STATE_NAMES
-from lerobot_normals.envs.rendering import CameraRenderer
+from lerobot_normals.envs.rendering import CameraRenderer, one_torch_thread
 from lerobot_normals.envs.xarm_insertion import experts
 from lerobot_normals.envs.xarm_insertion.appearance import AppearanceRandomizer, check_appearance
 from lerobot_normals.envs.xarm_insertion.controller import DLSInverseKinematics
@@ -104,25 +103,6 @@ def check_shift_range(shift_range) -> tuple[float, float]:
             f"geometry-shift range), got {shift_range!r}"
         )
     return lo, hi
-
-
-@contextlib.contextmanager
-def _one_torch_thread():
-    """torch on one thread for the per-frame normals: elementwise ops and 3-channel sums per pixel, so
-    the same bytes on any thread count (tests/envs/test_fast_step.py), and 0.11-0.15 of the time: 2.9
-    against 19.6 ms at 64 px, 12.2 against 106 at 128 (2-core VM at load 4.3, same process), where two
-    OpenMP threads spin-wait for each other on the shared CPU."""
-    import torch
-
-    previous = torch.get_num_threads()
-    if previous == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 class XArmInsertionSim:
@@ -423,7 +403,7 @@ class XArmInsertionSim:
 
         frame = self._render()
         depth = torch.from_numpy(frame.depth)[None, None]
-        with _one_torch_thread():
+        with one_torch_thread():
             n, valid = depth_to_normals(depth, torch.from_numpy(frame.intrinsics))
             n_hw = np.ascontiguousarray(n[0].permute(1, 2, 0).numpy())
         n_fe = self.fisheye.remap_nearest(n_hw)
@@ -440,7 +420,7 @@ class XArmInsertionSim:
         n, valid = self.normals()
         # encoded channel-first (contiguous) and transposed after: the same values, but torch's
         # channel-last reduction ran 30 ms a frame with 2 threads on a shared CPU, against 0.8 ms
-        with _one_torch_thread():
+        with one_torch_thread():
             chw = torch.from_numpy(n).permute(2, 0, 1).contiguous()
             q = encode_normals(chw, torch.from_numpy(valid)[None])
             return np.ascontiguousarray(q.permute(1, 2, 0).numpy())
