@@ -25,6 +25,8 @@ STATE_NAMES: tuple[str, ...] = tuple(f"panda0_joint{i}" for i in range(1, 8)) + 
 #: ``action``: joint velocity commands in [-1, 1] for the same 9 joints (the original action space)
 ACTION_NAMES: tuple[str, ...] = tuple(f"{name}.vel" for name in STATE_NAMES)
 CAMERA_NAME = "front"
+#: the env's task string (``FrankaKitchenEnv.task_description``), also that of generated datasets
+TASK_DESCRIPTION = f"complete as many of: {', '.join(TASK_NAMES)} (any order)"
 #: DynaMo's and the paper's score: a rollout is a success with this many tasks done
 SUCCESS_TASKS = 4
 #: DynaMo's rollout length (and gymnasium-robotics' default ``max_episode_steps``)
@@ -35,6 +37,7 @@ __all__ = [
     "STATE_NAMES",
     "ACTION_NAMES",
     "CAMERA_NAME",
+    "TASK_DESCRIPTION",
     "SUCCESS_TASKS",
     "DEFAULT_EPISODE_STEPS",
 ]

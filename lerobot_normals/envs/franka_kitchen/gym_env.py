@@ -23,7 +23,10 @@ Contract (DynaMo's ``KitchenAllV0`` protocol, /work/shared/research/kitchen.md):
   depth (``depth_to_normals`` with the camera's exact pinhole intrinsics from ``fovy``) in the
   project's stored form round((n+1)/2*255), invalid = 0, as the xArm suite emits them.
 - **Camera:** DynaMo's fixed free camera (:mod:`.camera`), rendered offscreen with the project's
-  ``fast`` profile (no shadows, reflections, multisampling) and no skybox. The colour and depth
+  ``fast`` profile (no shadows, reflections, multisampling) and no skybox, from the kinematics of the
+  current qpos (:class:`KitchenCamera`: a frame is a function of qpos alone, so a recorded state
+  re-renders bit-identically; until 2026-12-17 the stepped ``MjData`` was drawn, whose body poses lag
+  its qpos by one 2 ms substep). The colour and depth
   buffers come from **one** draw (``CameraRenderer``'s one-pass path: identical to two passes in this
   profile except behind the microwave's glass, which the depth then sees through, as the colour does): at 128 px on the 2-core VM (load 2.4-3.8) a colour draw cost 43-53 ms and
   ``mujoco.Renderer``'s depth pass 20 ms more (a second draw of the same geometry, lighting and
@@ -47,10 +50,19 @@ from lerobot_normals.envs.franka_kitchen import (
     DEFAULT_EPISODE_STEPS,
     STATE_NAMES,
     SUCCESS_TASKS,
+    TASK_DESCRIPTION,
     TASK_NAMES,
 )
 
-__all__ = ["FrankaKitchenEnv", "GYM_ID", "register_gym_env", "MIN_IMAGE_SIZE", "MAX_IMAGE_SIZE"]
+__all__ = [
+    "FrankaKitchenEnv",
+    "KitchenCamera",
+    "make_kitchen",
+    "GYM_ID",
+    "register_gym_env",
+    "MIN_IMAGE_SIZE",
+    "MAX_IMAGE_SIZE",
+]
 
 GYM_ID = "lerobot_normals/FrankaKitchenAll-v0"
 MIN_IMAGE_SIZE = 16
@@ -73,6 +85,91 @@ def check_robot_mesh_cell_mm(cell_mm: float | None) -> float | None:
     return None if cell_mm is None else float(cell_mm)
 
 
+def make_kitchen(robot_noise_ratio: float = 0.01, object_noise_ratio: float = 0.0005):
+    """gymnasium-robotics' ``KitchenEnv`` as this env runs it (all 7 tasks, removed once done, terminating
+    at 7), without a camera: the physics the env steps and ``generate --env=franka_kitchen`` records."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
+
+    return KitchenEnv(
+        tasks_to_complete=list(TASK_NAMES),
+        terminate_on_tasks_completed=True,
+        remove_task_when_completed=True,
+        robot_noise_ratio=float(robot_noise_ratio),
+        object_noise_ratio=float(object_noise_ratio),
+    )
+
+
+class KitchenCamera:
+    """DynaMo's view of the kitchen as a pure function of the joint positions: :meth:`render` (qpos (30,))
+    and :meth:`observation` (the env's image entries).
+
+    Why a function of qpos: after ``mj_step`` the body poses in ``MjData`` are those of the *last
+    substep's start* (``mj_step`` computes kinematics before integrating), so rendering the stepped data
+    shows the robot 2 ms behind its qpos, and a saved state could not reproduce the frame. Here the
+    qpos is copied into a scratch ``MjData`` whose kinematics (``mj_kinematics``, ``mj_comPos``,
+    ``mj_camlight``) are computed before the draw: the frame depends on qpos alone (the kitchen model
+    has no mocap bodies, tendons, skins or flexes, whose poses would need more), the physics data is
+    never touched, and ``generate`` re-renders a recorded state bit-identically
+    (tests/envs/test_kitchen_demos.py).
+    """
+
+    def __init__(
+        self,
+        model,
+        image_size: int,
+        *,
+        depth: bool = True,
+        normals: bool = True,
+        render_profile: str = "fast",
+    ) -> None:
+        import mujoco
+
+        from lerobot_normals.envs.franka_kitchen.camera import free_camera
+        from lerobot_normals.envs.rendering import CameraRenderer
+
+        n = check_image_size(image_size)
+        self.model = model
+        self.scratch = mujoco.MjData(model)
+        self.camera = free_camera()
+        self.renderer = CameraRenderer(model, self.camera, n, n, profile=render_profile, skybox=False)
+        self.image_size = n
+        self.with_depth, self.with_normals = bool(depth), bool(normals)
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        return self.renderer.intrinsics
+
+    def camera_info(self):
+        """The pinhole camera of the emitted images as a :class:`lerobot_normals.normals.cameras.Camera`."""
+        from lerobot_normals.normals.cameras import Camera
+
+        return Camera("pinhole", self.intrinsics, (), self.image_size, self.image_size)
+
+    def render(self, qpos: np.ndarray):
+        """The :class:`~lerobot_normals.envs.rendering.RenderedFrame` of the kitchen at ``qpos``."""
+        import mujoco
+
+        d = self.scratch
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+        mujoco.mj_camlight(self.model, d)
+        return self.renderer.render(d)
+
+    def observation(self, qpos: np.ndarray) -> dict[str, np.ndarray]:
+        """``{"front": rgb, "front_depth": (H,W,1) m, "normal": stored-form}`` (as enabled) at ``qpos``."""
+        frame = self.render(qpos)
+        out = {CAMERA_NAME: frame.rgb}
+        if self.with_depth:
+            out[f"{CAMERA_NAME}_depth"] = frame.depth[..., None]
+        if self.with_normals:
+            out["normal"] = encoded_normals(frame.depth, frame.intrinsics)
+        return out
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
 class FrankaKitchenEnv(gym.Env):
     """All 7 kitchen tasks, any order; reward = completions that step, success at 4 (module docstring)."""
 
@@ -90,21 +187,10 @@ class FrankaKitchenEnv(gym.Env):
         robot_mesh_cell_mm: float | None = None,
     ) -> None:
         super().__init__()
-        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
-
-        from lerobot_normals.envs.franka_kitchen.camera import free_camera
-        from lerobot_normals.envs.rendering import CameraRenderer
-
         n = check_image_size(image_size)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
-        self.kitchen = KitchenEnv(
-            tasks_to_complete=list(TASK_NAMES),
-            terminate_on_tasks_completed=True,
-            remove_task_when_completed=True,
-            robot_noise_ratio=float(robot_noise_ratio),
-            object_noise_ratio=float(object_noise_ratio),
-        )
+        self.kitchen = make_kitchen(robot_noise_ratio, object_noise_ratio)
         self.model, self.data = self.kitchen.model, self.kitchen.data
         self.robot_triangles: tuple[int, int] | None = None
         if robot_mesh_cell_mm is not None:  # before the renderer: its context uploads the meshes
@@ -112,8 +198,8 @@ class FrankaKitchenEnv(gym.Env):
 
             cell = check_robot_mesh_cell_mm(robot_mesh_cell_mm) / 1000.0
             self.robot_triangles = cluster_visual_meshes(self.model, robot_visual_geoms(self.model), cell)
-        self.camera = free_camera()
-        self.renderer = CameraRenderer(self.model, self.camera, n, n, profile=render_profile, skybox=False)
+        self.view = KitchenCamera(self.model, n, depth=depth, normals=normals, render_profile=render_profile)
+        self.camera, self.renderer = self.view.camera, self.view.renderer
         self.image_size = n
         self.with_depth = bool(depth)
         self.with_normals = bool(normals)
@@ -129,7 +215,7 @@ class FrankaKitchenEnv(gym.Env):
         self.observation_space = spaces.Dict(spaces_)
         self.action_space = spaces.Box(-1.0, 1.0, (9,), dtype=np.float32)
         self.task = "all"
-        self.task_description = f"complete as many of: {', '.join(TASK_NAMES)} (any order)"
+        self.task_description = TASK_DESCRIPTION
         self._last_rgb: np.ndarray | None = None
 
     # ------------------------------------------------------------------ observation
@@ -139,17 +225,13 @@ class FrankaKitchenEnv(gym.Env):
         return list(self.kitchen.episode_task_completions)
 
     def _obs(self, kitchen_obs: dict) -> dict[str, Any]:
-        frame = self.renderer.render(self.data)
-        self._last_rgb = frame.rgb
-        obs: dict[str, Any] = {
-            "pixels": {CAMERA_NAME: frame.rgb},
+        images = self.view.observation(self.data.qpos)
+        self._last_rgb = images.pop(CAMERA_NAME)
+        return {
+            "pixels": {CAMERA_NAME: self._last_rgb},
             "agent_pos": kitchen_obs["observation"][: len(STATE_NAMES)].astype(np.float32),
+            **images,
         }
-        if self.with_depth:
-            obs[f"{CAMERA_NAME}_depth"] = frame.depth[..., None]
-        if self.with_normals:
-            obs["normal"] = encoded_normals(frame.depth, frame.intrinsics)
-        return obs
 
     def _info(self) -> dict[str, Any]:
         done = len(self.kitchen.episode_task_completions)
@@ -172,11 +254,11 @@ class FrankaKitchenEnv(gym.Env):
 
     def render(self) -> np.ndarray:
         if self._last_rgb is None:
-            self._last_rgb = self.renderer.render(self.data).rgb
+            self._last_rgb = self.view.render(self.data.qpos).rgb
         return self._last_rgb
 
     def close(self) -> None:
-        self.renderer.close()
+        self.view.close()
         self.kitchen.close()
 
 
