@@ -1,4 +1,9 @@
-"""``lerobot-normals generate``: record scripted-expert demos of the sim insertion suite as a LeRobotDataset v3.
+"""``lerobot-normals generate``: record scripted-expert demos as a LeRobotDataset v3, of the sim insertion
+suite (``--env=xarm_insertion``, the default) or of Franka Kitchen (``--env=franka_kitchen``: the
+scripted kitchen expert, or ``--source=<dir>`` to convert a local copy of the original human demos in
+DynaMo's layout; the work is :mod:`lerobot_normals.envs.franka_kitchen.demos`, whose docstring states
+its contract: physics first into ``<root>.states.npz``, images afterwards, any image size re-rendered
+from that file with ``--kitchen.states_from``).
 
 Why it looks like this:
 - Demos are DART-style: the expert's action is perturbed (Gaussian noise plus rare bursts) before it is
@@ -21,6 +26,7 @@ Why it looks like this:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import shutil
 import time
@@ -30,13 +36,63 @@ from pathlib import Path
 import draccus
 import numpy as np
 
-__all__ = ["GenerateConfig", "generate", "main", "dataset_features"]
+__all__ = ["GenerateConfig", "KitchenOptions", "ENVS", "generate", "main", "dataset_features"]
+
+ENVS: tuple[str, ...] = ("xarm_insertion", "franka_kitchen")
+DEFAULT_EPISODES = 50
+#: the fields only ``--env=xarm_insertion`` reads (refused with ``--env=franka_kitchen`` when set)
+XARM_ONLY = (
+    "task",
+    "appearance",
+    "geometry_shift",
+    "shift_range",
+    "start_frame",
+    "shift_xy_mm",
+    "clearance_mm",
+    "distractors",
+    "noise_scale",
+    "min_frames",
+    "max_frames",
+    "hold_frames",
+)
+
+
+def _expert_tasks() -> list[str]:
+    from lerobot_normals.envs.franka_kitchen.expert import EXPERT_TASKS
+
+    return list(EXPERT_TASKS)
+
+
+@dataclass
+class KitchenOptions:
+    """``--kitchen.*``: the options of ``--env=franka_kitchen`` (lerobot_normals/envs/franka_kitchen/demos.py)."""
+
+    # std of the Gaussian noise added to the 7 executed arm actions (in [-1, 1] units; the label stays clean)
+    noise_std: float = 0.1
+    # an attempt that has not completed its 4 tasks after this many steps is discarded (DynaMo's 280)
+    max_steps: int = 280
+    # the tasks the 4-task orders are drawn from (the scripted expert's 6; it cannot do the hinge cabinet)
+    tasks: list[str] = field(default_factory=_expert_tasks)
+    # render from this states file (the <root>.states.npz of an earlier run) instead of running physics
+    states_from: str | None = None
+
+    def validate(self) -> None:
+        from lerobot_normals.envs.franka_kitchen.demos import check_tasks
+
+        if not (np.isfinite(self.noise_std) and 0.0 <= self.noise_std <= 1.0):
+            raise ValueError(f"--kitchen.noise_std must be in [0, 1] (action units), got {self.noise_std!r}")
+        if not 4 <= int(self.max_steps) <= 10_000:
+            raise ValueError(f"--kitchen.max_steps must be in [4, 10000] steps, got {self.max_steps}")
+        check_tasks(self.tasks)
 
 
 @dataclass
 class GenerateConfig:
+    # which sim: xarm_insertion (the insertion suite) or franka_kitchen
+    env: str = "xarm_insertion"
     task: str = "plug_in_socket"
-    episodes: int = 50
+    # episodes to write (default 50; with --source or --kitchen.states_from: all there, or the first N)
+    episodes: int | None = None
     appearance: str = "train"
     # output directory of the new dataset; must not exist
     root: str | None = None
@@ -67,18 +123,56 @@ class GenerateConfig:
     # episodes whose expert run fails are discarded; stop after this many failures
     max_failures: int = 20
     overwrite_partial: bool = False
+    # franka_kitchen only: convert the original demos from this local DynaMo sim_kitchen directory
+    source: str | None = None
+    kitchen: KitchenOptions = field(default_factory=KitchenOptions)
 
     def __post_init__(self) -> None:
+        if self.env not in ENVS:
+            raise ValueError(f"--env={self.env}: unknown env; valid envs are {list(ENVS)}")
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.env == "franka_kitchen":
+            self._check_kitchen()
+        else:
+            self._check_xarm()
+
+    def _check_kitchen(self) -> None:
+        from lerobot_normals.envs.franka_kitchen.gym_env import check_image_size
+
+        defaults = GenerateConfig.__dataclass_fields__
+        for name in XARM_ONLY:
+            f = defaults[name]
+            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            if getattr(self, name) != default:
+                raise ValueError(f"--{name} applies to --env=xarm_insertion only, not --env=franka_kitchen")
+        try:
+            check_image_size(self.image_size)
+        except ValueError as err:
+            raise ValueError(f"--image_size: {err} (the kitchen's datasets use 128 or 224)") from None
+        if self.render_profile not in ("fast", "default"):
+            raise ValueError(
+                f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']"
+            )
+        self.kitchen.validate()
+        if self.source is not None and self.kitchen.states_from is not None:
+            raise ValueError("--source and --kitchen.states_from are alternatives: give one")
+        if self.record_executed_action and (self.source is not None):
+            raise ValueError("--record_executed_action: the original demos (--source) record one action only")
+
+    def _check_xarm(self) -> None:
         from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
 
+        if self.source is not None:
+            raise ValueError("--source applies to --env=franka_kitchen only (the original kitchen demos)")
+        if self.kitchen != KitchenOptions():
+            raise ValueError("--kitchen.* options apply to --env=franka_kitchen only")
         if self.task not in TASK_NAMES:
             raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
         if self.appearance not in APPEARANCE_NAMES:
             raise ValueError(
                 f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}"
             )
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         from lerobot_normals.envs.xarm_insertion.sim import check_shift_range, check_start_frame
         from lerobot_normals.envs.xarm_insertion.tasks import get_task
 
@@ -168,14 +262,8 @@ def _run_episode(sim, cfg: GenerateConfig, seed: int) -> list[dict] | None:
     return None
 
 
-def generate(cfg: GenerateConfig) -> Path:
-    """Write the dataset and return its root."""
-    from lerobot.datasets import LeRobotDataset
-
-    from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
-    from lerobot_normals.fileio import replace_dir
-    from lerobot_normals.progress import emit, loop_line
-
+def _output_dirs(cfg: GenerateConfig) -> tuple[Path, Path]:
+    """(root, partial), after refusing an existing root and clearing a leftover partial if asked."""
     if cfg.root is None:
         raise ValueError("--root is required (the new dataset's directory; it must not exist)")
     root = Path(cfg.root).expanduser().resolve()
@@ -190,6 +278,21 @@ def generate(cfg: GenerateConfig) -> Path:
             )
         shutil.rmtree(partial)
     partial.parent.mkdir(parents=True, exist_ok=True)
+    return root, partial
+
+
+def generate(cfg: GenerateConfig) -> Path:
+    """Write the dataset and return its root."""
+    if cfg.env == "franka_kitchen":
+        return generate_kitchen(cfg)
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
+    from lerobot_normals.fileio import replace_dir
+    from lerobot_normals.progress import emit, loop_line
+
+    root, partial = _output_dirs(cfg)
+    episodes = DEFAULT_EPISODES if cfg.episodes is None else cfg.episodes
     repo_id = cfg.repo_id or f"local/xarm_{cfg.task}_{cfg.appearance}"
     sim = XArmInsertionSim(
         cfg.task,
@@ -214,7 +317,7 @@ def generate(cfg: GenerateConfig) -> Path:
     t0 = time.time()
     failures, seed, saved = 0, cfg.seed, 0
     try:
-        while saved < cfg.episodes:
+        while saved < episodes:
             frames = _run_episode(sim, cfg, seed)
             seed += 1
             if frames is None:
@@ -230,7 +333,7 @@ def generate(cfg: GenerateConfig) -> Path:
             ds.save_episode()
             saved += 1
             detail = f"{len(frames)} frames, seed {seed - 1}"
-            emit(loop_line("generate: episode", saved, cfg.episodes, time.time() - t0, detail))
+            emit(loop_line("generate: episode", saved, episodes, time.time() - t0, detail))
     finally:
         ds.finalize()
         sim.close()
@@ -238,6 +341,71 @@ def generate(cfg: GenerateConfig) -> Path:
     print(
         f"wrote {saved} episodes ({failures} expert failures skipped) of {cfg.task}/{cfg.appearance} "
         f"to {root} in {time.time() - t0:.0f} s"
+    )
+    return root
+
+
+def states_path(root: Path) -> Path:
+    """Where a kitchen run keeps its phase-1 states: ``<root>.states.npz``, beside the dataset."""
+    return root.with_name(root.name + ".states.npz")
+
+
+def generate_kitchen(cfg: GenerateConfig) -> Path:
+    """``--env=franka_kitchen``: states (phase 1, ``--source`` or ``--kitchen.states_from``), then images."""
+    from lerobot_normals.envs.franka_kitchen import demos
+    from lerobot_normals.fileio import replace_dir
+    from lerobot_normals.progress import emit
+
+    k = cfg.kitchen
+    root, partial = _output_dirs(cfg)
+    keep = states_path(root)
+    t0 = time.time()
+    if k.states_from is None and keep.exists():
+        raise FileExistsError(
+            f"{keep} exists (the states of an earlier run); render from it with "
+            f"--kitchen.states_from={keep}, or delete it"
+        )
+    if k.states_from is not None:
+        states = demos.load_states(k.states_from)
+        made = f"from {k.states_from}"
+    elif cfg.source is not None:
+        states = demos.load_dynamo_source(cfg.source)
+        made = f"converted from {cfg.source}"
+    else:
+        states = demos.record_states(
+            DEFAULT_EPISODES if cfg.episodes is None else cfg.episodes,
+            seed=cfg.seed,
+            noise_std=k.noise_std,
+            max_steps=k.max_steps,
+            max_failures=cfg.max_failures,
+            tasks=k.tasks,
+            progress=emit,
+        )
+        made = f"by the scripted expert ({states.failures} failed attempts discarded)"
+    if cfg.episodes is not None and (k.states_from is not None or cfg.source is not None):
+        states.episodes = states.episodes[: cfg.episodes]
+    if k.states_from is None:
+        demos.save_states(keep, states)  # before any image: a crash in phase 2 keeps the physics
+    if cfg.record_executed_action:
+        if any(e.executed is None for e in states.episodes):
+            raise ValueError("--record_executed_action: these states hold no executed actions")
+        for e in states.episodes:
+            e.action = e.executed
+    demos.write_dataset(
+        states,
+        partial,
+        repo_id=cfg.repo_id
+        or ("local/franka_kitchen_relay" if cfg.source else "local/franka_kitchen_expert"),
+        image_size=cfg.image_size,
+        video=cfg.video,
+        render_profile=cfg.render_profile,
+        progress=emit,
+    )
+    replace_dir(partial, root)
+    frames = sum(len(e) for e in states.episodes)
+    print(
+        f"wrote {len(states.episodes)} kitchen episodes ({frames} frames, {made}) to {root} in "
+        f"{time.time() - t0:.0f} s; states kept in {k.states_from or keep}"
     )
     return root
 
