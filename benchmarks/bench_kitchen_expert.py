@@ -5,6 +5,14 @@ Each episode is gymnasium-robotics' kitchen with all 7 tasks scored, as ``Franka
 position targets (the start state is fixed), so seeds test robustness to that noise, not to placement.
 
     .venv/bin/python benchmarks/bench_kitchen_expert.py --seeds 5
+
+``--sampled N`` measures instead what ``generate --env=franka_kitchen`` depends on: the fraction of N
+sampled 4-task orders (``demos.sample_order``, seeds 0..N-1, uniform over the 360 orders of the
+expert's 6 tasks) that the expert completes within 280 steps, with the generator's DART noise on the
+executed action (``--noise_std``, the generator's default 0.1; 0 for the clean expert), per order and
+per task position where the chains that failed stopped.
+
+    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 40 --noise_std 0.1
 """
 
 from __future__ import annotations
@@ -47,10 +55,44 @@ def episode(tasks: tuple[str, ...], seed: int) -> tuple[list[str], float, int]:
     return done, total, steps
 
 
+def sampled_chains(n: int, noise_std: float) -> None:
+    """Chain rate over ``n`` sampled orders, as the generator's phase 1 runs them."""
+    from lerobot_normals.envs.franka_kitchen.demos import rollout, sample_order
+    from lerobot_normals.envs.franka_kitchen.gym_env import make_kitchen
+
+    kitchen = make_kitchen()
+    wins, steps, failed = 0, [], []
+    t0 = time.perf_counter()
+    for seed in range(n):
+        order = sample_order(seed)
+        episode, ok = rollout(kitchen, order, seed, noise_std=noise_std)
+        wins += ok
+        steps.append(len(episode))
+        if not ok:
+            done = sum(t in episode.completed for t in order)
+            failed.append(f"seed {seed} {' -> '.join(order)}: {done}/4 in {len(episode)} steps")
+    kitchen.close()
+    dt = time.perf_counter() - t0
+    print(
+        f"sampled 4-task chains, noise_std {noise_std}: {wins}/{n} = {wins / n:.2f} complete all 4; "
+        f"steps mean {np.mean(steps):.0f} (max {max(steps)}); {sum(steps) / dt:.0f} physics steps/s "
+        f"incl. the expert ({dt:.0f} s)"
+    )
+    for line in failed:
+        print(f"  failed: {line}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--sampled", type=int, default=0, help="measure N sampled 4-task orders instead")
+    parser.add_argument("--noise_std", type=float, default=0.1)
     args = parser.parse_args()
+    if args.sampled:
+        print(f"load average {os.getloadavg()[0]:.2f}")
+        sampled_chains(args.sampled, args.noise_std)
+        print(f"load average {os.getloadavg()[0]:.2f}")
+        return
     t0 = time.perf_counter()
     print(f"load average {os.getloadavg()[0]:.2f}; {args.seeds} seeds each")
     for task in EXPERT_TASKS:
