@@ -34,6 +34,14 @@ about other start states):
   slide cabinet -> light switch (247); microwave -> light switch -> slide cabinet -> bottom burner
   3/4 on every seed (the 280 steps run out before the fourth).
 
+A task's working phases (the push, the knob's turn, the door's arc) end as soon as its element is
+within 0.25 of its goal (:data:`DONE_DISTANCE`; the score counts < 0.3), instead of running their
+full length: over the generator's sampled 4-task orders (``bench_kitchen_expert.py --sampled 20
+--noise_std 0.1``, seeds 0-19, 2026-12-17 14:50 UTC, 2-core VM, load 4-7) that took the chains that
+complete all 4 within 280 steps from 9/20 to 17/20 (the three failures reach 3/4: the steps run out,
+the kettle or the light switch last, after the microwave). A faster IK cap (``max_speed`` 0.7 m/s:
+17/20, 1.0: 4/20, overshooting) did not help.
+
 Phases that end on a tolerance also wait for the hand's orientation (within 0.1 rad), and the moves
 to a pre-approach point may take 45 steps: with 25, the task after the microwave failed (its grasp
 closed 19 cm short of the knob) and those chains reached 3/4 and 2/4.
@@ -141,6 +149,21 @@ class Phase:
     gripper: float
     steps: int
     tol: float = 0.0
+    #: a working phase of this task (a push, a turn, the door's arc): it and the task's later working
+    #: phases end as soon as the task's element is within :data:`DONE_DISTANCE` of its goal
+    task: str | None = None
+
+
+#: a task's work ends here: gymnasium-robotics counts it below 0.3 (on a qpos with observation noise),
+#: so 0.25 leaves a margin
+DONE_DISTANCE = 0.25
+
+
+def task_distance(data: mujoco.MjData, task: str) -> float:
+    """L2 distance of ``task``'s element from its goal, as gymnasium-robotics' completion test measures it."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+    return float(np.linalg.norm(data.qpos[OBS_ELEMENT_INDICES[task]] - OBS_ELEMENT_GOALS[task]))
 
 
 def _site(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> np.ndarray:
@@ -153,7 +176,7 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     return [
         Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, r, -1.0, 25, 0.01),
-        Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01),
+        Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
     ]
 
@@ -164,12 +187,12 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     return [
         Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, r, -1.0, 25, 0.01),
-        Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01),
+        Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01, task="light switch"),
         Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
     ]
 
 
-def _knob(site: str) -> Callable[[JointVelocityIK], list[Phase]]:
+def _knob(site: str, task: str) -> Callable[[JointVelocityIK], list[Phase]]:
     def plan(ik: JointVelocityIK) -> list[Phase]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
@@ -177,7 +200,7 @@ def _knob(site: str) -> Callable[[JointVelocityIK], list[Phase]]:
             Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, 0.02),
             Phase(h, r, 1.0, 15, 0.005),
             Phase(h, r, -1.0, 4),
-            Phase(h, turned, -1.0, 12),
+            Phase(h, turned, -1.0, 12, task=task),
             Phase(h, turned, 1.0, 3),
             Phase(h + [0, -0.12, 0], turned, 1.0, 5),
         ]
@@ -198,7 +221,7 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     ]
     for angle in np.linspace(-0.1, -0.9, 9):  # follow the door's arc about its hinge
         rz = _rot((0, 0, 1), angle)
-        phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, -1.0, 4, 0.01))
+        phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, -1.0, 4, 0.01, task="microwave"))
     rz = _rot((0, 0, 1), -0.9)
     phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, 1.0, 3))
     return phases
@@ -211,7 +234,7 @@ def _kettle(ik: JointVelocityIK) -> list[Phase]:
     return [  # push it from behind (the robot's side) onto the back burner, fingers closed
         Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, 0.02),
         Phase(k + [0, -0.17, 0], pitched, -1.0, 20, 0.01),
-        Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01),
+        Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01, task="kettle"),
         Phase(k + [0.04, 0.10, 0.1], pitched, -1.0, 8, 0.02),
     ]
 
@@ -220,8 +243,8 @@ PRIMITIVES: dict[str, Callable[[JointVelocityIK], list[Phase]]] = {
     "kettle": _kettle,
     "slide cabinet": _slide_cabinet,
     "light switch": _light_switch,
-    "bottom burner": _knob("knob2_site"),
-    "top burner": _knob("knob4_site"),
+    "bottom burner": _knob("knob2_site", "bottom burner"),
+    "top burner": _knob("knob4_site", "top burner"),
     "microwave": _microwave,
 }
 EXPERT_TASKS: tuple[str, ...] = tuple(PRIMITIVES)
@@ -244,6 +267,7 @@ class KitchenExpert:
         tasks: list[str],
         *,
         return_home: bool = False,
+        end_work_when_done: bool = True,
     ) -> None:
         unknown = [t for t in tasks if t not in PRIMITIVES]
         if unknown:
@@ -252,6 +276,7 @@ class KitchenExpert:
         self.home = self.ik.ee_position()
         self.tasks = list(tasks)
         self.return_home = return_home
+        self.end_work_when_done = end_work_when_done
         self._phases: list[Phase] = []
         self._steps_in_phase = 0
         self.done = False
@@ -278,7 +303,15 @@ class KitchenExpert:
             and np.linalg.norm(self.ik.ee_position() - phase.position) < phase.tol
             and _angle(phase.rotation, self.ik.ee_rotation()) < _ROTATION_TOL
         )
-        if reached or self._steps_in_phase >= phase.steps:
+        if (
+            phase.task is not None
+            and self.end_work_when_done
+            and task_distance(self.ik.data, phase.task) < DONE_DISTANCE
+        ):
+            while self._phases and self._phases[0].task == phase.task:  # the task is done: on to the retreat
+                self._phases.pop(0)
+            self._steps_in_phase = 0
+        elif reached or self._steps_in_phase >= phase.steps:
             self._phases.pop(0)
             self._steps_in_phase = 0
         return out
