@@ -24,7 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "generate": (
         "lerobot_normals.scripts.generate",
-        "record scripted-expert demos of the sim insertion suite",
+        "record scripted-expert demos of the sim insertion suite or Franka Kitchen",
     ),
     "augment": ("lerobot_normals.scripts.augment", "write a green-screen-augmented copy of a dataset"),
     "downsample": (
