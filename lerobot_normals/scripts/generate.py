@@ -75,9 +75,18 @@ class KitchenOptions:
     tasks: list[str] = field(default_factory=_expert_tasks)
     # render from this states file (the <root>.states.npz of an earlier run) instead of running physics
     states_from: str | None = None
+    # draw the robot from meshes clustered in cells of this size, to match an eval with
+    # --env.robot_mesh_cell_mm (None: the full meshes, the env's default)
+    robot_mesh_cell_mm: float | None = None
 
     def validate(self) -> None:
         from lerobot_normals.envs.franka_kitchen.demos import check_tasks
+        from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
+
+        try:
+            check_robot_mesh_cell_mm(self.robot_mesh_cell_mm)
+        except ValueError as err:
+            raise ValueError(f"--kitchen.{err}") from None
 
         if not (np.isfinite(self.noise_std) and 0.0 <= self.noise_std <= 1.0):
             raise ValueError(f"--kitchen.noise_std must be in [0, 1] (action units), got {self.noise_std!r}")
@@ -399,6 +408,7 @@ def generate_kitchen(cfg: GenerateConfig) -> Path:
         image_size=cfg.image_size,
         video=cfg.video,
         render_profile=cfg.render_profile,
+        robot_mesh_cell_mm=k.robot_mesh_cell_mm,
         progress=emit,
     )
     replace_dir(partial, root)

@@ -82,14 +82,10 @@ def test_phase_one_keeps_only_the_episodes_that_do_all_four(monkeypatch) -> None
         demos.record_states(1, max_failures=2)
 
 
-def test_a_real_expert_episode_completes_its_four_tasks() -> None:
+def test_a_real_expert_episode_completes_its_four_tasks(kitchen) -> None:
     """Physics only, in full: the chain the research note found reliable (3-5 s here)."""
-    kitchen = make_kitchen()
-    try:
-        order = ["kettle", "bottom burner", "top burner", "slide cabinet"]
-        ep, ok = demos.rollout(kitchen, order, 1, noise_std=0.1)
-    finally:
-        kitchen.close()
+    order = ["kettle", "bottom burner", "top burner", "slide cabinet"]
+    ep, ok = demos.rollout(kitchen, order, 1, noise_std=0.1)
     assert ok and set(order) <= set(ep.completed) and len(ep) < 280
     assert not np.array_equal(ep.executed, ep.action)
 
@@ -131,7 +127,9 @@ def _load(root):
     return LeRobotDataset("local/test", root=root, depth_output_unit="m")
 
 
-def test_generate_writes_the_env_features_and_rerenders_from_states(tmp_path, monkeypatch, capsys) -> None:
+def test_generate_writes_the_env_features_and_rerenders_from_states(
+    tmp_path, monkeypatch, capsys, kitchen
+) -> None:
     from lerobot.envs.utils import env_to_policy_features
 
     from lerobot_normals.envs.configs import FrankaKitchenEnvConfig
@@ -160,7 +158,7 @@ def test_generate_writes_the_env_features_and_rerenders_from_states(tmp_path, mo
     assert feats["observation.images.front_depth"]["info"]["is_depth_map"] is True
     cam = Camera.from_feature(feats["observation.images.front"], "observation.images.front")
     assert cam == Camera.from_feature(feats["observation.normal"], "observation.normal")
-    view = KitchenCamera(make_kitchen().model, 64)
+    view = KitchenCamera(kitchen.model, 64)
     try:
         assert cam.model == "pinhole" and np.allclose(cam.intrinsics, view.intrinsics)
         states = demos.load_states(states_file)
@@ -221,11 +219,10 @@ def test_a_crash_while_rendering_leaves_the_partial_and_keeps_the_states(tmp_pat
     assert cli.main([*argv, f"--root={root}", f"--kitchen.states_from={states_file}"]) == 2  # root exists
 
 
-def _dynamo_dir(path, lengths=(3, 5), horizon=6):
+def _dynamo_dir(path, kitchen, lengths=(3, 5), horizon=6):
     """A tiny directory in DynaMo's sim_kitchen layout: T x N x 60 observations (qpos first)."""
-    kitchen = make_kitchen()
-    qpos0 = kitchen.init_qpos.copy() if hasattr(kitchen, "init_qpos") else kitchen.data.qpos.copy()
-    kitchen.close()
+    kitchen.reset(seed=0)
+    qpos0 = kitchen.data.qpos.copy()
     rng = np.random.default_rng(0)
     n = len(lengths)
     obs = np.zeros((horizon, n, 60), dtype=np.float32)
@@ -244,9 +241,9 @@ def _dynamo_dir(path, lengths=(3, 5), horizon=6):
     return obs, actions
 
 
-def test_source_converts_dynamo_demos_through_the_same_renderer(tmp_path) -> None:
+def test_source_converts_dynamo_demos_through_the_same_renderer(tmp_path, kitchen) -> None:
     src = tmp_path / "sim_kitchen"
-    obs, actions = _dynamo_dir(src)
+    obs, actions = _dynamo_dir(src, kitchen)
     before = {p.name: p.read_bytes() for p in src.iterdir()}
     root = tmp_path / "relay"
     argv = ["generate", "--env=franka_kitchen", f"--source={src}", "--video=false", "--image_size=32"]
@@ -257,7 +254,7 @@ def test_source_converts_dynamo_demos_through_the_same_renderer(tmp_path) -> Non
     last = ds[7]  # episode 1, frame 4
     np.testing.assert_array_equal(last["observation.state"].numpy(), obs[4, 1, :9])
     np.testing.assert_array_equal(last["action"].numpy(), actions[4, 1])
-    view = KitchenCamera(make_kitchen().model, 32)
+    view = KitchenCamera(kitchen.model, 32)
     try:
         ref = view.observation(obs[4, 1, :30].astype(np.float64))
     finally:
@@ -271,9 +268,9 @@ def test_source_converts_dynamo_demos_through_the_same_renderer(tmp_path) -> Non
     assert _load(tmp_path / "one").num_episodes == 1
 
 
-def test_a_source_missing_a_file_names_it(tmp_path, capsys) -> None:
+def test_a_source_missing_a_file_names_it(tmp_path, capsys, kitchen) -> None:
     src = tmp_path / "sim_kitchen"
-    _dynamo_dir(src)
+    _dynamo_dir(src, kitchen)
     (src / "actions_seq.npy").unlink()
     argv = ["generate", "--env=franka_kitchen", f"--source={src}", f"--root={tmp_path / 'out'}"]
     assert cli.main(argv) == 2
@@ -293,6 +290,7 @@ def test_a_source_missing_a_file_names_it(tmp_path, capsys) -> None:
             ["--env=franka_kitchen", "--kitchen.tasks=[kettle,microwave,light switch,hinge cabinet]"],
             "(unknown: ['hinge cabinet'])",
         ),
+        (["--env=franka_kitchen", "--kitchen.robot_mesh_cell_mm=0"], "--kitchen.robot_mesh_cell_mm must be"),
         (["--env=franka_kitchen", "--image_size=8"], "--image_size: image_size must be in [16, 1024]"),
         (["--env=franka_kitchen", "--source=MISSING"], "no such directory (expected DynaMo's sim_kitchen"),
         (["--env=franka_kitchen", "--kitchen.states_from=MISSING"], "no such file"),

@@ -38,7 +38,15 @@ Contract:
 Why physics first: rendering dominates the cost. Measured on the 2-core VM under load (research note,
 /work/shared/research/kitchen.md): ``env.step`` alone 127 steps/s, 128 px RGB 17 frames/s, step + RGB +
 depth 9.2 steps/s, so ~130k frames take ~17 min of physics but ~4 h to render at 128 px. Failed
-attempts cost physics only, and a second image size costs rendering only.
+attempts cost physics only, and a second image size costs rendering only. Measured here, same VM at
+load 4-7 (2026-12-17): ``generate --env=franka_kitchen --episodes=2 --image_size=128 --video=false``
+ran 4 attempts (2 discarded at 3/4) in 31 s of physics, then rendered and wrote the 543 frames in
+3.6 min (a 46 MB dataset; the states file 0.5 MB, ~1 KB a frame compressed).
+
+Chain rate (``benchmarks/bench_kitchen_expert.py --sampled 40 --noise_std 0.1``, the same VM,
+2026-12-17 15:14 UTC): 35 of 40 sampled orders (seeds 0-39) complete all 4 within 280 steps, so ~12%
+of attempts are discarded; four failures ran out of steps at 3/4 with the microwave in the chain (its
+transits are the slowest), one stopped at 1/4 (seed 34, the slide cabinet after the kettle).
 """
 
 from __future__ import annotations
@@ -211,7 +219,8 @@ def record_states(
                 if progress:
                     progress(
                         f"generate: physics attempt seed {attempt - 1} failed ({' -> '.join(order)}: "
-                        f"{len(episode.completed)} done in {len(episode)} steps; {failures} failures so far)"
+                        f"{sum(t in episode.completed for t in order)}/4 done in {len(episode)} steps; "
+                        f"{failures} failures so far)"
                     )
                 if failures > max_failures:
                     raise RuntimeError(
@@ -416,16 +425,24 @@ def write_dataset(
     image_size: int = 128,
     video: bool = True,
     render_profile: str = "fast",
+    robot_mesh_cell_mm: float | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Path:
     """Phase 2: render every frame of ``states`` and write the LeRobotDataset at ``root`` (a fresh
-    directory the caller made safe: the generator passes ``<root>.partial``)."""
+    directory the caller made safe: the generator passes ``<root>.partial``). ``robot_mesh_cell_mm``:
+    draw the robot from coarser meshes, as ``--env.robot_mesh_cell_mm`` does at eval (None: full)."""
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_normals.envs.franka_kitchen.gym_env import KitchenCamera, make_kitchen
     from lerobot_normals.progress import loop_line
 
     kitchen = make_kitchen()
+    if robot_mesh_cell_mm is not None:  # before the renderer: its context uploads the meshes
+        from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
+        from lerobot_normals.envs.franka_kitchen.meshes import cluster_visual_meshes, robot_visual_geoms
+
+        cell = check_robot_mesh_cell_mm(robot_mesh_cell_mm) / 1000.0
+        cluster_visual_meshes(kitchen.model, robot_visual_geoms(kitchen.model), cell)
     view = KitchenCamera(kitchen.model, image_size, depth=True, normals=True, render_profile=render_profile)
     ds = LeRobotDataset.create(
         repo_id=repo_id,
