@@ -50,13 +50,16 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "eval": {"n_episodes": 50, "conditions": ["train", "heldout", "geometry_shift"], "batch_size": 10},
     },
     # The vision regime (issue 18): one fixed training scene, as the paper's lab (held-out backgrounds are
-    # then new to every row; frozen rgb reached 12% there, where in a randomised scene frozen normals and
-    # the blind policy stayed at 2-4%: pilots in results/README.md), the fixture's pose drawn anew in
-    # every demo and episode over +-30 mm
-    # (yaw, tilt too) with the start pose around its nominal pose, so only the wrist image can locate it,
-    # a 3 mm opening the image can resolve, the geometry shift beyond the training range, and the blind
-    # (state-only) baseline beside the paper's fusions. PROVISIONAL: its sizes are being chosen from the
-    # pilots in results/README.md; see README "Results" for what has run.
+    # then new to every row), the fixture's pose drawn anew in every demo and episode over +-30 mm (yaw,
+    # tilt too) with the start pose around its nominal pose, so only the wrist image can locate it (a
+    # blind policy: 4% in a randomised scene), a 3 mm opening, the geometry shift beyond the training
+    # range, and the blind (state-only) baseline beside the paper's fusions. Sized by the pilots in
+    # results/README.md: frozen random encoders stayed at 2-12% whatever their pooling, an encoder trained
+    # end to end reached 30% with 50 demos and 3000 steps and 72% (36/50) with 200 demos and 6000 steps
+    # (stage-2 keypoints, 4 px random shift, encoder lr 1e-4). So the encoders train here, unlike the
+    # paper's frozen ones, and the feature cache does not apply: ~35-45 min of training per image cell on
+    # the 2-core CPU, so the grid is tens of hours there (README "Results"); run it in pieces with
+    # --max_hours, or on a GPU.
     "vision": {
         "study": {"scene": "fixed", "placement": "wide", "clearance_mm": 3.0},
         "grid": {
@@ -65,8 +68,19 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "augs": [False, True],
             "seeds": [0, 1, 2],
         },
-        "data": {"episodes": 50, "image_size": 64},
-        "train": {"steps": 1000, "batch_size": 16, "log_freq": 100},
+        "data": {"episodes": 200, "image_size": 64},
+        "train": {
+            "steps": 6000,
+            "batch_size": 16,
+            "log_freq": 100,
+            "freeze_encoder": False,
+            "policy_options": {
+                "pooling": "spatial_softmax",
+                "spatial_layer": 2,
+                "random_shift_pad": 4,
+                "optimizer_lr_encoder": 1e-4,
+            },
+        },
         "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 10},
     },
     # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~5 min on 2 idle cores.

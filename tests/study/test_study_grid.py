@@ -220,7 +220,12 @@ def test_the_vision_preset_sets_its_placement_and_opening_and_flags_still_win() 
     cfg = StudyConfig(preset="vision")
     assert cfg.scene == "fixed" and cfg.placement == "wide" and cfg.clearance_mm == 3.0
     assert "none" in cfg.grid.fusions and set(cfg.eval.conditions) == set(CONDITIONS)
-    assert cfg.train.freeze_encoder is True and cfg.train.policy_options == {}
+    # sized by the pilots (results/README.md): encoders trained end to end, stage-2 keypoints, 200 demos
+    assert cfg.train.freeze_encoder is False and cfg.train.steps == 6000 and cfg.data.episodes == 200
+    assert cfg.train.policy_options["pooling"] == "spatial_softmax"
+    assert cfg.train.policy_options["spatial_layer"] == 2
+    frozen = StudyConfig(preset="vision", train=TrainOptions(freeze_encoder=True, policy_options={}))
+    assert frozen.train.freeze_encoder is True and frozen.train.policy_options == {}
     mine = StudyConfig(preset="vision", scene="randomized", placement="varied", clearance_mm=2.0)
     assert mine.scene == "randomized" and mine.placement == "varied" and mine.clearance_mm == 2.0
     # the other presets keep the tasks as designed
