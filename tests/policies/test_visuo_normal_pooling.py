@@ -59,7 +59,7 @@ def test_feature_maps_are_cached_in_float16_and_predictions_use_exactly_them(fus
     assert (
         len(cache) == 6
         and cache.store[0][0].dtype == torch.float16
-        and cache.store[0][0].shape == (1, *shape)
+        and cache.store[0][0].shape == shape  # one entry per dataset frame
     )
     assert cache.bytes_per_frame() == 2 * shape[0] * shape[1] * shape[2] + 16  # float16 map + 2 float64 sums
     # a cached step computes exactly what the head gives on the fresh maps rounded to float16

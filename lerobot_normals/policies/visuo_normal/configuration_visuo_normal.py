@@ -1,7 +1,17 @@
 """Configuration of the visuo-normal policy (``--policy.type=visuo_normal``).
 
 ResNet-18 encoders over RGB and/or surface normals (fusion ``rgb`` | ``normal`` | ``early`` | ``late``),
-features fed to a BAKU-style causal transformer that predicts action chunks, trained with MSE.
+features fed to a head chosen by ``head`` (:data:`.heads.HEADS`): ``transformer`` (default), a BAKU-style
+causal transformer that predicts action chunks, trained with MSE; or ``vqbet``, LeRobot 0.6's own VQ-BeT
+``GPT`` + ``VQBeTHead`` (residual VQ-VAE codes + offsets), trained in two phases as LeRobot's
+``VQBeTPolicy`` is.
+
+Head-dependent defaults: the fields whose default is None (``n_obs_steps``, ``chunk_size``,
+``n_action_steps``, ``dropout``, ``optimizer_lr``, ``optimizer_weight_decay``) are resolved in
+``__post_init__`` from :data:`HEAD_DEFAULTS` for the chosen head: the transformer head keeps the values it
+always had; the vqbet head takes DynaMo's Franka Kitchen settings (jeffacce/dynamo_ssl
+``eval_configs/train_sim_kitchen.yaml``), not LeRobot's ``VQBeTConfig`` defaults. A value given explicitly
+always wins, and the resolved values are what config.json stores, so a saved policy reloads unchanged.
 
 Live normals: when the inputs lack the normal key and ``normal_estimator`` is set, the policy's
 ``normal_estimation`` step makes the normals from one camera, and the key it reads is whatever the
@@ -31,6 +41,29 @@ from lerobot_normals.normals.estimators import (
 from lerobot_normals.optim import FusedAdamWConfig
 
 FUSION_MODES = ("rgb", "normal", "early", "late", "none")
+HEADS = (
+    "transformer",
+    "vqbet",
+)  # the registered heads (heads.HEADS); listed here so configs load without torch
+# Defaults that depend on the head (fields left None are filled from here). transformer: the values the policy
+# always had. vqbet: DynaMo's kitchen VQ-BeT (observation window 10, action window 1, no dropout, AdamW
+# lr 5.5e-5 / wd 2e-4); LeRobot's VQBeTConfig has 5 / 5 / 0.1 / 1e-4 / 1e-6 instead.
+HEAD_DEFAULTS: dict[str, dict[str, Any]] = {
+    "transformer": {
+        "n_obs_steps": 1,
+        "chunk_size": 10,
+        "dropout": 0.1,
+        "optimizer_lr": 1e-4,
+        "optimizer_weight_decay": 1e-4,
+    },
+    "vqbet": {
+        "n_obs_steps": 10,
+        "chunk_size": 1,
+        "dropout": 0.0,
+        "optimizer_lr": 5.5e-5,
+        "optimizer_weight_decay": 2e-4,
+    },
+}
 POOLINGS = ("avg", "spatial_softmax")
 ENCODER_INITS = ("random", "imagenet", "path")
 
@@ -84,6 +117,10 @@ class VisuoNormalConfig(PreTrainedConfig):
     """Options of the visuo-normal policy.
 
     Args:
+        head: the action head, one of :data:`HEADS`: ``transformer`` (BAKU-style causal transformer over
+            [visual, state, action] tokens, an MSE-trained action chunk) or ``vqbet`` (LeRobot's VQ-BeT
+            GPT + residual-VQ head; DynaMo's kitchen settings, the ``vqbet_*`` fields; trained in two
+            phases: the VQ-VAE on actions for ``vqbet_n_vqvae_training_steps``, then the policy).
         fusion: ``rgb`` (RGB only), ``normal`` (normals only), ``early`` (RGB and normals stacked into 6
             channels, one ResNet-18 whose first conv takes 6 channels) or ``late`` (one ResNet-18 per
             modality, the two 512-d features joined by a 2-layer MLP) or ``none`` (no image at all: the
@@ -122,10 +159,13 @@ class VisuoNormalConfig(PreTrainedConfig):
             RGB and normals during training; 0 = off. Turns the feature cache off.
     """
 
-    # Input / output structure.
-    n_obs_steps: int = 1
-    chunk_size: int = 10
-    n_action_steps: int = 10
+    # The action head (HEADS): "transformer" (BAKU-style, MSE) or "vqbet" (LeRobot's VQ-BeT head).
+    head: str = "transformer"
+
+    # Input / output structure. None = the head's default (HEAD_DEFAULTS; n_action_steps: chunk_size).
+    n_obs_steps: int | None = None
+    chunk_size: int | None = None
+    n_action_steps: int | None = None
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -186,16 +226,40 @@ class VisuoNormalConfig(PreTrainedConfig):
     n_heads: int = 4
     n_layers: int = 4
     dim_feedforward: int = 1024
-    dropout: float = 0.1
+    dropout: float | None = None  # both heads' dropout; None = the head's default (0.1 / 0.0 for vqbet)
     action_head_hidden_dim: int = 256
+
+    # VQ-BeT head (head="vqbet"): LeRobot's GPT / VQBeTHead / VqVae read these under VQBeTConfig's names
+    # (heads.LeRobotVQBeTSettings maps them). Defaults are DynaMo's kitchen settings; LeRobot's in comments.
+    # The GPT is fed the 512-d encoder features directly (gpt_input_dim = the feature size, not a field).
+    vqbet_gpt_n_layer: int = 6  # LeRobot 8
+    vqbet_gpt_n_head: int = 6  # LeRobot 8
+    vqbet_gpt_hidden_dim: int = 120  # LeRobot 512
+    vqbet_gpt_output_dim: int = 512  # LeRobot 512 (not among the DynaMo settings checked)
+    vqbet_vqvae_n_embed: int = 16  # codes per residual group; LeRobot 16
+    vqbet_vqvae_groups: int = 2  # residual quantisers; LeRobot's VqVae fixes 2
+    vqbet_vqvae_embedding_dim: int = 512  # LeRobot 256
+    vqbet_vqvae_enc_hidden_dim: int = 128  # LeRobot 128
+    # Phase 1 length (LeRobot's n_vqvae_training_steps): the VQ-VAE is fitted on action chunks for this many
+    # training steps, then frozen (discretised) and the policy loss takes over. DynaMo fits it for 300
+    # epochs of its unique action chunks at batch 2048 (~19k steps for 566 demos); LeRobot 20000.
+    vqbet_n_vqvae_training_steps: int = 20000
+    vqbet_offset_loss_weight: float = 100.0  # LeRobot 10000
+    vqbet_primary_code_loss_weight: float = 5.0  # LeRobot 5
+    vqbet_secondary_code_loss_weight: float = 0.5  # LeRobot 0.5
+    vqbet_softmax_temperature: float = 1.0  # LeRobot 0.1
+    vqbet_sequentially_select: bool = False  # LeRobot False
+    # The VQ-VAE's own optimizer group (LeRobot's optimizer_vqvae_lr / _weight_decay).
+    optimizer_vqvae_lr: float = 1e-3
+    optimizer_vqvae_weight_decay: float = 1e-4
 
     # Inference.
     temporal_ensemble_coeff: float | None = None
 
     # Training presets.
-    optimizer_lr: float = 1e-4
+    optimizer_lr: float | None = None  # None = the head's default (1e-4 / 5.5e-5 for vqbet)
     optimizer_lr_encoder: float = 1e-5
-    optimizer_weight_decay: float = 1e-4
+    optimizer_weight_decay: float | None = None  # None = the head's default (1e-4 / 2e-4 for vqbet)
     optimizer_grad_clip_norm: float = 10.0
     scheduler_warmup_steps: int = 0
     scheduler_decay_steps: int = 100_000
@@ -204,6 +268,7 @@ class VisuoNormalConfig(PreTrainedConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         try:
+            self._resolve_head_defaults()
             self._validate()
         except ValueError as err:
             # lerobot-train's draccus parser replaces this error by "Couldn't instantiate class
@@ -211,8 +276,20 @@ class VisuoNormalConfig(PreTrainedConfig):
             logging.getLogger(__name__).error("--policy.type=visuo_normal: %s", err)
             raise
 
+    def _resolve_head_defaults(self) -> None:
+        """Fill the fields left None with the chosen head's defaults (:data:`HEAD_DEFAULTS`)."""
+        if self.head not in HEADS:
+            raise ValueError(f"head: expected one of {HEADS}, got {self.head!r}")
+        for name, value in HEAD_DEFAULTS[self.head].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+        if self.n_action_steps is None:
+            self.n_action_steps = self.chunk_size
+
     def _validate(self) -> None:
         """Every field's check, each error naming the field and the valid values."""
+        if self.head == "vqbet":
+            self._validate_vqbet()
         if self.fusion not in FUSION_MODES:
             raise ValueError(f"fusion: expected one of {FUSION_MODES}, got {self.fusion!r}")
         if self.fusion == "none" and not self.use_state:
@@ -274,6 +351,32 @@ class VisuoNormalConfig(PreTrainedConfig):
                 "normalization_mapping['VISUAL']=MEAN_STD would normalise it a second time; set VISUAL to "
                 "IDENTITY (the default) or --policy.input_normalization=none"
             )
+
+    def _validate_vqbet(self) -> None:
+        if self.vqbet_vqvae_groups != 2:
+            raise ValueError(
+                f"vqbet_vqvae_groups: LeRobot's VqVae has exactly 2 residual quantisers, got {self.vqbet_vqvae_groups}"
+            )
+        if self.vqbet_gpt_hidden_dim % self.vqbet_gpt_n_head:
+            raise ValueError(
+                f"vqbet_gpt_hidden_dim={self.vqbet_gpt_hidden_dim} must be divisible by "
+                f"vqbet_gpt_n_head={self.vqbet_gpt_n_head}"
+            )
+        for name in (
+            "vqbet_gpt_n_layer",
+            "vqbet_gpt_output_dim",
+            "vqbet_vqvae_n_embed",
+            "vqbet_vqvae_embedding_dim",
+            "vqbet_vqvae_enc_hidden_dim",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.vqbet_n_vqvae_training_steps < 1:
+            raise ValueError(
+                f"vqbet_n_vqvae_training_steps: expected >= 1, got {self.vqbet_n_vqvae_training_steps}"
+            )
+        if self.vqbet_softmax_temperature <= 0:
+            raise ValueError(f"vqbet_softmax_temperature: expected > 0, got {self.vqbet_softmax_temperature}")
 
     def _estimation_settings(self) -> NormalEstimationSettings:
         return NormalEstimationSettings(
@@ -502,6 +605,11 @@ class VisuoNormalConfig(PreTrainedConfig):
 
     @property
     def action_delta_indices(self) -> list[int]:
+        """transformer: the chunk from now. vqbet: as BeT, every step of the observation window predicts
+        its own chunk (LeRobot's VQBeTConfig with n_action_pred_token=1), so the actions run from the
+        window's first step to the last step's chunk end."""
+        if self.head == "vqbet":
+            return list(range(1 - self.n_obs_steps, self.chunk_size))
         return list(range(self.chunk_size))
 
     @property

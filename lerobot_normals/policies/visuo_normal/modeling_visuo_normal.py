@@ -34,6 +34,7 @@ from lerobot_normals.policies.visuo_normal.feature_cache import (
     dataset_fingerprint,
     input_signature,
 )
+from lerobot_normals.policies.visuo_normal.heads import HEADS
 
 logger = logging.getLogger(__name__)
 
@@ -43,13 +44,24 @@ logger = logging.getLogger(__name__)
 # ---------------------------------------------------------------------------------------------------
 
 _SKIP_ENCODER_WEIGHTS = False
+# Before the head registry the transformer head's modules sat on the policy itself; checkpoints saved
+# then name them without the "head." prefix.
+_LEGACY_HEAD_PREFIXES = (
+    "obs_proj.",
+    "state_proj.",
+    "transformer.",
+    "action_head.",
+    "action_token",
+    "pos_embed",
+)
 
 
-def _rows(frames: Tensor | None, b: int, t: int, rows: Tensor) -> Tensor | None:
-    """Frames of the samples ``rows`` from a flattened (B*T, C, H, W) tensor, still flattened."""
-    if frames is None:
-        return None
-    return frames.reshape(b, t, *frames.shape[1:])[rows].reshape(-1, *frames.shape[1:])
+def _legacy_transformer_keys(module: nn.Module, state_dict: dict, prefix: str, *args: Any) -> None:
+    """load_state_dict pre-hook: rename a pre-registry checkpoint's head keys to ``head.<name>``."""
+    for key in list(state_dict):
+        rest = key[len(prefix) :]
+        if key.startswith(prefix) and rest.startswith(_LEGACY_HEAD_PREFIXES):
+            state_dict[f"{prefix}head.{rest}"] = state_dict.pop(key)
 
 
 @contextmanager
@@ -95,42 +107,16 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 trunk.requires_grad_(False)
                 trunk.eval()
 
-        d = config.dim_model
-        has_images = self.encoder.has_images
-        self.obs_proj = (
-            nn.Sequential(nn.LayerNorm(FEATURE_DIM), nn.Linear(FEATURE_DIM, d)) if has_images else None
-        )
-        self.state_proj = nn.Linear(config.robot_state_feature.shape[0], d) if config.has_state else None
-        self.tokens_per_step = 1 + int(has_images) + int(config.has_state)
-        self.action_token = nn.Parameter(torch.zeros(1, 1, d))
-        self.pos_embed = nn.Parameter(torch.zeros(1, config.n_obs_steps * self.tokens_per_step, d))
-        nn.init.normal_(self.action_token, std=0.02)
-        nn.init.normal_(self.pos_embed, std=0.02)
-        layer = nn.TransformerEncoderLayer(
-            d,
-            config.n_heads,
-            config.dim_feedforward,
-            config.dropout,
-            activation="gelu",
-            batch_first=True,
-            norm_first=True,
-        )
-        self.transformer = nn.TransformerEncoder(
-            layer, config.n_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False
-        )
-        n = config.n_obs_steps * self.tokens_per_step
-        self.register_buffer(
-            "causal_mask", torch.triu(torch.full((n, n), float("-inf")), diagonal=1), persistent=False
-        )
         self.action_dim = config.action_feature.shape[0]
-        h = config.action_head_hidden_dim
-        self.action_head = nn.Sequential(
-            nn.Linear(d, h),
-            nn.GELU(),
-            nn.Linear(h, h),
-            nn.GELU(),
-            nn.Linear(h, config.chunk_size * self.action_dim),
+        self.head = HEADS.build(
+            config.head,
+            config,
+            FEATURE_DIM if self.encoder.has_images else None,
+            config.robot_state_feature.shape[0] if config.has_state else None,
+            self.action_dim,
         )
+        if config.head == "transformer":
+            self._register_load_state_dict_pre_hook(_legacy_transformer_keys)
 
         if (
             config.encoder_init == "imagenet"
@@ -164,10 +150,21 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 trunk.eval()
         return self
 
+    @property
+    def obs_proj(self) -> nn.Module | None:
+        """The transformer head's visual projection (None for the blind policy, or another head)."""
+        return getattr(self.head, "obs_proj", None)
+
     def get_optim_params(self) -> list[dict[str, Any]]:
+        """Optimizer groups, in a fixed order (a resumed run's optimizer state must match them):
+        the head (and trainable fusion), at the optimizer's lr / wd; the head's own groups (vqbet: the
+        VQ-VAE at ``optimizer_vqvae_lr`` / ``_weight_decay``); the unfrozen encoder trunks at
+        ``optimizer_lr_encoder``. ``lerobot-train`` passes these to the config's optimizer preset."""
         trunk_ids = {id(p) for t in self.encoder.trunks() for p in t.parameters()}
-        head = [p for p in self.parameters() if p.requires_grad and id(p) not in trunk_ids]
-        groups: list[dict[str, Any]] = [{"params": head}]
+        extra = self.head.optim_groups()
+        extra_ids = {id(p) for g in extra for p in g["params"]}
+        head = [p for p in self.parameters() if p.requires_grad and id(p) not in trunk_ids | extra_ids]
+        groups: list[dict[str, Any]] = [{"params": head}, *extra]
         if not self.config.freeze_encoder:
             enc = [p for t in self.encoder.trunks() for p in t.parameters() if p.requires_grad]
             groups.append({"params": enc, "lr": self.config.optimizer_lr_encoder})
@@ -181,6 +178,8 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             )
         self._action_queue: deque[Tensor] = deque([], maxlen=self.config.n_action_steps)
         self._obs_history: dict[str, deque[Tensor]] = {}
+        # Heads with uses_feature_queue: the last n_obs_steps encoded frames (and states), not raw images.
+        self._feature_history: dict[str, deque[Tensor]] = {}
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
@@ -190,38 +189,36 @@ class VisuoNormalPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """One action per call: pops the chunk queue (or temporally ensembles a fresh chunk every step)."""
-        batch = self._stack_history(batch)
+        if self.head.uses_feature_queue:
+            features, state = self._queued_inputs(batch)
+
+            def predict() -> Tensor:
+                return self.head(features, state)
+        else:
+            stacked = self._stack_history(batch)
+
+            def predict() -> Tensor:
+                return self._predict(stacked, use_cache=False)
+
         if self.config.temporal_ensemble_coeff is not None:
-            return self.temporal_ensembler.update(self._predict(batch, use_cache=False))
+            return self.temporal_ensembler.update(predict())
         if not self._action_queue:
-            chunk = self._predict(batch, use_cache=False)[:, : self.config.n_action_steps]
+            chunk = predict()[:, : self.config.n_action_steps]
             self._action_queue.extend(chunk.transpose(0, 1))
         return self._action_queue.popleft()
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
-        """Masked MSE between the predicted chunk and ``batch['action']`` (B, chunk_size, action_dim)."""
+        """The head's loss (transformer: masked MSE of the chunk; vqbet: VQ-VAE loss, then VQ-BeT's)."""
         if ACTION not in batch:
             raise ValueError(f"forward: batch lacks '{ACTION}'; keys: {sorted(batch)}")
-        target = batch[ACTION]
-        if target.ndim == 2:
-            target = target.unsqueeze(1)
-        if target.shape[1:] != (self.config.chunk_size, self.action_dim):
-            raise ValueError(
-                f"{ACTION}: expected shape (B, {self.config.chunk_size}, {self.action_dim}), got {tuple(target.shape)}"
-            )
         use_cache = self.training and "index" in batch
-        pred = self._predict(batch, use_cache=use_cache)
-        err = (pred - target) ** 2
-        pad = batch.get(f"{ACTION}_is_pad")
-        valid = (
-            torch.ones(err.shape[:2], dtype=err.dtype, device=err.device)
-            if pad is None
-            else (~pad).to(err.dtype)
-        )
-        per_sample = (err.mean(-1) * valid).sum(1) / valid.sum(1).clamp_min(1.0)
-        loss = per_sample if reduction == "none" else per_sample.mean()
-        info = {"mse": float(per_sample.mean().detach())}
-        if use_cache and self._cache_active():
+        if self.config.head == "transformer":
+            self.head.check_target(batch)  # before encoding: a wrong action layout fails fast
+        features = state = None
+        if self.head.needs_observations:
+            features, state = self._inputs(batch, use_cache)
+        loss, info = self.head.loss(features, state, batch, reduction)
+        if use_cache and self.head.needs_observations and self._cache_active():
             total = self.feature_cache.hits + self.feature_cache.misses
             info["feature_cache_hit_rate"] = self.feature_cache.hits / max(total, 1)
         return loss, info
@@ -238,8 +235,14 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             and self.feature_cache.enabled
         )
 
-    def _visual_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor | None, Tensor | None, int, int]:
-        """Fetch and check the visual inputs; returns (rgb, normals, B, T) with frames flattened to (B*T, 3, H, W)."""
+    def _visual_inputs(
+        self, batch: dict[str, Tensor], steps: int | None = None
+    ) -> tuple[Tensor | None, Tensor | None, int, int]:
+        """Fetch and check the visual inputs; returns (rgb, normals, B, T) with frames flattened to (B*T, 3, H, W).
+
+        ``steps``: the number of observation steps expected (default ``n_obs_steps``; 1 for the rollout's
+        one new frame when the head keeps a feature queue)."""
+        steps = self.config.n_obs_steps if steps is None else steps
         rgb = normals = None
         lead: tuple[int, ...] | None = None
         for key, kind in ((self.rgb_key, "rgb"), (self.normal_key, "normal")):
@@ -257,10 +260,8 @@ class VisuoNormalPolicy(PreTrainedPolicy):
                 raise ValueError(
                     f"{key}: expected (B, 3, H, W) or (B, T, 3, H, W), got {tuple(batch[key].shape)}"
                 )
-            if x.shape[1] != self.config.n_obs_steps:
-                raise ValueError(
-                    f"{key}: expected {self.config.n_obs_steps} observation steps, got {x.shape[1]}"
-                )
+            if x.shape[1] != steps:
+                raise ValueError(f"{key}: expected {steps} observation steps, got {x.shape[1]}")
             if x.numel():
                 # One pass for both checks: min/max propagate NaN, and an inf is the min or the max.
                 low, high = (float(v) for v in torch.aminmax(x))
@@ -300,26 +301,70 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             return out.clone()  # cloned outside inference mode: a normal tensor autograd may use
         return self.encoder.encode_frozen(rgb, normals)
 
-    def _encode(self, batch: dict[str, Tensor], use_cache: bool) -> tuple[Tensor, int, int]:
-        rgb, normals, b, t = self._visual_inputs(batch)
-        if not (use_cache and self._cache_active()):
-            return self._encode_raw(rgb, normals).reshape(b, t, *self.encoder.raw_shape), b, t
+    def _frame_indices(self, batch: dict[str, Tensor], b: int, t: int) -> list[int] | None:
+        """The dataset frame ``index`` of each of the (B*T) frames, b-major; None when unknown.
+
+        A window of T observations ending at frame ``index`` holds frames ``index - T + 1 .. index``;
+        LeRobot pads a window that starts before its episode by repeating the episode's first frame and
+        flags those steps in ``<key>_is_pad`` (always at the window's start), so a padded step is the
+        first unpadded step's frame. Without the flags (T > 1) the frames cannot be named: None.
+        """
+        index = batch["index"].reshape(-1).long().cpu()
+        if index.numel() != b:
+            raise ValueError(f"index: expected {b} frame indices, got shape {tuple(batch['index'].shape)}")
+        if t == 1:
+            return index.tolist()
+        pad = None
+        for key in (self.rgb_key, self.normal_key, self.config.normal_source_key):
+            if key and f"{key}_is_pad" in batch:
+                pad = batch[f"{key}_is_pad"].reshape(b, t).cpu()
+                break
+        if pad is None:
+            return None
+        k = torch.arange(t)
+        frames = index[:, None] - (t - 1 - k)[None, :]
+        n_pad = pad.long().sum(1)
+        first_real = index - (t - 1 - n_pad)
+        frames = torch.where(k[None, :] < n_pad[:, None], first_real[:, None], frames)
+        return frames.reshape(-1).tolist()
+
+    def _encode(
+        self, batch: dict[str, Tensor], use_cache: bool, steps: int | None = None
+    ) -> tuple[Tensor, int, int]:
+        """(B, T, *raw_shape) frozen features. With the cache, features are kept per dataset *frame*: a
+        frame in several observation windows (n_obs_steps > 1) is encoded once, and once per batch."""
+        rgb, normals, b, t = self._visual_inputs(batch, steps)
+        shape = self.encoder.raw_shape
+        frames = self._frame_indices(batch, b, t) if use_cache and self._cache_active() else None
+        if frames is None:
+            if use_cache and self._cache_active() and not getattr(self, "_warned_no_pad", False):
+                self._warned_no_pad = True
+                logger.warning(
+                    "visuo_normal: n_obs_steps > 1 but the batch has no '<image key>_is_pad' flags to name "
+                    "each window's frames; the feature cache is not used"
+                )
+            return self._encode_raw(rgb, normals).reshape(b, t, *shape), b, t
         cache = self.feature_cache
         cache.check_key(self.encoder.trunks(), self._data_fingerprint)
-        index = [int(i) for i in batch["index"].reshape(-1).tolist()]
-        if len(index) != b:
-            raise ValueError(f"index: expected {b} frame indices, got shape {tuple(batch['index'].shape)}")
-        per_sample = [v.reshape(b, -1) for v in (rgb, normals) if v is not None]
-        signature = input_signature(per_sample)
-        found, todo = cache.lookup(index, signature)
+        n = b * t
+        signature = input_signature([v.reshape(n, -1) for v in (rgb, normals) if v is not None])
+        found, todo = cache.lookup(frames, signature)
         device = (rgb if rgb is not None else normals).device
-        raw = torch.empty(b, t, *self.encoder.raw_shape, device=device)
+        raw = torch.empty(n, *shape, device=device)
         if todo:
-            sel = torch.tensor(todo, device=device)
-            fresh = self._encode_raw(_rows(rgb, b, t, sel), _rows(normals, b, t, sel))
-            fresh = fresh.reshape(len(todo), t, *self.encoder.raw_shape)
-            raw[sel] = fresh
-            cache.insert([index[i] for i in todo], signature[todo], fresh)
+            first: dict[int, int] = {}  # frame index -> its first position among the misses
+            for pos in todo:
+                first.setdefault(frames[pos], pos)
+            unique = list(first.values())
+            sel = torch.tensor(unique, device=device)
+            fresh = self._encode_raw(
+                None if rgb is None else rgb[sel], None if normals is None else normals[sel]
+            ).reshape(len(unique), *shape)
+            slot = {frames[pos]: i for i, pos in enumerate(unique)}
+            raw[torch.tensor(todo, device=device)] = fresh[
+                torch.tensor([slot[frames[p]] for p in todo], device=device)
+            ]
+            cache.insert([frames[p] for p in unique], signature[unique], fresh)
         hits = [i for i, f in enumerate(found) if f is not None]
         if hits:
             raw[torch.tensor(hits, device=device)] = torch.stack([found[i] for i in hits]).to(
@@ -327,52 +372,76 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             )
             if cache.due_for_verification():
                 i = hits[0]
-                one = torch.tensor([i], device=device)
-                fresh = self._encode_raw(_rows(rgb, b, t, one), _rows(normals, b, t, one))
+                fresh = self._encode_raw(
+                    None if rgb is None else rgb[i : i + 1], None if normals is None else normals[i : i + 1]
+                ).reshape(shape)
                 if not torch.allclose(fresh, raw[i], rtol=1e-3, atol=1e-4):
                     logger.warning("visuo_normal: cached features differ from a fresh encode; cache cleared")
                     cache.clear()
                     cache.key = None
                     raw[i] = fresh
-        return raw, b, t
+        return raw.reshape(b, t, *shape), b, t
+
+    def _state(self, batch: dict[str, Tensor], b: int | None, t: int | None) -> Tensor | None:
+        """(B, T, state_dim) float state, checked against the visual inputs' (B, T); None if unused."""
+        if not self.config.has_state:
+            return None
+        state = batch.get(OBS_STATE)
+        if state is None:
+            raise ValueError(
+                f"visuo_normal: batch lacks '{OBS_STATE}' (set --policy.use_state=false to drop it)"
+            )
+        if state.ndim == 2:
+            state = state.unsqueeze(1)
+        if b is None:  # state only: the state gives the batch and the steps
+            b, t = state.shape[:2]
+        expected = (b, t, self.config.robot_state_feature.shape[0])
+        if tuple(state.shape) != expected:
+            raise ValueError(
+                f"{OBS_STATE}: expected shape {expected} (B, T, state_dim), got {tuple(state.shape)}"
+            )
+        return state.float()
+
+    def _inputs(
+        self, batch: dict[str, Tensor], use_cache: bool, steps: int | None = None
+    ) -> tuple[Tensor | None, Tensor | None]:
+        """(features (B, T, 512) fused visual features or None, state (B, T, S) or None) for the head."""
+        features = None
+        b = t = None
+        if self.encoder.has_images:
+            raw, b, t = self._encode(batch, use_cache, steps)
+            features = self.encoder.fuse(raw)
+        return features, self._state(batch, b, t)
 
     def _predict(self, batch: dict[str, Tensor], use_cache: bool) -> Tensor:
-        tokens = []
-        if self.obs_proj is not None:
-            raw, b, t = self._encode(batch, use_cache)
-            tokens.append(self.obs_proj(self.encoder.fuse(raw)))  # (B, T, d)
-        if self.state_proj is not None:
-            state = batch.get(OBS_STATE)
-            if state is None:
-                raise ValueError(
-                    f"visuo_normal: batch lacks '{OBS_STATE}' (set --policy.use_state=false to drop it)"
-                )
-            if state.ndim == 2:
-                state = state.unsqueeze(1)
-            if self.obs_proj is None:  # state only: the state gives the batch and the steps
-                b, t = state.shape[:2]
-            expected = (b, t, self.state_proj.in_features)
-            if tuple(state.shape) != expected:
-                raise ValueError(
-                    f"{OBS_STATE}: expected shape {expected} (B, T, state_dim), got {tuple(state.shape)}"
-                )
-            tokens.append(self.state_proj(state.float()))
-        tokens.append(self.action_token.expand(b, t, -1))
-        x = torch.stack(tokens, dim=2).reshape(b, t * self.tokens_per_step, -1) + self.pos_embed
-        x = self.transformer(x, mask=self.causal_mask, is_causal=True)
-        out = self.action_head(x[:, -1])
-        return out.reshape(b, self.config.chunk_size, self.action_dim)
+        return self.head(*self._inputs(batch, use_cache))
+
+    def _queued_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor | None, Tensor | None]:
+        """Encode this step's frame (one per call) and return the last ``n_obs_steps`` encoded frames
+        (B, n, 512) and states (B, n, S); at an episode's first step the frame is repeated, as LeRobot's
+        ``populate_queues`` does."""
+        n = self.config.n_obs_steps
+        features, state = self._inputs(batch, use_cache=False, steps=1)
+        out = []
+        for key, value in (("features", features), ("state", state)):
+            if value is None:
+                out.append(None)
+                continue
+            value = value[:, -1]
+            hist = self._feature_history.get(key)
+            if hist is None:
+                hist = self._feature_history[key] = deque([value] * n, maxlen=n)
+            else:
+                hist.append(value)
+            out.append(torch.stack(list(hist), dim=1))
+        return out[0], out[1]
 
     def _stack_history(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """Keep the last ``n_obs_steps`` observations (first frame repeated at episode start)."""
         n = self.config.n_obs_steps
         if n == 1:
             return batch
-        keys = [
-            k
-            for k in (self.rgb_key, self.normal_key, OBS_STATE if self.state_proj is not None else None)
-            if k
-        ]
+        keys = [k for k in (self.rgb_key, self.normal_key, OBS_STATE if self.config.has_state else None) if k]
         out = dict(batch)
         for key in keys:
             if key not in batch:
