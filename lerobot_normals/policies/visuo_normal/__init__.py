@@ -1,5 +1,6 @@
 """The visuo-normal policy: ResNet-18 encoders over RGB and/or surface normals, fused (rgb | normal |
-early | late), feeding a BAKU-style transformer head that predicts action chunks.
+early | late), feeding an action head: a BAKU-style transformer that predicts action chunks, or LeRobot's
+VQ-BeT head (``--policy.head=vqbet``).
 
 Importing this package registers ``--policy.type=visuo_normal``; the modeling and processor modules
 are imported lazily (LeRobot finds them by naming convention).

@@ -232,6 +232,7 @@ class VQBeTHeadAdapter(nn.Module):
         rows = [torch.arange(i, i + config.chunk_size) for i in range(config.n_obs_steps)]
         self.register_buffer("target_indices", torch.stack(rows), persistent=False)
         self.register_buffer("vqvae_steps", torch.tensor(0, dtype=torch.long))
+        self.register_load_state_dict_post_hook(self._after_load)
 
     # ---- phases ----------------------------------------------------------------------------------
 
@@ -264,14 +265,16 @@ class VQBeTHeadAdapter(nn.Module):
 
     def _freeze_vqvae(self) -> None:
         """After discretisation nothing in the VQ-VAE trains (LeRobot freezes the codebook; its encoder
-        and decoder then only run under no_grad): requires_grad off for all of it, so no weight decay or
-        stale momentum can move it."""
+        and decoder then only run under no_grad): requires_grad off for all of it, so nothing can move it."""
         for p in self.vqvae.parameters():
-            p.requires_grad_(False)
+            if p.requires_grad:
+                p.requires_grad_(False)
+                p.grad = None
 
-    def _load_from_state_dict(self, state_dict, prefix, *args: Any, **kwargs: Any) -> None:
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        if self.discretized:  # a saved, discretised head reloads frozen
+    def _after_load(self, module: nn.Module, incompatible_keys: Any) -> None:
+        """load_state_dict post-hook (the children's buffers are loaded by then): a saved, discretised
+        head reloads frozen."""
+        if self.discretized:
             self.vqvae.vq_layer.freeze_codebook.fill_(True)
             self._freeze_vqvae()
 
@@ -314,14 +317,15 @@ class VQBeTHeadAdapter(nn.Module):
                 self.config.vqbet_n_vqvae_training_steps, actions
             )
             self.vqvae_steps.fill_(self.vqvae.optimized_steps)
-            if self.discretized:
-                self._freeze_vqvae()
             return loss, {
                 "vqvae_phase": 1.0,
                 "n_different_codes": float(n_codes),
                 "n_different_combinations": float(n_combinations),
                 "recon_l1_error": float(recon),
             }
+        # Frozen here, at the first policy step, not inside the last VQ-VAE step: that step's loss is still
+        # to be back-propagated, and a leaf frozen after the graph was built would get no gradient.
+        self._freeze_vqvae()
         out = self._head_output(features, state)
         target = actions[:, self.target_indices]  # (B, T, chunk, A)
         loss_dict = self.action_head.loss_fn(out, target, reduction="mean")

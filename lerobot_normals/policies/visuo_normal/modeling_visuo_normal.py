@@ -5,11 +5,17 @@ Encoders (:mod:`.encoders`; torchvision ResNet-18, global average pooled to 512-
 - ``early``: one encoder whose first conv takes RGB and normals stacked into 6 channels;
 - ``late``: one encoder per modality; the two features are joined by a 2-layer MLP.
 
-Head: per observation step the tokens [visual, state?, action] go through a causal transformer; the last
-action token is decoded by an MLP into a chunk of ``chunk_size`` actions, trained with masked MSE.
+Head (``config.head``, built from :data:`.heads.HEADS`; its contract is in :mod:`.heads`):
+``transformer``, per observation step the tokens [visual, state?, action] through a causal transformer,
+the last action token decoded by an MLP into ``chunk_size`` actions (masked MSE); or ``vqbet``, LeRobot's
+VQ-BeT GPT + residual-VQ head, trained in two phases. The policy owns what the heads share: encoding,
+the frozen-feature cache, the observation history and the action queue.
 
 Frozen encoders make the same computation every epoch, so their features are cached by dataset frame
-``index`` during training (:class:`.feature_cache.FrozenFeatureCache`).
+during training (:class:`.feature_cache.FrozenFeatureCache`); with an observation window
+(``n_obs_steps`` > 1) each frame is named from the sample's ``index`` and the ``<key>_is_pad`` flags, so
+a frame is encoded once whichever windows hold it. At rollout a head with ``uses_feature_queue`` (vqbet)
+is fed a queue of the last ``n_obs_steps`` encoded frames: one frame encoded per ``select_action``.
 """
 
 from __future__ import annotations
@@ -76,7 +82,7 @@ def _skip_encoder_weights():
 
 
 class VisuoNormalPolicy(PreTrainedPolicy):
-    """ResNet-18 RGB / normal encoders (rgb | normal | early | late) + a transformer action-chunking head.
+    """ResNet-18 RGB / normal encoders (rgb | normal | early | late) + an action head (transformer | vqbet).
 
     Expects the batch produced by :func:`make_visuo_normal_pre_post_processors`: RGB float in [0, 1]
     (or normalised), normals decoded to unit vectors in [-1, 1] with invalid pixels 0.
