@@ -125,6 +125,38 @@ def test_adapter_reuses_lerobots_vqbet_classes():
     assert head.vqvae.vq_layer.layers[0].codebook_size == policy.config.vqbet_vqvae_n_embed
 
 
+def test_checkpoint_from_before_the_head_registry_loads(tmp_path):
+    """The transformer head's weights used to sit on the policy (``transformer.*``, not ``head.transformer.*``):
+    such a checkpoint still loads, through the policy's load_state_dict pre-hook, and acts the same."""
+    from safetensors.torch import load_file, save_file
+
+    cfg = VisuoNormalConfig(
+        device="cpu",
+        push_to_hub=False,
+        fusion="late",
+        dim_model=32,
+        n_heads=2,
+        n_layers=1,
+        dim_feedforward=64,
+    )
+    cfg.input_features = _policy().config.input_features
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACT,))}
+    torch.manual_seed(0)
+    policy = VisuoNormalPolicy(cfg)
+    policy.save_pretrained(tmp_path / "model")
+    weights = load_file(tmp_path / "model" / "model.safetensors")
+    legacy = {k.removeprefix("head."): v for k, v in weights.items()}
+    assert "transformer.layers.0.linear1.weight" in legacy and "obs_proj.1.weight" in legacy
+    save_file(legacy, tmp_path / "model" / "model.safetensors")
+    loaded = VisuoNormalPolicy.from_pretrained(tmp_path / "model")
+    batch = {k: v[:, -1] for k, v in _window_batch().items() if k != "action"}
+    policy.eval()
+    loaded.eval()
+    torch.testing.assert_close(
+        loaded.predict_action_chunk(batch), policy.predict_action_chunk(batch), rtol=0, atol=0
+    )
+
+
 # ---- training phases ---------------------------------------------------------------------------------
 
 

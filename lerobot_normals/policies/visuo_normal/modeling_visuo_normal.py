@@ -122,7 +122,7 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             self.action_dim,
         )
         if config.head == "transformer":
-            self._register_load_state_dict_pre_hook(_legacy_transformer_keys)
+            self.register_load_state_dict_pre_hook(_legacy_transformer_keys)
 
         if (
             config.encoder_init == "imagenet"
