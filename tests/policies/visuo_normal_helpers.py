@@ -55,7 +55,8 @@ def train(
     Frames are read once per (dataset, config) so the loop measures the policy, not PNG decoding.
     """
     torch.manual_seed(seed)
-    key = (str(dataset.root), policy.config.chunk_size, policy.config.n_obs_steps)
+    cfg = policy.config  # the frames read depend on the delta indices (the head's too: vqbet's actions)
+    key = (str(dataset.root), tuple(cfg.action_delta_indices), tuple(cfg.observation_delta_indices or ()))
     if key not in _ITEMS:
         ds = with_deltas(dataset, policy.config)
         _ITEMS[key] = [ds[i] for i in range(len(ds))]
