@@ -63,7 +63,10 @@ __all__ = [
     "NORMAL_IMAGE_FEATURE_INFO",
     "AnnotateOptions",
     "annotate",
+    "annotate_block",
+    "finish_annotation",
     "image_policy_input_features",
+    "make_annotator",
     "plan_annotation",
     "validate_output",
 ]
@@ -122,6 +125,12 @@ class AnnotateOptions(NormalEstimationSettings):
     camera: str | None = None
     # Frames per estimator call.
     batch_size: int = 64
+    # Who runs the per-data-file blocks: local (this process, one after another; needs nothing more) or ray
+    # (a Ray Data actor pool, one estimator load per actor; needs the [ray] extra). Same output bytes.
+    executor: str = "local"
+    # --executor=ray: actors in the pool, and GPUs each one reserves (0: CPU only; 0.5: two per GPU).
+    num_workers: int = 2
+    gpus_per_worker: float = 0.0
     # zlib level of the PNG frames (lossless at every level; 1 is fastest).
     png_compress_level: int = 1
     # Skip the final read-back validation (not recommended).
@@ -169,6 +178,67 @@ class _Plan:
     cameras_used: dict = field(default_factory=dict)
 
 
+EXECUTORS = ("local", "ray")
+
+
+def _check_executor(cfg: AnnotateOptions) -> None:
+    """``--executor`` and its pool settings; ``--executor=ray`` without Ray installed is one clear error."""
+    if cfg.executor not in EXECUTORS:
+        raise ValueError(f"--executor must be one of {list(EXECUTORS)}, got {cfg.executor!r}")
+    if cfg.executor != "ray":
+        return
+    if isinstance(cfg.num_workers, bool) or not isinstance(cfg.num_workers, int) or cfg.num_workers < 1:
+        raise ValueError(
+            f"--num_workers must be an integer >= 1 (Ray actors in the pool), got {cfg.num_workers!r}"
+        )
+    if not cfg.gpus_per_worker >= 0:
+        raise ValueError(f"--gpus_per_worker must be >= 0 (0: CPU only), got {cfg.gpus_per_worker!r}")
+    from lerobot_normals.datasets.annotate_ray import require_ray
+
+    require_ray()
+
+
+def _check_source_files(meta: Any, src_root: Path) -> None:
+    """Every data and video file the episodes name exists, and every video opens and decodes a frame.
+
+    One error naming the file (and an episode in it) before anything is written: a missing or damaged
+    video would otherwise be noticed only when copied or decoded, or never (it is copied as is).
+    """
+    import av
+
+    episodes = range(int(meta.total_episodes))
+    data = {}
+    for ep in episodes:
+        data.setdefault(meta.get_data_file_path(ep), ep)
+    for rel, ep in data.items():
+        if not (src_root / rel).is_file():
+            raise FileNotFoundError(
+                f"the source dataset is incomplete: {src_root / rel} (episode {ep}'s data) is missing; "
+                "download or copy the dataset again"
+            )
+    videos = {}
+    for key in meta.video_keys:
+        for ep in episodes:
+            videos.setdefault(meta.get_video_file_path(ep, key), (ep, key))
+    for rel, (ep, key) in videos.items():
+        path = src_root / rel
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"the source dataset is incomplete: video file {path} ({key}, episode {ep}) is missing; "
+                "download or copy the dataset again"
+            )
+        try:
+            with av.open(str(path)) as container:
+                if not container.streams.video:
+                    raise ValueError("no video stream")
+                next(container.decode(video=0))
+        except (av.FFmpegError, ValueError, StopIteration, OSError) as err:
+            raise ValueError(
+                f"the source dataset is damaged: video file {path} ({key}, episode {ep}) cannot be decoded "
+                f"({type(err).__name__}: {err}); download or copy the dataset again"
+            ) from err
+
+
 def _load_source(cfg: AnnotateOptions) -> tuple[Any, Path]:
     from lerobot.datasets import LeRobotDatasetMetadata
 
@@ -204,6 +274,7 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
         raise ValueError("--output_root is required: the annotated dataset is written to a new directory")
     if cfg.batch_size < 1:
         raise ValueError(f"--batch_size must be >= 1, got {cfg.batch_size}")
+    _check_executor(cfg)
     if not 0 <= cfg.png_compress_level <= 9:
         raise ValueError(f"--png_compress_level must be in 0..9, got {cfg.png_compress_level}")
     cfg.check(flags=_FLAGS, registry=False)  # the estimation settings (the estimator itself just below)
@@ -220,6 +291,7 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
     features = meta.features
     depth_keys = list(meta.depth_keys)
     out_root = check_output_root(src_root, cfg.output_root, "--output_root")
+    _check_source_files(meta, src_root)
 
     camera_keys = select_cameras(features, cfg.camera, "--camera")
     legacy = [k for k in camera_keys if not k.startswith(IMAGE_PREFIX)]
@@ -574,6 +646,44 @@ def image_policy_input_features(features: dict[str, dict]) -> dict[str, dict]:
 # ---------------------------------------------------------------------------------------------
 
 
+class _NoProgress:
+    def update(self, n: int) -> None:
+        pass
+
+
+def make_annotator(plan: _Plan) -> Any:
+    """The plan's :class:`~lerobot_normals.transforms.NormalAnnotator` (its estimator not loaded yet)."""
+    from lerobot_normals.transforms import NormalAnnotator
+
+    camera_info = {cam: c for cam, c in plan.cameras_used.items() if c is not None}
+    return NormalAnnotator.from_settings(plan.cfg, plan.cameras, camera_info=camera_info)
+
+
+def annotate_block(
+    plan: _Plan,
+    rel: Path,
+    source: _FrameSource,
+    annotator: Any,
+    progress: Any = None,
+    after_write: Any = None,
+) -> dict:
+    """One block, the unit of work of every executor: source data file ``rel`` -> its output data file in
+    the work folder and its record (the file's per-episode stats), unless the record exists already.
+
+    ``progress.update(frames)`` is called as frames are done; ``after_write()`` (a test hook) between the
+    file's write and its record. Reads only the source, so any process may run any block, and again.
+    """
+    progress = _NoProgress() if progress is None else progress
+
+    def make(dst: Path) -> dict:
+        record = _annotate_file(plan, rel, dst, source, annotator, progress)
+        if after_write is not None:
+            after_write()
+        return record
+
+    return plan.ds.unit(str(rel), make)
+
+
 def annotate(cfg: AnnotateOptions) -> Path:
     """Run (or resume, or find finished) the annotation; returns the output root. See the module docstring."""
     import time
@@ -581,16 +691,14 @@ def annotate(cfg: AnnotateOptions) -> Path:
     import pyarrow.parquet as pq
     from tqdm import tqdm
 
-    from lerobot_normals.transforms import NormalAnnotator
-
     plan = plan_annotation(cfg)
-    annotator = NormalAnnotator.from_settings(
-        cfg, plan.cameras, camera_info={cam: c for cam, c in plan.cameras_used.items() if c is not None}
-    )
     ds = plan.ds
     if ds.finished():
         return plan.out_root
-    annotator.estimator.load()  # a learned estimator's missing weights fail here, before any output
+    annotator = None
+    if cfg.executor == "local":
+        annotator = make_annotator(plan)
+        annotator.estimator.load()  # a learned estimator's missing weights fail here, before any output
     if not ds.open():
         return plan.out_root  # a killed run's last step (the rename) is done now
 
@@ -602,19 +710,40 @@ def annotate(cfg: AnnotateOptions) -> Path:
             len(plan.data_files) - len(todo),
             len(plan.data_files),
         )
-    source = _FrameSource(plan)
     start = time.perf_counter()
     with tqdm(
         total=plan.total_frames,
         initial=done_frames,
         unit="frame",
-        desc=f"annotate ({cfg.estimator})",
+        desc=f"annotate ({cfg.estimator}, {cfg.executor})",
         dynamic_ncols=True,
         smoothing=0.1,
     ) as pbar:
-        for rel in todo:
-            ds.unit(str(rel), lambda dst, rel=rel: _annotate_file(plan, rel, dst, source, annotator, pbar))
+        if annotator is not None:
+            source = _FrameSource(plan)
+            for rel in todo:
+                annotate_block(plan, rel, source, annotator, pbar)
+        else:
+            from lerobot_normals.datasets.annotate_ray import run_blocks
+
+            run_blocks(plan, todo, pbar)
     elapsed = time.perf_counter() - start
+    finish_annotation(plan)
+    frames = plan.total_frames - done_frames
+    if frames and elapsed > 0:
+        logger.info("annotated %d frames in %.1f s (%.0f frames/s)", frames, elapsed, frames / elapsed)
+    return plan.out_root
+
+
+def finish_annotation(plan: _Plan) -> None:
+    """After every block is done: copy the other source files, merge the metadata and the statistics from
+    the blocks' records, validate, publish. The same for every executor (it reads only the records)."""
+    ds = plan.ds
+    missing = [str(rel) for rel in plan.data_files if not ds.is_done(str(rel))]
+    if missing:
+        raise RuntimeError(
+            f"{len(missing)} data file(s) not annotated, e.g. {missing[0]}; run the command again"
+        )
     rewritten = {str(rel) for rel in plan.data_files} | {"meta/info.json", "meta/stats.json"}
     rewritten |= {
         str(p.relative_to(plan.src_root)) for p in (plan.src_root / "meta/episodes").rglob("*.parquet")
@@ -622,10 +751,6 @@ def annotate(cfg: AnnotateOptions) -> Path:
     for rel in ds.source_files(exclude=rewritten):
         ds.copy(rel)
     _write_metadata(plan)
-    if not cfg.skip_validation:
+    if not plan.cfg.skip_validation:
         validate_output(plan, ds.work)
     ds.publish({"keys": list(plan.new_features), "frames": plan.total_frames})
-    frames = plan.total_frames - done_frames
-    if frames and elapsed > 0:
-        logger.info("annotated %d frames in %.1f s (%.0f frames/s)", frames, elapsed, frames / elapsed)
-    return plan.out_root
