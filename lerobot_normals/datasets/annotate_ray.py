@@ -151,8 +151,7 @@ def run_blocks(plan: Any, todo: list[Path], progress: Any) -> dict[str, Any]:
     try:
         if todo:
             ctx = ray.data.DataContext.get_current()
-            ctx.enable_progress_bars = False
-            ctx.print_on_execution_start = False
+            ctx.enable_progress_bars = False  # the driver's tqdm counts frames
             items = [{"file": str(rel)} for rel in todo]
             dataset = ray.data.from_items(items, override_num_blocks=len(items))
             results = dataset.map_batches(
