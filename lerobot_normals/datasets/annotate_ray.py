@@ -120,8 +120,9 @@ def _block_error(err: BaseException) -> BlockError | None:
         if e is None or id(e) in seen:
             continue
         seen.add(id(e))
+        inner = getattr(e, "cause", None)  # Ray's RayTaskError(BlockError) holds the worker's own error
         if isinstance(e, BlockError):
-            return e
+            return inner if isinstance(inner, BlockError) else e
         todo += [e.__cause__, e.__context__, getattr(e, "cause", None)]
     # Ray may rebuild the worker's exception as a subclass of its type only, with the text in str()
     text = str(err)
@@ -139,41 +140,44 @@ def run_blocks(plan: Any, todo: list[Path], progress: Any) -> dict[str, Any]:
     :class:`BlockError` naming the data file when a block fails (and is not a dead worker).
     """
     require_ray()
+    if not todo:
+        return {"blocks": [], "seconds": 0.0}
     import ray
     import ray.data
 
     cfg = plan.cfg
     started = not ray.is_initialized()
     if started:
-        ray.init(include_dashboard=False, log_to_driver=False, logging_level="warning")
+        # a local cluster for this job: a CPU per actor, even past the machine's cores (the user asked for them)
+        cpus = max(os.cpu_count() or 1, cfg.num_workers)
+        ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, logging_level="warning")
     t0 = time.perf_counter()
     blocks: list[dict] = []
     try:
-        if todo:
-            ctx = ray.data.DataContext.get_current()
-            ctx.enable_progress_bars = False  # the driver's tqdm counts frames
-            items = [{"file": str(rel)} for rel in todo]
-            dataset = ray.data.from_items(items, override_num_blocks=len(items))
-            results = dataset.map_batches(
-                _BlockWorker,
-                fn_constructor_kwargs={"plan": plan, "kill_marker": os.environ.get(KILL_WORKER_ENV) or None},
-                batch_size=1,
-                batch_format="default",
-                compute=ray.data.ActorPoolStrategy(size=min(cfg.num_workers, len(items))),
-                num_cpus=1,
-                num_gpus=cfg.gpus_per_worker or None,
-                max_restarts=MAX_RETRIES,
-                max_task_retries=MAX_RETRIES,
-            )
-            try:
-                for row in results.iter_rows():
-                    blocks.append(dict(row))
-                    progress.update(int(row["frames"]))
-            except Exception as err:
-                cause = _block_error(err)
-                if cause is None:
-                    raise
-                raise BlockError(str(cause)) from None
+        ctx = ray.data.DataContext.get_current()
+        ctx.enable_progress_bars = False  # the driver's tqdm counts frames
+        items = [{"file": str(rel)} for rel in todo]
+        dataset = ray.data.from_items(items, override_num_blocks=len(items))
+        results = dataset.map_batches(
+            _BlockWorker,
+            fn_constructor_kwargs={"plan": plan, "kill_marker": os.environ.get(KILL_WORKER_ENV) or None},
+            batch_size=1,
+            batch_format="default",
+            compute=ray.data.ActorPoolStrategy(size=min(cfg.num_workers, len(items))),
+            num_cpus=1,
+            num_gpus=cfg.gpus_per_worker or None,
+            max_restarts=MAX_RETRIES,
+            max_task_retries=MAX_RETRIES,
+        )
+        try:
+            for row in results.iter_rows():
+                blocks.append(dict(row))
+                progress.update(int(row["frames"]))
+        except Exception as err:
+            cause = _block_error(err)
+            if cause is None:
+                raise
+            raise BlockError(cause.args[0] if cause.args else str(cause)) from None
     finally:
         if started:
             ray.shutdown()
