@@ -9,6 +9,12 @@ write a new dataset. The naive loop is the obvious route: `dataset[i]` -> estima
 
 Targets: >= 500 frames/s end to end and >= 5x the naive loop. DSINE latency needs its weights
 (non-commercial, downloaded at run time); it is measured only when they are in the torch.hub cache.
+
+With the ``[ray]`` extra installed, the same run adds ``--executor=ray`` on a local Ray cluster
+(``--ray_workers`` actors, one CPU each) beside the local executor, on the same source, and prints its
+overhead per block (a block is one data file; one per episode unless ``--single_file``): (ray - local) / blocks, where ray's
+time excludes starting the cluster (printed apart) but includes starting the actors, which is what a
+job pays. ``--no_ray`` skips it.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ import torch  # noqa: E402
 SIZE, FOVY = 128, 60.0
 
 
-def build_source(root: Path, frames: int, episodes: int) -> None:
+def build_source(root: Path, frames: int, episodes: int, files_mb: float | None = None) -> None:
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_normals.envs.reference_scene import ReferenceScene
@@ -60,8 +66,9 @@ def build_source(root: Path, frames: int, episodes: int) -> None:
         "observation.state": {"dtype": "float32", "shape": (6,), "names": None},
         "action": {"dtype": "float32", "shape": (6,), "names": None},
     }
+    kwargs = {} if files_mb is None else {"data_files_size_in_mb": files_mb}
     ds = LeRobotDataset.create(
-        "bench/src", fps=30, features=features, root=root, use_videos=False, image_writer_threads=2
+        "bench/src", fps=30, features=features, root=root, use_videos=False, image_writer_threads=2, **kwargs
     )
     per = frames // episodes
     for ep in range(episodes):
@@ -80,7 +87,7 @@ def build_source(root: Path, frames: int, episodes: int) -> None:
     ds.finalize()
 
 
-def run_annotate(src: Path, out: Path, batch_size: int, validate: bool) -> float:
+def run_annotate(src: Path, out: Path, batch_size: int, validate: bool, **executor) -> float:
     from lerobot_normals.datasets.annotate import AnnotateOptions, annotate
 
     cfg = AnnotateOptions(
@@ -92,6 +99,7 @@ def run_annotate(src: Path, out: Path, batch_size: int, validate: bool) -> float
         fovy_deg=FOVY,
         batch_size=batch_size,
         skip_validation=not validate,
+        **executor,
     )
     t0 = time.perf_counter()
     annotate(cfg)
@@ -163,6 +171,47 @@ def dsine_latency() -> None:
     )
 
 
+def ray_row(src: Path, tmp: Path, n: int, blocks: int, t_local: float, args: argparse.Namespace) -> None:
+    """``--executor=ray`` on a local cluster, on the same source, against the local run ``t_local``."""
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        print("--executor=ray: not measured - Ray is not installed (pip install -e '.[ray]')")
+        return
+    import ray
+
+    from lerobot_normals.datasets.annotate_ray import AGENT_TIMEOUT_ENV
+
+    os.environ.setdefault(AGENT_TIMEOUT_ENV, "180000")  # why: annotate_ray.run_blocks
+    t0 = time.perf_counter()
+    ray.init(num_cpus=args.ray_workers, include_dashboard=False, log_to_driver=False, logging_level="warning")
+    t_init = time.perf_counter() - t0
+    try:
+        executor = {"executor": "ray", "num_workers": args.ray_workers}
+        t_ray = run_annotate(src, tmp / "ray", args.batch_size, validate=True, **executor)
+    finally:
+        ray.shutdown()
+    same = _tree(tmp / "ray") == _tree(tmp / "batched")
+    print(
+        f"lerobot-normals annotate --executor=ray ({args.ray_workers} workers, local cluster, incl. validation): "
+        f"{n / t_ray:8.0f} frames/s ({t_ray:.2f} s; cluster start {t_init:.1f} s not included)"
+    )
+    print(
+        f"ray overhead per block ({blocks} blocks of ~{n // blocks} frames): {(t_ray - t_local) / blocks * 1000:.0f} ms; "
+        f"ratio (ray / local): {t_local / t_ray:.2f}x; output byte-identical to local: {same}"
+    )
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    import hashlib
+
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).digest()
+        for p in root.rglob("*")
+        if p.is_file()
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=1000)
@@ -171,13 +220,21 @@ def main() -> None:
     parser.add_argument(
         "--naive_episodes", type=int, default=2, help="episodes the (slow) naive loop processes"
     )
+    parser.add_argument(
+        "--single_file",
+        action="store_true",
+        help="LeRobot's default file size (one block) over one file per episode",
+    )
+    parser.add_argument("--ray_workers", type=int, default=2)
+    parser.add_argument("--no_ray", action="store_true", help="skip the --executor=ray row")
     args = parser.parse_args()
     torch.set_num_threads(max(1, os.cpu_count() or 1))
     tmp = Path(tempfile.mkdtemp(prefix="bench_annotate_"))
     try:
         src = tmp / "src"
-        build_source(src, args.frames, args.episodes)
+        build_source(src, args.frames, args.episodes, files_mb=None if args.single_file else 1e-6)
         n = args.frames // args.episodes * args.episodes
+        blocks = len(list((src / "data").glob("*/*.parquet")))
         run_annotate(src, tmp / "warmup", args.batch_size, validate=True)  # imports and caches, not timed
         t_full = run_annotate(src, tmp / "batched", args.batch_size, validate=True)
         t_core = run_annotate(src, tmp / "batched_noval", args.batch_size, validate=False)
@@ -197,6 +254,8 @@ def main() -> None:
         )
         print(f"ratio (annotate incl. validation / naive): {n / t_full / naive_fps:.1f}x")
         print(f"ratio (annotate without validation / naive): {n / t_core / naive_fps:.1f}x")
+        if not args.no_ray:
+            ray_row(src, tmp, n, blocks, t_full, args)
         print(f"load average: {os.getloadavg()[0]:.1f}")
         dsine_latency()
     finally:

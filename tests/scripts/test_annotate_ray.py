@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from lerobot_normals.datasets.annotate_ray import KILL_WORKER_ENV, BlockError
+from lerobot_normals.datasets.annotate_ray import AGENT_TIMEOUT_ENV, KILL_WORKER_ENV, BlockError
 from lerobot_normals.datasets.derived import PROGRESS_DIR, UNIT_DELAY_ENV
 from lerobot_normals.scripts import annotate as annotate_mod
 from tests.scripts.annotate_data import args, build_dataset, render_views, tree_hashes
@@ -59,7 +59,13 @@ def local_output(source: Path, tmp_path_factory) -> dict[str, str]:
 def ray_cluster():
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning")
+    os.environ.setdefault(AGENT_TIMEOUT_ENV, "180000")  # why: annotate_ray.run_blocks
+    kwargs = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
+    try:
+        ray.init(**kwargs)
+    except Exception:  # noqa: BLE001  Ray gives its raylet 30 s to register: an overloaded machine misses it
+        ray.shutdown()
+        ray.init(**kwargs)
     yield ray
     ray.shutdown()
 
@@ -156,28 +162,30 @@ def test_a_worker_killed_mid_block_is_retried(
 @pytest.mark.slow
 def test_resume_after_the_driver_is_killed(source, local_output, ray_cluster, tmp_path: Path) -> None:
     out, work = tmp_path / "out", tmp_path / "out.partial"
-    env = {**os.environ, UNIT_DELAY_ENV: "3.0"}
+    # a second driver on the test's cluster (RAY_ADDRESS), SIGKILLed once a block is recorded; Ray then
+    # ends its actors, as it does for any driver that dies
+    address = ray_cluster.get_runtime_context().gcs_address
+    env = {**os.environ, UNIT_DELAY_ENV: "3.0", "RAY_ADDRESS": address}
     cmd = [
         sys.executable,
         "-m",
         "lerobot_normals.scripts.annotate",
         *args(source, out, "--executor=ray", "--num_workers=1"),
     ]
-    # a session of its own: the kill takes the driver and the local cluster it started (a lost machine)
-    proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 400
         while not list((work / PROGRESS_DIR / "units").rglob("*.json")):
             assert proc.poll() is None, "annotate exited before it could be killed"
             assert time.monotonic() < deadline, "no block finished in time"
             time.sleep(0.1)
-        os.killpg(proc.pid, signal.SIGKILL)
+        os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    time.sleep(5)  # let Ray end the dead driver's actor (a block it finishes now is still a good block)
     assert not out.exists(), "output_root appears only when complete"
     done = {p.name for p in (work / PROGRESS_DIR / "units").rglob("*.json")}
     assert 1 <= len(done) < 4
