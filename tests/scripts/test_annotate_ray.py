@@ -33,6 +33,9 @@ from tests.scripts.annotate_data import args, build_dataset, render_views, tree_
 HAS_RAY = importlib.util.find_spec("ray") is not None
 needs_ray = pytest.mark.skipif(not HAS_RAY, reason="needs the [ray] extra: pip install -e '.[ray]'")
 RAY_ARGS = ("--executor=ray", "--num_workers=2")
+# Past the suite's 600 s: on the loaded 2-core VM (load average 7-10, 2026-12-17) the first test's fixtures,
+# the cluster and a pool of two actors (each importing torch and LeRobot) took more than that.
+RAY_TIMEOUT_S = 1800
 
 
 @pytest.fixture(scope="module")
@@ -138,6 +141,7 @@ def test_missing_or_corrupt_video_file_is_named_before_any_work(
 
 @needs_ray
 @pytest.mark.slow
+@pytest.mark.timeout(RAY_TIMEOUT_S)
 def test_ray_output_is_byte_identical_to_local(source, local_output, ray_cluster, tmp_path: Path) -> None:
     out = tmp_path / "out"
     assert annotate_mod.main(args(source, out, *RAY_ARGS)) == 0
@@ -147,6 +151,7 @@ def test_ray_output_is_byte_identical_to_local(source, local_output, ray_cluster
 
 @needs_ray
 @pytest.mark.slow
+@pytest.mark.timeout(RAY_TIMEOUT_S)
 def test_a_worker_killed_mid_block_is_retried(
     source, local_output, ray_cluster, tmp_path: Path, monkeypatch
 ) -> None:
@@ -160,6 +165,7 @@ def test_a_worker_killed_mid_block_is_retried(
 
 @needs_ray
 @pytest.mark.slow
+@pytest.mark.timeout(RAY_TIMEOUT_S)
 def test_resume_after_the_driver_is_killed(source, local_output, ray_cluster, tmp_path: Path) -> None:
     out, work = tmp_path / "out", tmp_path / "out.partial"
     # a second driver on the test's cluster (RAY_ADDRESS), SIGKILLed once a block is recorded; Ray then
@@ -203,6 +209,7 @@ def test_resume_after_the_driver_is_killed(source, local_output, ray_cluster, tm
 
 @needs_ray
 @pytest.mark.slow
+@pytest.mark.timeout(RAY_TIMEOUT_S)
 def test_a_damaged_data_file_is_named_and_nothing_looks_complete(source, ray_cluster, tmp_path: Path) -> None:
     """An image cell that does not decode fails its block (not retried): the error names the data file,
     and only the work folder exists."""
