@@ -180,9 +180,6 @@ def ray_row(src: Path, tmp: Path, n: int, blocks: int, t_local: float, args: arg
         return
     import ray
 
-    from lerobot_normals.datasets.annotate_ray import AGENT_TIMEOUT_ENV
-
-    os.environ.setdefault(AGENT_TIMEOUT_ENV, "180000")  # why: annotate_ray.run_blocks
     t0 = time.perf_counter()
     ray.init(num_cpus=args.ray_workers, include_dashboard=False, log_to_driver=False, logging_level="warning")
     t_init = time.perf_counter() - t0

@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["AGENT_TIMEOUT_ENV", "KILL_WORKER_ENV", "MAX_RETRIES", "BlockError", "require_ray", "run_blocks"]
+__all__ = ["KILL_WORKER_ENV", "MAX_RETRIES", "BlockError", "require_ray", "run_blocks"]
 
 # Restarts of a dead actor, and reruns of its block, before the job fails (Ray Data's default is forever,
 # which turns a block that kills every actor it lands on, e.g. by running out of memory, into a hang).
@@ -47,8 +47,6 @@ MAX_RETRIES = 3
 # Test hook: a path; the first actor to finish writing a block's file (before its record) creates it and
 # SIGKILLs itself, so a test sees Ray restart a worker killed mid-block. Read in the driver, passed on.
 KILL_WORKER_ENV = "LEROBOT_NORMALS_RAY_KILL_WORKER_ONCE"
-# Ray's own setting (ms), raised when this module starts a local cluster (see run_blocks).
-AGENT_TIMEOUT_ENV = "RAY_agent_register_timeout_ms"
 
 
 class BlockError(RuntimeError):
@@ -152,9 +150,6 @@ def run_blocks(plan: Any, todo: list[Path], progress: Any) -> dict[str, Any]:
     if started:
         # a local cluster for this job: a CPU per actor, even past the machine's cores (the user asked for them)
         cpus = max(os.cpu_count() or 1, cfg.num_workers)
-        # The raylet waits this long for its agents (Python processes) to start and fails the whole
-        # ray.init past it; on a loaded 2-core machine they took ~55 s against Ray's default (2026-12-17).
-        os.environ.setdefault(AGENT_TIMEOUT_ENV, "180000")
         ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, logging_level="warning")
     t0 = time.perf_counter()
     blocks: list[dict] = []

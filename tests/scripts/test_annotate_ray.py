@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from lerobot_normals.datasets.annotate_ray import AGENT_TIMEOUT_ENV, KILL_WORKER_ENV, BlockError
+from lerobot_normals.datasets.annotate_ray import KILL_WORKER_ENV, BlockError
 from lerobot_normals.datasets.derived import PROGRESS_DIR, UNIT_DELAY_ENV
 from lerobot_normals.scripts import annotate as annotate_mod
 from tests.scripts.annotate_data import args, build_dataset, render_views, tree_hashes
@@ -62,7 +62,6 @@ def local_output(source: Path, tmp_path_factory) -> dict[str, str]:
 def ray_cluster():
     import ray
 
-    os.environ.setdefault(AGENT_TIMEOUT_ENV, "180000")  # why: annotate_ray.run_blocks
     kwargs = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
     try:
         ray.init(**kwargs)
