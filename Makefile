@@ -26,6 +26,7 @@ $(PY):
 
 $(STAMP): $(PY) pyproject.toml
 ifeq ($(INSTALLER),uv)
+	@test -x $(VENV)/bin/uv || $(PY) -m pip install uv  # a venv made before uv, or with INSTALLER=pip
 	$(VENV)/bin/uv pip install --python $(PY) -e '.[dev]'
 else
 	$(PY) -m pip install -e '.[dev]'
