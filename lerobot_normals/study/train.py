@@ -70,9 +70,18 @@ def policy_head(policy_options: dict | None = None, defaults: dict | None = None
     Recorded with each cell, so a change of the policy's defaults is never mistaken for the same setting.
     """
     if defaults is None:
-        from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+        from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import (
+            HEAD_DEFAULTS,
+            VisuoNormalConfig,
+        )
 
-        defaults = {f.name: f.default for f in fields(VisuoNormalConfig) if f.name in HEAD_FIELDS}
+        # fields the policy leaves None (e.g. dropout) take the chosen head's default, as its config does
+        by_head = HEAD_DEFAULTS[(policy_options or {}).get("head", "transformer")]
+        defaults = {
+            f.name: by_head.get(f.name) if f.default is None else f.default
+            for f in fields(VisuoNormalConfig)
+            if f.name in HEAD_FIELDS
+        }
     options = policy_options or {}
     return {k: options.get(k, defaults[k]) for k in HEAD_FIELDS}
 

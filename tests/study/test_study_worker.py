@@ -175,7 +175,10 @@ def test_recorded_settings_match_when_only_newer_fields_are_missing() -> None:
 
 def test_each_cell_records_its_head_so_a_change_of_the_policy_defaults_is_never_reused() -> None:
     current = TrainSettings(steps=5, batch_size=2, image_size=64)
-    assert current.head == {k: getattr(VisuoNormalConfig, k) for k in HEAD_FIELDS}
+    # the head's resolved defaults (fields the config leaves None take the transformer head's), so the
+    # cells trained before the head registry still match
+    resolved = VisuoNormalConfig()
+    assert current.head == {k: getattr(resolved, k) for k in HEAD_FIELDS} == LEGACY_HEAD
     assert policy_head({"n_layers": 2}, LEGACY_HEAD) == {**LEGACY_HEAD, "n_layers": 2}
 
     # a marker written before the head was recorded: the policy's defaults of that time
