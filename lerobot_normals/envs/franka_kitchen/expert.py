@@ -68,6 +68,13 @@ _MICROWAVE_HINGE = "microwave"  # joint name; the door's hinge axis is +z throug
 #: ~2 cm a step, and the microwave is ~0.7 m from the knobs)
 _TRANSIT_STEPS = 45
 _ROTATION_TOL = 0.1  # rad: a phase with a tolerance also waits for the hand's orientation
+#: a transit ends this close to its pre-approach point (the approach that follows finishes the move)
+_TRANSIT_TOL = 0.04
+#: the straight approach to a handle or knob: at most this many steps, or until within _APPROACH_TOL
+#: (the executed noise moves the hand ~1 cm a step, so a tighter tolerance is never met and the phase
+#: runs its full length)
+_APPROACH_STEPS = 10
+_APPROACH_TOL = 0.01
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -174,8 +181,8 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
-        Phase(h, r, -1.0, 25, 0.01),
+        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
     ]
@@ -185,8 +192,8 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
-        Phase(h, r, -1.0, 25, 0.01),
+        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01, task="light switch"),
         Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
     ]
@@ -197,8 +204,8 @@ def _knob(site: str, task: str) -> Callable[[JointVelocityIK], list[Phase]]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
         return [
-            Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, 0.02),
-            Phase(h, r, 1.0, 15, 0.005),
+            Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+            Phase(h, r, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
             Phase(h, r, -1.0, 4),
             Phase(h, turned, -1.0, 12, task=task),
             Phase(h, turned, 1.0, 3),
@@ -215,6 +222,7 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     h = _site(m, d, "microhandle_site")
     pitched = _rot((1, 0, 0), -0.6) @ ik.R0
     phases = [
+        # the door's handle needs the tight transit and approach (with the others' 0.04 and 0.01, it missed)
         Phase(h + [0, -0.15, 0.05], pitched, 1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, pitched, 1.0, 15, 0.005),
         Phase(h, pitched, -1.0, 4),
@@ -232,8 +240,8 @@ def _kettle(ik: JointVelocityIK) -> list[Phase]:
     k = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "kettle")].copy() + np.array([-0.02, 0.0, 0.11])
     pitched = _rot((1, 0, 0), -0.7) @ ik.R0
     return [  # push it from behind (the robot's side) onto the back burner, fingers closed
-        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, 0.02),
-        Phase(k + [0, -0.17, 0], pitched, -1.0, 20, 0.01),
+        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(k + [0, -0.17, 0], pitched, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01, task="kettle"),
         Phase(k + [0.04, 0.10, 0.1], pitched, -1.0, 8, 0.02),
     ]
