@@ -21,7 +21,8 @@ gripper pointing +y as it starts (its fingers close vertically):
   where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
   nearest the chosen one, in the sweep that chose it; it also yaws as it slides).
 
-Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8;
+Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8, before
+the transit and approach tolerances changed below;
 a seed changes only the env's observation noise, the start state is fixed, so this says nothing yet
 about other start states):
 
@@ -46,8 +47,37 @@ Phases that end on a tolerance also wait for the hand's orientation (within 0.1 
 to a pre-approach point may take 45 steps: with 25, the task after the microwave failed (its grasp
 closed 19 cm short of the knob) and those chains reached 3/4 and 2/4.
 The first version (back to the start pose between tasks, now ``return_home=True``, with longer
-retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain. Not done: the hinge cabinet (the note's prototype's grip slipped at 0.64 rad of the 1.15 it
-needs), start states other than the env's one, and recording demonstrations with it.
+retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain.
+
+Where the steps go (a traced chain, seed 1, before the change below): transits take 31-45 steps at
+~1.7 cm a step; the arm is force-bound there, not IK-bound (joints 1-4: damping 100 N m s/rad against
+an 87 N m force limit, so < 0.87 rad/s less gravity), which is why a higher IK cap does not help. The
+straight approaches ran their full 15-25 steps: the executed noise (0.1 on the action, 0.016 rad a
+step a joint) moves the hand ~1 cm a step, so their 0.005-0.01 tolerances were never met. Now
+transits end 0.04 from their pre-approach point and approaches take at most 10 steps (0.01), for every
+task but the microwave, whose handle missed with them (it keeps 0.02, and 15 steps at 0.005). Sampled
+chains (``--sampled 40 --noise_std 0.1``, 2026-12-17 15:41-15:50 UTC, load 12-14, run as four
+``nice -n 19`` processes over the seeds): 35/40 as before, mean steps 237 -> 226; the failures are
+now the microwave's grip slipping early in the arc (seeds 1, 5, 18, 20: door stuck at -0.26 rad in a
+traced one) and seed 34 (1/4 before, 2/4 now). Baseline seeds 1 and 18 ran out of steps at 3/4, 20
+slipped too, 5 passed: with the noise realisation shifting with the timing, the microwave's grasp is
+marginal under noise 0.1 and is the next thing to fix (closing the gripper 6 steps instead of 4, with
+or without every arc phase running its full 4 steps, did 1/4 on seeds 1, 5, 18, 20: only seed 5).
+
+The hinge cabinet (not in :data:`EXPERT_TASKS`): the env counts it when qpos[20:22] (left, right door)
+is within 0.3 of (0, 1.45), i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at
+(-0.224, 0.71, 2.6)). Its handle (``hinge_site2``, (-0.526, 0.583, 2.6)) is a vertical bar (radius
+0.022, half-length 0.16) on two standoffs at z +-0.114, 0.06 m in front of the door's face (y 0.665).
+Tried, noise 0, seed 0, both leave the door at 0.00 rad:
+- a hook, fingers closed and pointing +y, slid in from +x between the bar and the door (ee site at y
+  0.63), then along the door's arc: the hand stopped at y 0.60, x -0.48 (the fingers reach ~6 cm past
+  the site and span the bar), the arc swept in front of the handle and pushed the slide cabinet open;
+- a grasp with the hand rolled 90 degrees about y (fingers closing horizontally around the bar), then
+  the arc: the site stopped 7 cm short of the bar (y 0.515 of 0.583), so the fingers closed on nothing.
+The research note's prototype (a grasp, fingers closing vertically) slipped at 0.64-0.83 rad. Left:
+measure the fingers' geometry against the bar (a hook needs the fingertips, not the site, in the
+6 cm gap), or open it part way by the grasp and push the door's inner face along the arc. Also not
+done: start states other than the env's one.
 """
 
 from __future__ import annotations
