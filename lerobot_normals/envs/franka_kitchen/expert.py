@@ -62,7 +62,9 @@ now the microwave's grip slipping early in the arc (seeds 1, 5, 18, 20: door stu
 traced one) and seed 34 (1/4 before, 2/4 now). Baseline seeds 1 and 18 ran out of steps at 3/4, 20
 slipped too, 5 passed: with the noise realisation shifting with the timing, the microwave's grasp is
 marginal under noise 0.1 and is the next thing to fix (closing the gripper 6 steps instead of 4, with
-or without every arc phase running its full 4 steps, did 1/4 on seeds 1, 5, 18, 20: only seed 5).
+or without every arc phase running its full 4 steps, did 1/4 on seeds 1, 5, 18, 20: only seed 5;
+grasp and arc 2 cm nearer the robot than the handle's site, where the open hand stops in two traced
+seeds: 0/4). The slip comes where the hand's orientation error has grown to 0.16-0.18 rad in the arc.
 
 The hinge cabinet (not in :data:`EXPERT_TASKS`): the env counts it when qpos[20:22] (left, right door)
 is within 0.3 of (0, 1.45), i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at
