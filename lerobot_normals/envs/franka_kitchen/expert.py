@@ -21,7 +21,8 @@ gripper pointing +y as it starts (its fingers close vertically):
   where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
   nearest the chosen one, in the sweep that chose it; it also yaws as it slides).
 
-Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8;
+Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8, before
+the transit and approach tolerances changed below;
 a seed changes only the env's observation noise, the start state is fixed, so this says nothing yet
 about other start states):
 
@@ -46,8 +47,39 @@ Phases that end on a tolerance also wait for the hand's orientation (within 0.1 
 to a pre-approach point may take 45 steps: with 25, the task after the microwave failed (its grasp
 closed 19 cm short of the knob) and those chains reached 3/4 and 2/4.
 The first version (back to the start pose between tasks, now ``return_home=True``, with longer
-retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain. Not done: the hinge cabinet (the note's prototype's grip slipped at 0.64 rad of the 1.15 it
-needs), start states other than the env's one, and recording demonstrations with it.
+retreats and tighter approach tolerances) ran out of the 280 steps at 3/4 on every chain.
+
+Where the steps go (a traced chain, seed 1, before the change below): transits take 31-45 steps at
+~1.7 cm a step; the arm is force-bound there, not IK-bound (joints 1-4: damping 100 N m s/rad against
+an 87 N m force limit, so < 0.87 rad/s less gravity), which is why a higher IK cap does not help. The
+straight approaches ran their full 15-25 steps: the executed noise (0.1 on the action, 0.016 rad a
+step a joint) moves the hand ~1 cm a step, so their 0.005-0.01 tolerances were never met. Now
+transits end 0.04 from their pre-approach point and approaches take at most 10 steps (0.01), for every
+task but the microwave, whose handle missed with them (it keeps 0.02, and 15 steps at 0.005). Sampled
+chains (``--sampled 40 --noise_std 0.1``, 2026-12-17 15:41-15:50 UTC, load 12-14, run as four
+``nice -n 19`` processes over the seeds): 35/40 as before, mean steps 237 -> 226; the failures are
+now the microwave's grip slipping early in the arc (seeds 1, 5, 18, 20: door stuck at -0.26 rad in a
+traced one) and seed 34 (1/4 before, 2/4 now). Baseline seeds 1 and 18 ran out of steps at 3/4, 20
+slipped too, 5 passed: with the noise realisation shifting with the timing, the microwave's grasp is
+marginal under noise 0.1 and is the next thing to fix (closing the gripper 6 steps instead of 4, with
+or without every arc phase running its full 4 steps, did 1/4 on seeds 1, 5, 18, 20: only seed 5;
+grasp and arc 2 cm nearer the robot than the handle's site, where the open hand stops in two traced
+seeds: 0/4). The slip comes where the hand's orientation error has grown to 0.16-0.18 rad in the arc.
+
+The hinge cabinet (not in :data:`EXPERT_TASKS`): the env counts it when qpos[20:22] (left, right door)
+is within 0.3 of (0, 1.45), i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at
+(-0.224, 0.71, 2.6)). Its handle (``hinge_site2``, (-0.526, 0.583, 2.6)) is a vertical bar (radius
+0.022, half-length 0.16) on two standoffs at z +-0.114, 0.06 m in front of the door's face (y 0.665).
+Tried, noise 0, seed 0, both leave the door at 0.00 rad:
+- a hook, fingers closed and pointing +y, slid in from +x between the bar and the door (ee site at y
+  0.63), then along the door's arc: the hand stopped at y 0.60, x -0.48 (the fingers reach ~6 cm past
+  the site and span the bar), the arc swept in front of the handle and pushed the slide cabinet open;
+- a grasp with the hand rolled 90 degrees about y (fingers closing horizontally around the bar), then
+  the arc: the site stopped 7 cm short of the bar (y 0.515 of 0.583), so the fingers closed on nothing.
+The research note's prototype (a grasp, fingers closing vertically) slipped at 0.64-0.83 rad. Left:
+measure the fingers' geometry against the bar (a hook needs the fingertips, not the site, in the
+6 cm gap), or open it part way by the grasp and push the door's inner face along the arc. Also not
+done: start states other than the env's one.
 """
 
 from __future__ import annotations
@@ -68,6 +100,13 @@ _MICROWAVE_HINGE = "microwave"  # joint name; the door's hinge axis is +z throug
 #: ~2 cm a step, and the microwave is ~0.7 m from the knobs)
 _TRANSIT_STEPS = 45
 _ROTATION_TOL = 0.1  # rad: a phase with a tolerance also waits for the hand's orientation
+#: a transit ends this close to its pre-approach point (the approach that follows finishes the move)
+_TRANSIT_TOL = 0.04
+#: the straight approach to a handle or knob: at most this many steps, or until within _APPROACH_TOL
+#: (the executed noise moves the hand ~1 cm a step, so a tighter tolerance is never met and the phase
+#: runs its full length)
+_APPROACH_STEPS = 10
+_APPROACH_TOL = 0.01
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -174,8 +213,8 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
-        Phase(h, r, -1.0, 25, 0.01),
+        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
     ]
@@ -185,8 +224,8 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, 0.02),
-        Phase(h, r, -1.0, 25, 0.01),
+        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01, task="light switch"),
         Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
     ]
@@ -197,8 +236,8 @@ def _knob(site: str, task: str) -> Callable[[JointVelocityIK], list[Phase]]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
         return [
-            Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, 0.02),
-            Phase(h, r, 1.0, 15, 0.005),
+            Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+            Phase(h, r, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
             Phase(h, r, -1.0, 4),
             Phase(h, turned, -1.0, 12, task=task),
             Phase(h, turned, 1.0, 3),
@@ -215,6 +254,7 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     h = _site(m, d, "microhandle_site")
     pitched = _rot((1, 0, 0), -0.6) @ ik.R0
     phases = [
+        # the door's handle needs the tight transit and approach (with the others' 0.04 and 0.01, it missed)
         Phase(h + [0, -0.15, 0.05], pitched, 1.0, _TRANSIT_STEPS, 0.02),
         Phase(h, pitched, 1.0, 15, 0.005),
         Phase(h, pitched, -1.0, 4),
@@ -232,8 +272,8 @@ def _kettle(ik: JointVelocityIK) -> list[Phase]:
     k = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "kettle")].copy() + np.array([-0.02, 0.0, 0.11])
     pitched = _rot((1, 0, 0), -0.7) @ ik.R0
     return [  # push it from behind (the robot's side) onto the back burner, fingers closed
-        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, 0.02),
-        Phase(k + [0, -0.17, 0], pitched, -1.0, 20, 0.01),
+        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(k + [0, -0.17, 0], pitched, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01, task="kettle"),
         Phase(k + [0.04, 0.10, 0.1], pitched, -1.0, 8, 0.02),
     ]
