@@ -147,7 +147,10 @@ def run_blocks(plan: Any, todo: list[Path], progress: Any) -> dict[str, Any]:
 
     cfg = plan.cfg
     started = not ray.is_initialized()
-    if started:
+    if started and os.environ.get("RAY_ADDRESS"):
+        # an existing cluster: it has its own resources (Ray refuses num_cpus when connecting to one)
+        ray.init(log_to_driver=False, logging_level="warning")
+    elif started:
         # a local cluster for this job: a CPU per actor, even past the machine's cores (the user asked for them)
         cpus = max(os.cpu_count() or 1, cfg.num_workers)
         ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, logging_level="warning")
