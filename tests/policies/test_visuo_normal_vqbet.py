@@ -219,11 +219,8 @@ def test_window_shapes():
 # ---- rollout -----------------------------------------------------------------------------------------
 
 
-def test_feature_queue_encodes_one_frame_per_step_and_matches_the_window():
-    policy = _policy(fusion="late")
-    _discretise(policy, _window_batch())
-    policy.eval()
-    policy.reset()
+def _count_encoded_frames(policy) -> list[int]:
+    """Wrap the policy's frozen encoder; the returned list gets the batch size of every call."""
     calls: list[int] = []
     encode = policy.encoder.encode_frozen
 
@@ -232,6 +229,15 @@ def test_feature_queue_encodes_one_frame_per_step_and_matches_the_window():
         return encode(rgb, normals)
 
     policy.encoder.encode_frozen = counting
+    return calls
+
+
+def test_feature_queue_encodes_one_frame_per_step_and_matches_the_window():
+    policy = _policy(fusion="late")
+    _discretise(policy, _window_batch())
+    policy.eval()
+    policy.reset()
+    calls = _count_encoded_frames(policy)
     window = _window_batch(seed=5)
     frames = [{k: v[:1, i] for k, v in window.items() if k != "action"} for i in range(T)]
     for i in range(4):
@@ -280,14 +286,7 @@ def test_frozen_cache_encodes_each_frame_once_over_windows(tiny_dataset):
     _discretise(policy, pre(torch.utils.data.default_collate([ds[i] for i in range(8)])))
     policy.feature_cache.clear()
     policy.feature_cache.hits = policy.feature_cache.misses = 0
-    calls: list[int] = []
-    encode = policy.encoder.encode_frozen
-
-    def counting(rgb, normals):
-        calls.append(rgb.shape[0])
-        return encode(rgb, normals)
-
-    policy.encoder.encode_frozen = counting
+    calls = _count_encoded_frames(policy)
     # samples 0..7: windows of 10 starting before the episode (padded with frame 0), 80 frame slots
     batch = pre(torch.utils.data.default_collate([ds[i] for i in range(8)]))
     cached = policy._inputs(batch, use_cache=True)[0]
