@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
 
 from lerobot_normals import fileio
 from lerobot_normals.fileio import TEMP_TAG, atomic_write, remove_temp_files, replace_dir
+from tests.subprocesses import sigkill_when
 
 
 def test_writes_bytes_text_and_through_a_writer(tmp_path: Path) -> None:
@@ -98,18 +97,7 @@ def test_sigkill_mid_write_leaves_the_old_file_and_a_removable_temp(tmp_path: Pa
     )
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     proc = subprocess.Popen([sys.executable, "-c", script], env=env)
-    try:
-        deadline = time.monotonic() + 60
-        while not started.exists():
-            assert proc.poll() is None, "the writer exited before it could be killed"
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
+    sigkill_when(proc, started.exists, what="the writer", timeout_s=60, poll_s=0.02)
     assert path.read_bytes() == b"old" * 1000
     leftovers = [p for p in tmp_path.iterdir() if TEMP_TAG in p.name]
     assert len(leftovers) == 1 and leftovers[0].read_bytes() == b"new" * 100

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import draccus
@@ -21,6 +19,7 @@ from lerobot_normals.normals import decode_normals, intrinsics_from_fovy
 from lerobot_normals.normals.metrics import angular_error_deg
 from lerobot_normals.scripts import annotate as annotate_mod
 from tests.scripts.annotate_data import FOVY, H, W, args, build_dataset, render_views, tree_hashes
+from tests.subprocesses import sigkill_when
 
 PNG_BOUND_DEG = 0.4  # worst case of 8-bit storage after renormalising (research note, codec docstring)
 
@@ -178,18 +177,11 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path: Path, views) -> None:
     env = {**os.environ, UNIT_DELAY_ENV: "2.0"}
     cmd = [sys.executable, "-m", "lerobot_normals.scripts.annotate", *args(src, killed)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 120
-        while not list((work / "data").glob("*/*.parquet")):
-            assert proc.poll() is None, "annotate exited before it could be killed"
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
+
+    def a_data_file_is_written() -> bool:
+        return bool(list((work / "data").glob("*/*.parquet")))
+
+    sigkill_when(proc, a_data_file_is_written, what="annotate", timeout_s=120, poll_s=0.05)
     assert not killed.exists(), "output_root appears only when complete"
     assert (work / PROGRESS_DIR / "job.json").is_file()
     assert len(list((work / "data").glob("*/*.parquet"))) < 4

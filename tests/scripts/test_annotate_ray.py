@@ -15,7 +15,6 @@ from __future__ import annotations
 import importlib.util
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -29,6 +28,7 @@ from lerobot_normals.datasets.annotate_ray import KILL_WORKER_ENV, BlockError
 from lerobot_normals.datasets.derived import PROGRESS_DIR, UNIT_DELAY_ENV
 from lerobot_normals.scripts import annotate as annotate_mod
 from tests.scripts.annotate_data import args, build_dataset, render_views, tree_hashes
+from tests.subprocesses import sigkill_when
 
 HAS_RAY = importlib.util.find_spec("ray") is not None
 needs_ray = pytest.mark.skipif(not HAS_RAY, reason="needs the [ray] extra: pip install -e '.[ray]'")
@@ -178,18 +178,11 @@ def test_resume_after_the_driver_is_killed(source, local_output, ray_cluster, tm
         *args(source, out, "--executor=ray", "--num_workers=1"),
     ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 400
-        while not list((work / PROGRESS_DIR / "units").rglob("*.json")):
-            assert proc.poll() is None, "annotate exited before it could be killed"
-            assert time.monotonic() < deadline, "no block finished in time"
-            time.sleep(0.1)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
+
+    def a_block_is_recorded() -> bool:
+        return bool(list((work / PROGRESS_DIR / "units").rglob("*.json")))
+
+    sigkill_when(proc, a_block_is_recorded, what="annotate", timeout_s=400, poll_s=0.1, wait_s=60)
     time.sleep(5)  # let Ray end the dead driver's actor (a block it finishes now is still a good block)
     assert not out.exists(), "output_root appears only when complete"
     done = {p.name for p in (work / PROGRESS_DIR / "units").rglob("*.json")}
