@@ -24,7 +24,45 @@ __all__ = [
     "RenderedFrame",
     "camera_to_world_opencv",
     "one_torch_thread",
+    "sim_dataset_features",
 ]
+
+
+def sim_dataset_features(
+    camera_name: str,
+    image_size: int,
+    video: bool,
+    camera=None,
+    state_names: tuple[str, ...] | list[str] = (),
+    action_names: tuple[str, ...] | list[str] = (),
+) -> dict:
+    """LeRobot features of a dataset recorded from a sim camera, as both sims' generators write them.
+
+    ``observation.images.<camera_name>`` (RGB, video or PNG), ``..._depth`` (LeRobot's native depth
+    feature, metres), ``observation.normal`` (PNG), the state and the action; ``camera`` (a
+    ``lerobot_normals.normals.cameras.Camera``) goes into each image feature's ``info``.
+    """
+    from lerobot_normals.normals.cameras import CAMERA_INFO_KEY
+
+    n = int(image_size)
+    cam = {} if camera is None else {CAMERA_INFO_KEY: camera.to_info()}
+    image = {"shape": (n, n, 3), "names": ["height", "width", "channels"]}
+    return {
+        f"observation.images.{camera_name}": {
+            "dtype": "video" if video else "image",
+            **image,
+            **({"info": dict(cam)} if cam else {}),
+        },
+        f"observation.images.{camera_name}_depth": {
+            "dtype": "image",
+            "shape": (n, n, 1),
+            "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True, **cam},
+        },
+        "observation.normal": {"dtype": "image", **image, **({"info": dict(cam)} if cam else {})},
+        "observation.state": {"dtype": "float32", "shape": (len(state_names),), "names": list(state_names)},
+        "action": {"dtype": "float32", "shape": (len(action_names),), "names": list(action_names)},
+    }
 
 
 @dataclass(frozen=True)

@@ -198,33 +198,10 @@ class GenerateConfig:
 
 def dataset_features(image_size: int, video: bool, camera=None) -> dict:
     """LeRobot features of a generated dataset; ``camera`` (a ``Camera``) goes into each image's ``info``."""
+    from lerobot_normals.envs.rendering import sim_dataset_features
     from lerobot_normals.envs.xarm_insertion.sim import ACTION_NAMES, STATE_NAMES
-    from lerobot_normals.normals.cameras import CAMERA_INFO_KEY
 
-    n = int(image_size)
-    cam = {} if camera is None else {CAMERA_INFO_KEY: camera.to_info()}
-    return {
-        "observation.images.wrist": {
-            "dtype": "video" if video else "image",
-            "shape": (n, n, 3),
-            "names": ["height", "width", "channels"],
-            **({"info": dict(cam)} if cam else {}),
-        },
-        "observation.images.wrist_depth": {
-            "dtype": "image",
-            "shape": (n, n, 1),
-            "names": ["height", "width", "channels"],
-            "info": {"is_depth_map": True, **cam},
-        },
-        "observation.normal": {
-            "dtype": "image",
-            "shape": (n, n, 3),
-            "names": ["height", "width", "channels"],
-            **({"info": dict(cam)} if cam else {}),
-        },
-        "observation.state": {"dtype": "float32", "shape": (7,), "names": list(STATE_NAMES)},
-        "action": {"dtype": "float32", "shape": (7,), "names": list(ACTION_NAMES)},
-    }
+    return sim_dataset_features("wrist", image_size, video, camera, STATE_NAMES, ACTION_NAMES)
 
 
 def _encoded_normals(sim) -> np.ndarray:

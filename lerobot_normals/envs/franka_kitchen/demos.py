@@ -394,27 +394,9 @@ def load_dynamo_source(directory: str | Path) -> KitchenStates:
 def dataset_features(image_size: int, video: bool, camera=None) -> dict:
     """LeRobot features of a kitchen dataset: the keys and shapes ``--env.type=franka_kitchen`` gives a
     policy; ``camera`` (a ``Camera``) goes into each image feature's ``info``."""
-    from lerobot_normals.normals.cameras import CAMERA_INFO_KEY
+    from lerobot_normals.envs.rendering import sim_dataset_features
 
-    n = int(image_size)
-    cam = {} if camera is None else {CAMERA_INFO_KEY: camera.to_info()}
-    image = {"shape": (n, n, 3), "names": ["height", "width", "channels"]}
-    return {
-        f"observation.images.{CAMERA_NAME}": {
-            "dtype": "video" if video else "image",
-            **image,
-            **({"info": dict(cam)} if cam else {}),
-        },
-        f"observation.images.{CAMERA_NAME}_depth": {
-            "dtype": "image",
-            "shape": (n, n, 1),
-            "names": ["height", "width", "channels"],
-            "info": {"is_depth_map": True, **cam},
-        },
-        "observation.normal": {"dtype": "image", **image, **({"info": dict(cam)} if cam else {})},
-        "observation.state": {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": list(STATE_NAMES)},
-        "action": {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": list(ACTION_NAMES)},
-    }
+    return sim_dataset_features(CAMERA_NAME, image_size, video, camera, STATE_NAMES, ACTION_NAMES)
 
 
 def write_dataset(
