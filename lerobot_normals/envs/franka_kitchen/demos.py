@@ -419,12 +419,9 @@ def write_dataset(
     from lerobot_normals.progress import loop_line
 
     kitchen = make_kitchen()
-    if robot_mesh_cell_mm is not None:  # before the renderer: its context uploads the meshes
-        from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
-        from lerobot_normals.envs.franka_kitchen.meshes import cluster_visual_meshes, robot_visual_geoms
+    from lerobot_normals.envs.franka_kitchen.meshes import coarsen_robot
 
-        cell = check_robot_mesh_cell_mm(robot_mesh_cell_mm) / 1000.0
-        cluster_visual_meshes(kitchen.model, robot_visual_geoms(kitchen.model), cell)
+    coarsen_robot(kitchen.model, robot_mesh_cell_mm)  # before the renderer
     view = KitchenCamera(kitchen.model, image_size, depth=True, normals=True, render_profile=render_profile)
     ds = LeRobotDataset.create(
         repo_id=repo_id,

@@ -192,12 +192,9 @@ class FrankaKitchenEnv(gym.Env):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         self.kitchen = make_kitchen(robot_noise_ratio, object_noise_ratio)
         self.model, self.data = self.kitchen.model, self.kitchen.data
-        self.robot_triangles: tuple[int, int] | None = None
-        if robot_mesh_cell_mm is not None:  # before the renderer: its context uploads the meshes
-            from lerobot_normals.envs.franka_kitchen.meshes import cluster_visual_meshes, robot_visual_geoms
+        from lerobot_normals.envs.franka_kitchen.meshes import coarsen_robot
 
-            cell = check_robot_mesh_cell_mm(robot_mesh_cell_mm) / 1000.0
-            self.robot_triangles = cluster_visual_meshes(self.model, robot_visual_geoms(self.model), cell)
+        self.robot_triangles = coarsen_robot(self.model, robot_mesh_cell_mm)  # before the renderer
         self.view = KitchenCamera(self.model, n, depth=depth, normals=normals, render_profile=render_profile)
         self.camera, self.renderer = self.view.camera, self.view.renderer
         self.image_size = n

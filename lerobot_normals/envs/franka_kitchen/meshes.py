@@ -21,7 +21,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-__all__ = ["robot_visual_geoms", "cluster_visual_meshes"]
+__all__ = ["robot_visual_geoms", "cluster_visual_meshes", "coarsen_robot"]
 
 
 def robot_visual_geoms(model: mujoco.MjModel) -> list[int]:
@@ -84,3 +84,14 @@ def cluster_visual_meshes(model: mujoco.MjModel, geoms: list[int], cell_m: float
         before += fn
         after += len(kept)
     return before, after
+
+
+def coarsen_robot(model: mujoco.MjModel, cell_mm: float | None) -> tuple[int, int] | None:
+    """``--env.robot_mesh_cell_mm`` (or the generator's): cluster the robot's visual meshes in cells of
+    ``cell_mm`` (None: leave them) and return (triangles before, after). Call it before a renderer is
+    made for ``model``: the renderer's context uploads the meshes."""
+    from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
+
+    if cell_mm is None:
+        return None
+    return cluster_visual_meshes(model, robot_visual_geoms(model), check_robot_mesh_cell_mm(cell_mm) / 1000.0)
