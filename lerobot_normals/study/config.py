@@ -8,12 +8,13 @@ section sets top-level fields (``scene``, ``placement``, ``clearance_mm``) the s
 from __future__ import annotations
 
 import copy
+import typing
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 from lerobot_normals.study.grid import CONDITIONS, IMAGE_FUSIONS, TASKS
 
-__all__ = ["PRESETS", "StudyConfig", "DataOptions", "TrainOptions", "EvalOptions"]
+__all__ = ["PRESETS", "StudyConfig", "coerce_policy_options", "DataOptions", "TrainOptions", "EvalOptions"]
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The full study: the paper's grid and more (late and normal-only fusion, every condition, 3 seeds).
@@ -91,6 +92,40 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "eval": {"n_episodes": 20, "conditions": ["heldout"], "batch_size": 10},
     },
 }
+
+
+def coerce_policy_options(options: dict[str, Any] | None) -> dict[str, Any]:
+    """``options`` with every string given for a numeric ``visuo_normal`` field read as that number.
+
+    The command line's ``--train.policy_options='{optimizer_lr_encoder: 1e-4}'`` reaches the study as the
+    string ``'1e-4'`` (YAML 1.1, which draccus's parser follows, reads an exponent without a decimal point
+    as a string), the ``vision`` preset's as the float ``0.0001``. Both train the same policy
+    (lerobot-train parses the flag), so the study records, and compares with a finished cell's record, the
+    number: else a cell trained from the command line is refused as "other settings" by the same study run
+    from the preset. Other values pass unchanged; a string that is not a number of the field's type is an
+    error naming the key.
+    """
+    if not options:
+        return dict(options or {})
+    from lerobot_normals.policies.visuo_normal.configuration_visuo_normal import VisuoNormalConfig
+
+    hints = typing.get_type_hints(VisuoNormalConfig)
+    out = dict(options)
+    for key, value in options.items():
+        if not isinstance(value, str):
+            continue
+        kinds = {t for t in typing.get_args(hints.get(key)) or (hints.get(key),) if t in (int, float)}
+        if not kinds:
+            continue
+        kind = int if kinds == {int} else float
+        try:
+            out[key] = kind(value)
+        except ValueError:
+            raise ValueError(
+                f"train.policy_options: {key}={value!r} is not a number; visuo_normal's {key} takes "
+                f"{'an int' if kind is int else 'a float'} (e.g. {key}: {kind(1)})"
+            ) from None
+    return out
 
 
 @dataclass
@@ -296,6 +331,7 @@ class StudyConfig:
                     f"train.policy_options: {unknown} are not visuo_normal options; "
                     f"see `lerobot-train --policy.type=visuo_normal --help`"
                 )
+            self.train.policy_options = coerce_policy_options(self.train.policy_options)
         bad = [c for c in self.eval.conditions if c not in CONDITIONS]
         if bad:
             raise ValueError(f"unknown eval condition(s) {bad}; valid: {list(CONDITIONS)}")

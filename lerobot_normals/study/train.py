@@ -27,6 +27,7 @@ from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 from lerobot_normals.geometry.pose import STATE_CONVENTION
+from lerobot_normals.study.config import coerce_policy_options
 from lerobot_normals.study.grid import ACT_FUSIONS, NORMAL_FUSIONS, Cell
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.pretrain import encoder_flags, ensure_pretrained
@@ -134,6 +135,9 @@ class TrainSettings:
         behaviour), except the state encoding (a cell that did not record it used the raw angles) and
         the head (one that did not record it used the policy's defaults of the time).
         """
+        if recorded.get("policy_options"):
+            # a cell trained from the command line recorded '1e-4' where the preset gives 0.0001
+            recorded = {**recorded, "policy_options": coerce_policy_options(recorded["policy_options"])}
         filled = {
             "state_convention": LEGACY_STATE_CONVENTION,
             "camera_convention": LEGACY_CAMERA_CONVENTION,

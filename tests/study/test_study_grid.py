@@ -6,7 +6,13 @@ import draccus
 import pytest
 from draccus.utils import ParsingError
 
-from lerobot_normals.study.config import PRESETS, EvalOptions, StudyConfig, TrainOptions
+from lerobot_normals.study.config import (
+    PRESETS,
+    EvalOptions,
+    StudyConfig,
+    TrainOptions,
+    coerce_policy_options,
+)
 from lerobot_normals.study.evaluate import eval_seed
 from lerobot_normals.study.grid import (
     ACT_FUSIONS,
@@ -141,6 +147,27 @@ def test_policy_options_parse_from_the_command_line_and_typos_are_refused() -> N
     assert cfg.train.policy_options == {"n_layers": 2, "dim_feedforward": 512}
     with pytest.raises(ValueError, match=r"\['n_layer'\] are not visuo_normal options"):
         StudyConfig(preset="quick", train=TrainOptions(policy_options={"n_layer": 2}))
+
+
+def test_policy_options_numbers_given_as_yaml_strings_become_numbers() -> None:
+    # YAML 1.1 reads `1e-4` (an exponent without a decimal point) as a string; the preset's value is the
+    # float 0.0001, and both must give the same recorded settings, or a cell trained from the command line
+    # is refused by the preset's run as "other settings"
+    cfg = draccus.parse(
+        config_class=StudyConfig,
+        args=["--preset=vision", "--train.policy_options={optimizer_lr_encoder: 1e-4, spatial_layer: 2}"],
+    )
+    assert cfg.train.policy_options == {"optimizer_lr_encoder": 1e-4, "spatial_layer": 2}
+    assert type(cfg.train.policy_options["optimizer_lr_encoder"]) is float
+    preset = StudyConfig(preset="vision").train.policy_options
+    assert cfg.train.policy_options["optimizer_lr_encoder"] == preset["optimizer_lr_encoder"]
+    opts = coerce_policy_options({"spatial_layer": "3", "dropout": "0.2", "pooling": "spatial_softmax"})
+    assert opts == {"spatial_layer": 3, "dropout": 0.2, "pooling": "spatial_softmax"}
+    assert type(opts["spatial_layer"]) is int
+    with pytest.raises(ValueError, match=r"optimizer_lr_encoder='fast' is not a number.*a float"):
+        coerce_policy_options({"optimizer_lr_encoder": "fast"})
+    with pytest.raises(ValueError, match=r"spatial_layer='2.5' is not a number.*an int"):
+        coerce_policy_options({"spatial_layer": "2.5"})
 
 
 def test_fixed_scene_trains_and_tests_on_one_scene_but_keeps_the_heldout_backgrounds() -> None:

@@ -171,6 +171,10 @@ def test_recorded_settings_match_when_only_newer_fields_are_missing() -> None:
     assert not s.matches({k: v for k, v in older.items() if k != "camera_convention"})  # pinhole back then
     assert not s.matches({**recorded, "policy_options": {"n_layers": 2}})
     assert not s.matches({**recorded, "steps": 6})
+    # a cell trained from the command line recorded the YAML string '1e-4' for the preset's float 0.0001
+    lr = TrainSettings(steps=5, batch_size=2, image_size=64, policy_options={"optimizer_lr_encoder": 1e-4})
+    assert lr.matches({**asdict(lr), "policy_options": {"optimizer_lr_encoder": "1e-4"}})
+    assert not lr.matches({**asdict(lr), "policy_options": {"optimizer_lr_encoder": "1e-3"}})
 
 
 def test_each_cell_records_its_head_so_a_change_of_the_policy_defaults_is_never_reused() -> None:
