@@ -45,6 +45,7 @@ import numpy as np
 from lerobot_normals.datasets.derived import (
     DerivedDataset,
     check_output_root,
+    check_source_files,
     check_source_root,
     decode_image,
     encode_png,
@@ -198,47 +199,6 @@ def _check_executor(cfg: AnnotateOptions) -> None:
     require_ray()
 
 
-def _check_source_files(meta: Any, src_root: Path) -> None:
-    """Every data and video file the episodes name exists, and every video opens and decodes a frame.
-
-    One error naming the file (and an episode in it) before anything is written: a missing or damaged
-    video would otherwise be noticed only when copied or decoded, or never (it is copied as is).
-    """
-    import av
-
-    episodes = range(int(meta.total_episodes))
-    data = {}
-    for ep in episodes:
-        data.setdefault(meta.get_data_file_path(ep), ep)
-    for rel, ep in data.items():
-        if not (src_root / rel).is_file():
-            raise FileNotFoundError(
-                f"the source dataset is incomplete: {src_root / rel} (episode {ep}'s data) is missing; "
-                "download or copy the dataset again"
-            )
-    videos = {}
-    for key in meta.video_keys:
-        for ep in episodes:
-            videos.setdefault(meta.get_video_file_path(ep, key), (ep, key))
-    for rel, (ep, key) in videos.items():
-        path = src_root / rel
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"the source dataset is incomplete: video file {path} ({key}, episode {ep}) is missing; "
-                "download or copy the dataset again"
-            )
-        try:
-            with av.open(str(path)) as container:
-                if not container.streams.video:
-                    raise ValueError("no video stream")
-                next(container.decode(video=0))
-        except (av.FFmpegError, ValueError, StopIteration, OSError) as err:
-            raise ValueError(
-                f"the source dataset is damaged: video file {path} ({key}, episode {ep}) cannot be decoded "
-                f"({type(err).__name__}: {err}); download or copy the dataset again"
-            ) from err
-
-
 def _load_source(cfg: AnnotateOptions) -> tuple[Any, Path]:
     from lerobot.datasets import LeRobotDatasetMetadata
 
@@ -291,7 +251,7 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
     features = meta.features
     depth_keys = list(meta.depth_keys)
     out_root = check_output_root(src_root, cfg.output_root, "--output_root")
-    _check_source_files(meta, src_root)
+    check_source_files(meta, src_root)
 
     camera_keys = select_cameras(features, cfg.camera, "--camera")
     legacy = [k for k in camera_keys if not k.startswith(IMAGE_PREFIX)]

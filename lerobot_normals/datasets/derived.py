@@ -3,6 +3,9 @@
 
 The contract (``lerobot-normals annotate`` and ``augment`` both follow it, through :class:`DerivedDataset`):
 
+* **Source check.** Before anything is written, every data and video file the source's episodes name
+  must exist and read (:func:`check_source_files`; ``downsample`` runs it too): a missing or damaged
+  file is one error naming it, and no ``output_root`` or work folder is made.
 * **Work folder.** Everything is written into ``<output_root>.partial``; ``output_root`` appears only
   when the dataset is complete, by one directory rename (:func:`lerobot_normals.fileio.replace_dir`).
 * **Units.** The work is cut into units, one output file each (a data parquet file, a video file, a
@@ -72,6 +75,7 @@ __all__ = [
     "PROGRESS_DIR",
     "UNIT_DELAY_ENV",
     "check_output_root",
+    "check_source_files",
     "check_source_root",
     "decode_image",
     "decode_png_cells",
@@ -81,6 +85,7 @@ __all__ = [
     "rgb_camera_keys",
     "select_cameras",
     "source_fingerprint",
+    "source_metadata",
     "stats_by_episode",
     "write_episode_stats",
     "write_global_stats",
@@ -129,6 +134,71 @@ def check_output_root(source: Path, output_root: str | Path | None, flag: str = 
                 "or hold it); choose a separate directory"
             )
     return out
+
+
+def check_source_files(meta: Any, source: Path) -> None:
+    """Every data and video file the episodes name exists and reads: one error naming the file (and an
+    episode in it) before anything is written.
+
+    ``meta``: the source's ``LeRobotDatasetMetadata`` (its episodes name the files); ``source``: its
+    folder. A data file must exist and be a readable parquet file (its footer is read; the cells are
+    not decoded, which is each tool's own work and fails its unit, before any manifest, when a cell is
+    damaged); a video file must exist, hold a video stream and decode a frame. Why here, for every
+    derived-dataset writer: a missing or damaged file would otherwise be noticed only when copied or
+    decoded, halfway through the job, or never (``annotate`` and ``augment`` copy what they do not
+    rewrite as is, so a damaged video would be published as part of a "finished" dataset).
+    Raises ``FileNotFoundError`` (missing) or ``ValueError`` (unreadable), both saying what to do.
+    """
+    import av
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    episodes = range(int(meta.total_episodes))
+    data: dict[Path, int] = {}
+    for ep in episodes:
+        data.setdefault(Path(meta.get_data_file_path(ep)), ep)
+    for rel, ep in data.items():
+        path = source / rel
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"the source dataset is incomplete: {path} (episode {ep}'s data) is missing; "
+                "download or copy the dataset again"
+            )
+        try:
+            pq.read_metadata(path)
+        except (pa.ArrowException, OSError) as err:
+            raise ValueError(
+                f"the source dataset is damaged: data file {path} (episode {ep}'s data) is not a readable "
+                f"parquet file ({type(err).__name__}: {err}); download or copy the dataset again"
+            ) from err
+    videos: dict[Path, tuple[int, str]] = {}
+    for key in meta.video_keys:
+        for ep in episodes:
+            videos.setdefault(Path(meta.get_video_file_path(ep, key)), (ep, key))
+    for rel, (ep, key) in videos.items():
+        path = source / rel
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"the source dataset is incomplete: video file {path} ({key}, episode {ep}) is missing; "
+                "download or copy the dataset again"
+            )
+        try:
+            with av.open(str(path)) as container:
+                if not container.streams.video:
+                    raise ValueError("no video stream")
+                next(container.decode(video=0))
+        except (av.FFmpegError, ValueError, StopIteration, OSError) as err:
+            raise ValueError(
+                f"the source dataset is damaged: video file {path} ({key}, episode {ep}) cannot be decoded "
+                f"({type(err).__name__}: {err}); download or copy the dataset again"
+            ) from err
+
+
+def source_metadata(source: Path, repo_id: str | None = None) -> Any:
+    """LeRobot's metadata of the local dataset at ``source`` (``repo_id`` default ``local/<folder name>``)."""
+    from lerobot.datasets import LeRobotDatasetMetadata
+
+    return LeRobotDatasetMetadata(repo_id or f"local/{source.name}", root=source)
 
 
 def source_fingerprint(source: Path) -> str:

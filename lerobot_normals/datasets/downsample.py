@@ -14,7 +14,9 @@ end of an episode are dropped. Observations (state, images, depth) are those of 
 Videos are decoded and re-encoded (one more lossy generation for RGB; depth is decoded to metres and
 re-quantised).
 
-Writing: the source is only read; the new dataset is built by LeRobot's own writer in
+Writing: the source is only read, and first checked (every data and video file its episodes name
+exists and reads, :func:`lerobot_normals.datasets.derived.check_source_files`: a missing or damaged
+file is named before anything is written); the new dataset is built by LeRobot's own writer in
 ``<output_root>.partial`` and renamed to ``output_root`` when finalized
 (:func:`lerobot_normals.fileio.replace_dir`), so ``output_root`` never holds half a dataset. Unlike
 ``annotate`` and ``augment`` (:mod:`lerobot_normals.datasets.derived`), a killed run cannot resume,
@@ -37,7 +39,9 @@ from lerobot_normals.datasets.derived import (
     PARTIAL_SUFFIX,
     PROGRESS_DIR,
     check_output_root,
+    check_source_files,
     check_source_root,
+    source_metadata,
 )
 from lerobot_normals.fileio import atomic_write, replace_dir
 from lerobot_normals.geometry.pose import (
@@ -158,8 +162,9 @@ def downsample_dataset(
     out_root = check_output_root(root, output_root, "--output_root")
     if out_root.exists():
         raise FileExistsError(f"--output_root={out_root} already exists; refusing to overwrite it")
-    work = _start_work(out_root)
     repo_id = repo_id or f"local/{root.name}"
+    check_source_files(source_metadata(root, repo_id), root)  # before the work folder is made
+    work = _start_work(out_root)
     src = LeRobotDataset(repo_id, root=root, depth_output_unit="m")
     if src.fps % fps:
         raise ValueError(f"--fps={fps} must divide the dataset's fps={src.fps}")

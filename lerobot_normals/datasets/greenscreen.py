@@ -9,8 +9,9 @@ are recomputed exactly, per episode in ``meta/episodes`` and globally in ``meta/
 finished dataset carries ``meta/greenscreen_augment.json`` (settings, augmented keys, files, the
 augmenter's counters).
 
-How it stays safe and resumable: :mod:`lerobot_normals.datasets.derived` (the source is only read;
-the work goes to ``<output_root>.partial``, one unit per output file, renamed when complete). A unit
+How it stays safe and resumable: :mod:`lerobot_normals.datasets.derived` (the source is only read,
+and checked first: a missing or damaged data or video file is named before anything is written; the
+work goes to ``<output_root>.partial``, one unit per output file, renamed when complete). A unit
 is a data parquet file (every augmented image camera in it) or one augmented camera's video file.
 Each camera's randomness in a file depends only on the seed, the camera and the file, so a resumed
 run writes the same frames as an uninterrupted one.
@@ -31,11 +32,13 @@ from lerobot_normals.constants import KEY_GREEN_RGB
 from lerobot_normals.datasets.derived import (
     DerivedDataset,
     check_output_root,
+    check_source_files,
     check_source_root,
     decode_png_cells,
     encode_png,
     merge_episode_records,
     select_cameras,
+    source_metadata,
     stats_by_episode,
     write_episode_stats,
     write_global_stats,
@@ -234,6 +237,7 @@ def _plan(opts: AugmentOptions) -> tuple[Path, Path, dict, list[str], Any]:
 
     source = check_source_root(opts.root, "--root")
     out = check_output_root(source, opts.output_root, "--output_root")
+    check_source_files(source_metadata(source), source)
     if opts.mask_source == "given" and not opts.mask_key:
         raise ValueError("--mask_source=given needs --mask_key")
     if opts.batch_size < 1:
