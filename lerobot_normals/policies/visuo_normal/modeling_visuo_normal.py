@@ -112,6 +112,15 @@ class VisuoNormalPolicy(PreTrainedPolicy):
             for trunk in self.encoder.trunks():
                 trunk.requires_grad_(False)
                 trunk.eval()
+            # Data-parallel training (lerobot-train under `accelerate launch`) wraps the policy in DDP,
+            # which broadcasts rank 0's buffers before every forward: an in-place copy of the frozen
+            # trunks' BatchNorm statistics onto the same values, which bumps their version counters, so
+            # the feature cache's change detector re-hashed every encoder weight (tens of MB) at every
+            # step on every rank. The frozen trunks' buffers are the same on every rank (BatchNorm's
+            # initial constants, or the same weights file), so DDP leaves them out; it still broadcasts
+            # all parameters, frozen ones included, once when it wraps the policy.
+            frozen = {id(b) for trunk in self.encoder.trunks() for b in trunk.buffers()}
+            self._ddp_params_and_buffers_to_ignore = [n for n, b in self.named_buffers() if id(b) in frozen]
 
         self.action_dim = config.action_feature.shape[0]
         self.head = HEADS.build(
