@@ -62,10 +62,11 @@ def main() -> None:
     rank = int(os.environ.get("RANK", "0"))
     (out / f"rank{rank}.json").write_text(json.dumps(RECORDS))
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        # Under torchrun on gloo (CPU), both ranks return from lerobot-train's main (the process group
-        # destroyed by accelerate's end_training) and then hang in interpreter shutdown, with no Python
-        # frame left (faulthandler), until torchrun is killed (torch 2.11, accelerate 1.16, LeRobot 0.6.1,
-        # 2026-12-17). The records are written: leave without the shutdown.
+        # Under torchrun on gloo (CPU), ranks that had returned from lerobot-train's main (the process
+        # group destroyed by accelerate's end_training) were seen to stall in interpreter shutdown, with
+        # no Python frame left (faulthandler): in one of three runs for more than 6 min, until killed; in
+        # another for more than 20 s; the third exited at once (torch 2.11, accelerate 1.16, LeRobot 0.6.1,
+        # the loaded VM, 2026-12-17; cause not found). The records are written: leave without the shutdown.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)
