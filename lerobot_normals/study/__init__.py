@@ -4,7 +4,7 @@ One concern per module:
 
 - :mod:`.grid`: the cells of the grid, their ids and where their artefacts live;
 - :mod:`.markers`: "done" marker files, written last, that make every step resumable;
-- :mod:`.stats`: Wilson score intervals and pooling of episode outcomes;
+- :mod:`.stats`: Wilson score intervals, pooling of episode outcomes, bootstrap intervals of mean scores;
 - :mod:`.data`: the data-generation step (``lerobot-normals generate``);
 - :mod:`.train`: the training step (LeRobot's ``lerobot-train`` in a subprocess);
 - :mod:`.evaluate`: the evaluation step (LeRobot's eval loop in a subprocess);

@@ -55,3 +55,42 @@ def test_rate_pools_outcomes_and_formats() -> None:
     d = r.to_dict()
     assert d["ci95"] == list(wilson_interval(3, 4))
     assert Rate(0, 0).fmt() == "n/a"
+
+
+def test_bootstrap_matches_the_exact_resampling_distribution() -> None:
+    from lerobot_normals.study.stats import bootstrap_mean_interval
+
+    # [0, 0, 0, 1]: a resample's mean is K/4 with K ~ Binomial(4, 1/4): P(K=0) = 0.316 > 0.025, so the
+    # lower bound is 0; P(K<=2) = 0.949 < 0.975 <= P(K<=3) = 0.996, so the upper bound is 3/4.
+    assert bootstrap_mean_interval([0, 0, 0, 1]) == (0.0, 0.75)
+    # [0, 1]: means 0, 1/2, 1 with probabilities 1/4, 1/2, 1/4, so the interval is all of [0, 1]
+    assert bootstrap_mean_interval([0, 1]) == (0.0, 1.0)
+    # identical values: every resample's mean is that value
+    assert bootstrap_mean_interval([3, 3, 3]) == (3.0, 3.0)
+    assert all(v != v for v in bootstrap_mean_interval([]))  # nan: no rollouts
+
+
+def test_bootstrap_agrees_with_the_normal_approximation_for_many_rollouts() -> None:
+    from lerobot_normals.study.stats import bootstrap_mean_interval
+
+    # 100 rollouts, half scoring 0, half 2: mean 1, standard error 1/sqrt(100) = 0.1, so about 1 +- 0.196
+    lo, hi = bootstrap_mean_interval([0.0, 2.0] * 50)
+    assert lo == pytest.approx(1 - 0.196, abs=0.02)
+    assert hi == pytest.approx(1 + 0.196, abs=0.02)
+
+
+def test_bootstrap_is_seeded_and_checks_its_arguments() -> None:
+    from lerobot_normals.study.stats import bootstrap_mean_interval, mean_score
+
+    scores = [0, 1, 2, 3, 4, 4, 3, 1, 0, 2, 2]
+    assert bootstrap_mean_interval(scores, seed=7) == bootstrap_mean_interval(scores, seed=7)
+    for bad in ({"n_resamples": 0}, {"level": 1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            bootstrap_mean_interval(scores, **bad)
+    with pytest.raises(ValueError, match="finite"):
+        bootstrap_mean_interval([1.0, float("nan")])
+    m = mean_score(scores)
+    assert m.n == 11 and m.mean == pytest.approx(2.0)
+    assert m.fmt().startswith("2.00 [") and m.fmt().endswith("(n=11)")
+    assert m.to_dict()["ci95"] == list(m.ci)
+    assert mean_score([]).fmt() == "n/a"
