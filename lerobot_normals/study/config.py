@@ -2,7 +2,11 @@
 
 Preset-able fields default to None and take the preset's value unless given on the command line, so
 ``--preset=quick --train.steps=100`` means "the quick preset, but 100 steps". A preset's ``study``
-section sets top-level fields (``scene``, ``placement``, ``clearance_mm``) the same way.
+section sets top-level fields (``env``, ``scene``, ``placement``, ``clearance_mm``) the same way.
+
+``env`` picks the sim (``grid.STUDY_ENVS``): the xArm insertion suite (every preset but the kitchen's), or
+Franka Kitchen (``kitchen``, ``kitchen_quick``: the paper's Table 3, issue 19), whose grid is
+``--grid.rows`` (``grid.KITCHEN_ROWS``: fusion + per-encoder pretraining method) x ``--grid.seeds``.
 """
 
 from __future__ import annotations
@@ -11,7 +15,14 @@ import copy
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from lerobot_normals.study.grid import CONDITIONS, IMAGE_FUSIONS, TASKS
+from lerobot_normals.study.grid import (
+    CONDITIONS,
+    IMAGE_FUSIONS,
+    KITCHEN_CONDITION,
+    KITCHEN_ROWS,
+    STUDY_ENVS,
+    TASKS,
+)
 
 __all__ = ["PRESETS", "StudyConfig", "DataOptions", "TrainOptions", "EvalOptions"]
 
@@ -83,6 +94,64 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
         "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 10},
     },
+    # The paper's Table 3 (issue 19): Franka Kitchen, frozen ResNet-18s pretrained per modality (DynaMo, BYOL)
+    # under the VQ-BeT head (DynaMo's kitchen settings: observation window 10, one action per step, visual
+    # features only, no state), score = tasks completed per rollout. The paper's data size (566 demos, here
+    # the scripted expert's, ~240 frames each), >= 50 rollouts of 280 steps per row and seed, 3 seeds.
+    # 128 px, not the paper's 224: on a CPU the render (15 vs 17 frames/s) costs about the same, but every
+    # ResNet-18 pass in pretraining, feature caching and rollouts costs ~3x at 224 (224^2/128^2); pass
+    # --data.image_size=224 on a GPU. Days on the 2-core CPU (README "Franka Kitchen study"): run it in
+    # pieces with --max_hours.
+    "kitchen": {
+        "study": {"env": "franka_kitchen"},
+        "grid": {"rows": list(KITCHEN_ROWS), "seeds": [0, 1, 2]},
+        "data": {"episodes": 566, "image_size": 128},
+        "train": {
+            "steps": 40_000,
+            "batch_size": 64,
+            "log_freq": 500,
+            "chunk_size": 1,
+            "lr": 5.5e-5,
+            "pretrain": "dynamo",
+            "pretrain_steps": 5000,
+            "pretrain_batch_size": 32,
+            "pretrain_lr": 1e-4,
+            "policy_options": {
+                "head": "vqbet",
+                "camera": "front",
+                "use_state": False,
+                "vqbet_n_vqvae_training_steps": 20_000,
+            },
+        },
+        "eval": {"n_episodes": 50, "conditions": [KITCHEN_CONDITION], "batch_size": 10},
+    },
+    # CI smoke test of the kitchen path (generate, per-modality pretraining, vqbet training, eval, report):
+    # one demo at 32 px with the coarse robot meshes, a few steps of each, 2 rollouts of 6 steps; its
+    # numbers mean nothing. Two rows: DynaMo RGB (rgb fusion) and late DynaMo RGB + BYOL normals, which share
+    # the DynaMo RGB encoder.
+    "kitchen_quick": {
+        "study": {"env": "franka_kitchen"},
+        "grid": {"rows": ["rgb_dynamo", "late_dynamo_byol"], "seeds": [0]},
+        "data": {"episodes": 1, "image_size": 32, "robot_mesh_cell_mm": 10.0},
+        "train": {
+            "steps": 4,
+            "batch_size": 4,
+            "log_freq": 2,
+            "chunk_size": 1,
+            "lr": 5.5e-5,
+            "pretrain": "dynamo",
+            "pretrain_steps": 2,
+            "pretrain_batch_size": 4,
+            "pretrain_lr": 1e-4,
+            "policy_options": {
+                "head": "vqbet",
+                "camera": "front",
+                "use_state": False,
+                "vqbet_n_vqvae_training_steps": 2,
+            },
+        },
+        "eval": {"n_episodes": 2, "conditions": [KITCHEN_CONDITION], "batch_size": 2, "episode_length": 6},
+    },
     # `make demo`: a small real run (one task, rgb vs late, green-screen aug, held-out appearance), ~5 min on 2 idle cores.
     "demo": {
         "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
@@ -100,12 +169,17 @@ class GridOptions:
     # False = no augmentation, True = green-screen data + background augmentation
     augs: list[bool] | None = None
     seeds: list[int] | None = None
+    # the kitchen's rows (env franka_kitchen; grid.KITCHEN_ROWS), in place of tasks x fusions x augs
+    rows: list[str] | None = None
 
 
 @dataclass
 class DataOptions:
     episodes: int | None = None
     image_size: int | None = None
+    # franka_kitchen only: render the robot from meshes clustered in cells of this size (mm), in the demos
+    # and at evaluation alike (None: the full meshes; 10 halves the render's cost, envs/franka_kitchen/meshes.py)
+    robot_mesh_cell_mm: float | None = None
 
 
 @dataclass
@@ -113,8 +187,8 @@ class TrainOptions:
     steps: int | None = None
     batch_size: int | None = None
     log_freq: int | None = None
-    chunk_size: int = 10
-    lr: float = 1e-4
+    chunk_size: int | None = None  # None: the preset's, else 10 (the vqbet head: 1)
+    lr: float | None = None  # None: the preset's, else 1e-4
     greenscreen_p: float = 0.5
     # DataLoader worker processes for lerobot-train: decoding the PNG frames, not the (cached) network,
     # is what a frozen-encoder step waits for on a CPU. Speed only: samples and their order are the same.
@@ -125,10 +199,12 @@ class TrainOptions:
     # self-supervised pretraining of every cell's encoders on its own demos before BC: "none" (the paper's
     # random init) or a registered method of `lerobot-normals pretrain` ("byol", "dynamo"), with its steps, batch,
     # learning rate and method options (e.g. '{augmentation: {crop_scale: [0.5, 1.0]}}'); a result setting
-    pretrain: str = "none"
-    pretrain_steps: int = 1000
-    pretrain_batch_size: int = 32
-    pretrain_lr: float = 3e-4
+    # (each None: the preset's, else "none", 1000, 32, 3e-4). A kitchen row fixes its encoders' methods
+    # itself (grid.KITCHEN_ROWS); the kitchen's --train.pretrain only switches pretraining on.
+    pretrain: str | None = None
+    pretrain_steps: int | None = None
+    pretrain_batch_size: int | None = None
+    pretrain_lr: float | None = None
     # per-modality methods over `pretrain` (modalities: rgb, normal, early), e.g. the paper's recipe, DynaMo for
     # RGB and BYOL for normals: --train.pretrain=byol --train.pretrain_by_modality='{rgb: dynamo}'
     pretrain_by_modality: dict[str, str] = field(default_factory=dict)
@@ -156,8 +232,10 @@ class EvalOptions:
 @dataclass
 class StudyConfig:
     # full (the paper's grid and more) | paper (its rows at its data size, CPU-sized) | quick (CI smoke
-    # test) | demo (`make demo`, ~5 min)
+    # test) | demo (`make demo`, ~5 min) | vision | kitchen (the paper's Table 3) | kitchen_quick (its CI test)
     preset: str = "full"
+    # the sim (grid.STUDY_ENVS): xarm_insertion or franka_kitchen (None: the preset's, else xarm_insertion)
+    env: str | None = None
     # results/<name>/ gets the report; defaults to the preset's name
     name: str | None = None
     results_root: str = "results"
@@ -211,17 +289,76 @@ class StudyConfig:
                     f"train.pretrain_by_modality: unknown method {method!r} for {modality!r}; valid: "
                     f"{sorted(SSL_METHODS)}"
                 )
-        recorded = pretrain_settings(self.train)
-        # (an unknown fusion is refused with the grid, by expand_grid)
-        encoders = {
-            modality for fusion in self.grid.fusions for _, modality in FUSION_ENCODERS.get(fusion, ())
-        }
-        for modality in sorted(encoders):
-            method = modality_method(recorded, modality)
+        recorded = pretrain_settings(self.train, self.row_methods())
+        if self.env == "franka_kitchen":  # each row fixes its encoders' methods
+            encoders = {pair for row in self.grid.rows for pair in KITCHEN_ROWS[row].methods}
+        else:  # (an unknown fusion is refused with the grid, by expand_grid)
+            encoders = {
+                (modality, modality_method(recorded, modality))
+                for fusion in self.grid.fusions
+                for _, modality in FUSION_ENCODERS.get(fusion, ())
+            }
+        for modality, method in sorted(encoders):
             try:
                 check_method_options(method, modality, method_options(recorded, method))
             except ValueError as err:
                 raise ValueError(f"train.pretrain_options: {err}") from err
+
+    def row_methods(self) -> list[str]:
+        """The pretraining methods the kitchen rows fix (none for the xArm study)."""
+        if self.env != "franka_kitchen":
+            return []
+        return sorted({method for row in self.grid.rows for _, method in KITCHEN_ROWS[row].methods})
+
+    def _check_kitchen(self) -> None:
+        """The kitchen's grid is rows x seeds on its one scene; the xArm-only settings are refused."""
+        g = self.grid
+        if not g.rows or not g.seeds:
+            raise ValueError(
+                f"env franka_kitchen: --grid.rows and --grid.seeds need at least one value each, got {g.rows} and "
+                f"{g.seeds}; rows: {list(KITCHEN_ROWS)}"
+            )
+        bad = [r for r in g.rows if r not in KITCHEN_ROWS]
+        if bad:
+            raise ValueError(f"grid.rows: unknown kitchen row(s) {bad}; valid: {list(KITCHEN_ROWS)}")
+        xarm_only = {
+            "grid.tasks": g.tasks,
+            "grid.fusions": g.fusions,
+            "grid.augs": g.augs,
+            "scene": self.scene,
+            "placement": self.placement,
+            "clearance_mm": self.clearance_mm,
+        }
+        given = [name for name, value in xarm_only.items() if value is not None]
+        if given:
+            raise ValueError(
+                f"{given} apply to the xArm study only; the kitchen's grid is --grid.rows x --grid.seeds "
+                f"(rows: {list(KITCHEN_ROWS)})"
+            )
+        if self.train.pretrain == "none" or self.train.pretrain_by_modality:
+            raise ValueError(
+                "env franka_kitchen: each kitchen row names its encoders' pretraining (grid.KITCHEN_ROWS), so "
+                "--train.pretrain must name a method (it switches pretraining on) and "
+                "--train.pretrain_by_modality must be empty"
+            )
+        if list(self.eval.conditions) != [KITCHEN_CONDITION]:
+            raise ValueError(
+                f"eval.conditions: the kitchen has one scene, condition {KITCHEN_CONDITION!r}; got "
+                f"{self.eval.conditions}"
+            )
+        from lerobot_normals.envs.franka_kitchen.gym_env import check_image_size, check_robot_mesh_cell_mm
+
+        try:
+            check_image_size(self.data.image_size)
+            check_robot_mesh_cell_mm(self.data.robot_mesh_cell_mm)
+        except ValueError as err:
+            raise ValueError(f"data.{err}") from None
+        # the xArm grid's fields, so the code that reads them (settings, report) has values
+        g.tasks, g.fusions, g.augs = (
+            ["kitchen"],
+            list(dict.fromkeys(KITCHEN_ROWS[r].fusion for r in g.rows)),
+            [False],
+        )
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -232,6 +369,28 @@ class StudyConfig:
                 if getattr(opts, f.name) is None and f.name in values:
                     setattr(opts, f.name, copy.deepcopy(values[f.name]))
         # fields a preset may set but none did: their defaults
+        for opts, name, default in (
+            (self, "env", "xarm_insertion"),
+            (self.train, "chunk_size", 10),
+            (self.train, "lr", 1e-4),
+            (self.train, "pretrain", "none"),
+            (self.train, "pretrain_steps", 1000),
+            (self.train, "pretrain_batch_size", 32),
+            (self.train, "pretrain_lr", 3e-4),
+        ):
+            if getattr(opts, name) is None:
+                setattr(opts, name, default)
+        if self.env not in STUDY_ENVS:
+            raise ValueError(f"unknown env {self.env!r}; valid envs are {list(STUDY_ENVS)}")
+        if self.env == "franka_kitchen":
+            self._check_kitchen()
+        elif self.grid.rows:
+            raise ValueError(
+                f"grid.rows={self.grid.rows} are kitchen rows; they need --env=franka_kitchen (e.g. "
+                "--preset=kitchen), the xArm grid is --grid.tasks x --grid.fusions x --grid.augs"
+            )
+        elif self.data.robot_mesh_cell_mm is not None:
+            raise ValueError("data.robot_mesh_cell_mm applies to --env=franka_kitchen only")
         if self.placement is None:
             self.placement = "nominal"
         if self.scene is None:

@@ -1,5 +1,11 @@
 """Data steps: scripted-expert demos of one task and appearance (``lerobot-normals generate``), and for
-the ``act_normal`` rows their copy with the wrist normals as a camera image (``lerobot-normals annotate``).
+the ``act_normal`` rows their copy with the wrist normals as a camera image (``lerobot-normals annotate``);
+for the kitchen study, the scripted kitchen demos (:func:`ensure_kitchen_dataset`, ``generate
+--env=franka_kitchen``), one dataset every kitchen cell shares.
+
+The kitchen generator runs physics first into ``<root>.states.npz`` and renders afterwards, so a killed
+kitchen data step resumes from the states file when it exists (``--kitchen.states_from``): only the
+rendering is redone.
 
 RGB is stored as PNG images rather than AV1 video (``--video=false``): lossless, so the policy trains
 on exactly the pixels the env renders at eval time, and much faster to read on CPU than seeking video.
@@ -22,11 +28,11 @@ from pathlib import Path
 
 from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
 from lerobot_normals.geometry.pose import STATE_CONVENTION
-from lerobot_normals.study.grid import PLACEMENTS, dataset_dir, normal_images_dir
+from lerobot_normals.study.grid import PLACEMENTS, dataset_dir, kitchen_dataset_dir, normal_images_dir
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["ensure_dataset", "ensure_normal_images", "NORMAL_IMAGE_CAMERA"]
+__all__ = ["ensure_dataset", "ensure_kitchen_dataset", "ensure_normal_images", "NORMAL_IMAGE_CAMERA"]
 
 #: the camera whose normals the act_normal rows see as an image (the sim's only one)
 NORMAL_IMAGE_CAMERA = "wrist"
@@ -170,4 +176,61 @@ def ensure_normal_images(
         {"root": str(root), "source": str(source), "source_finished_at": made_at, "wall_s": wall, **settings},
     )
     logger.info("normal images %s: annotated in %.0f s", base.name, wall)
+    return root
+
+
+def ensure_kitchen_dataset(
+    work_dir: str | Path,
+    episodes: int,
+    image_size: int,
+    seed: int = 0,
+    robot_mesh_cell_mm: float | None = None,
+) -> Path:
+    """Return the root of the kitchen study's scripted demos, generating them unless their marker exists
+    (module docstring: a killed run keeps its physics)."""
+    base = kitchen_dataset_dir(work_dir, episodes, image_size, robot_mesh_cell_mm)
+    root = base / "dataset"
+    settings = {
+        "env": "franka_kitchen",
+        "episodes": int(episodes),
+        "image_size": int(image_size),
+        "seed": int(seed),
+        "robot_mesh_cell_mm": robot_mesh_cell_mm,
+    }
+    if is_done(base):
+        recorded = read_marker(base)
+        if {k: recorded.get(k) for k in settings} != settings:
+            raise ValueError(
+                f"data {base}: made with { ({k: recorded.get(k) for k in settings}) }, now {settings} are asked; "
+                f"use a new --name (or --work_dir), or delete {base} to generate it again"
+            )
+        logger.info("data %s: done, reused", base.name)
+        return Path(recorded["root"])
+    for leftover in (root, root.with_name(root.name + ".partial")):
+        if leftover.exists():
+            shutil.rmtree(leftover)
+    states = root.with_name(root.name + ".states.npz")  # generate's states_path(root)
+    cmd = python_module_cmd(
+        "lerobot_normals.scripts.cli",
+        "generate",
+        "--env=franka_kitchen",
+        f"--episodes={episodes}",
+        f"--root={root}",
+        "--repo_id=local/study_kitchen",
+        f"--image_size={image_size}",
+        f"--seed={seed}",
+        "--video=false",
+        *(
+            []
+            if robot_mesh_cell_mm is None
+            else [f"--kitchen.robot_mesh_cell_mm={float(robot_mesh_cell_mm):g}"]
+        ),
+        *([f"--kitchen.states_from={states}"] if states.is_file() else []),
+    )
+    resumed = states.is_file()
+    wall = run_logged(cmd, base / "generate.log", what="generate kitchen")
+    write_marker(
+        base, {"root": str(root), **settings, "states": str(states), "resumed": resumed, "wall_s": wall}
+    )
+    logger.info("data %s: generated in %.0f s", base.name, wall)
     return root

@@ -8,6 +8,12 @@ LeRobot's feature check (``make_policy``) would otherwise miss among the env's c
 All pending conditions of a cell run in one subprocess (:mod:`.worker`), through LeRobot's eval loop.
 Episode seeds depend only on (condition, training seed), never on the fusion or augmentation, so
 every row of a table is scored on the same initial states (paired comparison).
+
+The kitchen study (``env_type="franka_kitchen"``) evaluates on ``--env.type=franka_kitchen`` (its one
+scene, condition ``train``), RGB + depth only (``normals=False``), and scores each rollout by the tasks it
+completed: the env's reward is the number of tasks completed that step, so an episode's return (LeRobot's
+per-episode ``sum_rewards`` in ``eval_info["per_task"][i]["metrics"]``) is the count; ``result.json``
+keeps it as ``tasks_completed`` beside ``successes`` (4 or more done, the env's ``is_success``).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from lerobot_normals.study.grid import CONDITIONS, Cell, condition_env_kwargs
 from lerobot_normals.study.markers import is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["eval_seed", "ensure_evaluated", "load_eval"]
+__all__ = ["eval_seed", "ensure_evaluated", "load_eval", "kitchen_env_kwargs"]
 
 logger = logging.getLogger(__name__)
 
@@ -37,6 +43,18 @@ def load_eval(cell: Cell, work_dir: str | Path, condition: str) -> dict | None:
     return json.loads((d / "result.json").read_text()) if is_done(d) else None
 
 
+def kitchen_env_kwargs(
+    image_size: int, episode_length: int | None = None, robot_mesh_cell_mm: float | None = None
+) -> dict[str, object]:
+    """``FrankaKitchenEnvConfig`` fields of a kitchen cell's evaluation: RGB + depth, the policy's own normals."""
+    env: dict[str, object] = {"image_size": int(image_size), "depth": True, "normals": False}
+    if episode_length is not None:
+        env["episode_length"] = int(episode_length)
+    if robot_mesh_cell_mm is not None:
+        env["robot_mesh_cell_mm"] = float(robot_mesh_cell_mm)
+    return env
+
+
 def ensure_evaluated(
     cell: Cell,
     work_dir: str | Path,
@@ -47,8 +65,11 @@ def ensure_evaluated(
     batch_size: int = 1,
     episode_length: int | None = None,
     clearance_mm: float | None = None,
+    env_type: str = "xarm_insertion",
+    robot_mesh_cell_mm: float | None = None,
 ) -> dict[str, dict]:
-    """Return {condition: result}, evaluating the conditions whose marker is missing."""
+    """Return {condition: result}, evaluating the conditions whose marker is missing (``env_type``: the
+    study's sim; ``robot_mesh_cell_mm`` is the kitchen's)."""
     todo = [c for c in conditions if not is_done(cell.eval_dir(work_dir, c))]
     for c in set(conditions) - set(todo):
         done_n = read_marker(cell.eval_dir(work_dir, c)).get("n_episodes")
@@ -59,7 +80,20 @@ def ensure_evaluated(
                 f"{Path(work_dir)} to redo the study"
             )
     jobs = []
-    for cond in todo:
+    for cond in todo if env_type == "franka_kitchen" else ():
+        out = cell.eval_dir(work_dir, cond)
+        out.mkdir(parents=True, exist_ok=True)
+        jobs.append(
+            {
+                "env_type": env_type,
+                "env": kitchen_env_kwargs(image_size, episode_length, robot_mesh_cell_mm),
+                "n_episodes": int(n_episodes),
+                "seed": eval_seed(cond, cell.seed),
+                "batch_size": int(batch_size),
+                "output": str(out / "result.json"),
+            }
+        )
+    for cond in todo if env_type != "franka_kitchen" else ():
         # normals=False: the env then gives RGB + depth only, as an RGB-D camera does, and the policy
         # estimates its normals live with its saved estimator and camera, exactly as in training (the
         # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them). The same for

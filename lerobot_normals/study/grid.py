@@ -18,6 +18,12 @@ augmented rows replace the green background inside visuo_normal's own training s
 replacement (``lerobot-normals augment``) would be one fixed draw per frame, another recipe; training
 ACT on the green-screen rendering without any replacement would be no augmentation at all.
 
+The study runs on one of two sims (:data:`STUDY_ENVS`): the xArm insertion suite above, or Franka Kitchen
+(``franka_kitchen``, the paper's Table 3, issue 19). A kitchen cell is one of :data:`KITCHEN_ROWS`: a
+fusion and the self-supervised method that pretrains each of its encoders (DynaMo RGB, BYOL or DynaMo
+normals, ...), all on the one kitchen dataset (task :data:`KITCHEN_TASK`), no augmentation, evaluated
+on the standard scene only (condition ``train``: the kitchen has no held-out appearance).
+
 The fixture placement is another (:data:`PLACEMENTS`): ``nominal`` puts the fixture at the task's
 nominal pose in every demo and condition but ``geometry_shift``, so the robot state alone can tell
 where it is; ``varied`` draws its pose from the geometry-shift range in every demo and condition, so
@@ -48,7 +54,17 @@ __all__ = [
     "condition_env_kwargs",
     "dataset_dir",
     "normal_images_dir",
+    "STUDY_ENVS",
+    "KITCHEN_TASK",
+    "KITCHEN_CONDITION",
+    "KitchenRow",
+    "KITCHEN_ROWS",
+    "expand_kitchen_grid",
+    "kitchen_dataset_dir",
 ]
+
+#: the sims a study runs on: the xArm insertion suite (the paper's tables 1 and 2) or Franka Kitchen (table 3)
+STUDY_ENVS: tuple[str, ...] = ("xarm_insertion", "franka_kitchen")
 
 #: ``none`` is the blind baseline: the robot state alone, no image (``--policy.fusion=none``); ``act`` and
 #: ``act_normal`` are LeRobot's ACT on the wrist RGB, and on the wrist RGB + normal image (module docstring)
@@ -162,10 +178,19 @@ class Cell:
     scene: str = "randomized"
     #: the fixture placement (:data:`PLACEMENTS`); not part of :attr:`id` either
     placement: str = "nominal"
+    #: a kitchen cell's row (:data:`KITCHEN_ROWS`: its fusion and per-encoder pretraining); None for xArm cells
+    row: str | None = None
 
     @property
     def id(self) -> str:
+        if self.row is not None:
+            return f"{self.task}/{self.row}/seed{self.seed}"
         return f"{self.task}/{self.fusion}-{'aug' if self.aug else 'noaug'}/seed{self.seed}"
+
+    @property
+    def methods(self) -> dict[str, str]:
+        """{pretraining modality: method} the cell's row fixes (empty: the study's ``--train.pretrain``)."""
+        return dict(KITCHEN_ROWS[self.row].methods) if self.row is not None else {}
 
     @property
     def appearance(self) -> str:
@@ -252,3 +277,60 @@ def normal_images_dir(data_dir: str | Path, estimator: str) -> Path:
     (``observation.images.wrist_normal``, by ``estimator``), which the ``act_normal`` cells train on."""
     data_dir = Path(data_dir)
     return data_dir.with_name(f"{data_dir.name}_normal_images_{estimator}")
+
+
+#: the kitchen cells' task: one dataset of scripted 4-task demos, all 7 tasks allowed at evaluation
+KITCHEN_TASK = "kitchen"
+#: the kitchen's only evaluation condition: its standard scene (the env as DynaMo scored it)
+KITCHEN_CONDITION = "train"
+
+
+@dataclass(frozen=True)
+class KitchenRow:
+    """One row of the paper's Table 3: a fusion, the method pretraining each of its encoders, the paper's score."""
+
+    fusion: str
+    #: (pretraining modality, SSL method) of each encoder of ``fusion`` (study.pretrain.FUSION_ENCODERS)
+    methods: tuple[tuple[str, str], ...]
+    title: str
+    #: the paper's mean tasks completed out of 4 (100 rollouts, human demos, DSINE normals); None: no number
+    paper: float | None
+
+
+#: The rows of issue 19, in the paper's order of Table 3.
+KITCHEN_ROWS: dict[str, KitchenRow] = {
+    "rgb_dynamo": KitchenRow("rgb", (("rgb", "dynamo"),), "RGB, DynaMo", 3.28),
+    "normal_byol": KitchenRow("normal", (("normal", "byol"),), "Normals, BYOL", None),
+    "normal_dynamo": KitchenRow("normal", (("normal", "dynamo"),), "Normals, DynaMo", 1.32),
+    "late_dynamo_byol": KitchenRow(
+        "late", (("rgb", "dynamo"), ("normal", "byol")), "Late fusion, DynaMo RGB + BYOL normals", 3.39
+    ),
+    "late_dynamo_dynamo": KitchenRow(
+        "late", (("rgb", "dynamo"), ("normal", "dynamo")), "Late fusion, DynaMo RGB + DynaMo normals", 3.06
+    ),
+    "early_dynamo": KitchenRow("early", (("early", "dynamo"),), "Early fusion, DynaMo", 3.22),
+}
+
+
+def expand_kitchen_grid(rows: list[str] | tuple[str, ...], seeds: list[int] | tuple[int, ...]) -> list[Cell]:
+    """The kitchen cells: every row x seed, validated and de-duplicated, in the order given (row, then seed)."""
+    bad = [r for r in rows if r not in KITCHEN_ROWS]
+    if bad:
+        raise ValueError(f"unknown kitchen row(s) {bad}; valid: {list(KITCHEN_ROWS)} (--grid.rows)")
+    if not (rows and seeds):
+        raise ValueError(
+            "the kitchen grid is empty: --grid.rows and --grid.seeds need at least one value each"
+        )
+    return [
+        Cell(task=KITCHEN_TASK, fusion=KITCHEN_ROWS[row].fusion, aug=False, seed=int(seed), row=row)
+        for row in dict.fromkeys(rows)
+        for seed in dict.fromkeys(seeds)
+    ]
+
+
+def kitchen_dataset_dir(
+    work_dir: str | Path, episodes: int, image_size: int, robot_mesh_cell_mm: float | None = None
+) -> Path:
+    """The kitchen demos' directory, keyed by everything that changes their content (as :func:`dataset_dir`)."""
+    mesh = "" if robot_mesh_cell_mm is None else f"_mesh{float(robot_mesh_cell_mm):g}mm"
+    return Path(work_dir) / "data" / f"{KITCHEN_TASK}_expert_ep{episodes}_px{image_size}{mesh}"

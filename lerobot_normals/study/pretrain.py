@@ -4,7 +4,8 @@ Each cell's encoders are pretrained on that cell's own training demos with ``ler
 pretrain``, one per encoder the fusion has (rgb: RGB; normal: normals; early: the 6-channel one;
 late: an RGB and a normal one), with the cell's seed, so seeds vary the pretraining too. One method
 pretrains them all, or each modality its own (``--train.pretrain_by_modality='{rgb: dynamo}'``: the
-paper's DynaMo for RGB beside BYOL for normals). Normals are
+paper's DynaMo for RGB beside BYOL for normals), or, in the kitchen study, each row its own
+(``grid.KITCHEN_ROWS``: ``cell.methods``). Normals are
 recomputed with the study's estimator (from the wrist depth for ``depth``, from the wrist RGB for a
 learned one), as the policy computes its own, and the
 augmented rows replace the green background in every view, as their policy training does. Encoders
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +32,7 @@ __all__ = [
     "FUSION_ENCODERS",
     "pretrain_settings",
     "modality_method",
+    "cell_method",
     "method_options",
     "pretrain_dir",
     "cell_encoders",
@@ -53,8 +56,11 @@ FUSION_ENCODERS: dict[str, tuple[tuple[str, str], ...]] = {
 }
 
 
-def pretrain_settings(train: Any) -> dict[str, Any] | None:
-    """The recorded pretraining of a study's ``TrainOptions``; None for the paper's random init."""
+def pretrain_settings(train: Any, row_methods: Iterable[str] = ()) -> dict[str, Any] | None:
+    """The recorded pretraining of a study's ``TrainOptions``; None for the paper's random init.
+
+    ``row_methods``: the methods the study's kitchen rows fix (``grid.KITCHEN_ROWS``), whose recipes are
+    recorded too."""
     if train.pretrain == "none":
         return None
     recorded = {
@@ -69,7 +75,8 @@ def pretrain_settings(train: Any) -> dict[str, Any] | None:
     # the recipe of each method used (SSLMethod.recipe): cells trained on encoders of an older recipe
     # recorded none, so they no longer match and are never reused as this recipe
     recorded["recipes"] = {
-        m: method_recipe(m) for m in sorted({train.pretrain, *recorded.get("modality_methods", {}).values()})
+        m: method_recipe(m)
+        for m in sorted({train.pretrain, *recorded.get("modality_methods", {}).values(), *row_methods})
     }
     return recorded
 
@@ -106,15 +113,21 @@ def pretrain_dir(
 def cell_encoders(
     cell: Cell, work_dir: str | Path, dataset_root: str | Path, pretrain: dict[str, Any]
 ) -> list[tuple[str, str, Path]]:
-    """(policy path field, modality, pretraining directory) of each of ``cell``'s encoders."""
+    """(policy path field, modality, pretraining directory) of each of ``cell``'s encoders; a kitchen row's
+    methods (``cell.methods``) come before the study's."""
     return [
         (
             field_name,
             modality,
-            pretrain_dir(work_dir, cell, modality, dataset_root, modality_method(pretrain, modality)),
+            pretrain_dir(work_dir, cell, modality, dataset_root, cell_method(cell, pretrain, modality)),
         )
         for field_name, modality in FUSION_ENCODERS[cell.fusion]
     ]
+
+
+def cell_method(cell: Cell, pretrain: dict[str, Any], modality: str) -> str:
+    """The method pretraining ``cell``'s ``modality`` encoder: its row's (kitchen), else the study's."""
+    return cell.methods.get(modality) or modality_method(pretrain, modality)
 
 
 def pretrain_argv(
@@ -122,7 +135,7 @@ def pretrain_argv(
 ) -> list[str]:
     """The ``lerobot-normals pretrain`` flags of one of ``cell``'s encoders."""
     p = settings.pretrain
-    method = modality_method(p, modality)
+    method = cell_method(cell, p, modality)
     options = method_options(p, method)
     if cell.aug and modality != "normal":
         options["greenscreen_p"] = settings.greenscreen_p
@@ -169,7 +182,7 @@ def ensure_pretrained(
     out: dict[str, Path] = {}
     for field_name, modality, directory in cell_encoders(cell, work_dir, dataset_root, settings.pretrain):
         argv = pretrain_argv(cell, modality, dataset_root, directory / "run", settings)
-        method = modality_method(settings.pretrain, modality)
+        method = cell_method(cell, settings.pretrain, modality)
         recipe = method_recipe(method)
         if is_done(directory):
             recorded = read_marker(directory)

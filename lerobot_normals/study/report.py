@@ -101,6 +101,9 @@ class EvalRecord:
     seed: int
     condition: str
     successes: tuple[bool, ...]
+    #: a kitchen cell's row (grid.KITCHEN_ROWS) and its rollouts' tasks completed; None and () for xArm cells
+    row: str | None = None
+    tasks_completed: tuple[int, ...] = ()
 
 
 @dataclass
@@ -347,22 +350,7 @@ def render_markdown(results: StudyResults) -> str:
             "paper's as if they were a reproduction.",
             "",
         ]
-    if s.get("not_run_cells"):
-        n_cells = s.get("n_cells") or 0
-        out += [
-            f"**Partial run: {n_cells - len(s['not_run_cells'])} of {n_cells} cells finished** (the run "
-            f"stopped at `--max_hours={s.get('max_hours')}`); not run yet: "
-            + ", ".join(f"`{c}`" for c in s["not_run_cells"])
-            + ". Rerunning the same command goes on.",
-            "",
-        ]
-    if s.get("failed_cells"):
-        out += [
-            "**Failed cells** (see their logs under the work directory): "
-            + ", ".join(f"`{c}`" for c in s["failed_cells"])
-            + ".",
-            "",
-        ]
+    out += status_lines(s)
     out += [
         "## Setting",
         "",
@@ -429,6 +417,43 @@ def render_markdown(results: StudyResults) -> str:
         "![success rates](study.png)",
         "",
     ]
+    out += cost_lines(s)
+    return "\n".join(out)
+
+
+def record_json(r: EvalRecord) -> dict[str, Any]:
+    """One record as study.json holds it; the kitchen's fields only on kitchen records (xArm's are unchanged)."""
+    out = {**r.__dict__, "successes": list(r.successes), "tasks_completed": list(r.tasks_completed)}
+    if r.row is None:
+        del out["row"], out["tasks_completed"]
+    return out
+
+
+def status_lines(s: dict[str, Any]) -> list[str]:
+    """The partial-run and failed-cell notes of a report (none when every cell finished)."""
+    out: list[str] = []
+    if s.get("not_run_cells"):
+        n_cells = s.get("n_cells") or 0
+        out += [
+            f"**Partial run: {n_cells - len(s['not_run_cells'])} of {n_cells} cells finished** (the run "
+            f"stopped at `--max_hours={s.get('max_hours')}`); not run yet: "
+            + ", ".join(f"`{c}`" for c in s["not_run_cells"])
+            + ". Rerunning the same command goes on.",
+            "",
+        ]
+    if s.get("failed_cells"):
+        out += [
+            "**Failed cells** (see their logs under the work directory): "
+            + ", ".join(f"`{c}`" for c in s["failed_cells"])
+            + ".",
+            "",
+        ]
+    return out
+
+
+def cost_lines(s: dict[str, Any]) -> list[str]:
+    """The time the cells took, this run's wall time and machine, and the code they were trained with."""
+    out: list[str] = []
     if s.get("compute_s"):
         c = s["compute_s"]
         out += [
@@ -454,7 +479,7 @@ def render_markdown(results: StudyResults) -> str:
             + f". Report written at `{s.get('git_commit')}`.",
             "",
         ]
-    return "\n".join(out)
+    return out
 
 
 def results_json(results: StudyResults) -> dict[str, Any]:
@@ -462,7 +487,7 @@ def results_json(results: StudyResults) -> dict[str, Any]:
     return {
         "name": results.name,
         "settings": results.settings,
-        "records": [{**r.__dict__, "successes": list(r.successes)} for r in results.records],
+        "records": [record_json(r) for r in results.records],
         "pooled": [
             {"task": t, "fusion": f, "aug": a, "condition": c, **v.to_dict()}
             for (t, f, a, c), v in sorted(pooled.items())

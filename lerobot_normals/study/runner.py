@@ -10,6 +10,10 @@ train done in 2.1 min (elapsed 7.4 min, about 12 min left)``, a stage that runs 
 first, one already finished saying ``reused``; the steps' own progress is echoed in between (see
 ``subproc.run_logged``). The time left is :func:`lerobot_normals.progress.time_left` of the stages
 run so far and those still to do, counted on disk (:meth:`_StudyProgress.pending`).
+
+The kitchen study (``env=franka_kitchen``) runs through the same steps; only its cells
+(:func:`~lerobot_normals.study.grid.expand_kitchen_grid`), its data step (one kitchen dataset for every
+cell), its eval env and its report (:mod:`.kitchen_report`) differ, each chosen where it is used.
 """
 
 from __future__ import annotations
@@ -25,9 +29,16 @@ from typing import Any
 
 from lerobot_normals.progress import describe_left, emit, format_duration, time_left
 from lerobot_normals.study.config import StudyConfig
-from lerobot_normals.study.data import ensure_dataset, ensure_normal_images
+from lerobot_normals.study.data import ensure_dataset, ensure_kitchen_dataset, ensure_normal_images
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
-from lerobot_normals.study.grid import Cell, dataset_dir, expand_grid, normal_images_dir
+from lerobot_normals.study.grid import (
+    Cell,
+    dataset_dir,
+    expand_grid,
+    expand_kitchen_grid,
+    kitchen_dataset_dir,
+    normal_images_dir,
+)
 from lerobot_normals.study.markers import is_done, read_marker
 from lerobot_normals.study.pretrain import cell_encoders, ensure_pretrained, pretrain_settings
 from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
@@ -46,6 +57,15 @@ ESTIMATOR_NOTES = {
 }
 
 
+#: the kitchen's: its camera is a fixed pinhole, not the xArm's wrist fisheye
+KITCHEN_ESTIMATOR_NOTES = {
+    "depth": "**normals from depth**: the rendered z-depth of the kitchen's fixed camera (`depth_to_normals` "
+    "with its exact pinhole intrinsics, recorded with the data), computed live by the policy's "
+    "`normal_estimation` step at training and at evaluation alike; the paper estimated its normals from "
+    "RGB with DSINE",
+}
+
+
 def _machine() -> str:
     try:
         load = "load average " + "/".join(f"{v:.1f}" for v in os.getloadavg())
@@ -57,6 +77,10 @@ def _machine() -> str:
 def _settings(cfg: StudyConfig) -> dict[str, Any]:
     return {
         "preset": cfg.preset,
+        "env": cfg.env,
+        "rows": list(cfg.grid.rows or []),
+        "robot_mesh_cell_mm": cfg.data.robot_mesh_cell_mm,
+        "episode_length": cfg.eval.episode_length,
         "scene": cfg.scene,
         "placement": cfg.placement,
         "clearance_mm": cfg.clearance_mm,
@@ -74,14 +98,14 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "lr": cfg.train.lr,
         "greenscreen_p": cfg.train.greenscreen_p,
         "freeze_encoder": cfg.train.freeze_encoder,
-        "pretrain": pretrain_settings(cfg.train),
+        "pretrain": _pretrain_settings(cfg),
         "n_episodes": cfg.eval.n_episodes,
         "conditions": list(cfg.eval.conditions),
         "policy_options": dict(cfg.train.policy_options),
         "head": policy_head(cfg.train.policy_options),
         "estimator": cfg.estimator,
         "estimator_options": dict(cfg.estimator_options),
-        "estimator_note": ESTIMATOR_NOTES.get(
+        "estimator_note": (KITCHEN_ESTIMATOR_NOTES if cfg.env == "franka_kitchen" else ESTIMATOR_NOTES).get(
             cfg.estimator,
             f"learned estimator `{cfg.estimator}` run live on the wrist RGB at training and evaluation",
         ),
@@ -89,11 +113,15 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
     }
 
 
-def run_study(cfg: StudyConfig) -> dict[str, Path]:
-    """Run (or resume) the study of ``cfg``; write and return the report files."""
-    t0 = time.time()
-    work = Path(cfg.work_dir)
-    cells = expand_grid(
+def _pretrain_settings(cfg: StudyConfig) -> dict[str, Any] | None:
+    """The study's recorded pretraining, with the recipes of the methods its kitchen rows fix."""
+    return pretrain_settings(cfg.train, cfg.row_methods())
+
+
+def _cells(cfg: StudyConfig) -> list[Cell]:
+    if cfg.env == "franka_kitchen":
+        return expand_kitchen_grid(cfg.grid.rows, cfg.grid.seeds)
+    return expand_grid(
         cfg.grid.tasks,
         cfg.grid.fusions,
         cfg.grid.augs,
@@ -101,6 +129,13 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
         scene=cfg.scene,
         placement=cfg.placement,
     )
+
+
+def run_study(cfg: StudyConfig) -> dict[str, Path]:
+    """Run (or resume) the study of ``cfg``; write and return the report files."""
+    t0 = time.time()
+    work = Path(cfg.work_dir)
+    cells = _cells(cfg)
     settings = TrainSettings(
         steps=cfg.train.steps,
         batch_size=cfg.train.batch_size,
@@ -115,7 +150,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
         scene=cfg.scene,
         placement=cfg.placement,
         freeze_encoder=cfg.train.freeze_encoder,
-        pretrain=pretrain_settings(cfg.train),
+        pretrain=_pretrain_settings(cfg),
         n_action_steps=cfg.train.n_action_steps,
         clearance_mm=cfg.clearance_mm,
     )
@@ -156,9 +191,13 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             cfg.max_hours,
             len(not_run),
         )
-    out = write_report(
-        StudyResults(name=cfg.name, records=records, settings=info), Path(cfg.results_root) / cfg.name
-    )
+    results = StudyResults(name=cfg.name, records=records, settings=info)
+    if cfg.env == "franka_kitchen":
+        from lerobot_normals.study.kitchen_report import write_kitchen_report
+
+        out = write_kitchen_report(results, Path(cfg.results_root) / cfg.name)
+    else:
+        out = write_report(results, Path(cfg.results_root) / cfg.name)
     logger.info(
         "report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"]
     )
@@ -253,6 +292,8 @@ class _CellProgress:
 
 def _data_dir(cfg: StudyConfig, work: Path, cell: Cell) -> Path:
     """The directory of the demos ``cell`` trains on."""
+    if cfg.env == "franka_kitchen":
+        return kitchen_dataset_dir(work, cfg.data.episodes, cfg.data.image_size, cfg.data.robot_mesh_cell_mm)
     return dataset_dir(
         work,
         cell.task,
@@ -306,7 +347,7 @@ def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
     if cfg.train.pretrain == "none":
         return []
     root = _data_dir(cfg, work, cell) / "dataset"
-    return [directory for _, _, directory in cell_encoders(cell, work, root, pretrain_settings(cfg.train))]
+    return [directory for _, _, directory in cell_encoders(cell, work, root, _pretrain_settings(cfg))]
 
 
 def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
@@ -333,15 +374,20 @@ def _run_cell(
     cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings, progress: _CellProgress
 ) -> list[EvalRecord]:
     with _stage(progress, "data", is_done(_data_dir(cfg, work, cell))):
-        root = ensure_dataset(
-            work,
-            cell.task,
-            cell.appearance,
-            cfg.data.episodes,
-            cfg.data.image_size,
-            placement=cell.placement,
-            clearance_mm=cfg.clearance_mm,
-        )
+        if cfg.env == "franka_kitchen":
+            root = ensure_kitchen_dataset(
+                work, cfg.data.episodes, cfg.data.image_size, robot_mesh_cell_mm=cfg.data.robot_mesh_cell_mm
+            )
+        else:
+            root = ensure_dataset(
+                work,
+                cell.task,
+                cell.appearance,
+                cfg.data.episodes,
+                cfg.data.image_size,
+                placement=cell.placement,
+                clearance_mm=cfg.clearance_mm,
+            )
     if cell.fusion == "act_normal":
         # ACT reads the normals as a camera image, written once per dataset (data.ensure_normal_images)
         with _stage(progress, "normal images", is_done(_normal_images_dir(cfg, work, cell))):
@@ -369,6 +415,8 @@ def _run_cell(
             batch_size=cfg.eval.batch_size,
             episode_length=cfg.eval.episode_length,
             clearance_mm=cfg.clearance_mm,
+            env_type=cfg.env,
+            robot_mesh_cell_mm=cfg.data.robot_mesh_cell_mm,
         )
     return [
         EvalRecord(
@@ -378,6 +426,8 @@ def _run_cell(
             seed=cell.seed,
             condition=c,
             successes=tuple(r["successes"]),
+            row=cell.row,
+            tasks_completed=tuple(r.get("tasks_completed", ())),
         )
         for c, r in results.items()
     ]

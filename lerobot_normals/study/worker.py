@@ -23,8 +23,10 @@ Training also applies :func:`lerobot_normals.lerobot_patches.fast_delta_queries`
 rows are read without decoding their images: the same samples, about 5x faster dataloading).
 
 Evaluation uses LeRobot's eval loop (``lerobot_eval.eval_policy_all``) on the ``xarm_insertion``
-env with the checkpoint's saved processors; only the depth unit of the live estimator is switched to
-metres (the env's unit; LeRobot datasets read depth in millimetres).
+env, or ``franka_kitchen`` (a job's ``env_type``), with the checkpoint's saved processors; only the depth
+unit of the live estimator is switched to metres (the env's unit; LeRobot datasets read depth in
+millimetres). Each result holds the per-episode successes and returns (LeRobot's ``sum_rewards``: in the
+kitchen, the tasks completed).
 """
 
 from __future__ import annotations
@@ -97,9 +99,10 @@ def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
     from lerobot.scripts.lerobot_eval import eval_policy_all
     from lerobot.utils.random_utils import set_seed
 
-    from lerobot_normals.envs.configs import XArmInsertionEnvConfig
+    from lerobot_normals.envs.configs import FrankaKitchenEnvConfig, XArmInsertionEnvConfig
 
-    env_cfg = XArmInsertionEnvConfig(**spec["env"])
+    env_class = {"xarm_insertion": XArmInsertionEnvConfig, "franka_kitchen": FrankaKitchenEnvConfig}
+    env_cfg = env_class[spec.get("env_type", "xarm_insertion")](**spec["env"])
     policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
     policy_cfg.pretrained_path = policy_dir
     policy_cfg.device = "cpu"
@@ -131,14 +134,22 @@ def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
             return_episode_data=False,
             start_seed=int(spec["seed"]),
         )
+    n = int(spec["n_episodes"])
     successes = [bool(s) for t in info["per_task"] for s in t["metrics"]["successes"]]
+    returns = [float(r) for t in info["per_task"] for r in t["metrics"]["sum_rewards"]]
     result = {
-        "successes": successes[: int(spec["n_episodes"])],
+        "successes": successes[:n],
+        "returns": returns[:n],
         "start_seed": int(spec["seed"]),
         "eval_s": float(info["overall"].get("eval_s", float("nan"))),
         "env": spec["env"],
         "policy_dir": policy_dir,
     }
+    if spec.get("env_type") == "franka_kitchen":
+        # the env's reward counts the tasks completed that step (envs/franka_kitchen/gym_env.py), so the return
+        # is the count; rounded, as rewards are summed in float
+        result["tasks_completed"] = [int(round(r)) for r in returns[:n]]
+        result["env_type"] = "franka_kitchen"
     Path(spec["output"]).write_text(json.dumps(result, indent=2))
     return result
 

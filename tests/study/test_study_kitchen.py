@@ -1,0 +1,132 @@
+"""The kitchen study's pieces without running it: presets, cells, shared encoders, eval jobs, the report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from lerobot_normals.study.config import StudyConfig
+from lerobot_normals.study.evaluate import kitchen_env_kwargs
+from lerobot_normals.study.grid import KITCHEN_ROWS, expand_kitchen_grid
+from lerobot_normals.study.kitchen_report import kitchen_json, render_kitchen_markdown, write_kitchen_report
+from lerobot_normals.study.pretrain import cell_encoders
+from lerobot_normals.study.report import EvalRecord, StudyResults
+
+
+def test_kitchen_presets_set_the_issue_sizes_and_the_vqbet_head() -> None:
+    full = StudyConfig(preset="kitchen")
+    assert full.env == "franka_kitchen"
+    assert full.grid.rows == list(KITCHEN_ROWS) and full.grid.seeds == [0, 1, 2]
+    assert full.eval.n_episodes >= 50 and full.eval.conditions == ["train"]
+    assert full.data.image_size == 128 and full.data.episodes == 566
+    assert full.train.chunk_size == 1 and full.train.policy_options["head"] == "vqbet"
+    assert full.train.policy_options["camera"] == "front" and full.train.pretrain != "none"
+    quick = StudyConfig(preset="kitchen_quick")
+    assert len(quick.grid.rows) == 2 and quick.eval.n_episodes == 2 and quick.data.episodes == 1
+    # the xArm presets keep their defaults for the fields the kitchen presets set
+    xarm = StudyConfig(preset="quick")
+    assert (xarm.env, xarm.train.chunk_size, xarm.train.lr, xarm.train.pretrain) == (
+        "xarm_insertion",
+        10,
+        1e-4,
+        "none",
+    )
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"grid": {"rows": ["rgb_imagenet"]}}, "unknown kitchen row"),
+        ({"grid": {"tasks": ["plug_in_socket"]}}, "apply to the xArm study only"),
+        ({"train": {"pretrain": "none"}}, "--train.pretrain must name a method"),
+        ({"eval": {"conditions": ["heldout"]}}, "the kitchen has one scene"),
+        ({"data": {"image_size": 8}}, "data.image_size"),
+    ],
+)
+def test_kitchen_config_errors_name_the_argument(overrides: dict, match: str) -> None:
+    from lerobot_normals.study.config import DataOptions, EvalOptions, GridOptions, TrainOptions
+
+    classes = {"grid": GridOptions, "train": TrainOptions, "eval": EvalOptions, "data": DataOptions}
+    kwargs = {k: classes[k](**v) for k, v in overrides.items()}
+    with pytest.raises(ValueError, match=match):
+        StudyConfig(preset="kitchen_quick", **kwargs)
+
+
+def test_kitchen_rows_outside_the_kitchen_are_refused() -> None:
+    from lerobot_normals.study.config import GridOptions
+
+    with pytest.raises(ValueError, match="need --env=franka_kitchen"):
+        StudyConfig(preset="quick", grid=GridOptions(rows=["rgb_dynamo"]))
+
+
+def test_kitchen_cells_take_their_rows_methods_and_share_encoders(tmp_path: Path) -> None:
+    cells = expand_kitchen_grid(["rgb_dynamo", "late_dynamo_byol", "late_dynamo_dynamo"], [0, 1])
+    assert [c.id for c in cells[:2]] == ["kitchen/rgb_dynamo/seed0", "kitchen/rgb_dynamo/seed1"]
+    root = tmp_path / "data" / "kitchen_expert_ep1_px32" / "dataset"
+    pretrain = {"method": "byol", "steps": 2, "batch_size": 4, "lr": 1e-4, "method_options": {}}
+    dirs = {
+        c.row: {m: d for _, m, d in cell_encoders(c, tmp_path, root, pretrain)} for c in cells if c.seed == 0
+    }
+    # the row's method wins over the study's (byol): the RGB encoder is DynaMo's in every row, one directory
+    assert dirs["rgb_dynamo"]["rgb"] == dirs["late_dynamo_byol"]["rgb"] == dirs["late_dynamo_dynamo"]["rgb"]
+    assert dirs["rgb_dynamo"]["rgb"].parent.name == "dynamo-rgb"
+    assert dirs["late_dynamo_byol"]["normal"].parent.name == "byol-normal"
+    assert dirs["late_dynamo_dynamo"]["normal"].parent.name == "dynamo-normal"
+    with pytest.raises(ValueError, match="--grid.rows"):
+        expand_kitchen_grid(["nope"], [0])
+
+
+def test_kitchen_eval_env_gives_rgb_and_depth_only() -> None:
+    from lerobot_normals.envs.configs import FrankaKitchenEnvConfig
+
+    env = kitchen_env_kwargs(32, episode_length=6, robot_mesh_cell_mm=10.0)
+    cfg = FrankaKitchenEnvConfig(**env)
+    assert (cfg.normals, cfg.depth, cfg.episode_length, cfg.image_size) == (False, True, 6, 32)
+    assert kitchen_env_kwargs(128) == {"image_size": 128, "depth": True, "normals": False}
+
+
+def _records() -> list[EvalRecord]:
+    scores = {
+        "rgb_dynamo": {0: (3, 4, 2, 3), 1: (4, 4, 3, 2)},
+        "late_dynamo_byol": {0: (4, 4, 3, 3), 1: (4, 4, 4, 2)},
+        "normal_dynamo": {0: (1, 0, 2, 1), 1: (0, 1, 1, 2)},
+    }
+    return [
+        EvalRecord(
+            "kitchen",
+            KITCHEN_ROWS[row].fusion,
+            False,
+            seed,
+            "train",
+            tuple(v >= 4 for v in done),
+            row=row,
+            tasks_completed=done,
+        )
+        for row, per_seed in scores.items()
+        for seed, done in per_seed.items()
+    ]
+
+
+def test_kitchen_report_has_the_paper_column_and_paired_comparisons(tmp_path: Path) -> None:
+    settings = {"preset": "kitchen", "episodes": 566, "n_episodes": 4, "seeds": [0, 1], "estimator": "depth"}
+    results = StudyResults("k", _records(), settings)
+    md = render_kitchen_markdown(results)
+    assert "reduced run" in md  # 4 rollouts, 2 seeds
+    assert "Scripted demos are cleaner than the paper's 566 human VR demos" in md
+    # rgb_dynamo pools 3, 4, 2, 3, 4, 4, 3, 2 -> 3.125; the paper's 3.28 beside it
+    assert "| RGB, DynaMo (`rgb_dynamo`) | RGB: DynaMo | 3.12 [" in md and "| 3.28 |" in md
+    assert "| Normals, DynaMo (`normal_dynamo`) |" in md and "| 1.32 |" in md
+    # paired: late - rgb = (1, 0, 1, 0, 0, 0, 1, 0) -> +0.38; the paper's 3.39 - 3.28 = +0.11
+    assert "| `late_dynamo_byol` − `rgb_dynamo` | do BYOL normals added to DynaMo RGB help? | +0.38 [" in md
+    assert "| +0.11 |" in md
+    assert "## Per training seed" in md
+    js = kitchen_json(results)
+    rows = {r["row"]: r for r in js["rows"]}
+    assert rows["rgb_dynamo"]["mean"] == pytest.approx(3.125) and rows["rgb_dynamo"]["paper"] == 3.28
+    assert rows["late_dynamo_byol"]["at_least_4"]["successes"] == 5
+    assert js["records"][0]["tasks_completed"] == [3, 4, 2, 3]
+    out = write_kitchen_report(results, tmp_path / "k")
+    assert json.loads(out["json"].read_text())["comparisons"][0]["n"] == 8
+    assert out["plot"].stat().st_size > 0
