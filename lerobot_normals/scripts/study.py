@@ -1,4 +1,5 @@
-"""``lerobot-normals study``: the paper's robustness grid in simulation, resumable, with a report.
+"""``lerobot-normals study``: the paper's robustness grid (xArm) or its Table 3 (Franka Kitchen) in simulation,
+resumable, with a report.
 
 Examples::
 
@@ -7,6 +8,8 @@ Examples::
     lerobot-normals study --preset=full                      # the full grid (days on a CPU)
     lerobot-normals study --preset=full --grid.tasks='[plug_in_socket]' --grid.fusions='[rgb,early]' \\
         --grid.seeds='[0]' --name=plug_rgb_early
+    lerobot-normals study --preset=kitchen --max_hours=2     # Franka Kitchen, the paper's Table 3 (issue 19)
+    lerobot-normals study --preset=kitchen_quick             # its CI smoke test
 
 The report goes to ``results/<name>/`` (study.md, study.json, study.png); datasets, checkpoints and
 logs to ``outputs/study/<name>/``. Rerunning a command redoes only what did not finish.

@@ -1,4 +1,5 @@
-"""The robustness study: the paper's comparison grid (fusion x augmentation x task) in simulation.
+"""The robustness study: the paper's comparison grid (fusion x augmentation x task) in simulation, and its
+Franka Kitchen table (rows of fusion x per-encoder pretraining, ``env=franka_kitchen``).
 
 One concern per module:
 
@@ -10,6 +11,7 @@ One concern per module:
 - :mod:`.evaluate`: the evaluation step (LeRobot's eval loop in a subprocess);
 - :mod:`.worker`: the subprocess entry points of training and evaluation;
 - :mod:`.report`: ``study.md``, ``study.json`` and the bar plot;
+- :mod:`.kitchen_report`: the kitchen study's (the paper's Table 3), with bootstrap intervals and paired rows;
 - :mod:`.runner`: runs the steps in order and skips what is done; ``run_demo_study`` lives here.
 
 Importing this package is light (no torch, LeRobot or MuJoCo).

@@ -143,6 +143,13 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "pretrain_steps": 2,
             "pretrain_batch_size": 4,
             "pretrain_lr": 1e-4,
+            # small SSL heads: a few steps check the wiring, not the method
+            "pretrain_options": {
+                "byol": {"hidden_dim": 64, "projection_dim": 32},
+                "dynamo": {"dim": 24, "n_layers": 1, "n_heads": 2},
+            },
+            # no DataLoader processes: each spawned one imports LeRobot afresh (~14 CPU-s)
+            "num_workers": 0,
             "policy_options": {
                 "head": "vqbet",
                 "camera": "front",
@@ -192,7 +199,7 @@ class TrainOptions:
     greenscreen_p: float = 0.5
     # DataLoader worker processes for lerobot-train: decoding the PNG frames, not the (cached) network,
     # is what a frozen-encoder step waits for on a CPU. Speed only: samples and their order are the same.
-    num_workers: int = 2
+    num_workers: int | None = None  # None: the preset's, else 2
     # false: train the randomly initialised encoders end to end (at the policy's optimizer_lr_encoder,
     # settable with policy_options) instead of the paper's frozen ones; a result setting, as below
     freeze_encoder: bool | None = None  # None: the preset's, else True
@@ -210,7 +217,7 @@ class TrainOptions:
     pretrain_by_modality: dict[str, str] = field(default_factory=dict)
     # method options: keys naming a method hold that method's own, the others go to every method, e.g.
     # '{byol: {augmentation: {crop_p: 0.0, flip_p: 0.0}}, dynamo: {window: 3}}'
-    pretrain_options: dict[str, Any] = field(default_factory=dict)
+    pretrain_options: dict[str, Any] | None = None  # None: the preset's, else {}
     # actions executed from each predicted chunk before the policy looks again (None: the whole chunk,
     # chunk_size, open loop); fewer closes the visual loop more often at the cost of more policy calls
     n_action_steps: int | None = None
@@ -377,6 +384,8 @@ class StudyConfig:
             (self.train, "pretrain_steps", 1000),
             (self.train, "pretrain_batch_size", 32),
             (self.train, "pretrain_lr", 3e-4),
+            (self.train, "num_workers", 2),
+            (self.train, "pretrain_options", {}),
         ):
             if getattr(opts, name) is None:
                 setattr(opts, name, default)
