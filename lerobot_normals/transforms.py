@@ -361,10 +361,26 @@ class NormalAnnotator:
     def add_normals(self, observation: dict[str, Any], depth_keys: Sequence[str] = ()) -> dict[str, Any]:
         """Return ``observation`` with the normal key(s) added; inputs are left untouched.
 
-        Output layout follows the input: batched (B,3,H,W) in, (B,3,H,W) out; unbatched in, (3,H,W) out.
-        Float32 on the input's device, invalid pixels exactly 0. With ``image_keys``, also
-        ``observation.images.<cam>_normal`` in the same layout, in [0, 1] (:func:`normals_as_image`).
+        Output layout follows the input: batched (B,3,H,W) in, (B,3,H,W) out; unbatched in, (3,H,W) out;
+        a batch of observation windows (B,T,C,H,W: a policy reading several frames, e.g. the vqbet head's
+        10) is estimated frame by frame, (B,T,3,H,W) out. Float32 on the input's device, invalid pixels
+        exactly 0. With ``image_keys``, also ``observation.images.<cam>_normal`` in the same layout, in
+        [0, 1] (:func:`normals_as_image`).
         """
+        windows = {
+            k: v
+            for k, v in observation.items()
+            if k.startswith(IMAGE_PREFIX) and torch.is_tensor(v) and v.ndim == 5
+        }
+        if windows:
+            b, t = next(iter(windows.values())).shape[:2]
+            flat = {k: v.reshape(b * t, *v.shape[2:]) if k in windows else v for k, v in observation.items()}
+            estimated = self.add_normals(flat, depth_keys)
+            out = dict(observation)
+            for k, v in estimated.items():
+                if k not in flat or v is not flat[k]:  # added or recomputed here
+                    out[k] = v.reshape(b, t, *v.shape[1:])
+            return out
         cameras = self.resolve_cameras(list(observation), depth_keys)
         out = dict(observation)
         image_keys = self.image_output_keys(cameras)

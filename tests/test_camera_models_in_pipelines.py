@@ -105,3 +105,23 @@ def test_bad_camera_settings_are_refused() -> None:
     off = NormalAnnotator("depth", cameras=["wrist"], intrinsics=[[50, 0, 100], [0, 50, 100], [0, 0, 1]])
     with pytest.raises(ValueError, match="principal point .* outside observation.images.wrist's 48x48 image"):
         off.add_normals({"observation.images.wrist_depth": torch.ones(1, 1, N, N)})
+
+
+def test_annotator_estimates_a_batch_of_observation_windows_frame_by_frame() -> None:
+    """(B, T, 1, H, W) depth, as a policy reading T frames gets in training (the vqbet head's window of 10)."""
+    torch.manual_seed(0)
+    depth = 0.5 + torch.rand(2, 3, 1, N, N)
+    rgb = torch.rand(2, 3, 3, N, N)
+    annotator = NormalAnnotator("depth", cameras=["wrist"], intrinsics=K, overwrite=True)
+    stored = torch.zeros(2, 3, 3, N, N)  # recomputed, as the study's training overwrites stored normals
+    windows = annotator.add_normals(
+        {
+            "observation.images.wrist_depth": depth,
+            "observation.images.wrist": rgb,
+            "observation.normal": stored,
+        }
+    )
+    frames = annotator.add_normals({"observation.images.wrist_depth": depth.reshape(6, 1, N, N)})
+    assert windows["observation.normal"].shape == (2, 3, 3, N, N)
+    assert torch.equal(windows["observation.normal"].reshape(6, 3, N, N), frames["observation.normal"])
+    assert windows["observation.images.wrist"] is rgb and windows["observation.images.wrist_depth"] is depth
