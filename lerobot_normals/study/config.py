@@ -100,8 +100,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # the scripted expert's, ~240 frames each), >= 50 rollouts of 280 steps per row and seed, 3 seeds.
     # 128 px, not the paper's 224: on a CPU the render (15 vs 17 frames/s) costs about the same, but every
     # ResNet-18 pass in pretraining, feature caching and rollouts costs ~3x at 224 (224^2/128^2); pass
-    # --data.image_size=224 on a GPU. Days on the 2-core CPU (README "Franka Kitchen study"): run it in
-    # pieces with --max_hours.
+    # --data.image_size=224 on a GPU. Not run yet. From the research note's rates on the 2-core VM (128 px,
+    # under load): rendering ~136k demo frames ~4 h, and the 18 cells' 900 rollouts of up to 280 steps at
+    # most 9.2 env steps/s (step + RGB + depth, before any policy) >= 7.6 h, besides 12 encoders' pretraining
+    # and 18 trainings: days on that CPU. Run it in pieces with --max_hours, or on a GPU.
     "kitchen": {
         "study": {"env": "franka_kitchen"},
         "grid": {"rows": list(KITCHEN_ROWS), "seeds": [0, 1, 2]},
