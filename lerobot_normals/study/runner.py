@@ -11,9 +11,9 @@ first, one already finished saying ``reused``; the steps' own progress is echoed
 ``subproc.run_logged``). The time left is :func:`lerobot_normals.progress.time_left` of the stages
 run so far and those still to do, counted on disk (:meth:`_StudyProgress.pending`).
 
-The kitchen study (``env=franka_kitchen``) runs through the same steps; only its cells
-(:func:`~lerobot_normals.study.grid.expand_kitchen_grid`), its data step (one kitchen dataset for every
-cell), its eval env and its report (:mod:`.kitchen_report`) differ, each chosen where it is used.
+The kitchen study (``env=franka_kitchen``) runs through the same steps; what differs between the sims
+(the cells, the data step, the report's words on the normals and the report itself) is asked of the
+sim's backend (:mod:`.envs`), the eval env of the evaluation step (:mod:`.evaluate`).
 """
 
 from __future__ import annotations
@@ -29,41 +29,22 @@ from typing import Any
 
 from lerobot_normals.progress import describe_left, emit, format_duration, time_left
 from lerobot_normals.study.config import StudyConfig
-from lerobot_normals.study.data import ensure_dataset, ensure_kitchen_dataset, ensure_normal_images
+from lerobot_normals.study.data import ensure_normal_images
+from lerobot_normals.study.envs import backend
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import (
     Cell,
-    dataset_dir,
-    expand_grid,
-    expand_kitchen_grid,
-    kitchen_dataset_dir,
     normal_images_dir,
 )
 from lerobot_normals.study.markers import is_done, read_marker
 from lerobot_normals.study.pretrain import cell_encoders, ensure_pretrained, pretrain_settings
-from lerobot_normals.study.report import EvalRecord, StudyResults, write_report
+from lerobot_normals.study.report import EvalRecord, StudyResults
 from lerobot_normals.study.subproc import StepFailed, source_commit
 from lerobot_normals.study.train import TrainSettings, ensure_trained, policy_head, will_pretrain
 
-__all__ = ["run_study", "run_demo_study", "ESTIMATOR_NOTES"]
+__all__ = ["run_study", "run_demo_study"]
 
 logger = logging.getLogger(__name__)
-
-ESTIMATOR_NOTES = {
-    "depth": "normals from the rendered wrist z-depth, as an RGB-D wrist camera would give (`depth_to_normals` "
-    "through the equidistant fisheye model recorded with the data: exact back-projection, 0.1-0.2 degrees "
-    "mean interior error against the render's normals), computed live by the policy's "
-    "`normal_estimation` step at training and at evaluation alike",
-}
-
-
-#: the kitchen's: its camera is a fixed pinhole, not the xArm's wrist fisheye
-KITCHEN_ESTIMATOR_NOTES = {
-    "depth": "**normals from depth**: the rendered z-depth of the kitchen's fixed camera (`depth_to_normals` "
-    "with its exact pinhole intrinsics, recorded with the data), computed live by the policy's "
-    "`normal_estimation` step at training and at evaluation alike; the paper estimated its normals from "
-    "RGB with DSINE",
-}
 
 
 def _machine() -> str:
@@ -105,10 +86,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "head": policy_head(cfg.train.policy_options),
         "estimator": cfg.estimator,
         "estimator_options": dict(cfg.estimator_options),
-        "estimator_note": (KITCHEN_ESTIMATOR_NOTES if cfg.env == "franka_kitchen" else ESTIMATOR_NOTES).get(
-            cfg.estimator,
-            f"learned estimator `{cfg.estimator}` run live on the wrist RGB at training and evaluation",
-        ),
+        "estimator_note": backend(cfg.env).estimator_note(cfg.estimator),
         "git_commit": source_commit(),
     }
 
@@ -118,24 +96,11 @@ def _pretrain_settings(cfg: StudyConfig) -> dict[str, Any] | None:
     return pretrain_settings(cfg.train, cfg.row_methods())
 
 
-def _cells(cfg: StudyConfig) -> list[Cell]:
-    if cfg.env == "franka_kitchen":
-        return expand_kitchen_grid(cfg.grid.rows, cfg.grid.seeds)
-    return expand_grid(
-        cfg.grid.tasks,
-        cfg.grid.fusions,
-        cfg.grid.augs,
-        cfg.grid.seeds,
-        scene=cfg.scene,
-        placement=cfg.placement,
-    )
-
-
 def run_study(cfg: StudyConfig) -> dict[str, Path]:
     """Run (or resume) the study of ``cfg``; write and return the report files."""
     t0 = time.time()
     work = Path(cfg.work_dir)
-    cells = _cells(cfg)
+    cells = backend(cfg.env).cells(cfg)
     settings = TrainSettings(
         steps=cfg.train.steps,
         batch_size=cfg.train.batch_size,
@@ -192,12 +157,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             len(not_run),
         )
     results = StudyResults(name=cfg.name, records=records, settings=info)
-    if cfg.env == "franka_kitchen":
-        from lerobot_normals.study.kitchen_report import write_kitchen_report
-
-        out = write_kitchen_report(results, Path(cfg.results_root) / cfg.name)
-    else:
-        out = write_report(results, Path(cfg.results_root) / cfg.name)
+    out = backend(cfg.env).write_report(results, Path(cfg.results_root) / cfg.name)
     logger.info(
         "report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"]
     )
@@ -292,17 +252,7 @@ class _CellProgress:
 
 def _data_dir(cfg: StudyConfig, work: Path, cell: Cell) -> Path:
     """The directory of the demos ``cell`` trains on."""
-    if cfg.env == "franka_kitchen":
-        return kitchen_dataset_dir(work, cfg.data.episodes, cfg.data.image_size, cfg.data.robot_mesh_cell_mm)
-    return dataset_dir(
-        work,
-        cell.task,
-        cell.appearance,
-        cfg.data.episodes,
-        cfg.data.image_size,
-        cell.placement,
-        cfg.clearance_mm,
-    )
+    return backend(cfg.env).data_dir(cfg, work, cell)
 
 
 def _normal_images_dir(cfg: StudyConfig, work: Path, cell: Cell) -> Path:
@@ -374,20 +324,7 @@ def _run_cell(
     cfg: StudyConfig, work: Path, cell: Cell, settings: TrainSettings, progress: _CellProgress
 ) -> list[EvalRecord]:
     with _stage(progress, "data", is_done(_data_dir(cfg, work, cell))):
-        if cfg.env == "franka_kitchen":
-            root = ensure_kitchen_dataset(
-                work, cfg.data.episodes, cfg.data.image_size, robot_mesh_cell_mm=cfg.data.robot_mesh_cell_mm
-            )
-        else:
-            root = ensure_dataset(
-                work,
-                cell.task,
-                cell.appearance,
-                cfg.data.episodes,
-                cfg.data.image_size,
-                placement=cell.placement,
-                clearance_mm=cfg.clearance_mm,
-            )
+        root = backend(cfg.env).ensure_data(cfg, work, cell)
     if cell.fusion == "act_normal":
         # ACT reads the normals as a camera image, written once per dataset (data.ensure_normal_images)
         with _stage(progress, "normal images", is_done(_normal_images_dir(cfg, work, cell))):

@@ -130,3 +130,25 @@ def test_kitchen_report_has_the_paper_column_and_paired_comparisons(tmp_path: Pa
     out = write_kitchen_report(results, tmp_path / "k")
     assert json.loads(out["json"].read_text())["comparisons"][0]["n"] == 8
     assert out["plot"].stat().st_size > 0
+
+
+def test_every_study_env_has_one_backend_and_the_runner_asks_it() -> None:
+    from lerobot_normals.study import envs
+    from lerobot_normals.study.grid import STUDY_ENVS
+
+    assert set(envs.STUDY_ENV_BACKENDS) == set(STUDY_ENVS)
+    xarm, kitchen = envs.backend("xarm_insertion"), envs.backend("franka_kitchen")
+    assert "equidistant fisheye" in xarm.estimator_note("depth")
+    assert "fixed camera" in kitchen.estimator_note("depth") and "DSINE" in kitchen.estimator_note("depth")
+    assert xarm.estimator_note("dsine") == (
+        "learned estimator `dsine` run live on the wrist RGB at training and evaluation"
+    )
+    assert "fixed camera's RGB" in kitchen.estimator_note("dsine")
+    with pytest.raises(ValueError, match=r"unknown study env 'gym'.*franka_kitchen"):
+        envs.backend("gym")
+    # the runner holds no per-sim branch of its own
+    import inspect
+
+    from lerobot_normals.study import runner
+
+    assert "franka_kitchen" not in inspect.getsource(runner).split('"""', 2)[2]

@@ -55,11 +55,10 @@ class FakeSteps:
         else:
             spec = json.loads(Path(cmd[-1]).read_text())
             for job in spec["jobs"]:
-                Path(job["output"]).write_text(
-                    json.dumps(
-                        {"successes": [True] * job["n_episodes"], "eval_s": self.SECONDS["eval_rollouts"]}
-                    )
-                )
+                result = {"successes": [True] * job["n_episodes"], "eval_s": self.SECONDS["eval_rollouts"]}
+                if job.get("env_type") == "franka_kitchen":  # the worker keeps each rollout's return
+                    result["tasks_completed"] = [4] * job["n_episodes"]
+                Path(job["output"]).write_text(json.dumps(result))
             return self.SECONDS["eval_rollouts"] * len(spec["jobs"]) + 5.0
         return self.SECONDS["generate" if "generate" in cmd else "train"]
 
@@ -589,3 +588,22 @@ def test_pretraining_takes_the_policy_s_input_normalization() -> None:
     pretrain["method_options"] = {"input_normalization": "none"}
     with pytest.raises(ValueError, match=r"the encoders must be pretrained with the policy's"):
         options(policy_options={"input_normalization": "paper"})
+
+
+def test_the_kitchen_study_runs_through_the_same_steps_and_resumes(tmp_path, fake) -> None:
+    """``env=franka_kitchen`` through the runner (its backend's cells, data step and report), fake steps."""
+    cfg = StudyConfig(
+        preset="kitchen_quick", work_dir=str(tmp_path / "work"), results_root=str(tmp_path / "results")
+    )
+    out = runner.run_study(cfg)
+    kinds = sorted(w.split()[0] for w in fake.calls)
+    n_cells = len(cfg.grid.rows) * len(cfg.grid.seeds)
+    # one kitchen dataset for every cell, one training and one evaluation per cell
+    assert kinds.count("generate") == 1 and kinds.count("train") == kinds.count("eval") == n_cells
+    report = json.loads(out["json"].read_text())
+    assert report["settings"]["env"] == "franka_kitchen"
+    assert "fixed camera" in report["settings"]["estimator_note"]
+    assert "4.00" in out["markdown"].read_text()  # every fake rollout completed 4 tasks
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert fake.calls == []
