@@ -115,14 +115,48 @@ def test_lerobot_train_with_a_learned_estimator_on_rgb_only_data_then_reload(
     assert action.shape == (2, ACTION_DIM) and torch.isfinite(action).all()
 
 
+#: DSINE's offline error, as the user sees it: what failed, then the command that fetches it
+DSINE_OFFLINE = (
+    r"could not load DSINE from torch\.hub repo 'hugoycj/DSINE-hub': the download failed.*\n"
+    r".*\n  python -c \"import torch; "
+    r"torch\.hub\.load\('hugoycj/DSINE-hub', 'DSINE', trust_repo=True\)\""
+)
+
+
+def test_offline_dsine_fails_with_a_clear_message_on_lerobot_train_s_first_batch(
+    rgb_only, tmp_path, monkeypatch
+):
+    """In process, as lerobot-train does it: the policy and its processors built by LeRobot's factories
+    (make_policy, make_pre_post_processors; tests/policies/visuo_normal_helpers.build), then the
+    preprocessor run on a first batch, where the live step loads its estimator. Offline, with an empty
+    torch.hub cache, that raises DSINE's download error itself, with no KeyError anywhere in its chain.
+    The same through the real lerobot-train subprocess is the slow test below (a LeRobot start-up of its
+    own for one error message; issue 23)."""
+    import re
+    import traceback
+
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_normals.normals.estimators import WeightsDownloadError
+    from tests.policies.visuo_normal_helpers import build
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))  # no cached hub repo or weights
+    dataset = LeRobotDataset("local/visuo_normal_test", root=rgb_only)
+    _, pre, _ = build(dataset, fusion="late", normal_estimator="dsine")
+    with pytest.raises(WeightsDownloadError) as info:
+        pre(first_frames(dataset, n=2))
+    assert re.search(DSINE_OFFLINE, str(info.value)), str(info.value)
+    chain = "".join(traceback.format_exception(info.value))
+    assert "KeyError" not in chain, chain[-4000:]
+
+
 @pytest.mark.parametrize(
     ("estimator", "message"),
     [
-        (
+        pytest.param(
             "dsine",
-            r"could not load DSINE from torch\.hub repo 'hugoycj/DSINE-hub': the download failed.*\n"
-            r".*\n  python -c \"import torch; "
-            r"torch\.hub\.load\('hugoycj/DSINE-hub', 'DSINE', trust_repo=True\)\"",
+            DSINE_OFFLINE,
+            marks=pytest.mark.slow,  # checked in-process too, by the test above
         ),
         pytest.param(
             "depth",
