@@ -28,9 +28,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"steps": 20_000, "batch_size": 32, "log_freq": 200},
         "eval": {"n_episodes": 50, "conditions": list(CONDITIONS), "batch_size": 1},
     },
-    # CI smoke test of the whole pipeline (data, aug, train, eval, report); its numbers mean nothing.
+    # CI smoke test of the whole pipeline (data, aug, train, eval, report); its numbers mean nothing. One
+    # late-fusion cell: it has both trunks (RGB and normals, the live depth->normals step, the green-screen
+    # step), so an rgb cell beside it would only rerun a subset of the same pipeline (issue 23).
     "quick": {
-        "grid": {"tasks": ["plug_in_socket"], "fusions": ["rgb", "late"], "augs": [True], "seeds": [0]},
+        "grid": {"tasks": ["plug_in_socket"], "fusions": ["late"], "augs": [True], "seeds": [0]},
         "data": {"episodes": 2, "image_size": 64},
         "train": {"steps": 20, "batch_size": 4, "log_freq": 10},
         "eval": {"n_episodes": 2, "conditions": ["heldout"], "batch_size": 1},
