@@ -18,13 +18,19 @@ rows, on the same demos and initial states, is what the table measures.
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 from lerobot_normals.study.grid import KITCHEN_ROWS
-from lerobot_normals.study.report import EvalRecord, StudyResults, cost_lines, record_json, status_lines
+from lerobot_normals.study.report import (
+    EvalRecord,
+    StudyResults,
+    cost_lines,
+    record_json,
+    status_lines,
+    write_report_files,
+)
 from lerobot_normals.study.stats import MeanScore, mean_score, rate
 
 __all__ = ["COMPARISONS", "PAPER_ROLLOUTS", "render_kitchen_markdown", "kitchen_json", "write_kitchen_report"]
@@ -287,11 +293,9 @@ def plot_kitchen_png(results: StudyResults, path: str | Path) -> Path:
 
 def write_kitchen_report(results: StudyResults, out_dir: str | Path) -> dict[str, Path]:
     """Write study.md, study.json and study.png of a kitchen study into ``out_dir``."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    md = out_dir / "study.md"
-    md.write_text(render_kitchen_markdown(results))
-    js = out_dir / "study.json"
-    js.write_text(json.dumps(kitchen_json(results), indent=2, sort_keys=True))
-    png = plot_kitchen_png(results, out_dir / "study.png")
-    return {"markdown": md, "json": js, "plot": png}
+    return write_report_files(
+        out_dir,
+        render_kitchen_markdown(results),
+        kitchen_json(results),
+        lambda path: plot_kitchen_png(results, path),
+    )

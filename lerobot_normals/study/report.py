@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -594,13 +595,22 @@ def plot_png(results: StudyResults, path: str | Path) -> Path:
     return path
 
 
-def write_report(results: StudyResults, out_dir: str | Path) -> dict[str, Path]:
-    """Write study.md, study.json and study.png into ``out_dir``."""
+def write_report_files(
+    out_dir: str | Path, markdown: str, payload: dict[str, Any], plot: Callable[[Path], Path]
+) -> dict[str, Path]:
+    """Write a report's three files into ``out_dir``: study.md, study.json (sorted keys) and study.png
+    (``plot`` draws it at the path it is given); the xArm and the kitchen reports both write these."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "study.md"
-    md.write_text(render_markdown(results))
+    md.write_text(markdown)
     js = out_dir / "study.json"
-    js.write_text(json.dumps(results_json(results), indent=2, sort_keys=True))
-    png = plot_png(results, out_dir / "study.png")
-    return {"markdown": md, "json": js, "plot": png}
+    js.write_text(json.dumps(payload, indent=2, sort_keys=True))
+    return {"markdown": md, "json": js, "plot": plot(out_dir / "study.png")}
+
+
+def write_report(results: StudyResults, out_dir: str | Path) -> dict[str, Path]:
+    """Write study.md, study.json and study.png into ``out_dir``."""
+    return write_report_files(
+        out_dir, render_markdown(results), results_json(results), lambda path: plot_png(results, path)
+    )
