@@ -13,7 +13,10 @@ The contract (``lerobot-normals annotate`` and ``augment`` both follow it, throu
   :func:`~lerobot_normals.fileio.atomic_write`; then its record (what the metadata needs later, e.g.
   the file's per-episode statistics) is written under ``.lerobot_normals/units/``. The record is the
   unit's commit point: a unit with a record is done, one without is redone from the source, which is
-  always safe because no unit reads the output.
+  always safe because no unit reads the output. A unit may also write a *part* of an output file
+  (:meth:`DerivedDataset.part_path`, under the progress folder, dropped on publishing); the unit of the
+  output file itself then assembles it from its recorded parts, the one exception to "reads only the
+  source", safe because a part is read only once its record (its commit point) exists.
 * **Resume.** ``.lerobot_normals/job.json`` holds the job's fingerprint: the job, the settings that
   decide the output bytes, and the source's identity (metadata bytes, names and sizes of its data and
   video files). The same command after a kill skips the recorded units and redoes the rest; outputs
@@ -97,6 +100,7 @@ PARTIAL_SUFFIX = ".partial"
 PROGRESS_DIR = ".lerobot_normals"
 JOB_FILE = "job.json"
 UNITS_DIR = "units"
+PARTS_DIR = "parts"
 FORMAT_VERSION = 1
 STAT_NAMES = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
 # Debug/test hook: seconds to sleep after each unit that did work (lets a test SIGKILL a run mid-way).
@@ -354,17 +358,25 @@ class DerivedDataset:
         path = self._record_path(unit)
         return json.loads(path.read_text()) if path.is_file() else None
 
-    def unit(self, unit: str, make: Callable[[Path], Mapping[str, Any] | None]) -> dict:
-        """Do ``unit`` unless it is done: ``make(<work>/<unit>)`` writes the file (atomically, from the
-        source) and returns its record (JSON-ready), which is written after it. Returns the record."""
+    def unit(
+        self, unit: str, make: Callable[[Path], Mapping[str, Any] | None], path: Path | None = None
+    ) -> dict:
+        """Do ``unit`` unless it is done: ``make(<work>/<unit>)`` (or ``make(path)``, e.g. a
+        :meth:`part_path`) writes the file (atomically, from the source) and returns its record
+        (JSON-ready), which is written after it. Returns the record."""
         done = self.record(unit)
         if done is not None:
             return done
-        record = dict(make(self.work / unit) or {})
+        record = dict(make(self.work / unit if path is None else path) or {})
         atomic_write(self._record_path(unit), json.dumps(record, sort_keys=True))
         if self._delay:
             time.sleep(self._delay)
         return record
+
+    def part_path(self, unit: str) -> Path:
+        """Where the part ``unit`` of an output file is written: under the progress folder (so publishing
+        drops it), for a later unit that assembles the output file from its parts."""
+        return self.progress_dir / PARTS_DIR / unit
 
     def is_done(self, unit: str) -> bool:
         return self._record_path(unit).is_file()
