@@ -26,10 +26,24 @@ LeRobot 0.6.1's policies take *every* image feature as a camera, so train them w
 cameras, normal images and state, without the depth cameras (one channel, which ACT's ResNet cannot
 take) and without ``observation.normal*`` (the same pixels a second time).
 
-Why it is resumable and never leaves half a dataset: :mod:`lerobot_normals.datasets.derived`. Each
-source data file is one unit (its output parquet file, with its episodes' stats as the record);
-everything is checked before any work starts (:func:`plan_annotation`); the metadata is written last,
-the output is read back (:func:`validate_output`) and only then renamed to ``output_root``.
+Why it is resumable and never leaves half a dataset: :mod:`lerobot_normals.datasets.derived`. The work
+is cut into blocks (:func:`plan_blocks`, the one plan of both executors): by default each source data
+file is one block and one unit (its output parquet file, with its episodes' stats as the record). With
+``--block_frames=N`` a file longer than N frames is cut into consecutive slices of whole episodes of at
+most N frames (an episode longer than N is one slice of its own); each slice is a unit of its own (its
+part, the normal columns of its rows, under the progress folder, and its episodes' stats as the record),
+so a killed run redoes only the unrecorded slices, and once all of a file's slices are recorded its
+output data file is assembled from the parts in row order by the same writer a whole file goes through
+(:func:`_write_data_file`), with the source's columns read again: the same bytes and the same record as
+a whole-file block, so the output does not depend on N. Everything is checked before any work starts
+(:func:`plan_annotation`); the metadata is written last, the output is read back
+(:func:`validate_output`) and only then renamed to ``output_root``.
+
+Limits: a slice is never less than one episode (episodes are what the stats and LeRobot's metadata are
+kept by); each slice reads its file's index and estimator-input columns whole, then keeps its rows
+(cheap for a video-backed source, ~84 bytes a frame; for PNG image cameras that column is most of the
+file, so a file of k slices is read about k times); a file is assembled in the driver, one file at a time, holding
+it in memory as a whole-file block does.
 """
 
 from __future__ import annotations
@@ -64,11 +78,15 @@ __all__ = [
     "NORMAL_IMAGE_FEATURE_INFO",
     "AnnotateOptions",
     "annotate",
+    "Block",
     "annotate_block",
+    "block_done",
+    "episode_slices",
     "finish_annotation",
     "image_policy_input_features",
     "make_annotator",
     "plan_annotation",
+    "plan_blocks",
     "validate_output",
 ]
 
@@ -126,7 +144,11 @@ class AnnotateOptions(NormalEstimationSettings):
     camera: str | None = None
     # Frames per estimator call.
     batch_size: int = 64
-    # Who runs the per-data-file blocks: local (this process, one after another; needs nothing more) or ray
+    # Frames per block at most (the executors' unit of work): None = one block per source data file; N cuts
+    # each longer file into consecutive slices of whole episodes of <= N frames (an episode longer than N is
+    # one slice), assembled into the same output data file. Same output bytes whatever N.
+    block_frames: int | None = None
+    # Who runs the blocks (data files, or --block_frames slices): local (this process, one after another; needs nothing more) or ray
     # (a Ray Data actor pool, one estimator load per actor; needs the [ray] extra). Same output bytes.
     executor: str = "local"
     # --executor=ray: actors in the pool, and GPUs each one reserves (0: CPU only; 0.5: two per GPU).
@@ -170,6 +192,7 @@ class _Plan:
     normal_keys: dict[str, str]  # camera -> output key
     read_keys: dict[str, str]  # camera -> the source key the estimator reads
     data_files: list[Path]  # relative to src_root
+    blocks: list[Block]  # the block plan of every executor (plan_blocks), in data-file and row order
     total_frames: int
     ds: DerivedDataset
     new_features: dict = field(default_factory=dict)
@@ -235,6 +258,13 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
     if cfg.batch_size < 1:
         raise ValueError(f"--batch_size must be >= 1, got {cfg.batch_size}")
     _check_executor(cfg)
+    if cfg.block_frames is not None and (
+        isinstance(cfg.block_frames, bool) or not isinstance(cfg.block_frames, int) or cfg.block_frames < 1
+    ):
+        raise ValueError(
+            f"--block_frames must be an integer >= 1 (the most frames per block; leave it out for one block "
+            f"per data file), got {cfg.block_frames!r}"
+        )
     if not 0 <= cfg.png_compress_level <= 9:
         raise ValueError(f"--png_compress_level must be in 0..9, got {cfg.png_compress_level}")
     cfg.check(flags=_FLAGS, registry=False)  # the estimation settings (the estimator itself just below)
@@ -362,6 +392,7 @@ def plan_annotation(cfg: AnnotateOptions) -> _Plan:
         normal_keys=normal_keys,
         read_keys=read_keys,
         data_files=data_files,
+        blocks=plan_blocks(src_root, data_files, cfg.block_frames),
         total_frames=int(meta.total_frames),
         ds=ds,
         new_features=new_features,
@@ -423,18 +454,94 @@ class _FrameSource:
         return torch.stack(frames).float()
 
 
-def _annotate_file(
-    plan: _Plan, rel: Path, dst: Path, source: _FrameSource, annotator: Any, pbar: Any
-) -> dict:
-    """One source data file -> its output parquet file (atomically); returns its per-episode stats."""
-    import datasets
-    import pyarrow as pa
+@dataclass(frozen=True)
+class Block:
+    """One unit of work of every executor: rows ``start:stop`` of source data file ``rel``, whole episodes.
+
+    ``parts == 1``: the whole file, written straight to its output data file (unit ``rel``, as before
+    ``--block_frames``); else slice ``part`` of ``parts``, written as a part (unit :attr:`unit`) that
+    :func:`_assemble_file` puts together with the file's other parts.
+    """
+
+    rel: Path
+    start: int
+    stop: int
+    part: int = 0
+    parts: int = 1
+
+    @property
+    def frames(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def whole(self) -> bool:
+        return self.parts == 1
+
+    @property
+    def unit(self) -> str:
+        """The block's unit (and record) name: the data file, or ``<data file>/rows-<start>-<stop>.parquet``."""
+        return str(self.rel) if self.whole else f"{self.rel}/rows-{self.start:09d}-{self.stop:09d}.parquet"
+
+    @property
+    def label(self) -> str:
+        """How messages name the block: the data file, and the rows of a slice."""
+        return str(self.rel) if self.whole else f"{self.rel} rows {self.start}:{self.stop}"
+
+
+def episode_slices(episode_index: np.ndarray, block_frames: int | None) -> list[tuple[int, int]]:
+    """Consecutive ``(start, stop)`` row ranges of one data file, each of whole episodes and at most
+    ``block_frames`` rows, except that an episode longer than that is one range of its own; None (or a
+    file no longer than ``block_frames``): one range, the whole file. ``ValueError`` if an episode's rows
+    are not contiguous (slicing would cut it)."""
+    n = len(episode_index)
+    if block_frames is None or n <= block_frames:
+        return [(0, n)]
+    episode_index = np.asarray(episode_index)
+    cuts = np.flatnonzero(episode_index[1:] != episode_index[:-1]) + 1
+    starts = np.concatenate([[0], cuts]).astype(int)
+    stops = np.concatenate([cuts, [n]]).astype(int)
+    if len(np.unique(episode_index[starts])) != len(starts):
+        raise ValueError("an episode's rows are not contiguous in the data file, so it cannot be sliced")
+    slices: list[tuple[int, int]] = []
+    lo = hi = 0
+    for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+        if hi > lo and b - lo > block_frames:
+            slices.append((lo, hi))
+            lo = a
+        hi = b
+    slices.append((lo, hi))
+    return slices
+
+
+def plan_blocks(src_root: Path, data_files: list[Path], block_frames: int | None) -> list[Block]:
+    """The block plan of both executors: each data file whole (``block_frames`` None), or cut by
+    :func:`episode_slices` into slices of whole episodes of at most ``block_frames`` frames."""
     import pyarrow.parquet as pq
+
+    blocks: list[Block] = []
+    for rel in data_files:
+        if block_frames is None:
+            blocks.append(Block(rel, 0, pq.read_metadata(src_root / rel).num_rows))
+            continue
+        episodes = pq.read_table(src_root / rel, columns=["episode_index"]).column("episode_index")
+        try:
+            ranges = episode_slices(episodes.to_numpy(), block_frames)
+        except ValueError as err:
+            raise ValueError(f"--block_frames: {rel}: {err}; annotate it without --block_frames") from err
+        blocks += [Block(rel, a, b, i, len(ranges)) for i, (a, b) in enumerate(ranges)]
+    return blocks
+
+
+def _encode_rows(
+    plan: _Plan, table: Any, source: _FrameSource, annotator: Any, pbar: Any
+) -> tuple[dict[str, Any], dict]:
+    """Normals of every row of ``table`` (a source data file, or a slice of one) -> the PNG column of
+    each normal key (not the normal image keys, which repeat them) and their per-episode stats."""
+    import pyarrow as pa
     import torch
 
     from lerobot_normals.normals.codec import encode_normals
 
-    table = pq.read_table(plan.src_root / rel)
     n = table.num_rows
     frame_index = table.column("frame_index").to_numpy()
     episode_index = table.column("episode_index").to_numpy()
@@ -450,6 +557,35 @@ def _annotate_file(
             q = encode_normals(normals, valid)  # (B, 3, H, W) uint8
             encoded[out_key].append(q.numpy() if isinstance(q, torch.Tensor) else q)
         pbar.update(rows.stop - rows.start)
+    columns: dict[str, Any] = {}
+    stats: dict[str, dict] = {}
+    for key, chunks in encoded.items():
+        q = np.concatenate(chunks)
+        cells = [
+            {
+                "bytes": encode_png(q[i].transpose(1, 2, 0), plan.cfg.png_compress_level),
+                "path": f"frame-{int(frame_index[i]):06d}.png",
+            }
+            for i in range(n)
+        ]
+        columns[key] = pa.array(cells, type=_image_type())
+        stats[key] = stats_by_episode(q, episode_index)
+    return columns, stats
+
+
+def _image_type() -> Any:
+    import datasets
+
+    return datasets.Features({"x": datasets.Image()}).arrow_schema.field("x").type
+
+
+def _write_data_file(plan: _Plan, table: Any, normals: dict[str, Any], stats: dict, dst: Path) -> dict:
+    """The one writer of output data files: source data file ``table`` with the normal columns
+    ``normals`` (one array per normal key) appended, atomically to ``dst``; returns the file's record
+    (``stats`` with the normal image keys' entries added)."""
+    import datasets
+    import pyarrow as pa
+    import pyarrow.parquet as pq
 
     # Keep the source's columns and Hugging Face feature types exactly; append the PNG image columns.
     hf_features = datasets.Features.from_arrow_schema(table.schema)
@@ -463,29 +599,87 @@ def _annotate_file(
         if cam in plan.normal_image_keys
     }
     columns = []
-    written: dict[str, pa.Array] = {}
-    stats: dict[str, dict] = {}
+    record = dict(stats)
     for name in schema.names:
         if name in same_as:
-            columns.append(written[same_as[name]])
-            stats[name] = stats[same_as[name]]
+            columns.append(normals[same_as[name]])
+            record[name] = stats[same_as[name]]
         elif name in plan.new_features:
-            q = np.concatenate(encoded[name])
-            cells = [
-                {
-                    "bytes": encode_png(q[i].transpose(1, 2, 0), plan.cfg.png_compress_level),
-                    "path": f"frame-{int(frame_index[i]):06d}.png",
-                }
-                for i in range(n)
-            ]
-            written[name] = pa.array(cells, type=schema.field(name).type)
-            columns.append(written[name])
-            stats[name] = stats_by_episode(q, episode_index)
+            columns.append(normals[name])
         else:
             columns.append(table.column(name))
     out = pa.Table.from_arrays(columns, schema=schema)
     atomic_write(dst, lambda tmp: pq.write_table(out, tmp, compression="snappy", use_dictionary=True))
+    return record
+
+
+def _annotate_file(
+    plan: _Plan, rel: Path, dst: Path, source: _FrameSource, annotator: Any, pbar: Any
+) -> dict:
+    """One source data file -> its output parquet file (atomically); returns its per-episode stats."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(plan.src_root / rel)
+    normals, stats = _encode_rows(plan, table, source, annotator, pbar)
+    return _write_data_file(plan, table, normals, stats, dst)
+
+
+def _annotate_slice(
+    plan: _Plan, block: Block, dst: Path, source: _FrameSource, annotator: Any, pbar: Any
+) -> dict:
+    """One slice of a source data file -> its part (the normal columns only, atomically); returns the
+    slice's per-episode stats. Reads only the columns the estimator needs."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    names = pq.read_schema(plan.src_root / block.rel).names
+    wanted = {"index", "frame_index", "episode_index", *plan.read_keys.values()}
+    table = pq.read_table(plan.src_root / block.rel, columns=[c for c in names if c in wanted])
+    table = table.slice(block.start, block.frames)
+    normals, stats = _encode_rows(plan, table, source, annotator, pbar)
+    part = pa.table(normals)
+    atomic_write(dst, lambda tmp: pq.write_table(part, tmp, compression="snappy", use_dictionary=True))
     return stats
+
+
+def _assemble_file(plan: _Plan, rel: Path, blocks: list[Block]) -> None:
+    """Unit ``rel`` from its slices' parts, in row order, through the same writer as a whole file (the
+    source columns read again, the normal columns concatenated into one array each), so the file's
+    bytes and record are those of a whole-file block. Every part must be recorded (its commit point)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    ds = plan.ds
+    if ds.is_done(str(rel)):
+        return
+    blocks = sorted(blocks, key=lambda b: b.start)
+    if [b.start for b in blocks[1:]] != [b.stop for b in blocks[:-1]] or blocks[0].start != 0:
+        raise RuntimeError(f"{rel}: the slices {[b.label for b in blocks]} do not cover the file in order")
+    missing = [b.label for b in blocks if not ds.is_done(b.unit)]
+    if missing:
+        raise RuntimeError(
+            f"{rel}: {len(missing)} slice(s) not annotated, e.g. {missing[0]}; run the command again"
+        )
+
+    def make(dst: Path) -> dict:
+        table = pq.read_table(plan.src_root / rel)
+        if table.num_rows != blocks[-1].stop:
+            raise RuntimeError(f"{rel} has {table.num_rows} rows, its slices end at row {blocks[-1].stop}")
+        parts = [pq.read_table(ds.part_path(b.unit)) for b in blocks]
+        stats: dict[str, dict] = {}
+        for b in blocks:
+            for key, episodes in ds.record(b.unit).items():
+                both = set(stats.get(key, {})) & set(episodes)
+                if both:
+                    raise RuntimeError(f"{rel}: episode {sorted(both)[0]} is in two slices of the file")
+                stats.setdefault(key, {}).update(episodes)
+        normals = {
+            key: pa.concat_arrays([c for part in parts for c in part.column(key).chunks])
+            for key in plan.normal_keys.values()
+        }
+        return _write_data_file(plan, table, normals, stats, dst)
+
+    ds.unit(str(rel), make)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -621,34 +815,51 @@ def make_annotator(plan: _Plan) -> Any:
 
 def annotate_block(
     plan: _Plan,
-    rel: Path,
+    block: Block,
     source: _FrameSource,
     annotator: Any,
     progress: Any = None,
     after_write: Any = None,
 ) -> dict:
-    """One block, the unit of work of every executor: source data file ``rel`` -> its output data file in
-    the work folder and its record (the file's per-episode stats), unless the record exists already.
+    """One block, the unit of work of every executor: a whole source data file -> its output data file
+    in the work folder, or a slice of one -> its part; then its record (the rows' per-episode stats),
+    unless the record exists already (or, for a slice, its file is assembled already).
 
     ``progress.update(frames)`` is called as frames are done; ``after_write()`` (a test hook) between the
     file's write and its record. Reads only the source, so any process may run any block, and again.
     """
     progress = _NoProgress() if progress is None else progress
+    ds = plan.ds
+    if block.whole:
 
-    def make(dst: Path) -> dict:
-        record = _annotate_file(plan, rel, dst, source, annotator, progress)
+        def make(dst: Path) -> dict:
+            record = _annotate_file(plan, block.rel, dst, source, annotator, progress)
+            if after_write is not None:
+                after_write()
+            return record
+
+        return ds.unit(block.unit, make)
+    if ds.is_done(str(block.rel)):
+        return {}
+
+    def make_part(dst: Path) -> dict:
+        record = _annotate_slice(plan, block, dst, source, annotator, progress)
         if after_write is not None:
             after_write()
         return record
 
-    return plan.ds.unit(str(rel), make)
+    return ds.unit(block.unit, make_part, path=ds.part_path(block.unit))
+
+
+def block_done(plan: _Plan, block: Block) -> bool:
+    """``block`` has its record, or (a slice) its data file is assembled already."""
+    return plan.ds.is_done(block.unit) or plan.ds.is_done(str(block.rel))
 
 
 def annotate(cfg: AnnotateOptions) -> Path:
     """Run (or resume, or find finished) the annotation; returns the output root. See the module docstring."""
     import time
 
-    import pyarrow.parquet as pq
     from tqdm import tqdm
 
     plan = plan_annotation(cfg)
@@ -662,13 +873,11 @@ def annotate(cfg: AnnotateOptions) -> Path:
     if not ds.open():
         return plan.out_root  # a killed run's last step (the rename) is done now
 
-    todo = [rel for rel in plan.data_files if not ds.is_done(str(rel))]
-    done_frames = sum(pq.read_metadata(ds.work / rel).num_rows for rel in plan.data_files if rel not in todo)
+    todo = [block for block in plan.blocks if not block_done(plan, block)]
+    done_frames = sum(block.frames for block in plan.blocks if block not in todo)
     if ds.resumed:
         logger.info(
-            "resuming: %d of %d data files already annotated",
-            len(plan.data_files) - len(todo),
-            len(plan.data_files),
+            "resuming: %d of %d blocks already annotated", len(plan.blocks) - len(todo), len(plan.blocks)
         )
     start = time.perf_counter()
     with tqdm(
@@ -681,8 +890,8 @@ def annotate(cfg: AnnotateOptions) -> Path:
     ) as pbar:
         if annotator is not None:
             source = _FrameSource(plan)
-            for rel in todo:
-                annotate_block(plan, rel, source, annotator, pbar)
+            for block in todo:
+                annotate_block(plan, block, source, annotator, pbar)
         else:
             from lerobot_normals.datasets.annotate_ray import run_blocks
 
@@ -696,14 +905,19 @@ def annotate(cfg: AnnotateOptions) -> Path:
 
 
 def finish_annotation(plan: _Plan) -> None:
-    """After every block is done: copy the other source files, merge the metadata and the statistics from
-    the blocks' records, validate, publish. The same for every executor (it reads only the records)."""
+    """After every block is done: assemble each sliced data file from its parts (:func:`_assemble_file`),
+    copy the other source files, merge the metadata and the statistics from the data files' records,
+    validate, publish. The same for every executor (it reads only the records and the parts)."""
     ds = plan.ds
-    missing = [str(rel) for rel in plan.data_files if not ds.is_done(str(rel))]
+    missing = [block.label for block in plan.blocks if not block_done(plan, block)]
     if missing:
-        raise RuntimeError(
-            f"{len(missing)} data file(s) not annotated, e.g. {missing[0]}; run the command again"
-        )
+        raise RuntimeError(f"{len(missing)} block(s) not annotated, e.g. {missing[0]}; run the command again")
+    slices: dict[Path, list[Block]] = {}
+    for block in plan.blocks:
+        if not block.whole:
+            slices.setdefault(block.rel, []).append(block)
+    for rel, blocks in slices.items():
+        _assemble_file(plan, rel, blocks)
     rewritten = {str(rel) for rel in plan.data_files} | {"meta/info.json", "meta/stats.json"}
     rewritten |= {
         str(p.relative_to(plan.src_root)) for p in (plan.src_root / "meta/episodes").rglob("*.parquet")

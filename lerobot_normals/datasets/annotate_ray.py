@@ -2,11 +2,14 @@
 
 The contract: the output is byte-identical to ``--executor=local`` on the same input, and a rerun after a
 crash redoes only the unfinished blocks. Both hold by construction, because this module adds no work of
-its own: a block is one source data file (a LeRobot v3 ``data/chunk-*/file-*.parquet``), and each
-actor runs :func:`lerobot_normals.datasets.annotate.annotate_block` on it, the very function the local
-executor calls, which writes the block's output data file and then its record (the file's per-episode
-statistics) through the shared :class:`~lerobot_normals.datasets.derived.DerivedDataset`. The driver
-plans, then, once every block is done, merges the metadata and the statistics from the records
+its own: a block is one source data file (a LeRobot v3 ``data/chunk-*/file-*.parquet``) or, with
+``--block_frames=N``, a slice of one of whole episodes of at most N frames, from the one block plan of both
+executors (``plan.blocks``, :func:`lerobot_normals.datasets.annotate.plan_blocks`), and each actor runs
+:func:`lerobot_normals.datasets.annotate.annotate_block` on it, the very function the local executor
+calls, which writes the block's output data file (or the slice's part) and then its record (the rows'
+per-episode statistics) through the shared :class:`~lerobot_normals.datasets.derived.DerivedDataset`.
+The driver plans, then, once every block is done, assembles each sliced data file from its parts, merges
+the metadata and the statistics from the records
 (:func:`~lerobot_normals.datasets.annotate.finish_annotation`, again shared), validates and publishes.
 
 * **One model load per actor.** The pool has ``--num_workers`` actors, each reserving one CPU and
@@ -22,9 +25,12 @@ plans, then, once every block is done, merges the metadata and the statistics fr
   cluster is used (every node must see the source and output folders: a shared filesystem); otherwise
   a local one is started for the job and shut down after it.
 
-Limits, said here so nobody has to find them: a block is a whole data file, never a slice of one
-(LeRobot writes files of ~100 MB by default, so a dataset has as many blocks as files; a one-file dataset
-runs on one actor); the driver's estimator is not loaded before the work folder is created, so a
+Limits, said here so nobody has to find them: by default a block is a whole data file (LeRobot writes
+files of ~100 MB, so a dataset has as many blocks as files: a video-backed source's parquet row is ~84
+bytes, so 10M frames are ~9 files, ~9 blocks, and a one-file dataset runs on one actor); ``--block_frames=N``
+gives a file of F frames about F / N blocks, but never cuts an episode, so a dataset has at most as many
+blocks as episodes; the sliced files are assembled by the driver, one after another, after the last block
+(reading and writing each file once, as a whole-file block does); the driver's estimator is not loaded before the work folder is created, so a
 learned estimator's missing weights fail in the actors, after ``<output_root>.partial`` is made (still
 never ``output_root``). Ray is imported only here, and only when the executor runs: the rest of the
 package, ``--executor=local`` included, imports and runs without it.
@@ -36,7 +42,6 @@ import importlib.util
 import os
 import signal
 import time
-from pathlib import Path
 from typing import Any
 
 __all__ = ["KILL_WORKER_ENV", "MAX_RETRIES", "BlockError", "require_ray", "run_blocks"]
@@ -89,15 +94,15 @@ class _BlockWorker:
         from lerobot_normals.datasets.annotate import annotate_block
 
         files, frames, seconds, pids = [], [], [], []
-        for rel in batch["file"]:
-            rel = Path(str(rel))
+        for i in batch["block"]:
+            block = self.plan.blocks[int(i)]
             start = time.perf_counter()
             counter = _Counter()
             try:
-                annotate_block(self.plan, rel, self.source, self.annotator, counter, self._maybe_die)
+                annotate_block(self.plan, block, self.source, self.annotator, counter, self._maybe_die)
             except Exception as err:  # noqa: BLE001  (named and re-raised; the driver reports it)
-                raise BlockError(f"{rel}: {type(err).__name__}: {err}") from err
-            files.append(str(rel))
+                raise BlockError(f"{block.label}: {type(err).__name__}: {err}") from err
+            files.append(block.label)
             frames.append(counter.frames)
             seconds.append(time.perf_counter() - start)
             pids.append(os.getpid())
@@ -133,8 +138,8 @@ def _block_error(err: BaseException) -> BlockError | None:
     return None
 
 
-def run_blocks(plan: Any, todo: list[Path], progress: Any) -> dict[str, Any]:
-    """Annotate the data files ``todo`` of ``plan`` in a Ray Data actor pool; returns timing figures.
+def run_blocks(plan: Any, todo: list[Any], progress: Any) -> dict[str, Any]:
+    """Annotate the blocks ``todo`` (of ``plan.blocks``) in a Ray Data actor pool; returns timing figures.
 
     ``progress.update(frames)`` is called in the driver as each block finishes. Raises
     :class:`BlockError` naming the data file when a block fails (and is not a dead worker).
@@ -159,7 +164,8 @@ def run_blocks(plan: Any, todo: list[Path], progress: Any) -> dict[str, Any]:
     try:
         ctx = ray.data.DataContext.get_current()
         ctx.enable_progress_bars = False  # the driver's tqdm counts frames
-        items = [{"file": str(rel)} for rel in todo]
+        index = {block: i for i, block in enumerate(plan.blocks)}
+        items = [{"block": index[block]} for block in todo]
         dataset = ray.data.from_items(items, override_num_blocks=len(items))
         results = dataset.map_batches(
             _BlockWorker,
