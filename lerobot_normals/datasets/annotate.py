@@ -42,8 +42,8 @@ a whole-file block, so the output does not depend on N. Everything is checked be
 Limits: a slice is never less than one episode (episodes are what the stats and LeRobot's metadata are
 kept by); each slice reads its file's index and estimator-input columns whole, then keeps its rows
 (cheap for a video-backed source, ~84 bytes a frame; for PNG image cameras that column is most of the
-file, so a file of k slices is read about k times); a file is assembled in the driver, one file at a time, holding
-it in memory as a whole-file block does.
+file, so a file of k slices is read about k times); a file is assembled in the driver, one file at a
+time, holding it in memory as a whole-file block does.
 """
 
 from __future__ import annotations
@@ -148,7 +148,8 @@ class AnnotateOptions(NormalEstimationSettings):
     # each longer file into consecutive slices of whole episodes of <= N frames (an episode longer than N is
     # one slice), assembled into the same output data file. Same output bytes whatever N.
     block_frames: int | None = None
-    # Who runs the blocks (data files, or --block_frames slices): local (this process, one after another; needs nothing more) or ray
+    # Who runs the blocks (data files, or --block_frames slices): local (this process, one after another;
+    # needs nothing more) or ray
     # (a Ray Data actor pool, one estimator load per actor; needs the [ray] extra). Same output bytes.
     executor: str = "local"
     # --executor=ray: actors in the pool, and GPUs each one reserves (0: CPU only; 0.5: two per GPU).
@@ -479,7 +480,8 @@ class Block:
 
     @property
     def unit(self) -> str:
-        """The block's unit (and record) name: the data file, or ``<data file>/rows-<start>-<stop>.parquet``."""
+        """The block's unit (and record) name: the data file, or
+        ``<data file>/rows-<start>-<stop>.parquet`` for a slice."""
         return str(self.rel) if self.whole else f"{self.rel}/rows-{self.start:09d}-{self.stop:09d}.parquet"
 
     @property

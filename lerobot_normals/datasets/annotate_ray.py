@@ -27,13 +27,14 @@ the metadata and the statistics from the records
 
 Limits, said here so nobody has to find them: by default a block is a whole data file (LeRobot writes
 files of ~100 MB, so a dataset has as many blocks as files: a video-backed source's parquet row is ~84
-bytes, so 10M frames are ~9 files, ~9 blocks, and a one-file dataset runs on one actor); ``--block_frames=N``
-gives a file of F frames about F / N blocks, but never cuts an episode, so a dataset has at most as many
-blocks as episodes; the sliced files are assembled by the driver, one after another, after the last block
-(reading and writing each file once, as a whole-file block does); the driver's estimator is not loaded before the work folder is created, so a
-learned estimator's missing weights fail in the actors, after ``<output_root>.partial`` is made (still
-never ``output_root``). Ray is imported only here, and only when the executor runs: the rest of the
-package, ``--executor=local`` included, imports and runs without it.
+bytes, so 10M frames are ~9 files, ~9 blocks, and a one-file dataset runs on one actor);
+``--block_frames=N`` gives a file of F frames about F / N blocks, but never cuts an episode, so a dataset
+has at most as many blocks as episodes; the sliced files are assembled by the driver, one after another,
+after the last block (reading and writing each file once, as a whole-file block does); the driver's
+estimator is not loaded before the work folder is created, so a learned estimator's missing weights fail
+in the actors, after ``<output_root>.partial`` is made (still never ``output_root``). Ray is imported
+only here, and only when the executor runs: the rest of the package, ``--executor=local`` included,
+imports and runs without it.
 """
 
 from __future__ import annotations
