@@ -1,6 +1,7 @@
 """``lerobot-normals annotate --executor=ray`` on a local Ray cluster (2 CPUs, no GPU).
 
-What is checked: the output is byte-identical to ``--executor=local``; a worker SIGKILLed mid-block is
+What is checked: the output is byte-identical to ``--executor=local``, with whole-file blocks and with
+``--block_frames`` slices of one file (and then to the whole-file output); a worker SIGKILLed mid-block is
 restarted by Ray and the output is still identical; a driver killed mid-run is resumed (only the
 unfinished blocks are redone) to the same bytes; a damaged source names the file and leaves nothing
 that looks complete; without Ray, asking for it is one clear error (exit 2, no traceback).
@@ -141,11 +142,24 @@ def test_missing_or_corrupt_video_file_is_named_before_any_work(
 @needs_ray
 @pytest.mark.slow
 @pytest.mark.timeout(RAY_TIMEOUT_S)
-def test_ray_output_is_byte_identical_to_local(source, local_output, ray_cluster, tmp_path: Path) -> None:
+def test_ray_output_is_byte_identical_to_local(
+    source, local_output, ray_cluster, tmp_path: Path, views
+) -> None:
     out = tmp_path / "out"
     assert annotate_mod.main(args(source, out, *RAY_ARGS)) == 0
     assert tree_hashes(out) == local_output
     assert not (tmp_path / "out.partial").exists()
+    # slices of one data file (4 episodes of 2 frames, --block_frames=2: 4 blocks): both executors run
+    # the same block plan, and the assembled file is the whole-file run's
+    one_file = build_dataset(tmp_path / "one_file", views, episodes=4)
+    assert len(list((one_file / "data").glob("*/*.parquet"))) == 1
+    sliced = ("--block_frames=2",)
+    local_sliced, ray_sliced, whole = tmp_path / "local_sliced", tmp_path / "ray_sliced", tmp_path / "whole"
+    assert annotate_mod.main(args(one_file, local_sliced, *sliced)) == 0
+    assert annotate_mod.main(args(one_file, ray_sliced, *sliced, *RAY_ARGS)) == 0
+    assert tree_hashes(ray_sliced) == tree_hashes(local_sliced)
+    assert annotate_mod.main(args(one_file, whole)) == 0
+    assert tree_hashes(ray_sliced) == tree_hashes(whole)
 
 
 @needs_ray
