@@ -55,6 +55,34 @@ def kitchen_env_kwargs(
     return env
 
 
+def _xarm_env_kwargs(
+    cell: Cell, cond: str, image_size: int, episode_length: int | None, clearance_mm: float | None
+) -> dict:
+    """The ``xarm_insertion`` env's keyword arguments for ``cell`` under condition ``cond``.
+
+    normals=False: the env then gives RGB + depth only, as an RGB-D camera does, and the policy
+    estimates its normals live with its saved estimator and camera, exactly as in training (the
+    env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them). The
+    same for every row: act_normal's saved preprocessor holds the normal_estimation step that makes its
+    normal image from this depth (train.add_live_normal_images), act reads the RGB and state and leaves
+    the depth.
+    """
+    env = {
+        "task": cell.task,
+        "image_size": int(image_size),
+        "normals": False,
+        **condition_env_kwargs(cond, cell.scene, cell.placement),
+    }
+    if cell.fusion == "act_normal":
+        # declares the normal image its preprocessor makes, so LeRobot's feature check takes the policy
+        env["normal_image"] = True
+    if episode_length is not None:
+        env["episode_length"] = int(episode_length)
+    if clearance_mm is not None:
+        env["clearance_mm"] = float(clearance_mm)
+    return env
+
+
 def ensure_evaluated(
     cell: Cell,
     work_dir: str | Path,
@@ -80,42 +108,16 @@ def ensure_evaluated(
                 f"{Path(work_dir)} to redo the study"
             )
     jobs = []
-    for cond in todo if env_type == "franka_kitchen" else ():
+    for cond in todo:
         out = cell.eval_dir(work_dir, cond)
         out.mkdir(parents=True, exist_ok=True)
+        if env_type == "franka_kitchen":
+            env = kitchen_env_kwargs(image_size, episode_length, robot_mesh_cell_mm)
+        else:
+            env = _xarm_env_kwargs(cell, cond, image_size, episode_length, clearance_mm)
         jobs.append(
             {
-                "env_type": env_type,
-                "env": kitchen_env_kwargs(image_size, episode_length, robot_mesh_cell_mm),
-                "n_episodes": int(n_episodes),
-                "seed": eval_seed(cond, cell.seed),
-                "batch_size": int(batch_size),
-                "output": str(out / "result.json"),
-            }
-        )
-    for cond in todo if env_type != "franka_kitchen" else ():
-        # normals=False: the env then gives RGB + depth only, as an RGB-D camera does, and the policy
-        # estimates its normals live with its saved estimator and camera, exactly as in training (the
-        # env's rendered normals would bypass the estimator; studies before 2026-12-17 evaluated on them). The same for
-        # every row: act_normal's saved preprocessor holds the normal_estimation step that makes its normal
-        # image from this depth (train.add_live_normal_images), act reads the RGB and state and leaves the depth
-        env = {
-            "task": cell.task,
-            "image_size": int(image_size),
-            "normals": False,
-            **condition_env_kwargs(cond, cell.scene, cell.placement),
-        }
-        if cell.fusion == "act_normal":
-            # declares the normal image its preprocessor makes, so LeRobot's feature check takes the policy
-            env["normal_image"] = True
-        if episode_length is not None:
-            env["episode_length"] = int(episode_length)
-        if clearance_mm is not None:
-            env["clearance_mm"] = float(clearance_mm)
-        out = cell.eval_dir(work_dir, cond)
-        out.mkdir(parents=True, exist_ok=True)
-        jobs.append(
-            {
+                **({"env_type": env_type} if env_type == "franka_kitchen" else {}),
                 "env": env,
                 "n_episodes": int(n_episodes),
                 "seed": eval_seed(cond, cell.seed),
