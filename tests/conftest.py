@@ -52,7 +52,6 @@ LONGEST_MODULES = (
     "tests/policies/test_visuo_normal_live_estimators.py",  # 20
     "tests/test_plugin.py",  # 18
     "tests/envs/test_xarm_sim.py",  # 17
-    "tests/teleoperators/test_xarm_keyboard_and_registration.py",  # 16
 )
 
 

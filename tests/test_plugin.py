@@ -51,7 +51,12 @@ def names():
 before = names()
 register_third_party_plugins()
 after = names()
-print(json.dumps({"before": before, "after": after}))
+classes = {
+    "robot xarm": RobotConfig.get_choice_class("xarm").__name__,
+    **{f"teleop {n}": TeleoperatorConfig.get_choice_class(n).__name__ for n in ("vr", "xarm_keyboard", "xarm_expert")},
+}
+# the xArm SDK is imported on connect only, not by the registration
+print(json.dumps({"before": before, "after": after, "classes": classes, "sdk_imported": "xarm" in sys.modules}))
 """
 
 
@@ -82,6 +87,14 @@ def test_lerobot_scan_registers_every_name_and_nothing_was_there_before():
     # LeRobot's own names are untouched by our import (we add, never replace).
     for registry in EXPECTED:
         assert set(before[registry]) <= set(after[registry]), registry
+    # the names resolve to our config classes, and registering imported no SDK
+    assert result["classes"] == {
+        "robot xarm": "XArmConfig",
+        "teleop vr": "VRTeleopConfig",
+        "teleop xarm_keyboard": "XArmKeyboardTeleopConfig",
+        "teleop xarm_expert": "XArmExpertTeleopConfig",
+    }
+    assert result["sdk_imported"] is False
 
 
 def test_every_registering_module_registers_something():

@@ -1,5 +1,9 @@
 """Run one study step in a child process, its output going to a log file kept next to the artefact.
 
+A step given as ``python_module_cmd(module, ...)`` (all of the study's) starts from the fork server of
+:mod:`lerobot_normals.launch` (a new process that skips the ~15 CPU-s of LeRobot's imports, or a plain
+subprocess where that module's rules say so); any other command is a plain subprocess.
+
 The child's output is copied byte for byte into the log (as before), and its progress lines (those
 matching :data:`lerobot_normals.progress.PROGRESS_PATTERN`: lerobot-train's ``step:... loss:...``,
 tqdm bars, ``generate``'s and ``pretrain``'s own) are also shown on the console, at most one every
@@ -16,9 +20,10 @@ import sys
 import time
 from pathlib import Path
 
+from lerobot_normals.launch import popen_module
 from lerobot_normals.progress import PROGRESS_PATTERN, emit
 
-__all__ = ["StepFailed", "ProgressEcho", "run_logged", "python_module_cmd", "source_commit"]
+__all__ = ["StepFailed", "ProgressEcho", "run_logged", "python_module_cmd", "source_commit", "step_env"]
 
 
 class StepFailed(RuntimeError):
@@ -45,6 +50,16 @@ def source_commit() -> str | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     return f"{head}-dirty" if changed else head or None
+
+
+def step_env() -> dict[str, str]:
+    """The environment a step runs with: this process's, offline and unbuffered unless it says otherwise."""
+    env = dict(os.environ)
+    env.setdefault("HF_HUB_OFFLINE", "1")
+    env.setdefault("HF_DATASETS_OFFLINE", "1")
+    env.setdefault("TOKENIZERS_PARALLELISM", "false")
+    env.setdefault("PYTHONUNBUFFERED", "1")  # progress reaches the pipe when it is printed
+    return env
 
 
 def python_module_cmd(module: str, *args: str) -> list[str]:
@@ -96,19 +111,26 @@ def run_logged(cmd: list[str], log_path: str | Path, *, what: str, echo_every: f
     """
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ)
-    env.setdefault("HF_HUB_OFFLINE", "1")
-    env.setdefault("HF_DATASETS_OFFLINE", "1")
-    env.setdefault("TOKENIZERS_PARALLELISM", "false")
-    env.setdefault("PYTHONUNBUFFERED", "1")  # progress reaches the pipe when it is printed
+    env = step_env()
     echo = ProgressEcho(what, echo_every)
     t0 = time.time()
     with open(log_path, "ab") as log:
         log.write(f"\n$ {' '.join(cmd)}\n".encode())
         log.flush()
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+        read_fd, write_fd = os.pipe()
         try:
-            while chunk := proc.stdout.read1(1 << 16):
+            if len(cmd) > 2 and cmd[0] == sys.executable and cmd[1] == "-m":  # python_module_cmd's form
+                proc = popen_module(cmd[2], cmd[3:], stdout=write_fd, stderr=write_fd, env=env)
+            else:
+                proc = subprocess.Popen(cmd, stdout=write_fd, stderr=write_fd, env=env)
+        except BaseException:
+            os.close(read_fd)
+            raise
+        finally:
+            os.close(write_fd)  # the child holds its own copy: the pipe ends when the child does
+        output = os.fdopen(read_fd, "rb")
+        try:
+            while chunk := output.read1(1 << 16):
                 log.write(chunk)
                 log.flush()
                 echo.feed(chunk)
@@ -118,7 +140,7 @@ def run_logged(cmd: list[str], log_path: str | Path, *, what: str, echo_every: f
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-            proc.stdout.close()
+            output.close()
     wall = time.time() - t0
     if returncode != 0:
         tail = "".join(log_path.read_text(errors="replace").splitlines(keepends=True)[-30:])

@@ -1,8 +1,10 @@
 """Subprocess entry points of the study: ``python -m lerobot_normals.study.worker {train,eval} SPEC.json``.
 
-Why a subprocess per step: each training or evaluation gets a fresh interpreter (no leaked EGL
+Why a subprocess per step: each training or evaluation gets a process of its own (no leaked EGL
 renderers, dataloaders or memory between cells), a crash fails one cell with its log kept, and the
-parent stays a light orchestrator.
+parent stays a light orchestrator. The process is forked from :mod:`lerobot_normals.launch`'s fork
+server, which has LeRobot's heavy imports done already, so a step skips their ~15 CPU-s
+(``LEROBOT_NORMALS_FORKSERVER=0``: a fresh interpreter per step).
 
 Training runs LeRobot's own ``lerobot_train.main()`` on a ``lerobot-train`` argv (green-screen
 augmentation is the policy's own ``--policy.greenscreen_p``), with one study hook wrapped around its

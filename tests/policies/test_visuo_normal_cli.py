@@ -1,18 +1,17 @@
-"""The real ``lerobot-train`` CLI trains a visuo_normal policy offline on CPU, then resumes."""
+"""The real ``lerobot-train`` command (its module's ``main``, tests/lerobot_commands.py) trains a visuo_normal policy
+offline on CPU, then resumes."""
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.lerobot_commands import run_lerobot
 from tests.policies.synthetic_data import make_dataset
 
-LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 SMALL = [
     "--policy.dim_model=64",
     "--policy.n_layers=2",
@@ -22,10 +21,7 @@ SMALL = [
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(
-        [str(LEROBOT_TRAIN), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
-    )
+    proc = run_lerobot("lerobot-train", args, cwd=cwd)
     assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
     return proc
 
@@ -137,10 +133,9 @@ def test_lerobot_eval_in_sim_with_live_normals(tmp_path):
     pre, post = make_pre_post_processors(cfg)
     for obj in (policy, pre, post):
         obj.save_pretrained(tmp_path / "model")
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
-    proc = subprocess.run(
+    proc = run_lerobot(
+        "lerobot-eval",
         [
-            str(LEROBOT_TRAIN.with_name("lerobot-eval")),
             f"--policy.path={tmp_path / 'model'}",
             "--env.type=xarm_insertion",
             "--env.episode_length=4",
@@ -150,10 +145,7 @@ def test_lerobot_eval_in_sim_with_live_normals(tmp_path):
             f"--output_dir={tmp_path / 'eval'}",
         ],
         cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+        env={"MUJOCO_GL": "egl"},
     )
     assert proc.returncode == 0, proc.stderr[-6000:]
     assert "pc_success" in proc.stdout + proc.stderr

@@ -13,18 +13,16 @@ estimator, in the sim suite with the env's rendered normals turned off.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+from tests.lerobot_commands import run_lerobot
 from tests.policies.synthetic_data import ACTION_DIM, make_dataset
 from tests.policies.visuo_normal_helpers import first_frames
 
-LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 SIZE = 32
 SMALL = [
     "--policy.dim_model=64",
@@ -36,9 +34,7 @@ SMALL = [
 
 
 def _train(data_root: Path, out: Path, *flags: str, torch_home: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "TORCH_HOME": str(torch_home)}
     argv = [
-        str(LEROBOT_TRAIN),
         "--policy.type=visuo_normal",
         "--policy.fusion=late",
         "--policy.device=cpu",
@@ -56,7 +52,7 @@ def _train(data_root: Path, out: Path, *flags: str, torch_home: Path) -> subproc
         *SMALL,
         *flags,
     ]
-    return subprocess.run(argv, cwd=out.parent, env=env, capture_output=True, text=True, timeout=600)
+    return run_lerobot("lerobot-train", argv, cwd=out.parent, env={"TORCH_HOME": str(torch_home)})
 
 
 @pytest.fixture(scope="module")
@@ -210,10 +206,9 @@ def test_lerobot_eval_in_sim_with_a_learned_estimator(tmp_path, request, estimat
     pre, post = make_pre_post_processors(cfg)
     for obj in (policy, pre, post):
         obj.save_pretrained(tmp_path / "model")
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
-    proc = subprocess.run(
+    proc = run_lerobot(
+        "lerobot-eval",
         [
-            str(LEROBOT_TRAIN.with_name("lerobot-eval")),
             f"--policy.path={tmp_path / 'model'}",
             "--env.type=xarm_insertion",
             "--env.episode_length=3",
@@ -224,10 +219,7 @@ def test_lerobot_eval_in_sim_with_a_learned_estimator(tmp_path, request, estimat
             f"--output_dir={tmp_path / 'eval'}",
         ],
         cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+        env={"MUJOCO_GL": "egl"},
     )
     assert proc.returncode == 0, proc.stderr[-6000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())

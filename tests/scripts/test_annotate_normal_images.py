@@ -10,11 +10,8 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import os
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import draccus
@@ -25,12 +22,12 @@ import torch
 from lerobot_normals.datasets import annotate as annotation
 from lerobot_normals.datasets.derived import encode_png
 from lerobot_normals.scripts import annotate as annotate_mod
+from tests.lerobot_commands import run_lerobot
 from tests.scripts.annotate_data import FOVY, H, W, args, build_dataset, render_views, tree_hashes
 
 IMG = "observation.images.front_normal"
 NORMAL = "observation.normal"
 OUT_REPO = "test/normals_src_normals"
-LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 HINT = re.compile(r"--policy\.input_features='(.+)'")
 
 
@@ -256,8 +253,7 @@ def test_act_trains_on_rgb_and_normal_images(source: Path, annotated, tmp_path: 
     data, printed, _ = annotated
     input_features = HINT.search(printed).group(1)
     run = tmp_path / "act"
-    cmd = [
-        str(LEROBOT_TRAIN),
+    args = [
         "--policy.type=act",
         f"--dataset.repo_id={OUT_REPO}",
         f"--dataset.root={data}",
@@ -280,8 +276,7 @@ def test_act_trains_on_rgb_and_normal_images(source: Path, annotated, tmp_path: 
         "--log_freq=1",
         f"--output_dir={run}",
     ]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    proc = run_lerobot("lerobot-train", args, cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
     ckpt = run / "checkpoints" / "last" / "pretrained_model"
     assert (ckpt / "model.safetensors").is_file()

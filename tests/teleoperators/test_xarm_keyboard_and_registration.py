@@ -1,9 +1,10 @@
-"""xarm_keyboard key mapping (events injected, no display needed) and plugin registration."""
+"""xarm_keyboard key mapping (events injected, no display needed).
+
+Registration of the robot and the teleoperators (the names, their config classes, no SDK import) is
+checked in a fresh interpreter by tests/test_plugin.py, in the same subprocess as the plugin scan.
+"""
 
 from __future__ import annotations
-
-import subprocess
-import sys
 
 import pytest
 
@@ -42,21 +43,3 @@ def test_keys_map_to_tool_frame_steps(tmp_path):
 def test_step_validation():
     with pytest.raises(ValueError, match="translation_step"):
         XArmKeyboardTeleopConfig(translation_step=0.0)
-
-
-def test_plugin_import_registers_robot_and_teleops():
-    """What LeRobot's CLIs do: import the lerobot_policy_* distribution, then look the types up."""
-    code = (
-        "import lerobot_policy_normals\n"
-        "from lerobot.robots.config import RobotConfig\n"
-        "from lerobot.teleoperators.config import TeleoperatorConfig\n"
-        "print(RobotConfig.get_choice_class('xarm').__name__)\n"
-        "print(*[TeleoperatorConfig.get_choice_class(n).__name__ for n in ('vr', 'xarm_keyboard', 'xarm_expert')])\n"
-        "import sys; print('xarm' in sys.modules, 'mujoco' in sys.modules)\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-3000:]
-    lines = out.stdout.split("\n")
-    assert lines[0] == "XArmConfig"
-    assert lines[1] == "VRTeleopConfig XArmKeyboardTeleopConfig XArmExpertTeleopConfig"
-    assert lines[2].split()[0] == "False"  # the SDK is imported lazily, on connect only
