@@ -115,8 +115,8 @@ def _child_main(
     os.chdir(cwd)
     # ``python -m`` puts the working directory first on the path
     sys.path[0:1] = [cwd]
-    if env.get("PYTHONUNBUFFERED"):
-        sys.stdout.reconfigure(write_through=True)
+    # a fresh interpreter's stdout is unbuffered exactly when the request's PYTHONUNBUFFERED is set
+    sys.stdout.reconfigure(write_through=bool(env.get("PYTHONUNBUFFERED")))
     sys.argv = [module, *args]
     try:
         runpy.run_module(module, run_name="__main__", alter_sys=True)
