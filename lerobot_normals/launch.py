@@ -23,7 +23,7 @@ What differs from a fresh interpreter, and the rule that follows: the modules of
 imported in the server, under the server's environment, so a variable read at import time
 (``HF_HUB_OFFLINE`` by huggingface_hub, ``OMP_NUM_THREADS`` when libgomp loads) keeps the server's
 value. So a request runs in the fork server only if its environment is the one the server was started
-with (the first request's), but for the variables of :data:`READ_AT_USE`; any other request runs as a plain :class:`subprocess.Popen`, a
+with (the first request's), but for the variables of :data:`READ_AT_USE` and :data:`SET_BY_IMPORTS`; any other request runs as a plain :class:`subprocess.Popen`, a
 fresh interpreter, as does every request where there is no ``forkserver`` start method (Windows) or
 where ``LEROBOT_NORMALS_FORKSERVER=0`` turns it off. Output written by C code goes to the same file
 descriptors, as in a fresh process.
@@ -70,6 +70,15 @@ PRELOAD = (
 #: not when a module of :data:`PRELOAD` is imported (``TORCH_HOME``: ``torch.hub.get_dir()`` reads it on
 #: every call; ``PYTHONUNBUFFERED``: the child sets its stdout's buffering from the request's value).
 READ_AT_USE = frozenset({"TORCH_HOME", "PYTHONUNBUFFERED"})
+
+#: Variables that libraries set in ``os.environ`` when they are imported. Measured (2026-12-17): a process
+#: started without them that imports torch, LeRobot's train command, the plugin and the xArm sim has
+#: ``TORCHINDUCTOR_CACHE_DIR`` (torch) and ``PYGAME_HIDE_SUPPORT_PROMPT`` set, and cv2's wheel directory
+#: prepended to ``LD_LIBRARY_PATH``. A parent that has imported those differs from the environment it
+#: started the server with by exactly these, which the server's own imports set alike; so they are left
+#: out of the comparison (``LD_LIBRARY_PATH`` without its site-packages entries), and the child still
+#: gets the request's values.
+SET_BY_IMPORTS = frozenset({"TORCHINDUCTOR_CACHE_DIR", "PYGAME_HIDE_SUPPORT_PROMPT"})
 
 _OFF_VAR = "LEROBOT_NORMALS_FORKSERVER"
 _lock = threading.Lock()
@@ -176,7 +185,13 @@ def _use_server(env: dict[str, str]) -> bool:
 
 
 def _strict(env: Mapping[str, str]) -> dict[str, str]:
-    return {k: v for k, v in env.items() if k not in READ_AT_USE}
+    """The part of ``env`` a request must share with the server (module docstring)."""
+    out = {k: v for k, v in env.items() if k not in READ_AT_USE and k not in SET_BY_IMPORTS}
+    if "LD_LIBRARY_PATH" in out:
+        kept = [d for d in out.pop("LD_LIBRARY_PATH").split(os.pathsep) if d and "site-packages" not in d]
+        if kept:
+            out["LD_LIBRARY_PATH"] = os.pathsep.join(kept)
+    return out
 
 
 def popen_module(

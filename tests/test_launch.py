@@ -133,3 +133,23 @@ def test_run_logged_streams_a_module_step_into_its_log(probe_dir, tmp_path, monk
     with pytest.raises(StepFailed, match="exit 4") as err:
         run_logged(python_module_cmd("fails"), log, what="failing step")
     assert "last words" in str(err.value)
+
+
+def test_what_imports_set_in_the_environment_does_not_count_as_another_environment():
+    """A parent that imported torch or cv2 after starting the server differs from it by what they set."""
+    base = {"PATH": "/usr/bin", "HF_HUB_OFFLINE": "1"}
+    imported = {
+        **base,
+        "TORCHINDUCTOR_CACHE_DIR": "/tmp/torchinductor_u",
+        "PYGAME_HIDE_SUPPORT_PROMPT": "hide",
+        "LD_LIBRARY_PATH": "/venv/lib/python3.12/site-packages/cv2/../../lib64:",
+        "TORCH_HOME": "/elsewhere",
+    }
+    assert launch._strict(imported) == launch._strict(base) == base
+    # what a user sets is another environment: an offline flag, a library path of their own
+    assert launch._strict({**base, "HF_HUB_OFFLINE": "0"}) != launch._strict(base)
+    assert launch._strict({**base, "LD_LIBRARY_PATH": "/opt/cuda/lib64"}) != launch._strict(base)
+    assert launch._strict({**imported, "LD_LIBRARY_PATH": "/opt/x:/v/site-packages/cv2/lib"}) == {
+        **base,
+        "LD_LIBRARY_PATH": "/opt/x",
+    }
