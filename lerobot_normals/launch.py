@@ -212,15 +212,14 @@ def popen_module(
     env = dict(os.environ if env is None else env)
     cwd = str(Path(cwd if cwd is not None else os.getcwd()).resolve())
     args = [str(a) for a in args]
+    cmd = [sys.executable, "-m", module, *args]
     if not _use_server(env):
-        return subprocess.Popen(
-            [sys.executable, "-m", module, *args], stdout=stdout, stderr=stderr, env=env, cwd=cwd
-        )
+        return subprocess.Popen(cmd, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
     ctx = multiprocessing.get_context("forkserver")
     fds = (_PassFd(stdout), _PassFd(stderr))
     process = ctx.Process(target=_child_main, args=(module, args, env, cwd, *fds), name=f"python -m {module}")
     process.start()
-    return ModuleChild(process, [sys.executable, "-m", module, *args])
+    return ModuleChild(process, cmd)
 
 
 def run_module(
@@ -248,4 +247,4 @@ def run_module(
         for f in (out, err):
             f.seek(0)
             texts.append(f.read().decode("utf-8", errors="replace"))
-    return subprocess.CompletedProcess([sys.executable, "-m", module, *args], returncode, *texts)
+    return subprocess.CompletedProcess(proc.args, returncode, *texts)
