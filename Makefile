@@ -19,6 +19,16 @@ PYTEST_XDIST := -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 # 4.7 min on the 2-core VM, 2026-12-17: parallel downloads of the 3 GB torch build). uv reads no pip.conf:
 # behind a private index, set UV_INDEX_URL, or install with pip: `make test INSTALLER=pip`.
 INSTALLER ?= uv
+# uv, unlike pip, writes no bytecode at install, and where PYTHONDONTWRITEBYTECODE is set (as on this
+# project's CI machines) no process writes any later: every interpreter the tests start then compiles
+# torch, LeRobot and the rest from source again (47 CPU-s to import them, against 16 with bytecode; 2-core
+# VM, 2026-12-18). So the install compiles what a LeRobot process imports (the fork server's preload, the
+# plugin, the commands), once: ~4300 modules, ~52 s, against 163 CPU-s for all 18k files of the venv
+# (uv's --compile-bytecode). Modules imported only by a few tests stay lazily compiled.
+PRECOMPILE = PYTHONDONTWRITEBYTECODE= $(PY) -c "import importlib, lerobot_normals.launch as launch; \
+	[importlib.import_module(m) for m in (*launch.PRELOAD, 'lerobot_policy_normals', 'lerobot_normals.scripts.cli', \
+	'lerobot.scripts.lerobot_train', 'lerobot.scripts.lerobot_eval', 'lerobot.scripts.lerobot_record', \
+	'mujoco', 'cv2', 'kornia', 'pytest', 'xdist')]"
 
 $(PY):
 	@PY312=$$(tools/find-python3.12) && echo "creating $(VENV) with $$PY312" && "$$PY312" -m venv $(VENV)
@@ -28,6 +38,7 @@ $(STAMP): $(PY) pyproject.toml
 ifeq ($(INSTALLER),uv)
 	@test -x $(VENV)/bin/uv || $(PY) -m pip install uv  # a venv made before uv, or with INSTALLER=pip
 	$(VENV)/bin/uv pip install --python $(PY) -e '.[dev]'
+	$(PRECOMPILE)
 else
 	$(PY) -m pip install -e '.[dev]'
 endif
