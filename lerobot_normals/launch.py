@@ -1,4 +1,4 @@
-"""Start ``python -m MODULE ARGS`` child processes without paying Python's imports in every one.
+"""Start ``python -m MODULE ARGS`` (or ``python SCRIPT ARGS``) child processes without paying Python's imports in every one.
 
 Why: each study step is a process of its own (a fresh interpreter per step: no EGL renderer, dataloader
 or memory leaks from one cell into the next, a crash fails one step with its log kept), and so is every
@@ -48,7 +48,9 @@ __all__ = [
     "READ_AT_USE",
     "ModuleChild",
     "popen_module",
+    "popen_script",
     "run_module",
+    "run_script",
     "forkserver_enabled",
     "server_env",
 ]
@@ -110,9 +112,11 @@ class _PassFd:
 
 
 def _child_main(
-    module: str, args: list[str], env: dict[str, str], cwd: str, out_fd: int, err_fd: int
+    target: tuple[str, str], args: list[str], env: dict[str, str], cwd: str, out_fd: int, err_fd: int
 ) -> None:
-    """In the forked child: become ``python -m module *args`` in ``cwd`` with ``env``, output on the fds."""
+    """In the forked child: become ``python -m MODULE *args`` (``target = ("module", MODULE)``) or
+    ``python SCRIPT *args`` (``("path", SCRIPT)``) in ``cwd`` with ``env``, output on the fds."""
+    kind, name = target
     sys.stdout.flush()
     sys.stderr.flush()
     os.dup2(out_fd, 1)
@@ -122,13 +126,16 @@ def _child_main(
     os.environ.clear()
     os.environ.update(env)
     os.chdir(cwd)
-    # ``python -m`` puts the working directory first on the path
-    sys.path[0:1] = [cwd]
+    # ``python -m`` puts the working directory first on the path, ``python SCRIPT`` the script's directory
+    sys.path[0:1] = [cwd if kind == "module" else str(Path(name).parent)]
     # a fresh interpreter's stdout is unbuffered exactly when the request's PYTHONUNBUFFERED is set
     sys.stdout.reconfigure(write_through=bool(env.get("PYTHONUNBUFFERED")))
-    sys.argv = [module, *args]
+    sys.argv = [name, *args]
     try:
-        runpy.run_module(module, run_name="__main__", alter_sys=True)
+        if kind == "module":
+            runpy.run_module(name, run_name="__main__", alter_sys=True)
+        else:
+            runpy.run_path(name, run_name="__main__")
     finally:
         try:
             atexit._run_exitfuncs()
@@ -143,7 +150,7 @@ class ModuleChild:
     def __init__(self, process: multiprocessing.process.BaseProcess, args: list[str]) -> None:
         self._process = process
         self.pid = process.pid
-        self.args = args  # the command it stands for: [sys.executable, "-m", module, *args]
+        self.args = args  # the command it stands for: [sys.executable, "-m", module, *args] or [sys.executable, script, *args]
 
     @property
     def returncode(self) -> int | None:
@@ -209,15 +216,44 @@ def popen_module(
     child when the rules of this module allow, else a :class:`subprocess.Popen` of ``sys.executable``.
     The caller closes its copies of ``stdout``/``stderr`` when it no longer needs them.
     """
+    return _popen(("module", module), ["-m", module], args, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
+
+
+def popen_script(
+    script: str | os.PathLike,
+    args: Sequence[str],
+    *,
+    stdout: int,
+    stderr: int,
+    env: Mapping[str, str] | None = None,
+    cwd: str | os.PathLike | None = None,
+) -> ModuleChild | subprocess.Popen:
+    """:func:`popen_module` for ``python script *args`` (the script's directory first on ``sys.path``)."""
+    script = str(Path(script).resolve())
+    return _popen(("path", script), [script], args, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
+
+
+def _popen(
+    target: tuple[str, str],
+    head: list[str],
+    args: Sequence[str],
+    *,
+    stdout: int,
+    stderr: int,
+    env: Mapping[str, str] | None,
+    cwd: str | os.PathLike | None,
+) -> ModuleChild | subprocess.Popen:
     env = dict(os.environ if env is None else env)
     cwd = str(Path(cwd if cwd is not None else os.getcwd()).resolve())
     args = [str(a) for a in args]
-    cmd = [sys.executable, "-m", module, *args]
+    cmd = [sys.executable, *head, *args]
     if not _use_server(env):
         return subprocess.Popen(cmd, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
     ctx = multiprocessing.get_context("forkserver")
     fds = (_PassFd(stdout), _PassFd(stderr))
-    process = ctx.Process(target=_child_main, args=(module, args, env, cwd, *fds), name=f"python -m {module}")
+    process = ctx.Process(
+        target=_child_main, args=(target, args, env, cwd, *fds), name=" ".join(["python", *head])
+    )
     process.start()
     return ModuleChild(process, cmd)
 
@@ -235,8 +271,24 @@ def run_module(
     Output goes through temporary files (a full pipe cannot stall the child); a child still running at
     ``timeout`` is killed and :class:`subprocess.TimeoutExpired` raised, as ``subprocess.run`` does.
     """
+    return _run(popen_module, module, args, env=env, cwd=cwd, timeout=timeout)
+
+
+def run_script(
+    script: str | os.PathLike,
+    args: Sequence[str],
+    *,
+    env: Mapping[str, str] | None = None,
+    cwd: str | os.PathLike | None = None,
+    timeout: float | None = None,
+) -> subprocess.CompletedProcess:
+    """:func:`run_module` for ``python script *args``."""
+    return _run(popen_script, script, args, env=env, cwd=cwd, timeout=timeout)
+
+
+def _run(popen, target, args, *, env, cwd, timeout) -> subprocess.CompletedProcess:
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
-        proc = popen_module(module, args, stdout=out.fileno(), stderr=err.fileno(), env=env, cwd=cwd)
+        proc = popen(target, args, stdout=out.fileno(), stderr=err.fileno(), env=env, cwd=cwd)
         try:
             returncode = proc.wait(timeout)
         except subprocess.TimeoutExpired:

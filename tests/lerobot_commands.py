@@ -7,7 +7,9 @@ process, as a fresh interpreter is, without its ~15 CPU-s of imports. :func:`run
 console script still names that module's ``main`` (so the module is the command), and runs it with the
 study's step environment (:func:`lerobot_normals.study.subproc.step_env`: offline), so every test
 command and study step of a pytest worker shares one server. Plugin discovery in a fresh interpreter is
-checked by ``tests/test_plugin.py`` with a plain subprocess.
+checked by ``tests/test_plugin.py`` with a plain subprocess. :func:`run_lerobot_on_virtual_clock` runs a
+command with its control loops on a virtual clock (``tests/robots/virtual_clock_cli.py``, a script, from
+the same server).
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ import subprocess
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from lerobot_normals.launch import run_module
+from lerobot_normals.launch import run_module, run_script
 from lerobot_normals.study.subproc import step_env
 
-__all__ = ["run_lerobot", "module_of"]
+__all__ = ["run_lerobot", "run_lerobot_on_virtual_clock", "module_of"]
+
+VIRTUAL_CLOCK_CLI = Path(__file__).parent / "robots" / "virtual_clock_cli.py"
 
 
 def module_of(command: str) -> str:
@@ -43,3 +47,18 @@ def run_lerobot(
     """``command *args`` in ``cwd`` (stdout and stderr captured as text), with ``env`` on top of the
     step environment."""
     return run_module(module_of(command), args, env={**step_env(), **(env or {})}, cwd=cwd, timeout=timeout)
+
+
+def run_lerobot_on_virtual_clock(
+    command: str,
+    args: Sequence[str],
+    *,
+    cwd: str | Path,
+    env: Mapping[str, str] | None = None,
+    timeout: float = 600,
+) -> subprocess.CompletedProcess:
+    """``command *args`` as :func:`run_lerobot` runs it, its control loops on the virtual clock of
+    ``tests/robots/virtual_clock_cli.py`` (which looks the console script up itself)."""
+    return run_script(
+        VIRTUAL_CLOCK_CLI, [command, *args], env={**step_env(), **(env or {})}, cwd=cwd, timeout=timeout
+    )

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -73,6 +74,28 @@ def test_a_forked_child_is_a_fresh_python_m_run(probe_dir):
         assert proc.stderr.strip() == "to stderr"
         seen.append(out["pid"])
     assert seen[0] != seen[1]
+
+
+@needs_forkserver
+def test_a_script_child_is_a_fresh_python_script_run(probe_dir, tmp_path):
+    """``run_script``: ``python SCRIPT`` semantics, the script's directory (not the cwd) first on the path."""
+    cwd = tmp_path / "elsewhere"
+    cwd.mkdir()
+    env = _server_env()
+    script = probe_dir / "launch_probe.py"
+    fresh = subprocess.run(
+        [sys.executable, str(script), "x"], env=env, cwd=cwd, capture_output=True, text=True, timeout=120
+    )
+    served = launch.run_script(script, ["x"], env=env, cwd=cwd, timeout=120)
+    assert launch.server_env() == env  # so the second ran in the fork server
+    for proc in (fresh, served):
+        out = _json_line(proc.stdout)
+        assert proc.returncode == 0, proc.stderr
+        assert out["argv"] == ["x"] and out["name"] == "__main__" and out["count"] == 1
+        assert out["path0"] == str(probe_dir.resolve()) and out["cwd"] == str(cwd.resolve())
+        assert "atexit ran" in proc.stdout
+    assert _json_line(fresh.stdout)["ppid"] == os.getpid() != _json_line(served.stdout)["ppid"]
+    assert served.args == [sys.executable, str(script.resolve()), "x"]
 
 
 @needs_forkserver

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,8 +12,7 @@ pytest.importorskip("mujoco")
 from lerobot_normals.geometry.pose import rpy_to_matrix  # noqa: E402
 from lerobot_normals.robots.xarm import ACTION_KEYS, STATE_KEYS, XArm, XArmConfig  # noqa: E402
 from lerobot_normals.teleoperators import XArmExpertTeleop, XArmExpertTeleopConfig  # noqa: E402
-
-VIRTUAL_CLOCK_CLI = Path(__file__).with_name("virtual_clock_cli.py")
+from tests.lerobot_commands import run_lerobot_on_virtual_clock  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -142,17 +137,13 @@ def test_sim_config_errors(tmp_path):
 
 
 def test_lerobot_record_cli_writes_a_dataset(tmp_path):
-    """The real lerobot-record, in a subprocess: sim robot + scripted expert -> a LeRobot dataset.
+    """The real lerobot-record, in a child process (fork server): sim robot + scripted expert -> a LeRobot dataset.
 
     Its loop runs on a virtual clock (virtual_clock_cli.py): the same 12 frames of a 2 s episode at
     6 Hz, without sleeping out the idle part of each period.
     """
     root = tmp_path / "ds"
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1")
-    cmd = [
-        sys.executable,
-        str(VIRTUAL_CLOCK_CLI),
-        "lerobot-record",
+    args = [
         "--robot.type=xarm",
         "--robot.backend=sim",
         "--robot.sim_seed=1",
@@ -167,7 +158,7 @@ def test_lerobot_record_cli_writes_a_dataset(tmp_path):
         "--dataset.push_to_hub=false",
         "--display_data=false",
     ]
-    proc = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    proc = run_lerobot_on_virtual_clock("lerobot-record", args, cwd=tmp_path, timeout=240)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert "virtual clock: skipped" in proc.stderr
     info = json.loads((root / "meta" / "info.json").read_text())

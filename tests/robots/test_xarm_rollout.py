@@ -11,9 +11,6 @@ idle time.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -21,9 +18,8 @@ import pytest
 pytest.importorskip("mujoco")
 
 import lerobot_policy_normals  # noqa: E402,F401  (registers visuo_normal, xarm, teleops)
+from tests.lerobot_commands import run_lerobot_on_virtual_clock  # noqa: E402
 from tests.robots.sim_policy_helpers import make_policy_dir, record_sim_dataset  # noqa: E402
-
-VIRTUAL_CLOCK_CLI = Path(__file__).with_name("virtual_clock_cli.py")
 
 
 def _rollout(tmp_path: Path, use_depth: bool, **estimator) -> str:
@@ -35,11 +31,7 @@ def _rollout(tmp_path: Path, use_depth: bool, **estimator) -> str:
     intrinsics = sim.intrinsics
     sim.close()
     policy_dir = make_policy_dir(ds, tmp_path / "policy", intrinsics, **estimator)
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1")
-    cmd = [
-        sys.executable,
-        str(VIRTUAL_CLOCK_CLI),
-        "lerobot-rollout",
+    args = [
         "--robot.type=xarm",
         "--robot.backend=sim",
         f"--robot.use_depth={'true' if use_depth else 'false'}",
@@ -50,7 +42,7 @@ def _rollout(tmp_path: Path, use_depth: bool, **estimator) -> str:
         "--play_sounds=false",
         "--display_data=false",
     ]
-    proc = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    proc = run_lerobot_on_virtual_clock("lerobot-rollout", args, cwd=tmp_path, timeout=300)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
     return log
