@@ -2,10 +2,11 @@
 pretraining, vqbet training on cached frozen features, lerobot-eval rollouts on franka_kitchen, report).
 
 Checks the report's structure, not its numbers: one demo, a few steps of everything and two 6-step
-rollouts per row say nothing about the method. Slow (RUN_SLOW=1): 221 CPU-s in all (29.5 min of wall time
-on the 2-core VM beside a training job, load 6-9, 2026-12-17), of which the kitchen demo is ~37 CPU-s
-(physics ~240 steps, then 239 frames rendered), the rest seven step subprocesses (generate, 2 pretrain,
-2 train, 2 eval) that each import LeRobot.
+rollouts per row say nothing about the method. In the default run since its seven steps (generate, 2
+pretrain, 2 train, 2 eval) start from the fork server and the venv is byte-compiled: 99 CPU-s, 122 s of
+wall time beside a training job (2-core VM, 2026-12-18), against 221 CPU-s when each step was a fresh
+interpreter importing LeRobot; the kitchen demo itself is ~23 s (physics ~240 steps, 239 frames
+rendered).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 
 from lerobot_normals.scripts.study import main
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
+pytestmark = pytest.mark.timeout(1800)
 
 
 def test_kitchen_quick_runs_end_to_end_and_reports(tmp_path: Path) -> None:
