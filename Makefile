@@ -13,7 +13,7 @@ PYTEST_ARGS ?=
 PYTEST_WORKERS ?= 2
 PYTEST_XDIST := -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
-.PHONY: venv demo test test-slow bench lint clean
+.PHONY: venv demo test test-smoke test-slow bench lint clean
 
 # The installer: uv by default (the same packages as pip resolves here, installed in 1.5 min against pip's
 # 4.7 min on the 2-core VM, 2026-12-17: parallel downloads of the 3 GB torch build). uv reads no pip.conf:
@@ -51,6 +51,13 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_XDIST) $(PYTEST_ARGS)
+
+# The end-to-end smoke tests CI runs after `make test` (slow-marked, so not in it): the kitchen study
+# (`--preset=kitchen_quick`, ~100 CPU-s), which would take `make test` past its 10 min on the 2-core VM.
+SMOKE_TESTS := tests/study/test_study_kitchen_quick.py
+
+test-smoke: $(STAMP)
+	RUN_SLOW=1 $(PY) -m pytest -q $(SMOKE_TESTS) $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
 	RUN_SLOW=1 $(PY) -m pytest -q $(PYTEST_XDIST) $(PYTEST_ARGS)

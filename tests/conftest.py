@@ -39,7 +39,6 @@ import pytest  # noqa: E402
 #: study alone is almost a third of the suite. Only the order changes; a module missing here runs later.
 LONGEST_MODULES = (
     "tests/study/test_study_quick.py",  # 208
-    "tests/study/test_study_kitchen_quick.py",  # 122 (one run beside a training job, 2026-12-18)
     "tests/policies/test_visuo_normal_learned_cli.py",  # 71
     "tests/envs/test_franka_kitchen.py",  # 74 (one run, not the suite's serial pass)
     "tests/policies/test_visuo_normal_cli.py",  # 46

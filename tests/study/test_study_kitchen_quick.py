@@ -2,11 +2,10 @@
 pretraining, vqbet training on cached frozen features, lerobot-eval rollouts on franka_kitchen, report).
 
 Checks the report's structure, not its numbers: one demo, a few steps of everything and two 6-step
-rollouts per row say nothing about the method. In the default run since its seven steps (generate, 2
-pretrain, 2 train, 2 eval) start from the fork server and the venv is byte-compiled: 99 CPU-s, 122 s of
-wall time beside a training job (2-core VM, 2026-12-18), against 221 CPU-s when each step was a fresh
-interpreter importing LeRobot; the kitchen demo itself is ~23 s (physics ~240 steps, 239 frames
-rendered).
+rollouts per row say nothing about the method. 99 CPU-s (122 s of wall time beside a training job, 2-core
+VM, 2026-12-18; 221 CPU-s when each of its seven steps was a fresh interpreter importing LeRobot), the
+kitchen demo itself ~23 s. Marked slow, so not in ``make test`` (in it, a fresh clone's run went from
+525 to 619 s, past that target's 10 min); CI runs it after ``make test`` with ``make test-smoke``.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ import pytest
 
 from lerobot_normals.scripts.study import main
 
-pytestmark = pytest.mark.timeout(1800)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 def test_kitchen_quick_runs_end_to_end_and_reports(tmp_path: Path) -> None:
