@@ -131,7 +131,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "eval": {"n_episodes": 50, "conditions": [KITCHEN_CONDITION], "batch_size": 10},
     },
     # Smoke test of the kitchen path (generate, per-modality pretraining, vqbet training, eval, report),
-    # run by the default test run (tests/study/test_study_kitchen_quick.py: 99 CPU-s through the fork server):
+    # run by CI after make test (`make test-smoke`: tests/study/test_study_kitchen_quick.py, 99 CPU-s):
     # one demo at 32 px with the coarse robot meshes, a few steps of each, 2 rollouts of 6 steps; its
     # numbers mean nothing. Two rows: DynaMo RGB (rgb fusion) and late DynaMo RGB + BYOL normals, which share
     # the DynaMo RGB encoder.
