@@ -20,7 +20,7 @@ module (a test keeps the two equal).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from lerobot_normals.study.data import ensure_dataset, ensure_kitchen_dataset
 from lerobot_normals.study.grid import (
@@ -49,6 +49,11 @@ class StudyEnvBackend:
     )
 
     def cells(self, cfg: StudyConfig) -> list[Cell]:
+        raise NotImplementedError
+
+    def data_key(self, cfg: StudyConfig, cell: Cell) -> dict[str, Any]:
+        """What names ``cell``'s demos: the keyword arguments of this sim's dataset-directory function
+        and of its generator alike, so the two cannot disagree on which demos a cell has."""
         raise NotImplementedError
 
     def data_dir(self, cfg: StudyConfig, work: Path, cell: Cell) -> Path:
@@ -82,22 +87,21 @@ class XArmInsertionStudy(StudyEnvBackend):
         g = cfg.grid
         return expand_grid(g.tasks, g.fusions, g.augs, g.seeds, scene=cfg.scene, placement=cfg.placement)
 
+    def data_key(self, cfg: StudyConfig, cell: Cell) -> dict[str, Any]:
+        return {
+            "task": cell.task,
+            "appearance": cell.appearance,
+            "episodes": cfg.data.episodes,
+            "image_size": cfg.data.image_size,
+            "placement": cell.placement,
+            "clearance_mm": cfg.clearance_mm,
+        }
+
     def data_dir(self, cfg: StudyConfig, work: Path, cell: Cell) -> Path:
-        d = cfg.data
-        return dataset_dir(
-            work, cell.task, cell.appearance, d.episodes, d.image_size, cell.placement, cfg.clearance_mm
-        )
+        return dataset_dir(work, **self.data_key(cfg, cell))
 
     def ensure_data(self, cfg: StudyConfig, work: Path, cell: Cell) -> Path:
-        return ensure_dataset(
-            work,
-            cell.task,
-            cell.appearance,
-            cfg.data.episodes,
-            cfg.data.image_size,
-            placement=cell.placement,
-            clearance_mm=cfg.clearance_mm,
-        )
+        return ensure_dataset(work, **self.data_key(cfg, cell))
 
     def write_report(self, results: StudyResults, out_dir: Path) -> dict[str, Path]:
         from lerobot_normals.study.report import write_report
@@ -120,13 +124,19 @@ class FrankaKitchenStudy(StudyEnvBackend):
     def cells(self, cfg: StudyConfig) -> list[Cell]:
         return expand_kitchen_grid(cfg.grid.rows, cfg.grid.seeds)
 
+    def data_key(self, cfg: StudyConfig, cell: Cell) -> dict[str, Any]:
+        d = cfg.data
+        return {
+            "episodes": d.episodes,
+            "image_size": d.image_size,
+            "robot_mesh_cell_mm": d.robot_mesh_cell_mm,
+        }
+
     def data_dir(self, cfg: StudyConfig, work: Path, cell: Cell) -> Path:
-        return kitchen_dataset_dir(work, cfg.data.episodes, cfg.data.image_size, cfg.data.robot_mesh_cell_mm)
+        return kitchen_dataset_dir(work, **self.data_key(cfg, cell))
 
     def ensure_data(self, cfg: StudyConfig, work: Path, cell: Cell) -> Path:
-        return ensure_kitchen_dataset(
-            work, cfg.data.episodes, cfg.data.image_size, robot_mesh_cell_mm=cfg.data.robot_mesh_cell_mm
-        )
+        return ensure_kitchen_dataset(work, **self.data_key(cfg, cell))
 
     def write_report(self, results: StudyResults, out_dir: Path) -> dict[str, Path]:
         from lerobot_normals.study.kitchen_report import write_kitchen_report
