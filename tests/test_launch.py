@@ -156,6 +156,14 @@ def test_run_logged_streams_a_module_step_into_its_log(probe_dir, tmp_path, monk
     with pytest.raises(StepFailed, match="exit 4") as err:
         run_logged(python_module_cmd("fails"), log, what="failing step")
     assert "last words" in str(err.value)
+    # a command list of the same shape built by hand is a plain subprocess: only python_module_cmd's
+    # ModuleCommand goes to the fork server
+    import sys
+
+    cmd = python_module_cmd("launch_probe")
+    assert cmd == [sys.executable, "-m", "launch_probe"] and (cmd.module, cmd.args) == ("launch_probe", [])
+    run_logged([sys.executable, "-m", "launch_probe"], log, what="plain")
+    assert _json_line(log.read_text().split("$ ")[-1])["ppid"] == os.getpid()
 
 
 def test_what_imports_set_in_the_environment_does_not_count_as_another_environment():

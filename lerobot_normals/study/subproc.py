@@ -18,12 +18,21 @@ import re
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from lerobot_normals.launch import popen_module
 from lerobot_normals.progress import PROGRESS_PATTERN, emit
 
-__all__ = ["StepFailed", "ProgressEcho", "run_logged", "python_module_cmd", "source_commit", "step_env"]
+__all__ = [
+    "StepFailed",
+    "ProgressEcho",
+    "ModuleCommand",
+    "run_logged",
+    "python_module_cmd",
+    "source_commit",
+    "step_env",
+]
 
 
 class StepFailed(RuntimeError):
@@ -62,8 +71,19 @@ def step_env() -> dict[str, str]:
     return env
 
 
-def python_module_cmd(module: str, *args: str) -> list[str]:
-    return [sys.executable, "-m", module, *args]
+class ModuleCommand(list):
+    """``[sys.executable, "-m", module, *args]`` that knows its module and arguments, so
+    :func:`run_logged` starts it from the fork server by what it is, not by the shape of a list."""
+
+    def __init__(self, module: str, args: Sequence[str]) -> None:
+        self.module = module
+        self.args = [str(a) for a in args]
+        super().__init__([sys.executable, "-m", module, *self.args])
+
+
+def python_module_cmd(module: str, *args: str) -> ModuleCommand:
+    """The command ``python -m module *args`` (a list, as :class:`subprocess.Popen` takes it)."""
+    return ModuleCommand(module, args)
 
 
 class ProgressEcho:
@@ -119,8 +139,8 @@ def run_logged(cmd: list[str], log_path: str | Path, *, what: str, echo_every: f
         log.flush()
         read_fd, write_fd = os.pipe()
         try:
-            if len(cmd) > 2 and cmd[0] == sys.executable and cmd[1] == "-m":  # python_module_cmd's form
-                proc = popen_module(cmd[2], cmd[3:], stdout=write_fd, stderr=write_fd, env=env)
+            if isinstance(cmd, ModuleCommand):  # python_module_cmd's
+                proc = popen_module(cmd.module, cmd.args, stdout=write_fd, stderr=write_fd, env=env)
             else:
                 proc = subprocess.Popen(cmd, stdout=write_fd, stderr=write_fd, env=env)
         except BaseException:
