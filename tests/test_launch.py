@@ -158,8 +158,6 @@ def test_run_logged_streams_a_module_step_into_its_log(probe_dir, tmp_path, monk
     assert "last words" in str(err.value)
     # a command list of the same shape built by hand is a plain subprocess: only python_module_cmd's
     # ModuleCommand goes to the fork server
-    import sys
-
     cmd = python_module_cmd("launch_probe")
     assert cmd == [sys.executable, "-m", "launch_probe"] and (cmd.module, cmd.args) == ("launch_probe", [])
     run_logged([sys.executable, "-m", "launch_probe"], log, what="plain")
