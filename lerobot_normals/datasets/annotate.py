@@ -630,18 +630,39 @@ def _annotate_slice(
     plan: _Plan, block: Block, dst: Path, source: _FrameSource, annotator: Any, pbar: Any
 ) -> dict:
     """One slice of a source data file -> its part (the normal columns only, atomically); returns the
-    slice's per-episode stats. Reads only the columns the estimator needs."""
+    slice's per-episode stats. Reads only the columns the estimator needs, of the slice's rows."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     names = pq.read_schema(plan.src_root / block.rel).names
     wanted = {"index", "frame_index", "episode_index", *plan.read_keys.values()}
-    table = pq.read_table(plan.src_root / block.rel, columns=[c for c in names if c in wanted])
-    table = table.slice(block.start, block.frames)
+    table = read_rows(plan.src_root / block.rel, [c for c in names if c in wanted], block.start, block.stop)
     normals, stats = _encode_rows(plan, table, source, annotator, pbar)
     part = pa.table(normals)
     atomic_write(dst, lambda tmp: pq.write_table(part, tmp, compression="snappy", use_dictionary=True))
     return stats
+
+
+def read_rows(path: Path, columns: list[str], start: int, stop: int):
+    """Rows ``[start, stop)`` of parquet file ``path``'s ``columns``, reading only the row groups that
+    hold them. Why: a slice of an image-in-parquet file read as the whole column and then sliced costs
+    the whole file's images per slice (its memory, and the file's bytes once per slice); LeRobot v3
+    writes one row group per episode and a slice is whole episodes, so this reads the slice's own."""
+    import pyarrow.parquet as pq
+
+    f = pq.ParquetFile(path)
+    groups, first, offset = [], None, 0
+    for i in range(f.metadata.num_row_groups):
+        n = f.metadata.row_group(i).num_rows
+        if offset < stop and offset + n > start:
+            groups.append(i)
+            first = offset if first is None else first
+        offset += n
+    if stop > offset or start < 0 or start > stop:
+        raise ValueError(f"{path}: rows [{start}, {stop}) are not in its {offset} rows")
+    if not groups:
+        return f.schema_arrow.empty_table().select(columns)
+    return f.read_row_groups(groups, columns=columns).slice(start - first, stop - start)
 
 
 def _assemble_file(plan: _Plan, rel: Path, blocks: list[Block]) -> None:

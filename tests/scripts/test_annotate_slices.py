@@ -4,7 +4,8 @@ What is checked: the block plan (slices of whole episodes, at most N frames, an 
 whole, N validated with exit 2 and nothing written); the output with slices is byte-identical to the
 whole-file output (every file of the dataset: data, metadata, stats), for a file cut into several slices,
 into one slice per episode, with several cameras' keys and with the normal image keys; a run that crashes
-after some slices' records, or while assembling a file, is resumed redoing only what was not recorded.
+after some slices' records, or while assembling a file, is resumed redoing only what was not recorded; a
+slice reads only the row groups of its rows.
 """
 
 from __future__ import annotations
@@ -89,6 +90,40 @@ def test_the_plan_names_the_slices_of_each_file(one_file_source: Path, tmp_path:
         f"{rel}/rows-000000004-000000008.parquet",
     ]
     assert not (tmp_path / "o").exists() and not (tmp_path / "o.partial").exists()
+
+
+def test_a_slice_reads_only_its_row_groups(tmp_path: Path, monkeypatch) -> None:
+    """``read_rows``: the rows of a slice, exactly, from the row groups that hold them (LeRobot v3 writes
+    one per episode), not the whole column of the file."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sizes = [3, 2, 5, 1]  # row groups, as episodes of 3, 2, 5 and 1 frames
+    path = tmp_path / "f.parquet"
+    table = pa.table(
+        {"index": np.arange(11), "x": np.arange(11) * 10.0, "img": [bytes([i]) * 4 for i in range(11)]}
+    )
+    with pq.ParquetWriter(path, table.schema) as w:
+        for lo, n in zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True):
+            w.write_table(table.slice(int(lo), n))
+    assert pq.ParquetFile(path).metadata.num_row_groups == 4
+    read: list[list[int]] = []
+    real = pq.ParquetFile.read_row_groups
+    monkeypatch.setattr(
+        pq.ParquetFile,
+        "read_row_groups",
+        lambda self, groups, **kw: read.append(list(groups)) or real(self, groups, **kw),
+    )
+    for start in range(12):
+        for stop in range(start, 12):
+            got = annotation.read_rows(path, ["index", "img"], start, stop)
+            assert got.equals(table.select(["index", "img"]).slice(start, stop - start)), (start, stop)
+    read.clear()
+    annotation.read_rows(path, ["x"], 5, 10)  # episode 2 alone: its row group only
+    annotation.read_rows(path, ["x"], 3, 10)  # episodes 1 and 2
+    assert read == [[2], [1, 2]]
+    with pytest.raises(ValueError, match=r"rows \[5, 12\) are not in its 11 rows"):
+        annotation.read_rows(path, ["x"], 5, 12)
 
 
 @pytest.mark.parametrize("bad", ["0", "-3"])
