@@ -344,12 +344,18 @@ def test_tiny_overfit_loss_decreases():
 # ---- lerobot-train -----------------------------------------------------------------------------------
 
 
-@pytest.mark.slow  # two lerobot-train start-ups and 4 steps of 10-frame windows: 325 s on the loaded 2-core VM
-def test_lerobot_train_vqbet_head_smoke(tmp_path):
+@pytest.mark.slow  # two lerobot-train runs of 10-frame windows through the fork server (timed in the docstring)
+def test_lerobot_train_vqbet_head_and_resume_mid_vqvae_phase(tmp_path):
+    """lerobot-train with the vqbet head, stopped inside the VQ-VAE phase (2 of its 3 steps) and resumed
+    with ``--resume``: the phase goes on from its saved count (``vqvae_steps``, which LeRobot's own
+    VQBeTPolicy keeps only in memory), ends after one more step, and the policy phase follows.
+    49.6 CPU-s with the fork server's start (2-core VM beside a training job, 2026-12-18): slow."""
+    from safetensors.torch import load_file
+
     data = tmp_path / "data"
     make_dataset(data, n_episodes=2, n_frames=8)
     out = tmp_path / "run"
-    small = [f"--policy.{k}={v}" for k, v in {**SMALL_VQ, "vqbet_n_vqvae_training_steps": 2}.items()]
+    small = [f"--policy.{k}={v}" for k, v in SMALL_VQ.items()]  # 3 VQ-VAE steps
     _run(
         [
             "--policy.type=visuo_normal",
@@ -363,8 +369,8 @@ def test_lerobot_train_vqbet_head_smoke(tmp_path):
             "--num_workers=0",
             "--batch_size=4",
             "--log_freq=1",
-            "--save_freq=4",
-            "--steps=4",
+            "--save_freq=2",
+            "--steps=2",
             f"--output_dir={out}",
             *small,
         ],
@@ -373,10 +379,16 @@ def test_lerobot_train_vqbet_head_smoke(tmp_path):
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     cfg = json.loads((ckpt / "config.json").read_text())
     assert cfg["head"] == "vqbet" and cfg["n_obs_steps"] == 10 and cfg["chunk_size"] == 1
-    from safetensors.torch import load_file
-
     state = load_file(ckpt / "model.safetensors")
-    assert bool(state["head.action_head.vqvae_model.discretized"])  # 2 VQ-VAE steps, then 2 policy steps
-    assert int(state["head.vqvae_steps"]) == 2
-    loaded = VisuoNormalPolicy.from_pretrained(ckpt)
+    assert int(state["head.vqvae_steps"]) == 2  # stopped inside the VQ-VAE phase
+    assert not bool(state["head.action_head.vqvae_model.discretized"])
+    _run([f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=4"], cwd=tmp_path)
+    final = out / "checkpoints" / "last" / "pretrained_model"
+    step = json.loads((out / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())
+    assert step["step"] == 4
+    state = load_file(final / "model.safetensors")
+    # one more VQ-VAE step (3 in all), then a policy step; a count restarted at 0 would be 2 here, its
+    # codebook not yet frozen
+    assert int(state["head.vqvae_steps"]) == 3 and bool(state["head.action_head.vqvae_model.discretized"])
+    loaded = VisuoNormalPolicy.from_pretrained(final)
     assert loaded.head.discretized
