@@ -1,4 +1,5 @@
-"""Start ``python -m MODULE ARGS`` (or ``python SCRIPT ARGS``) child processes without paying Python's imports in every one.
+"""Start ``python -m MODULE ARGS`` (or ``python SCRIPT ARGS``) children without paying Python's imports in
+every one.
 
 Why: each study step is a process of its own (a fresh interpreter per step: no EGL renderer, dataloader
 or memory leaks from one cell into the next, a crash fails one step with its log kept), and so is every
@@ -150,7 +151,8 @@ class ModuleChild:
     def __init__(self, process: multiprocessing.process.BaseProcess, args: list[str]) -> None:
         self._process = process
         self.pid = process.pid
-        self.args = args  # the command it stands for: [sys.executable, "-m", module, *args] or [sys.executable, script, *args]
+        # the command it stands for: [sys.executable, "-m", module, *args] or [sys.executable, script, *args]
+        self.args = args
 
     @property
     def returncode(self) -> int | None:
