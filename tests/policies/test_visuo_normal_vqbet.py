@@ -344,7 +344,7 @@ def test_tiny_overfit_loss_decreases():
 # ---- lerobot-train -----------------------------------------------------------------------------------
 
 
-@pytest.mark.slow  # two lerobot-train runs of 10-frame windows through the fork server (timed in the docstring)
+@pytest.mark.slow  # two lerobot-train runs of 10-frame windows (timed in the docstring)
 def test_lerobot_train_vqbet_head_and_resume_mid_vqvae_phase(tmp_path):
     """lerobot-train with the vqbet head, stopped inside the VQ-VAE phase (2 of its 3 steps) and resumed
     with ``--resume``: the phase goes on from its saved count (``vqvae_steps``, which LeRobot's own
