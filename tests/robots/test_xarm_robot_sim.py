@@ -137,7 +137,8 @@ def test_sim_config_errors(tmp_path):
 
 
 def test_lerobot_record_cli_writes_a_dataset(tmp_path):
-    """The real lerobot-record, in a child process (fork server): sim robot + scripted expert -> a LeRobot dataset.
+    """The real lerobot-record, in a child process (from the fork server): sim robot + scripted expert ->
+    a LeRobot dataset.
 
     Its loop runs on a virtual clock (virtual_clock_cli.py): the same 12 frames of a 2 s episode at
     6 Hz, without sleeping out the idle part of each period.
