@@ -19,8 +19,8 @@ PYTEST_XDIST := -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 # 4.7 min on the 2-core VM, 2026-12-17: parallel downloads of the 3 GB torch build). uv reads no pip.conf:
 # behind a private index, set UV_INDEX_URL, or install with pip: `make test INSTALLER=pip`.
 INSTALLER ?= uv
-# uv, unlike pip, writes no bytecode at install, and where PYTHONDONTWRITEBYTECODE is set (as on this
-# project's CI machines) no process writes any later: every interpreter the tests start then compiles
+# uv, unlike pip, writes no bytecode at install, and where PYTHONDONTWRITEBYTECODE is set (as on the
+# development VM) no process writes any later: every interpreter the tests start then compiles
 # torch, LeRobot and the rest from source again (47 CPU-s to import them, against 16 with bytecode; 2-core
 # VM, 2026-12-18). So the install compiles what a LeRobot process imports (the fork server's preload, the
 # plugin, the commands), once: ~4300 modules, ~52 s, against 163 CPU-s for all 18k files of the venv
