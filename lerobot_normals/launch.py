@@ -218,7 +218,7 @@ def popen_module(
     child when the rules of this module allow, else a :class:`subprocess.Popen` of ``sys.executable``.
     The caller closes its copies of ``stdout``/``stderr`` when it no longer needs them.
     """
-    return _popen(("module", module), ["-m", module], args, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
+    return _popen(("module", module), args, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
 
 
 def popen_script(
@@ -232,12 +232,11 @@ def popen_script(
 ) -> ModuleChild | subprocess.Popen:
     """:func:`popen_module` for ``python script *args`` (the script's directory first on ``sys.path``)."""
     script = str(Path(script).resolve())
-    return _popen(("path", script), [script], args, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
+    return _popen(("path", script), args, stdout=stdout, stderr=stderr, env=env, cwd=cwd)
 
 
 def _popen(
     target: tuple[str, str],
-    head: list[str],
     args: Sequence[str],
     *,
     stdout: int,
@@ -248,6 +247,8 @@ def _popen(
     env = dict(os.environ if env is None else env)
     cwd = str(Path(cwd if cwd is not None else os.getcwd()).resolve())
     args = [str(a) for a in args]
+    kind, name = target
+    head = ["-m", name] if kind == "module" else [name]
     cmd = [sys.executable, *head, *args]
     if not _use_server(env):
         return subprocess.Popen(cmd, stdout=stdout, stderr=stderr, env=env, cwd=cwd)

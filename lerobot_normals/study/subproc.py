@@ -72,13 +72,19 @@ def step_env() -> dict[str, str]:
 
 
 class ModuleCommand(list):
-    """``[sys.executable, "-m", module, *args]`` that knows its module and arguments, so
-    :func:`run_logged` starts it from the fork server by what it is, not by the shape of a list."""
+    """``[sys.executable, "-m", module, *args]`` as a type of its own, so :func:`run_logged` starts it
+    from the fork server by what it is, not by the shape of a list."""
 
     def __init__(self, module: str, args: Sequence[str]) -> None:
-        self.module = module
-        self.args = [str(a) for a in args]
-        super().__init__([sys.executable, "-m", module, *self.args])
+        super().__init__([sys.executable, "-m", module, *(str(a) for a in args)])
+
+    @property
+    def module(self) -> str:
+        return self[2]
+
+    @property
+    def args(self) -> list[str]:
+        return self[3:]
 
 
 def python_module_cmd(module: str, *args: str) -> ModuleCommand:
