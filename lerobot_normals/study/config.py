@@ -314,6 +314,11 @@ class StudyConfig:
     # start no new cell after this many hours: the report then covers the finished cells and lists the
     # others as not run; rerun the same command to go on (finished cells are never redone)
     max_hours: float | None = None
+    # reuse the records of results/<name>/study.json for cells with no trace in the work directory, if
+    # it was made with the same settings (study/carry.py): a study goes on from its committed report on
+    # another machine or after its work directory was lost. Off by default, so a fresh clone recomputes
+    # what it reports (as `make demo` must) rather than copying the committed numbers
+    reuse_report: bool = False
 
     def _check_pretrain_methods(self) -> None:
         """Every per-modality method is registered, and every method the grid runs takes its options."""

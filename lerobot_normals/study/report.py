@@ -442,6 +442,14 @@ def status_lines(s: dict[str, Any]) -> list[str]:
             + ". Rerunning the same command goes on.",
             "",
         ]
+    if s.get("carried_cells"):
+        n = len(s["carried_cells"])
+        out += [
+            f"{n} of the cells {'is' if n == 1 else 'are'} carried over from this report's earlier version "
+            "(made with the same settings; `carried_cells` in study.json lists them): their work directory "
+            "is not on the machine that wrote this version.",
+            "",
+        ]
     if s.get("failed_cells"):
         out += [
             "**Failed cells** (see their logs under the work directory): "

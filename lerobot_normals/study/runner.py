@@ -1,8 +1,10 @@
 """The study driver: data -> train -> eval for every cell, then the report; and ``run_demo_study``.
 
 Every step is skipped when its marker exists, so rerunning the same command after a crash (or after
-adding seeds or conditions) only does what is missing. A failing cell is logged and the report is
-written from the cells that finished, unless ``fail_fast``.
+adding seeds or conditions) only does what is missing. A cell with no trace in the work directory whose
+records the earlier report holds, made with the same settings, is carried over from it (:mod:`.carry`:
+a study goes on from its committed report on another machine). A failing cell is logged and the report
+is written from the cells that finished, unless ``fail_fast``.
 
 The console gets one line per stage (data, normal images for the ``act_normal`` rows, pretrain, train,
 eval) of each cell: ``[cell 3/8] <cell>:
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_normals.progress import describe_left, emit, format_duration, time_left
+from lerobot_normals.study.carry import Earlier, load_earlier, sum_blocks
 from lerobot_normals.study.config import StudyConfig
 from lerobot_normals.study.data import ensure_normal_images
 from lerobot_normals.study.envs import backend
@@ -123,9 +126,23 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     finished: list[Cell] = []
     failed: list[str] = []
     not_run: list[str] = []
+    carried: list[str] = []
+    out_dir = Path(cfg.results_root) / cfg.name
+    earlier = load_earlier(out_dir / "study.json", _settings(cfg)) if cfg.reuse_report else Earlier()
+    kept = {  # cells with no trace here whose records the earlier report holds (carry.py)
+        cell.id: found
+        for cell in cells
+        if not _has_trace(cfg, work, cell)
+        and (found := earlier.cell(cell, list(cfg.eval.conditions))) is not None
+    }
     deadline = None if cfg.max_hours is None else _now() + cfg.max_hours * 3600.0
-    progress = _StudyProgress(cfg, work, cells, settings)
+    progress = _StudyProgress(cfg, work, cells, settings, skip=set(kept))
     for i, cell in enumerate(cells, 1):
+        if cell.id in kept:
+            progress.line(i, f"carried over from {earlier.path}")
+            records += kept[cell.id]
+            carried.append(cell.id)
+            continue
         if deadline is not None and _now() > deadline and not _cell_finished(cfg, work, cell):
             not_run.append(cell.id)
             continue
@@ -139,14 +156,20 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             logger.error("%s", err)
             failed.append(cell.id)
     info = _settings(cfg)
+    blocks = _compute_blocks(cfg, work, finished) + earlier.carried_blocks(set(carried))
+    commits = _train_commits(work, finished)
+    for cell_id in carried:
+        commits.setdefault(earlier.commits.get(cell_id, "unknown"), []).append(cell_id)
     info.update(
         {
             "failed_cells": failed,
             "not_run_cells": not_run,
+            "carried_cells": carried,
             "n_cells": len(cells),
             "wall_s": time.time() - t0,
-            "compute_s": _compute_seconds(cfg, work, finished),
-            "train_commits": _train_commits(work, finished),
+            "compute_s": sum_blocks(blocks),
+            "compute_blocks": blocks,
+            "train_commits": commits,
             "machine": _machine(),
         }
     )
@@ -157,7 +180,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             len(not_run),
         )
     results = StudyResults(name=cfg.name, records=records, settings=info)
-    out = backend(cfg.env).write_report(results, Path(cfg.results_root) / cfg.name)
+    out = backend(cfg.env).write_report(results, out_dir)
     logger.info(
         "report: %s (%d cells, %d failed, %.0f s)", out["markdown"], len(cells), len(failed), info["wall_s"]
     )
@@ -184,8 +207,11 @@ class _StudyProgress:
 
     STAGES = ("data", "normal images", "pretrain", "train", "eval")
 
-    def __init__(self, cfg: StudyConfig, work: Path, cells: list[Cell], settings: TrainSettings) -> None:
+    def __init__(
+        self, cfg: StudyConfig, work: Path, cells: list[Cell], settings: TrainSettings, skip: set[str]
+    ) -> None:
         self.cfg, self.work, self.cells, self.settings = cfg, work, cells, settings
+        self.skip = skip  # carried over from the earlier report: nothing to run
         self.t0 = _progress_clock()
         self.durations: dict[str, list[float]] = {k: [] for k in self.STAGES}
 
@@ -195,7 +221,8 @@ class _StudyProgress:
         Datasets and pretrained encoders are shared between cells, so each is counted once; an encoder
         only while some cell still has to train from scratch on it.
         """
-        cfg, work, rest = self.cfg, self.work, self.cells[index - 1 :]
+        cfg, work = self.cfg, self.work
+        rest = [c for c in self.cells[index - 1 :] if c.id not in self.skip]
         datasets = {_data_dir(cfg, work, c) for c in rest}
         annotated = {_normal_images_dir(cfg, work, c) for c in rest if c.fusion == "act_normal"}
         encoders = {
@@ -265,31 +292,43 @@ def _cell_finished(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
     return is_done(cell.train_dir(work)) and all(is_done(cell.eval_dir(work, c)) for c in cfg.eval.conditions)
 
 
-def _compute_seconds(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[str, float]:
-    """Seconds the finished cells cost, summed from their step records, whichever run made them.
+def _has_trace(cfg: StudyConfig, work: Path, cell: Cell) -> bool:
+    """Some step of ``cell`` itself (pretraining, training, an evaluation) has started in ``work``: it is
+    resumed from there, never carried over (datasets are shared between cells, so they do not count)."""
+    own = [cell.train_dir(work), *(cell.eval_dir(work, c) for c in cfg.eval.conditions)]
+    return any(d.exists() for d in own + _pretrain_dirs(cfg, work, cell))
+
+
+def _compute_blocks(cfg: StudyConfig, work: Path, cells: list[Cell]) -> list[dict[str, Any]]:
+    """What the finished cells cost, whichever run made them, as :mod:`.carry`'s blocks.
 
     A study run in pieces (``--max_hours``) reuses earlier cells at no cost, so this run's wall time
-    says little about what the whole table took; the markers and eval results keep each step's time.
-    Evaluation counts the rollouts only (LeRobot's ``eval_s``), not loading the policy.
+    says little about what the whole table took; the markers and eval results keep each step's time:
+    one block per dataset (its generation, or the normal images' annotation) and per pretrained encoder,
+    naming the cells they served, and one per cell for its training and evaluation. Evaluation counts
+    the rollouts only (LeRobot's ``eval_s``), not loading the policy.
     """
-    data_s = train_s = eval_s = 0.0
-    data_dirs = {_data_dir(cfg, work, c) for c in cells}
-    data_dirs |= {_normal_images_dir(cfg, work, c) for c in cells if c.fusion == "act_normal"}
-    for base in data_dirs:  # data: the demos' generation and the normal images' annotation
-        data_s += float(read_marker(base).get("wall_s") or 0.0) if is_done(base) else 0.0
-    encoders = {d for c in cells for d in _pretrain_dirs(cfg, work, c) if is_done(d)}
-    pretrain_s = sum((float(read_marker(d).get("wall_s") or 0.0) for d in encoders), 0.0)
+    blocks: list[dict[str, Any]] = []
+
+    def shared(kind: str, dirs_of) -> None:
+        users: dict[Path, list[str]] = {}
+        for cell in cells:
+            for d in dirs_of(cell):
+                users.setdefault(d, []).append(cell.id)
+        for d, ids in users.items():
+            if is_done(d):
+                blocks.append({"cells": ids, "seconds": {kind: float(read_marker(d).get("wall_s") or 0.0)}})
+
+    shared("data", lambda c: [_data_dir(cfg, work, c)])
+    shared("data", lambda c: [_normal_images_dir(cfg, work, c)] if c.fusion == "act_normal" else [])
+    shared("pretrain", lambda c: _pretrain_dirs(cfg, work, c))
     for cell in cells:
-        train_s += float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)
-        for cond in cfg.eval.conditions:
-            eval_s += float((load_eval(cell, work, cond) or {}).get("eval_s") or 0.0)
-    return {
-        "data": data_s,
-        "pretrain": pretrain_s,
-        "train": train_s,
-        "eval": eval_s,
-        "total": data_s + pretrain_s + train_s + eval_s,
-    }
+        train_s = float(read_marker(cell.train_dir(work)).get("wall_s") or 0.0)
+        eval_s = sum(
+            float((load_eval(cell, work, c) or {}).get("eval_s") or 0.0) for c in cfg.eval.conditions
+        )
+        blocks.append({"cells": [cell.id], "seconds": {"train": train_s, "eval": eval_s}})
+    return blocks
 
 
 def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:

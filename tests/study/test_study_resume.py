@@ -101,6 +101,7 @@ def test_second_run_redoes_nothing(tmp_path, fake) -> None:
 
 def test_only_unfinished_steps_are_redone(tmp_path, fake) -> None:
     cfg = _cfg(tmp_path)
+    cfg.reuse_report = True  # a cell with a trace in the work directory is resumed, never carried
     runner.run_study(cfg)
     work = tmp_path / "work"
     late_aug = work / "train" / "plug_in_socket" / "late-aug" / "seed0"
@@ -285,6 +286,7 @@ def test_an_interrupted_pretraining_resumes(tmp_path, fake, monkeypatch) -> None
     cfg = _cfg(tmp_path)
     cfg.grid.fusions, cfg.grid.augs = ["normal"], [False]
     cfg.train.pretrain = "byol"
+    cfg.reuse_report = True  # its encoder's run directory is a trace: resumed, not carried
     runner.run_study(cfg)
     work = Path(cfg.work_dir)
     (encoder_dir,) = (work / "pretrain").glob("*/byol-normal/seed0")
@@ -607,3 +609,109 @@ def test_the_kitchen_study_runs_through_the_same_steps_and_resumes(tmp_path, fak
     fake.calls.clear()
     runner.run_study(cfg)
     assert fake.calls == []
+
+
+def _report(cfg: StudyConfig) -> dict:
+    return json.loads((Path(cfg.results_root) / cfg.name / "study.json").read_text())
+
+
+def test_a_new_work_directory_goes_on_from_the_committed_report(tmp_path, fake, monkeypatch) -> None:
+    """The work directory lost (or another machine): the report's cells are carried, only new ones run."""
+    cfg = _cfg(tmp_path)
+    cfg.reuse_report = True
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    monkeypatch.setattr(train, "source_commit", lambda: "abc1234")
+    runner.run_study(cfg)
+    first = _report(cfg)
+    shutil.rmtree(tmp_path / "work")
+    fake.calls.clear()
+    out = runner.run_study(cfg)  # nothing to run: the one cell is carried, records and cost unchanged
+    assert fake.calls == []
+    again = _report(cfg)
+    assert again["records"] == first["records"]
+    assert again["settings"]["carried_cells"] == ["plug_in_socket/rgb-noaug/seed0"]
+    assert again["settings"]["compute_s"] == first["settings"]["compute_s"]
+    assert again["settings"]["train_commits"] == {"abc1234": ["plug_in_socket/rgb-noaug/seed0"]}
+    assert "1 of the cells is carried over" in out["markdown"].read_text()
+
+    cfg.grid.fusions = ["rgb", "late"]  # a new cell: its dataset is generated again here
+    monkeypatch.setattr(train, "source_commit", lambda: "def5678")
+    runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
+    s = _report(cfg)["settings"]
+    assert s["carried_cells"] == ["plug_in_socket/rgb-noaug/seed0"]
+    # each dataset made counts (here twice, once per machine), each cell's training and rollouts once
+    assert s["compute_s"] == {"data": 120.0, "pretrain": 0.0, "train": 600.0, "eval": 160.0, "total": 880.0}
+    assert s["train_commits"] == {
+        "def5678": ["plug_in_socket/late-noaug/seed0"],
+        "abc1234": ["plug_in_socket/rgb-noaug/seed0"],
+    }
+    assert len(_report(cfg)["records"]) == 4  # two cells x two conditions
+
+    fake.calls.clear()  # the next run carries the first cell again and reuses the second from disk
+    runner.run_study(cfg)
+    assert fake.calls == [] and _report(cfg)["settings"]["compute_s"]["total"] == 880.0
+
+
+def test_a_report_written_before_cost_blocks_carries_its_cost_whole(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.reuse_report = True
+    cfg.grid.augs = [False]
+    runner.run_study(cfg)
+    path = Path(cfg.results_root) / cfg.name / "study.json"
+    report = json.loads(path.read_text())
+    del report["settings"]["compute_blocks"], report["settings"]["carried_cells"]
+    path.write_text(json.dumps(report))
+    shutil.rmtree(tmp_path / "work")
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert fake.calls == []
+    s = _report(cfg)["settings"]
+    assert s["compute_s"] == report["settings"]["compute_s"]
+    assert s["compute_blocks"] == [
+        {
+            "cells": ["plug_in_socket/late-noaug/seed0", "plug_in_socket/rgb-noaug/seed0"],
+            "seconds": {"data": 60.0, "pretrain": 0.0, "train": 600.0, "eval": 160.0},
+        }
+    ]
+
+
+def test_cells_are_not_carried_when_settings_or_conditions_differ(tmp_path, fake, caplog) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.reuse_report = True
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    runner.run_study(cfg)
+    shutil.rmtree(tmp_path / "work")
+    fake.calls.clear()
+    cfg.eval.conditions = ["train", "heldout", "greenscreen"]  # the report lacks greenscreen: run again
+    runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
+    assert _report(cfg)["settings"]["carried_cells"] == []
+
+    shutil.rmtree(tmp_path / "work")
+    fake.calls.clear()
+    cfg.train.steps += 1  # a result setting differs: nothing is carried, the warning names it
+    with caplog.at_level("WARNING", logger="lerobot_normals.study.carry"):
+        runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
+    assert "made with other settings (steps:" in caplog.text
+
+    shutil.rmtree(tmp_path / "work")
+    fake.calls.clear()
+    cfg.reuse_report = False  # same settings now, but reuse off (the default): redone
+    runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
+    assert _report(cfg)["settings"]["carried_cells"] == []
+
+
+def test_an_unreadable_earlier_report_is_not_carried(tmp_path, fake, caplog) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.reuse_report = True
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    path = Path(cfg.results_root) / cfg.name / "study.json"
+    path.parent.mkdir(parents=True)
+    path.write_text("{not json")
+    with caplog.at_level("WARNING", logger="lerobot_normals.study.carry"):
+        runner.run_study(cfg)
+    assert f"earlier report {path} cannot be read" in caplog.text
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
