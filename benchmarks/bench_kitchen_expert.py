@@ -13,6 +13,7 @@ executed action (``--noise_std``, the generator's default 0.1; 0 for the clean e
 per task position where the chains that failed stopped.
 
     .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 40 --noise_std 0.1
+    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 60 --first_seed 40   # seeds 40-99
 """
 
 from __future__ import annotations
@@ -55,15 +56,17 @@ def episode(tasks: tuple[str, ...], seed: int) -> tuple[list[str], float, int]:
     return done, total, steps
 
 
-def sampled_chains(n: int, noise_std: float) -> None:
-    """Chain rate over ``n`` sampled orders, as the generator's phase 1 runs them."""
+def sampled_chains(n: int, noise_std: float, first: int = 0) -> None:
+    """Chain rate over the sampled orders of seeds ``first``..``first + n - 1``, as the generator's
+    phase 1 runs them, with its 95% Wilson interval."""
     from lerobot_normals.envs.franka_kitchen.demos import rollout, sample_order
     from lerobot_normals.envs.franka_kitchen.gym_env import make_kitchen
+    from lerobot_normals.study.stats import wilson_interval
 
     kitchen = make_kitchen()
     wins, steps, failed = 0, [], []
     t0 = time.perf_counter()
-    for seed in range(n):
+    for seed in range(first, first + n):
         order = sample_order(seed)
         episode, ok = rollout(kitchen, order, seed, noise_std=noise_std)
         wins += ok
@@ -74,7 +77,8 @@ def sampled_chains(n: int, noise_std: float) -> None:
     kitchen.close()
     dt = time.perf_counter() - t0
     print(
-        f"sampled 4-task chains, noise_std {noise_std}: {wins}/{n} = {wins / n:.2f} complete all 4; "
+        f"sampled 4-task chains (seeds {first}-{first + n - 1}), noise_std {noise_std}: {wins}/{n} = "
+        f"{wins / n:.2f} [{wilson_interval(wins, n)[0]:.2f}, {wilson_interval(wins, n)[1]:.2f}] complete all 4; "
         f"steps mean {np.mean(steps):.0f} (max {max(steps)}); {sum(steps) / dt:.0f} physics steps/s "
         f"incl. the expert ({dt:.0f} s)"
     )
@@ -86,11 +90,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--sampled", type=int, default=0, help="measure N sampled 4-task orders instead")
+    parser.add_argument("--first_seed", type=int, default=0, help="the first of the --sampled seeds")
     parser.add_argument("--noise_std", type=float, default=0.1)
     args = parser.parse_args()
     if args.sampled:
         print(f"load average {os.getloadavg()[0]:.2f}")
-        sampled_chains(args.sampled, args.noise_std)
+        sampled_chains(args.sampled, args.noise_std, args.first_seed)
         print(f"load average {os.getloadavg()[0]:.2f}")
         return
     t0 = time.perf_counter()

@@ -320,7 +320,7 @@ def test_lerobot_eval_runs_an_untrained_policy_in_the_kitchen(tmp_path) -> None:
     assert "'avg_sum_reward': 0.0" in proc.stdout + proc.stderr  # an untrained policy completes nothing
 
 
-@pytest.mark.parametrize("task", ["light switch", "bottom burner", "kettle"])
+@pytest.mark.parametrize("task", ["light switch", "bottom burner", "kettle", "microwave"])
 def test_the_scripted_expert_completes_a_task(task: str) -> None:
     """Physics only (no images): the primitive completes its task and nothing else, within 280 steps."""
     from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
@@ -340,6 +340,45 @@ def test_the_scripted_expert_completes_a_task(task: str) -> None:
         assert expert.done and total == 1.0 and env.episode_task_completions == [task]
     finally:
         env.close()
+
+
+def test_the_microwave_arc_tracks_the_door_and_regrasps_a_slipped_handle() -> None:
+    """The arc's target is where the handle is with the door 0.2 rad further open than it is now, read
+    from MuJoCo's own kinematics at that angle (an independent check of the hinge's axis, anchor and
+    sign); the release's is the handle itself. Exact up to float64 rounding of a rigid rotation (1e-9 m).
+    Fingers closed on nothing (below 2 cm) make the arc ask for a regrasp, twice at most."""
+    import mujoco
+
+    from lerobot_normals.envs.franka_kitchen.expert import _ARC_LEAD, JointVelocityIK, _microwave
+
+    e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
+    try:
+        e.reset(seed=0)
+        m, d = e.model, e.data
+        phases = _microwave(JointVelocityIK(m, d, 0.08))
+        arc, release = phases[3], phases[4]
+        assert arc.task == "microwave" and release.gripper == 1.0
+        qadr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "microwave")]
+        site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "microhandle_site")
+
+        def handle_at(angle: float) -> np.ndarray:
+            d.qpos[qadr] = angle
+            mujoco.mj_forward(m, d)
+            return d.site_xpos[site].copy()
+
+        for angle in (0.0, -0.3, -0.6):
+            ahead = handle_at(angle - _ARC_LEAD)
+            here = handle_at(angle)
+            np.testing.assert_allclose(arc.target()[0], ahead, atol=1e-9)
+            np.testing.assert_allclose(release.target()[0], here, atol=1e-9)
+        d.qpos[7:9] = 0.04  # holding the handle: no regrasp
+        assert arc.retry() is None
+        d.qpos[7:9] = 0.0  # closed on nothing
+        first, second = arc.retry(), arc.retry()
+        assert [p.gripper for p in first] == [1.0, 1.0, -1.0] and len(second) == 3
+        assert arc.retry() is None  # two regrasps at most
+    finally:
+        e.close()
 
 
 def test_the_expert_names_the_tasks_it_lacks() -> None:

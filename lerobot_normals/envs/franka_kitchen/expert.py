@@ -14,8 +14,11 @@ gripper pointing +y as it starts (its fingers close vertically):
 - ``slide cabinet``: fingers closed, in front of the handle's -x side, push +x by 0.45 m;
 - ``light switch``: fingers closed, on the +x side of the switch, push -x by 0.15 m;
 - ``bottom burner`` / ``top burner``: grasp the knob, turn the hand 0.85 rad about +y, release;
-- ``microwave``: hand pitched down 0.6 rad, grasp the handle, follow the door's arc about its hinge to
-  -0.9 rad (the goal is -0.75), release;
+- ``microwave``: hand pitched down 0.6 rad, grasp the handle, then **track the door**: every step the
+  target is the grasp pose carried by the door 0.2 rad further open than the door is now (about its
+  hinge), so the hand neither leads nor lags it; a handle that slipped out of the fingers (closed
+  below 2 cm) is regrasped where it now is, twice at most; release where the door stopped (the goal
+  is -0.75 rad, counted from ~-0.5);
 - ``kettle``: hand pitched down 0.7 rad, fingers closed, push it from the robot's side 0.47 m along +y
   onto the back burner. The score counts the kettle once its 7-d pose passes within 0.3 of the goal;
   where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
@@ -66,6 +69,22 @@ or without every arc phase running its full 4 steps, did 1/4 on seeds 1, 5, 18, 
 grasp and arc 2 cm nearer the robot than the handle's site, where the open hand stops in two traced
 seeds: 0/4). The slip comes where the hand's orientation error has grown to 0.16-0.18 rad in the arc.
 
+Door tracking (2026-12-18, 2-core VM beside a training cell, load 3.2-3.4, ``--sampled 40`` and
+``--sampled 60 --first_seed 40``, noise 0.1). The fixed arc above (nine waypoints from -0.1 to -0.9 rad,
+4 steps each) slipped when the door lagged or led the hand; traced, the failures were three things:
+the grip slipping as the arc began (seed 5), the transit running out of its 45 steps 0.25 m short of
+the handle after a far task, so the grasp closed on nothing 5 cm off (seeds 18, 20), and then too few
+steps left (seed 1). Now the arc tracks the door with a regrasp, and every transit's cap grows with
+its length (:func:`_transit_steps`: 45, or the move at 1.6 cm a step plus 5). The arc's lead: 0.1 rad
+opened the door ~0.01 rad a step and ran out of its 40 steps at -0.43 (seed 1); 0.2 and 0.3 both
+gave 37/40 before the transit change. With both: **seeds 0-39: 38/40 = 0.95 [0.83, 0.99]** (these
+seeds were traced to tune it; 35/40 before), **seeds 40-99: 58/60 = 0.97 [0.89, 0.99]** (run once
+before the transit change, 51/60, six of whose nine failures were the slide cabinet after the
+microwave, its transit capped 0.35 m short; so these seeds informed that change), 96/100 over both
+[0.90, 0.98]; mean 220-224 steps. Left failing: seed 18 (microwave third, 280 steps run out on the
+fourth), 34 (no microwave: kettle -> slide cabinet -> bottom burner -> top burner, 2/4), 50 and 54
+(microwave last or third, 3/4).
+
 The hinge cabinet (not in :data:`EXPERT_TASKS`): the env counts it when qpos[20:22] (left, right door)
 is within 0.3 of (0, 1.45), i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at
 (-0.224, 0.71, 2.6)). Its handle (``hinge_site2``, (-0.526, 0.583, 2.6)) is a vertical bar (radius
@@ -107,6 +126,16 @@ _TRANSIT_TOL = 0.04
 #: runs its full length)
 _APPROACH_STEPS = 10
 _APPROACH_TOL = 0.01
+
+
+#: the hand's pace in a transit (m a step, measured ~1.7 cm): a longer move than _TRANSIT_STEPS of it
+#: gets more steps
+_TRANSIT_PACE = 0.016
+
+
+def _transit_steps(ik: JointVelocityIK, target: np.ndarray) -> int:
+    """A transit's step cap: _TRANSIT_STEPS, or the steps a move that long takes at _TRANSIT_PACE, plus 5."""
+    return max(_TRANSIT_STEPS, int(np.ceil(np.linalg.norm(target - ik.ee_position()) / _TRANSIT_PACE)) + 5)
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -191,6 +220,15 @@ class Phase:
     #: a working phase of this task (a push, a turn, the door's arc): it and the task's later working
     #: phases end as soon as the task's element is within :data:`DONE_DISTANCE` of its goal
     task: str | None = None
+    #: a target that moves with the scene: called every step for the (position, rotation) to go to, in
+    #: place of the fixed ``position`` and ``rotation`` (the door's handle along its arc)
+    follow: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    #: checked every step: phases to run first when the phase cannot go on (the door's handle slipped
+    #: out of the fingers: open, approach it where it is now, close), after which this phase restarts
+    retry: Callable[[], list[Phase] | None] | None = None
+
+    def target(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.follow() if self.follow is not None else (self.position, self.rotation)
 
 
 #: a task's work ends here: gymnasium-robotics counts it below 0.3 (on a qpos with observation noise),
@@ -213,7 +251,7 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
@@ -224,7 +262,7 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01, task="light switch"),
         Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
@@ -236,7 +274,7 @@ def _knob(site: str, task: str) -> Callable[[JointVelocityIK], list[Phase]]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
         return [
-            Phase(h + [0, -0.15, 0], r, 1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+            Phase(h + [0, -0.15, 0], r, 1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
             Phase(h, r, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
             Phase(h, r, -1.0, 4),
             Phase(h, turned, -1.0, 12, task=task),
@@ -247,24 +285,61 @@ def _knob(site: str, task: str) -> Callable[[JointVelocityIK], list[Phase]]:
     return plan
 
 
+#: the door's arc is tracked this far (rad) ahead of the door's current angle (~6 cm at the handle),
+#: for at most _ARC_STEPS steps: 0.1 opened the door ~0.01 rad a step, too slow for 280 steps
+_ARC_LEAD = 0.2
+_ARC_STEPS = 40
+#: fingers closer than this (m, both together) hold nothing: they close to ~0.044 on the handle
+_EMPTY_GRIP = 0.02
+#: regrasps of a handle that slipped, per microwave attempt
+_REGRASPS = 2
+#: the microwave's pre-approach point, from its handle (m, world, the door closed)
+_MICROWAVE_STANDOFF = np.array([0.0, -0.15, 0.05])
+
+
 def _microwave(ik: JointVelocityIK) -> list[Phase]:
     m, d = ik.model, ik.data
     joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _MICROWAVE_HINGE)
-    anchor = d.xanchor[joint].copy()
+    qadr = m.jnt_qposadr[joint]
+    anchor, start = d.xanchor[joint].copy(), float(d.qpos[qadr])
     h = _site(m, d, "microhandle_site")
     pitched = _rot((1, 0, 0), -0.6) @ ik.R0
-    phases = [
+
+    def on_door(lead: float) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
+        """The grasp pose carried by the door, ``lead`` rad further open than the door is now (it opens
+        toward negative angles, about +z through its hinge's anchor)."""
+
+        def target() -> tuple[np.ndarray, np.ndarray]:
+            rz = _rot((0, 0, 1), float(d.qpos[qadr]) - start - lead)
+            return anchor + rz @ (h - anchor), rz @ pitched
+
+        return target
+
+    def standoff() -> tuple[np.ndarray, np.ndarray]:
+        """The pre-approach pose, carried by the door as it is now."""
+        rz = _rot((0, 0, 1), float(d.qpos[qadr]) - start)
+        return anchor + rz @ (h + _MICROWAVE_STANDOFF - anchor), rz @ pitched
+
+    retries = [_REGRASPS]
+
+    def regrasp() -> list[Phase] | None:
+        if d.qpos[7] + d.qpos[8] > _EMPTY_GRIP or retries[0] == 0:
+            return None
+        retries[0] -= 1
+        return [
+            Phase(h, pitched, 1.0, 8, 0.03, follow=standoff),
+            Phase(h, pitched, 1.0, 12, 0.01, follow=on_door(0.0)),
+            Phase(h, pitched, -1.0, 4, follow=on_door(0.0)),
+        ]
+
+    return [
         # the door's handle needs the tight transit and approach (with the others' 0.04 and 0.01, it missed)
-        Phase(h + [0, -0.15, 0.05], pitched, 1.0, _TRANSIT_STEPS, 0.02),
+        Phase(h + _MICROWAVE_STANDOFF, pitched, 1.0, _transit_steps(ik, h + _MICROWAVE_STANDOFF), 0.02),
         Phase(h, pitched, 1.0, 15, 0.005),
         Phase(h, pitched, -1.0, 4),
+        Phase(h, pitched, -1.0, _ARC_STEPS, task="microwave", follow=on_door(_ARC_LEAD), retry=regrasp),
+        Phase(h, pitched, 1.0, 3, follow=on_door(0.0)),
     ]
-    for angle in np.linspace(-0.1, -0.9, 9):  # follow the door's arc about its hinge
-        rz = _rot((0, 0, 1), angle)
-        phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, -1.0, 4, 0.01, task="microwave"))
-    rz = _rot((0, 0, 1), -0.9)
-    phases.append(Phase(anchor + rz @ (h - anchor), rz @ pitched, 1.0, 3))
-    return phases
 
 
 def _kettle(ik: JointVelocityIK) -> list[Phase]:
@@ -272,7 +347,7 @@ def _kettle(ik: JointVelocityIK) -> list[Phase]:
     k = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "kettle")].copy() + np.array([-0.02, 0.0, 0.11])
     pitched = _rot((1, 0, 0), -0.7) @ ik.R0
     return [  # push it from behind (the robot's side) onto the back burner, fingers closed
-        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_STEPS, _TRANSIT_TOL),
+        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _transit_steps(ik, k + [0, -0.25, 0.1]), _TRANSIT_TOL),
         Phase(k + [0, -0.17, 0], pitched, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01, task="kettle"),
         Phase(k + [0.04, 0.10, 0.1], pitched, -1.0, 8, 0.02),
@@ -320,12 +395,14 @@ class KitchenExpert:
         self._phases: list[Phase] = []
         self._steps_in_phase = 0
         self.done = False
+        #: the task whose phases run now (None before the first and after the last)
+        self.task: str | None = None
 
     def _next_phase(self) -> Phase | None:
         while not self._phases:
             if not self.tasks:
                 return None
-            task = self.tasks.pop(0)
+            task = self.task = self.tasks.pop(0)
             self._phases = PRIMITIVES[task](self.ik)
             if self.tasks and self.return_home:  # back to the start pose before the next task
                 self._phases.append(Phase(self.home, self.ik.R0, -1.0, 25, 0.02))
@@ -334,14 +411,19 @@ class KitchenExpert:
     def action(self) -> np.ndarray:
         phase = self._next_phase()
         if phase is None:
-            self.done = True
+            self.done, self.task = True, None
             return self.ik.action(self.ik.ee_position(), self.ik.ee_rotation(), -1.0)
-        out = self.ik.action(phase.position, phase.rotation, phase.gripper)
+        if phase.retry is not None and (first := phase.retry()):
+            self._phases[0:0] = first
+            self._steps_in_phase = 0
+            phase = first[0]
+        position, rotation = phase.target()
+        out = self.ik.action(position, rotation, phase.gripper)
         self._steps_in_phase += 1
         reached = (
             phase.tol > 0
-            and np.linalg.norm(self.ik.ee_position() - phase.position) < phase.tol
-            and _angle(phase.rotation, self.ik.ee_rotation()) < _ROTATION_TOL
+            and np.linalg.norm(self.ik.ee_position() - position) < phase.tol
+            and _angle(rotation, self.ik.ee_rotation()) < _ROTATION_TOL
         )
         if (
             phase.task is not None
