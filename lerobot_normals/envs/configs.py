@@ -27,11 +27,8 @@ from lerobot_normals.envs.franka_kitchen.gym_env import GYM_ID as KITCHEN_GYM_ID
 from lerobot_normals.envs.franka_kitchen.gym_env import check_image_size as check_kitchen_image_size
 from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
 from lerobot_normals.envs.franka_kitchen.gym_env import register_gym_env as register_kitchen_gym_env
-from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
-from lerobot_normals.envs.xarm_insertion.fisheye import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
 from lerobot_normals.envs.xarm_insertion.gym_env import DEFAULT_EPISODE_STEPS, GYM_IDS, register_gym_envs
-from lerobot_normals.envs.xarm_insertion.sim import check_shift_range, check_start_frame
-from lerobot_normals.envs.xarm_insertion.tasks import get_task
+from lerobot_normals.envs.xarm_insertion.options import SceneOptions
 
 __all__ = [
     "XArmInsertionEnvConfig",
@@ -97,26 +94,12 @@ class WristDepthToImageStep(CameraDepthToImageStep):
 
 @EnvConfig.register_subclass("xarm_insertion")
 @dataclass
-class XArmInsertionEnvConfig(EnvConfig):
-    """Simulated xArm 7 wrist-camera insertion (tasks: plug_in_socket, usb_insertion, card_swipe)."""
+class XArmInsertionEnvConfig(EnvConfig, SceneOptions):
+    """Simulated xArm 7 wrist-camera insertion (tasks: plug_in_socket, usb_insertion, card_swipe); the
+    scene's settings (appearance, size, geometry shift, clearance, ...) are :class:`SceneOptions`'."""
 
     task: str | None = "plug_in_socket"
     fps: int = 6
-    appearance: str = "train"
-    image_size: int = 128
-    render_profile: str = "fast"
-    geometry_shift: bool = False
-    # the geometry shift draws each component's magnitude in [lo, hi] x the task's shift range: [0, 1] is
-    # the whole range, [1, 1.5] strictly beyond it (every component at once)
-    shift_range: list[float] = field(default_factory=lambda: [0.0, 1.0])
-    # the start box's frame: "fixture" (follows a shifted fixture, so the start state tells where it is) or
-    # "nominal" (the nominal fixture's frame: only the image can tell a shift)
-    start_frame: str = "fixture"
-    # half range of the fixture's x/y offset under the geometry shift, in mm (None: the task's own, 15)
-    shift_xy_mm: float | None = None
-    # gap between the held object and its opening, per side, in mm (None: the task's own, 0.9 / 0.5 / 1.12)
-    clearance_mm: float | None = None
-    distractors: bool = False
     # also expose the wrist normals (from the rendered depth) as observation.normal, as generated datasets hold
     normals: bool = True
     # declare observation.images.wrist_normal among the env's features, which the env does not render: a
@@ -140,27 +123,7 @@ class XArmInsertionEnvConfig(EnvConfig):
     )
 
     def __post_init__(self) -> None:
-        if self.task not in TASK_NAMES:
-            raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
-        if self.appearance not in APPEARANCE_NAMES:
-            raise ValueError(
-                f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}"
-            )
-        if not MIN_IMAGE_SIZE <= int(self.image_size) <= MAX_IMAGE_SIZE:
-            raise ValueError(
-                f"image_size must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {self.image_size}"
-            )
-        if self.render_profile not in ("fast", "default"):
-            raise ValueError(
-                f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']"
-            )
-        check_shift_range(self.shift_range)
-        check_start_frame(self.start_frame)
-        get_task(  # refuses a clearance or an offset range out of range, naming it
-            self.task,
-            None if self.clearance_mm is None else self.clearance_mm / 1000.0,
-            None if self.shift_xy_mm is None else self.shift_xy_mm / 1000.0,
-        )
+        self.check(self.task)
         if self.fps != 6:
             raise ValueError(
                 f"the suite runs at 6 Hz (the real robot's policy rate); fps must be 6, got {self.fps}"

@@ -36,6 +36,8 @@ from pathlib import Path
 import draccus
 import numpy as np
 
+from lerobot_normals.envs.xarm_insertion.options import SceneOptions
+
 __all__ = ["GenerateConfig", "KitchenOptions", "ENVS", "generate", "main", "dataset_features"]
 
 ENVS: tuple[str, ...] = ("xarm_insertion", "franka_kitchen")
@@ -96,29 +98,19 @@ class KitchenOptions:
 
 
 @dataclass
-class GenerateConfig:
+class GenerateConfig(SceneOptions):
+    """generate's flags: the scene's (SceneOptions, for --env=xarm_insertion; image_size
+    and render_profile serve the kitchen too), then the generator's own."""
+
     # which sim: xarm_insertion (the insertion suite) or franka_kitchen
     env: str = "xarm_insertion"
     task: str = "plug_in_socket"
     # episodes to write (default 50; with --source or --kitchen.states_from: all there, or the first N)
     episodes: int | None = None
-    appearance: str = "train"
     # output directory of the new dataset; must not exist
     root: str | None = None
     repo_id: str | None = None  # default: local/xarm_<task>_<appearance>
     seed: int = 0
-    image_size: int = 128
-    render_profile: str = "fast"
-    geometry_shift: bool = False
-    # with geometry_shift: each component's magnitude in [lo, hi] x the task's shift range ([0, 1]: all of it)
-    shift_range: list[float] = field(default_factory=lambda: [0.0, 1.0])
-    # the start box's frame: "fixture" (follows a shifted fixture) or "nominal" (says nothing of a shift)
-    start_frame: str = "fixture"
-    # half range of the fixture's x/y offset under geometry_shift, in mm (None: the task's own, 15)
-    shift_xy_mm: float | None = None
-    # gap between the held object and its opening, per side, in mm (None: the task's own)
-    clearance_mm: float | None = None
-    distractors: bool = False
     # action noise scale for DART-style demos (0 = clean expert)
     noise_scale: float = 1.0
     record_executed_action: bool = False
@@ -170,28 +162,11 @@ class GenerateConfig:
             raise ValueError("--record_executed_action: the original demos (--source) record one action only")
 
     def _check_xarm(self) -> None:
-        from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
-
         if self.source is not None:
             raise ValueError("--source applies to --env=franka_kitchen only (the original kitchen demos)")
         if self.kitchen != KitchenOptions():
             raise ValueError("--kitchen.* options apply to --env=franka_kitchen only")
-        if self.task not in TASK_NAMES:
-            raise ValueError(f"unknown task {self.task!r}; valid tasks are {list(TASK_NAMES)}")
-        if self.appearance not in APPEARANCE_NAMES:
-            raise ValueError(
-                f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}"
-            )
-        from lerobot_normals.envs.xarm_insertion.sim import check_shift_range, check_start_frame
-        from lerobot_normals.envs.xarm_insertion.tasks import get_task
-
-        check_shift_range(self.shift_range)
-        check_start_frame(self.start_frame)
-        get_task(
-            self.task,
-            None if self.clearance_mm is None else self.clearance_mm / 1000.0,
-            None if self.shift_xy_mm is None else self.shift_xy_mm / 1000.0,
-        )
+        self.check(self.task)
         if not 1 <= self.min_frames <= self.max_frames:
             raise ValueError(f"need 1 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
 
@@ -280,18 +255,7 @@ def generate(cfg: GenerateConfig) -> Path:
     root, partial = _output_dirs(cfg)
     episodes = DEFAULT_EPISODES if cfg.episodes is None else cfg.episodes
     repo_id = cfg.repo_id or f"local/xarm_{cfg.task}_{cfg.appearance}"
-    sim = XArmInsertionSim(
-        cfg.task,
-        appearance=cfg.appearance,
-        image_size=cfg.image_size,
-        render_profile=cfg.render_profile,
-        geometry_shift=cfg.geometry_shift,
-        shift_range=tuple(cfg.shift_range),
-        start_frame=cfg.start_frame,
-        shift_xy=None if cfg.shift_xy_mm is None else cfg.shift_xy_mm / 1000.0,
-        clearance=None if cfg.clearance_mm is None else cfg.clearance_mm / 1000.0,
-        distractors=cfg.distractors,
-    )
+    sim = XArmInsertionSim(cfg.task, **cfg.sim_kwargs())
     ds = LeRobotDataset.create(
         repo_id=repo_id,
         fps=sim.control_hz,

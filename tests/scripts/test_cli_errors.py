@@ -18,6 +18,9 @@ from lerobot_normals.scripts import cli
         (["generate", "--task=peg", "--root=OUT"], "unknown task 'peg'; valid tasks are"),
         (["generate", "--episodes=0", "--root=OUT"], "episodes must be >= 1, got 0"),
         (["generate", "--appearance=dark", "--root=OUT"], "unknown appearance 'dark'"),
+        # the scene's checks are the env config's own (SceneOptions), so generate refuses these up front too
+        (["generate", "--image_size=8", "--root=OUT"], "image_size must be in [32, 512], got 8"),
+        (["generate", "--render_profile=ultra", "--root=OUT"], "unknown render_profile 'ultra'"),
         (["study", "--preset=huge"], "unknown preset 'huge'; valid presets are"),
         (["augment", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
         (["downsample", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
