@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lerobot_normals.fileio import atomic_write
 from lerobot_normals.study.grid import ACT_FUSIONS, CONDITIONS, FUSIONS, TASKS
 from lerobot_normals.study.stats import Rate, rate
 
@@ -607,14 +608,16 @@ def write_report_files(
     out_dir: str | Path, markdown: str, payload: dict[str, Any], plot: Callable[[Path], Path]
 ) -> dict[str, Path]:
     """Write a report's three files into ``out_dir``: study.md, study.json (sorted keys) and study.png
-    (``plot`` draws it at the path it is given); the xArm and the kitchen reports both write these."""
+    (``plot`` draws it at the path it is given); the xArm and the kitchen reports both write these.
+
+    Each is replaced atomically (``fileio.atomic_write``): a run killed while writing leaves the
+    earlier report whole, which ``--reuse_report`` reads the cells of (``carry.py``).
+    """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    md = out_dir / "study.md"
-    md.write_text(markdown)
-    js = out_dir / "study.json"
-    js.write_text(json.dumps(payload, indent=2, sort_keys=True))
-    return {"markdown": md, "json": js, "plot": plot(out_dir / "study.png")}
+    md = atomic_write(out_dir / "study.md", markdown)
+    js = atomic_write(out_dir / "study.json", json.dumps(payload, indent=2, sort_keys=True))
+    png = atomic_write(out_dir / "study.png", plot)
+    return {"markdown": md, "json": js, "plot": png}
 
 
 def write_report(results: StudyResults, out_dir: str | Path) -> dict[str, Path]:

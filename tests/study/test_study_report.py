@@ -63,6 +63,25 @@ def test_json_holds_every_number(tmp_path) -> None:
     assert {row["fusion"] for row in data["paper"]["table1"]} == {"rgb", "early"}
 
 
+def test_a_report_write_that_fails_leaves_no_torn_file(tmp_path) -> None:
+    """The files are replaced whole (what --reuse_report reads back): a plot that dies mid-write leaves the
+    earlier study.png, no temporary file, and a study.json that parses."""
+    from lerobot_normals.study.report import write_report_files
+
+    write_report(StudyResults("fake", _records(), {"preset": "full"}), tmp_path)
+    before = (tmp_path / "study.png").read_bytes()
+
+    def dying_plot(path):
+        path.write_bytes(before[:10])  # half a file, then the process is "killed"
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_report_files(tmp_path, "# new", {"records": []}, dying_plot)
+    assert (tmp_path / "study.png").read_bytes() == before
+    assert json.loads((tmp_path / "study.json").read_text()) == {"records": []}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study.json", "study.md", "study.png"]
+
+
 def test_plot_draws_one_bar_per_series(tmp_path) -> None:
     out = write_report(StudyResults("fake", _records(), {"preset": "quick"}), tmp_path)
     img = Image.open(out["plot"]).convert("RGB")
