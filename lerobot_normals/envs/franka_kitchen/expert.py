@@ -18,7 +18,7 @@ gripper pointing +y as it starts (its fingers close vertically):
   target is the grasp pose carried by the door 0.2 rad further open than the door is now (about its
   hinge), so the hand neither leads nor lags it; a handle that slipped out of the fingers (closed
   below 2 cm) is regrasped where it now is, twice at most; release where the door stopped (the goal
-  is -0.75 rad, counted from ~-0.5);
+  is -0.75 rad: the score counts the door past -0.45, the arc ends past -0.5, :data:`DONE_DISTANCE`);
 - ``kettle``: hand pitched down 0.7 rad, fingers closed, push it from the robot's side 0.47 m along +y
   onto the back burner. The score counts the kettle once its 7-d pose passes within 0.3 of the goal;
   where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
