@@ -11,6 +11,10 @@
 3. Spatial features (``--policy.pooling=spatial_softmax``, stages 3 and 4) against pooled ones, late
    fusion, warm cache: training steps/s and the cache's memory per frame (float16 maps against float32
    vectors), in the same run. ``--skip-spatial`` leaves it out.
+4. ``--vision-train``: end-to-end training steps/s of ``--preset=vision``'s rgb policy (encoder trained,
+   stage-2 keypoints, 4 px shift) against LeRobot's ACT as the study trains it (random-init backbone,
+   chunk 10, LeRobot's defaults otherwise), at the first ``--batch-sizes`` value: what one ACT cell of
+   that grid costs against one visuo_normal cell.
 
 The machine is shared and noisy, so the minimum over many calls is the figure compared (median shown).
 """
@@ -74,8 +78,10 @@ def visuo_normal(fusion: str, size: int, **kw) -> VisuoNormalPolicy:
     return VisuoNormalPolicy(cfg)
 
 
-def act(size: int) -> ACTPolicy:
+def act(size: int, chunk: int | None = None) -> ACTPolicy:
     cfg = ACTConfig(device="cpu", push_to_hub=False, pretrained_backbone_weights=None)
+    if chunk is not None:
+        cfg.chunk_size = cfg.n_action_steps = chunk
     cfg.input_features = features(size, normals=False)
     cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
     return ACTPolicy(cfg)
@@ -137,6 +143,7 @@ def main() -> None:
         help="transformer head fields for every visuo_normal policy, e.g. n_layers=2 dim_feedforward=512",
     )
     parser.add_argument("--skip-spatial", action="store_true", help="leave out section 3")
+    parser.add_argument("--vision-train", action="store_true", help="add section 4 (ACT trains slowly)")
     args = parser.parse_args()
     head = {}
     for item in args.head:
@@ -203,6 +210,37 @@ def main() -> None:
             kib = spatial.feature_cache.bytes_per_frame() / 1024
             label = f"spatial_softmax, stage {layer} {spatial.encoder.raw_shape}"
             print(f"{label:<30}{rate:>9.2f}{rate / cached:>8.2f}x{kib:>17.1f}")
+    if args.vision_train:
+        vision_train(args.size, args.batch_sizes[0], args.seconds)
+
+
+def vision_train(size: int, batch_size: int, seconds: float) -> None:
+    """Section 4: the vision preset's end-to-end rgb policy against ACT, training steps/s, same run."""
+    print(f"\n4) end-to-end training steps/s, batch {batch_size}, {size}x{size}: --preset=vision rgb vs ACT")
+    batches = []
+    for _ in range(2):
+        batch = observation(batch_size, size)
+        batch["action"] = torch.randn(batch_size, 10, ACTION_DIM)
+        batch["action_is_pad"] = torch.zeros(batch_size, 10, dtype=torch.bool)
+        batches.append(batch)
+    vision = visuo_normal(
+        "rgb",
+        size,
+        freeze_encoder=False,
+        feature_cache=False,
+        pooling="spatial_softmax",
+        spatial_layer=2,
+        random_shift_pad=4,
+        optimizer_lr_encoder=1e-4,
+    )
+    peer = act(size, chunk=10)
+    print(f"{'policy':<34}{'params':>9}{'steps/s':>9}{'vs vision rgb':>15}")
+    base = None
+    for name, policy in (("visuo_normal rgb (vision preset)", vision), ("ACT (random-init backbone)", peer)):
+        rate = train_steps_per_s(policy, batches, seconds)
+        base = base or rate
+        params = sum(p.numel() for p in policy.parameters()) / 1e6
+        print(f"{name:<34}{params:>8.1f}M{rate:>9.2f}{rate / base:>14.2f}x")
 
 
 if __name__ == "__main__":
