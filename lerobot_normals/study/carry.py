@@ -106,12 +106,14 @@ def _record(raw: dict[str, Any]) -> EvalRecord:
     )
 
 
-def load_earlier(path: str | Path, settings: dict[str, Any]) -> Earlier:
+def load_earlier(path: str | Path, settings: dict[str, Any], *, warn: bool = True) -> Earlier:
     """The cells of the report at ``path`` if it was made with ``settings``' results settings; else none.
 
     A missing report gives none silently; one that cannot be read, or was made with other settings, gives
-    none with a warning that says why (the run then redoes its cells and overwrites it, as without it).
+    none with a warning that says why (the run then redoes its cells and overwrites it, as without it);
+    ``warn=False`` logs that at debug level (a caller that only looks).
     """
+    log = logger.warning if warn else logger.debug
     path = Path(path)
     if not path.is_file():
         return Earlier()
@@ -120,11 +122,11 @@ def load_earlier(path: str | Path, settings: dict[str, Any]) -> Earlier:
         old = payload["settings"]
         records = [_record(r) for r in payload["records"]]
     except (OSError, ValueError, KeyError, TypeError) as err:
-        logger.warning("earlier report %s cannot be read (%s): none of its cells is carried over", path, err)
+        log("earlier report %s cannot be read (%s): none of its cells is carried over", path, err)
         return Earlier()
     diff = _differences(old, settings)
     if diff:
-        logger.warning(
+        log(
             "earlier report %s was made with other settings (%s): none of its cells is carried over; "
             "this run writes its report there",
             path,

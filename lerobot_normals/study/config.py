@@ -317,7 +317,8 @@ class StudyConfig:
     # reuse the records of results/<name>/study.json for cells with no trace in the work directory, if
     # it was made with the same settings (study/carry.py): a study goes on from its committed report on
     # another machine or after its work directory was lost. Off by default, so a fresh clone recomputes
-    # what it reports (as `make demo` must) rather than copying the committed numbers
+    # what it reports (as `make demo` must) rather than copying the committed numbers; a --max_hours run
+    # without it warns when the report holds cells it would redo (its report replaces that one)
     reuse_report: bool = False
 
     def _check_pretrain_methods(self) -> None:

@@ -128,13 +128,29 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     not_run: list[str] = []
     carried: list[str] = []
     out_dir = Path(cfg.results_root) / cfg.name
-    earlier = load_earlier(out_dir / "study.json", _settings(cfg)) if cfg.reuse_report else Earlier()
+    # a run in pieces (--max_hours) also reads it without --reuse_report, to warn before it overwrites
+    # the report with fewer cells than it holds
+    look = cfg.reuse_report or cfg.max_hours is not None
+    earlier = (
+        load_earlier(out_dir / "study.json", _settings(cfg), warn=cfg.reuse_report) if look else Earlier()
+    )
     kept = {  # cells with no trace here whose records the earlier report holds (carry.py)
         cell.id: found
         for cell in cells
         if not _has_trace(cfg, work, cell)
         and (found := earlier.cell(cell, list(cfg.eval.conditions))) is not None
     }
+    if kept and not cfg.reuse_report:
+        logger.warning(
+            "%s holds %d cell(s) made with these settings that %s has no trace of (its work directory is "
+            "elsewhere?): this run redoes them, and its report replaces that one with the cells finished "
+            "by --max_hours=%s; --reuse_report=true keeps them",
+            earlier.path,
+            len(kept),
+            work,
+            cfg.max_hours,
+        )
+        kept, earlier = {}, Earlier()
     deadline = None if cfg.max_hours is None else _now() + cfg.max_hours * 3600.0
     progress = _StudyProgress(cfg, work, cells, settings, skip=set(kept))
     for i, cell in enumerate(cells, 1):

@@ -698,10 +698,20 @@ def test_cells_are_not_carried_when_settings_or_conditions_differ(tmp_path, fake
 
     shutil.rmtree(tmp_path / "work")
     fake.calls.clear()
-    cfg.reuse_report = False  # same settings now, but reuse off (the default): redone
-    runner.run_study(cfg)
+    caplog.clear()
+    cfg.reuse_report = False  # same settings now, but reuse off (the default): redone, silently
+    with caplog.at_level("WARNING"):
+        runner.run_study(cfg)
     assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
-    assert _report(cfg)["settings"]["carried_cells"] == []
+    assert _report(cfg)["settings"]["carried_cells"] == [] and caplog.text == ""
+
+    shutil.rmtree(tmp_path / "work")
+    fake.calls.clear()
+    cfg.max_hours = 10.0  # a run in pieces would overwrite the report with fewer cells: it warns first
+    with caplog.at_level("WARNING", logger="lerobot_normals.study.runner"):
+        runner.run_study(cfg)
+    assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
+    assert "holds 1 cell(s) made with these settings" in caplog.text and "--reuse_report=true" in caplog.text
 
 
 def test_an_unreadable_earlier_report_is_not_carried(tmp_path, fake, caplog) -> None:
