@@ -81,7 +81,8 @@ gave 37/40 before the transit change. With both: **seeds 0-39: 38/40 = 0.95 [0.8
 seeds were traced to tune it; 35/40 before), **seeds 40-99: 58/60 = 0.97 [0.89, 0.99]** (run once
 before the transit change, 51/60, six of whose nine failures were the slide cabinet after the
 microwave, its transit capped 0.35 m short; so these seeds informed that change), 96/100 over both
-[0.90, 0.98]; mean 220-224 steps. Left failing: seed 18 (microwave third, 280 steps run out on the
+[0.90, 0.98]; mean 220-224 steps. Held out, seeds 100-199 (never run before the expert was frozen):
+**94/100 = 0.94 [0.88, 0.97]**. Left failing among the first 100: seed 18 (microwave third, 280 steps run out on the
 fourth), 34 (no microwave: kettle -> slide cabinet -> bottom burner -> top burner, 2/4), 50 and 54
 (microwave last or third, 3/4).
 
