@@ -27,6 +27,7 @@ from lerobot_normals.envs.franka_kitchen.gym_env import GYM_ID as KITCHEN_GYM_ID
 from lerobot_normals.envs.franka_kitchen.gym_env import check_image_size as check_kitchen_image_size
 from lerobot_normals.envs.franka_kitchen.gym_env import check_robot_mesh_cell_mm
 from lerobot_normals.envs.franka_kitchen.gym_env import register_gym_env as register_kitchen_gym_env
+from lerobot_normals.envs.rendering import check_render_profile
 from lerobot_normals.envs.xarm_insertion.gym_env import DEFAULT_EPISODE_STEPS, GYM_IDS, register_gym_envs
 from lerobot_normals.envs.xarm_insertion.options import SceneOptions
 
@@ -153,15 +154,7 @@ class XArmInsertionEnvConfig(EnvConfig, SceneOptions):
     def gym_kwargs(self) -> dict:
         return {
             "task": self.task,
-            "appearance": self.appearance,
-            "image_size": int(self.image_size),
-            "render_profile": self.render_profile,
-            "geometry_shift": self.geometry_shift,
-            "shift_range": list(self.shift_range),
-            "start_frame": self.start_frame,
-            "clearance_mm": self.clearance_mm,
-            "shift_xy_mm": self.shift_xy_mm,
-            "distractors": self.distractors,
+            **self.scene_kwargs(),
             "render_mode": self.render_mode,
             "normals": self.normals,
             "max_episode_steps": self.episode_length,
@@ -212,10 +205,7 @@ class FrankaKitchenEnvConfig(EnvConfig):
                 f"task must be 'all' (the 7 kitchen tasks in any order, DynaMo's protocol), got {self.task!r}"
             )
         check_kitchen_image_size(self.image_size)
-        if self.render_profile not in ("fast", "default"):
-            raise ValueError(
-                f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']"
-            )
+        check_render_profile(self.render_profile)
         if self.fps != 12:
             raise ValueError(
                 f"the kitchen steps at 12 Hz (40 substeps of 2 ms); fps must be 12, got {self.fps}"

@@ -19,6 +19,7 @@ from lerobot_normals.normals.geometry import intrinsics_from_fovy
 
 __all__ = [
     "RENDER_PROFILES",
+    "check_render_profile",
     "RenderProfile",
     "CameraRenderer",
     "RenderedFrame",
@@ -76,6 +77,14 @@ RENDER_PROFILES: dict[str, RenderProfile] = {
     "fast": RenderProfile(shadows=False, reflections=False, multisamples=0),
     "default": RenderProfile(shadows=True, reflections=True, multisamples=4),
 }
+
+
+def check_render_profile(profile: str) -> str:
+    """``profile`` if it names one of :data:`RENDER_PROFILES`; else the error the env configs and
+    ``generate`` give for their ``render_profile`` flag."""
+    if profile not in RENDER_PROFILES:
+        raise ValueError(f"unknown render_profile {profile!r}; valid profiles are {list(RENDER_PROFILES)}")
+    return profile
 
 
 @dataclass

@@ -140,6 +140,7 @@ class GenerateConfig(SceneOptions):
 
     def _check_kitchen(self) -> None:
         from lerobot_normals.envs.franka_kitchen.gym_env import check_image_size
+        from lerobot_normals.envs.rendering import check_render_profile
 
         defaults = GenerateConfig.__dataclass_fields__
         for name in XARM_ONLY:
@@ -151,10 +152,7 @@ class GenerateConfig(SceneOptions):
             check_image_size(self.image_size)
         except ValueError as err:
             raise ValueError(f"--image_size: {err} (the kitchen's datasets use 128 or 224)") from None
-        if self.render_profile not in ("fast", "default"):
-            raise ValueError(
-                f"unknown render_profile {self.render_profile!r}; valid profiles are ['fast', 'default']"
-            )
+        check_render_profile(self.render_profile)
         self.kitchen.validate()
         if self.source is not None and self.kitchen.states_from is not None:
             raise ValueError("--source and --kitchen.states_from are alternatives: give one")

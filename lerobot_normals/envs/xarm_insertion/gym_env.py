@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_normals.envs.xarm_insertion.options import SceneOptions
 from lerobot_normals.envs.xarm_insertion.sim import XArmInsertionSim
 
 __all__ = ["XArmInsertionEnv", "GYM_IDS", "register_gym_envs", "DEFAULT_EPISODE_STEPS"]
@@ -54,18 +55,18 @@ class XArmInsertionEnv(gym.Env):
         shift_xy_mm: float | None = None,
     ) -> None:
         super().__init__()
-        self.sim = XArmInsertionSim(
-            task,
+        scene = SceneOptions(
             appearance=appearance,
             image_size=image_size,
             render_profile=render_profile,
             geometry_shift=geometry_shift,
-            distractors=distractors,
-            clearance=None if clearance_mm is None else clearance_mm / 1000.0,
-            shift_range=tuple(shift_range),
+            shift_range=list(shift_range),
             start_frame=start_frame,
-            shift_xy=None if shift_xy_mm is None else shift_xy_mm / 1000.0,
+            shift_xy_mm=shift_xy_mm,
+            clearance_mm=clearance_mm,
+            distractors=distractors,
         )
+        self.sim = XArmInsertionSim(task, **scene.sim_kwargs())
         self.render_mode = render_mode
         self.with_normals = normals
         n = self.sim.image_size

@@ -4,21 +4,18 @@ the env a policy is evaluated in take the same names, defaults and checks (they 
 had begun to drift: the generator did not check ``image_size`` or ``render_profile`` up front).
 
 :meth:`SceneOptions.check` refuses a bad value at config time, naming the flag, so a CLI exits 2 with
-one line instead of failing inside the sim; :meth:`SceneOptions.sim_kwargs` gives
-:class:`~lerobot_normals.envs.xarm_insertion.sim.XArmInsertionSim` its keyword arguments (millimetres
-converted to its metres).
+one line instead of failing inside the sim (through the sim modules' own checks);
+:meth:`SceneOptions.scene_kwargs` gives the gym env its keyword arguments (the same names, millimetres),
+:meth:`SceneOptions.sim_kwargs` gives :class:`~lerobot_normals.envs.xarm_insertion.sim.XArmInsertionSim`
+its own (millimetres converted to its metres), the one place that conversion is made.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
-from lerobot_normals.envs.xarm_insertion import APPEARANCE_NAMES, TASK_NAMES
-
-__all__ = ["RENDER_PROFILES", "SceneOptions"]
-
-RENDER_PROFILES = ("fast", "default")
+__all__ = ["SceneOptions"]
 
 
 @dataclass
@@ -43,27 +40,22 @@ class SceneOptions:
     def check(self, task: str | None) -> None:
         """Refuse an unknown task, appearance or profile, a size or range out of bounds, naming the flag."""
         # here, not at the top: the CLIs' configs import this module, and the sim loads MuJoCo
+        from lerobot_normals.envs.rendering import check_render_profile
+        from lerobot_normals.envs.xarm_insertion.appearance import check_appearance
         from lerobot_normals.envs.xarm_insertion.fisheye import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
         from lerobot_normals.envs.xarm_insertion.sim import check_shift_range, check_start_frame
         from lerobot_normals.envs.xarm_insertion.tasks import get_task
 
-        if task not in TASK_NAMES:
-            raise ValueError(f"unknown task {task!r}; valid tasks are {list(TASK_NAMES)}")
-        if self.appearance not in APPEARANCE_NAMES:
-            raise ValueError(
-                f"unknown appearance {self.appearance!r}; valid appearances are {list(APPEARANCE_NAMES)}"
-            )
+        # an unknown task, or a clearance or an offset range out of range, named by get_task
+        get_task(task, *self._metres())
+        check_appearance(self.appearance)
         if not MIN_IMAGE_SIZE <= int(self.image_size) <= MAX_IMAGE_SIZE:
             raise ValueError(
                 f"image_size must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {self.image_size}"
             )
-        if self.render_profile not in RENDER_PROFILES:
-            raise ValueError(
-                f"unknown render_profile {self.render_profile!r}; valid profiles are {list(RENDER_PROFILES)}"
-            )
+        check_render_profile(self.render_profile)
         check_shift_range(self.shift_range)
         check_start_frame(self.start_frame)
-        get_task(task, *self._metres())  # refuses a clearance or an offset range out of range, naming it
 
     def _metres(self) -> tuple[float | None, float | None]:
         """(clearance, shift_xy) in metres, as the sim takes them."""
@@ -71,6 +63,12 @@ class SceneOptions:
             None if self.clearance_mm is None else self.clearance_mm / 1000.0,
             None if self.shift_xy_mm is None else self.shift_xy_mm / 1000.0,
         )
+
+    def scene_kwargs(self) -> dict[str, Any]:
+        """These settings by their own names (millimetres), as the gym env's keyword arguments."""
+        out = {f.name: getattr(self, f.name) for f in fields(SceneOptions)}
+        out["image_size"], out["shift_range"] = int(self.image_size), list(self.shift_range)
+        return out
 
     def sim_kwargs(self) -> dict[str, Any]:
         """:class:`XArmInsertionSim`'s keyword arguments for these settings (after its ``task``)."""
