@@ -76,9 +76,10 @@ def sampled_chains(n: int, noise_std: float, first: int = 0) -> None:
             failed.append(f"seed {seed} {' -> '.join(order)}: {done}/4 in {len(episode)} steps")
     kitchen.close()
     dt = time.perf_counter() - t0
+    lo, hi = wilson_interval(wins, n)
     print(
         f"sampled 4-task chains (seeds {first}-{first + n - 1}), noise_std {noise_std}: {wins}/{n} = "
-        f"{wins / n:.2f} [{wilson_interval(wins, n)[0]:.2f}, {wilson_interval(wins, n)[1]:.2f}] complete all 4; "
+        f"{wins / n:.2f} [{lo:.2f}, {hi:.2f}] complete all 4; "
         f"steps mean {np.mean(steps):.0f} (max {max(steps)}); {sum(steps) / dt:.0f} physics steps/s "
         f"incl. the expert ({dt:.0f} s)"
     )

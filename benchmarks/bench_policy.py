@@ -59,6 +59,18 @@ def observation(batch: int, size: int) -> dict[str, torch.Tensor]:
     }
 
 
+def training_batches(n_batches: int, batch_size: int, size: int) -> list[dict[str, torch.Tensor]]:
+    """In-memory training batches: observations, 10-action chunks, and the frame indices the cache keys on."""
+    batches = []
+    for b in range(n_batches):
+        batch = observation(batch_size, size)
+        batch["action"] = torch.randn(batch_size, 10, ACTION_DIM)
+        batch["action_is_pad"] = torch.zeros(batch_size, 10, dtype=torch.bool)
+        batch["index"] = torch.arange(b * batch_size, (b + 1) * batch_size)
+        batches.append(batch)
+    return batches
+
+
 def timed_ms(fn, seconds: float, min_calls: int = 10) -> tuple[float, float]:
     """(min, median) wall time per call in ms: the machine is shared, so the minimum is the figure to compare."""
     fn()
@@ -180,13 +192,7 @@ def main() -> None:
         print(
             f"\n2) training steps/s, late fusion, frozen encoders, batch {batch_size}, {args.size}x{args.size}"
         )
-        batches = []
-        for b in range(n_batches):
-            batch = observation(batch_size, args.size)
-            batch["action"] = torch.randn(batch_size, 10, ACTION_DIM)
-            batch["action_is_pad"] = torch.zeros(batch_size, 10, dtype=torch.bool)
-            batch["index"] = torch.arange(b * batch_size, (b + 1) * batch_size)
-            batches.append(batch)
+        batches = training_batches(n_batches, batch_size, args.size)
         no_cache = train_steps_per_s(
             visuo_normal("late", args.size, feature_cache=False, **head), batches, args.seconds
         )
@@ -217,12 +223,7 @@ def main() -> None:
 def vision_train(size: int, batch_size: int, seconds: float) -> None:
     """Section 4: the vision preset's end-to-end rgb policy against ACT, training steps/s, same run."""
     print(f"\n4) end-to-end training steps/s, batch {batch_size}, {size}x{size}: --preset=vision rgb vs ACT")
-    batches = []
-    for _ in range(2):
-        batch = observation(batch_size, size)
-        batch["action"] = torch.randn(batch_size, 10, ACTION_DIM)
-        batch["action_is_pad"] = torch.zeros(batch_size, 10, dtype=torch.bool)
-        batches.append(batch)
+    batches = training_batches(2, batch_size, size)
     vision = visuo_normal(
         "rgb",
         size,
