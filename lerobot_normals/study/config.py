@@ -71,8 +71,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # results/README.md: frozen random encoders stayed at 2-12% whatever their pooling, an encoder trained
     # end to end reached 30% with 50 demos and 3000 steps, and with 200 demos and 6000 steps (stage-2
     # keypoints, 4 px random shift, encoder lr 1e-4) rgb 72% and normal-only 70% against the blind 6%. So the encoders train here, unlike the
-    # paper's frozen ones, and the feature cache does not apply: ~35-45 min of training per image cell on
-    # the 2-core CPU, so the grid is tens of hours there (README "Results"); run it in pieces with
+    # paper's frozen ones, and the feature cache does not apply: 22-60 min of training per image cell on
+    # the 2-core CPU (with its load), so the grid is tens of hours there (README "Results"); run it in pieces with
     # --max_hours, or on a GPU.
     "vision": {
         "study": {"scene": "fixed", "placement": "wide", "clearance_mm": 3.0},
