@@ -8,12 +8,16 @@ position targets (the start state is fixed), so seeds test robustness to that no
 
 ``--sampled N`` measures instead what ``generate --env=franka_kitchen`` depends on: the fraction of N
 sampled 4-task orders (``demos.sample_order``, seeds 0..N-1, uniform over the 360 orders of the
-expert's 6 tasks) that the expert completes within 280 steps, with the generator's DART noise on the
-executed action (``--noise_std``, the generator's default 0.1; 0 for the clean expert), per order and
-per task position where the chains that failed stopped.
+expert's 6 tasks, :data:`EXPERT_TASKS`) that the expert completes within 280 steps, with the generator's
+DART noise on the executed action (``--noise_std``, the generator's default 0.1; 0 for the clean expert),
+per order and per task position where the chains that failed stopped. ``--tasks`` samples from other
+primitives instead (``all``: the 7 of :data:`PRIMITIVES`, hinge cabinet included, 840 orders) and
+``--k`` sets the order's length (1: each attempt one task, alone).
 
     .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 40 --noise_std 0.1
     .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 60 --first_seed 40   # seeds 40-99
+    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 100 --tasks all      # with the hinge
+    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 100 --tasks "hinge cabinet" --k 1
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import time
 import numpy as np
 
 from lerobot_normals.envs.franka_kitchen import DEFAULT_EPISODE_STEPS, TASK_NAMES
-from lerobot_normals.envs.franka_kitchen.expert import EXPERT_TASKS, KitchenExpert
+from lerobot_normals.envs.franka_kitchen.expert import EXPERT_TASKS, PRIMITIVES, KitchenExpert
 
 CHAINS = (
     ("kettle", "bottom burner", "top burner", "slide cabinet"),
@@ -56,9 +60,11 @@ def episode(tasks: tuple[str, ...], seed: int) -> tuple[list[str], float, int]:
     return done, total, steps
 
 
-def sampled_chains(n: int, noise_std: float, first: int = 0) -> None:
-    """Chain rate over the sampled orders of seeds ``first``..``first + n - 1``, as the generator's
-    phase 1 runs them, with its 95% Wilson interval."""
+def sampled_chains(
+    n: int, noise_std: float, first: int = 0, tasks: tuple[str, ...] = EXPERT_TASKS, k: int = 4
+) -> None:
+    """Chain rate over the sampled ``k``-task orders (from ``tasks``) of seeds ``first``..``first + n - 1``,
+    as the generator's phase 1 runs them, with its 95% Wilson interval."""
     from lerobot_normals.envs.franka_kitchen.demos import rollout, sample_order
     from lerobot_normals.envs.franka_kitchen.gym_env import make_kitchen
     from lerobot_normals.study.stats import wilson_interval
@@ -67,19 +73,19 @@ def sampled_chains(n: int, noise_std: float, first: int = 0) -> None:
     wins, steps, failed = 0, [], []
     t0 = time.perf_counter()
     for seed in range(first, first + n):
-        order = sample_order(seed)
+        order = sample_order(seed, tasks, k)
         episode, ok = rollout(kitchen, order, seed, noise_std=noise_std)
         wins += ok
         steps.append(len(episode))
         if not ok:
             done = sum(t in episode.completed for t in order)
-            failed.append(f"seed {seed} {' -> '.join(order)}: {done}/4 in {len(episode)} steps")
+            failed.append(f"seed {seed} {' -> '.join(order)}: {done}/{k} in {len(episode)} steps")
     kitchen.close()
     dt = time.perf_counter() - t0
     lo, hi = wilson_interval(wins, n)
     print(
-        f"sampled 4-task chains (seeds {first}-{first + n - 1}), noise_std {noise_std}: {wins}/{n} = "
-        f"{wins / n:.2f} [{lo:.2f}, {hi:.2f}] complete all 4; "
+        f"sampled {k}-task chains of {list(tasks)} (seeds {first}-{first + n - 1}), noise_std {noise_std}: "
+        f"{wins}/{n} = {wins / n:.2f} [{lo:.2f}, {hi:.2f}] complete all {k}; "
         f"steps mean {np.mean(steps):.0f} (max {max(steps)}); {sum(steps) / dt:.0f} physics steps/s "
         f"incl. the expert ({dt:.0f} s)"
     )
@@ -93,10 +99,21 @@ def main() -> None:
     parser.add_argument("--sampled", type=int, default=0, help="measure N sampled 4-task orders instead")
     parser.add_argument("--first_seed", type=int, default=0, help="the first of the --sampled seeds")
     parser.add_argument("--noise_std", type=float, default=0.1)
+    parser.add_argument(
+        "--tasks", default="", help="--sampled from these (comma-separated, or 'all'); default EXPERT_TASKS"
+    )
+    parser.add_argument("--k", type=int, default=4, help="tasks per --sampled order")
     args = parser.parse_args()
     if args.sampled:
+        if args.tasks == "all":
+            tasks = tuple(PRIMITIVES)
+        else:
+            tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip()) or EXPERT_TASKS
+        unknown = [t for t in tasks if t not in PRIMITIVES]
+        if unknown or not 1 <= args.k <= len(tasks):
+            parser.error(f"--tasks: no primitive for {unknown}" if unknown else f"--k: 1 to {len(tasks)}")
         print(f"load average {os.getloadavg()[0]:.2f}")
-        sampled_chains(args.sampled, args.noise_std, args.first_seed)
+        sampled_chains(args.sampled, args.noise_std, args.first_seed, tasks, args.k)
         print(f"load average {os.getloadavg()[0]:.2f}")
         return
     t0 = time.perf_counter()

@@ -343,6 +343,58 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
     ]
 
 
+#: the hinge cabinet's right door (joint name; it opens toward positive angles, about +z through its anchor)
+_HINGE = "right_hinge_cabinet"
+#: the grasp on its handle, a vertical bar at 2.6 m: the hand pitched up this much (rad; with the hand
+#: level the site stopped 3 cm short of the bar, at the arm's reach), this far (m) below the bar's centre
+#: (the bar reaches 0.16 m either way); the fingers close across the bar, along x
+_HINGE_PITCH = 0.5
+_HINGE_DROP = 0.1
+#: the arc's lead (rad, as the microwave's): _HINGE_LEAD_EARLY until the door is _HINGE_SWITCH open, while
+#: the door pulls the bar out of the fingers' open end and only friction holds it (0.2 slipped in 6 of 40
+#: seeds, alone, noise 0.1), then _HINGE_LEAD, once the pull runs across the fingers
+_HINGE_LEAD_EARLY = 0.15
+_HINGE_SWITCH = 0.5
+_HINGE_LEAD = 0.4
+#: the hand levels out as the door opens, fully at 1/_HINGE_UNPITCH rad (kept pitched up, the wrist,
+#: joint 6, reached its limit at ~0.9 rad); it does not turn with the door (turned half the door's angle,
+#: it pulled the bar out of the fingers: 8 of 20 seeds alone, noise 0.1)
+_HINGE_UNPITCH = 0.7
+_HINGE_STEPS = 60
+
+
+def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
+    m, d = ik.model, ik.data
+    joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _HINGE)
+    qadr = m.jnt_qposadr[joint]
+    anchor, start = d.xanchor[joint].copy(), float(d.qpos[qadr])
+    h = _site(m, d, "hinge_site2") + np.array([0.0, 0.0, -_HINGE_DROP])
+    pitched = _rot((1, 0, 0), _HINGE_PITCH) @ ik.R0
+
+    def on_door(lead: float, back: float = 0.0) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
+        """The grasp point (``back`` m nearer the robot) carried by the door ``lead`` rad further open than
+        it is now (the early lead while it is less than _HINGE_SWITCH open), the hand levelling out."""
+
+        def target() -> tuple[np.ndarray, np.ndarray]:
+            angle = float(d.qpos[qadr]) - start
+            ahead = _HINGE_LEAD_EARLY if lead > 0 and angle < _HINGE_SWITCH else lead
+            rz = _rot((0, 0, 1), angle + ahead)
+            level = _rot((1, 0, 0), -_HINGE_PITCH * min(1.0, _HINGE_UNPITCH * max(angle, 0.0)))
+            return anchor + rz @ (h + [0.0, -back, 0.0] - anchor), level @ pitched
+
+        return target
+
+    pre = h + np.array([0.0, -0.12, 0.0])
+    return [
+        Phase(pre, pitched, 1.0, _transit_steps(ik, pre), 0.02),
+        Phase(h, pitched, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
+        Phase(h, pitched, -1.0, 4),
+        Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=on_door(_HINGE_LEAD)),
+        Phase(h, pitched, 1.0, 3, follow=on_door(0.0)),
+        Phase(h, pitched, 1.0, 5, 0.02, follow=on_door(0.0, back=0.1)),
+    ]
+
+
 def _kettle(ik: JointVelocityIK) -> list[Phase]:
     m, d = ik.model, ik.data
     k = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "kettle")].copy() + np.array([-0.02, 0.0, 0.11])
@@ -362,8 +414,9 @@ PRIMITIVES: dict[str, Callable[[JointVelocityIK], list[Phase]]] = {
     "bottom burner": _knob("knob2_site", "bottom burner"),
     "top burner": _knob("knob4_site", "top burner"),
     "microwave": _microwave,
+    "hinge cabinet": _hinge_cabinet,
 }
-EXPERT_TASKS: tuple[str, ...] = tuple(PRIMITIVES)
+EXPERT_TASKS: tuple[str, ...] = tuple(t for t in PRIMITIVES if t != "hinge cabinet")
 
 
 class KitchenExpert:
