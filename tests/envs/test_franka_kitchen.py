@@ -320,7 +320,7 @@ def test_lerobot_eval_runs_an_untrained_policy_in_the_kitchen(tmp_path) -> None:
     assert "'avg_sum_reward': 0.0" in proc.stdout + proc.stderr  # an untrained policy completes nothing
 
 
-@pytest.mark.parametrize("task", ["light switch", "bottom burner", "kettle", "microwave"])
+@pytest.mark.parametrize("task", ["light switch", "bottom burner", "kettle", "microwave", "hinge cabinet"])
 def test_the_scripted_expert_completes_a_task(task: str) -> None:
     """Physics only (no images): the primitive completes its task and nothing else, within 280 steps."""
     from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
@@ -381,12 +381,65 @@ def test_the_microwave_arc_tracks_the_door_and_regrasps_a_slipped_handle() -> No
         e.close()
 
 
+def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
+    """The hinge cabinet's arc targets the grasp point (0.1 m below the handle's site) where the door
+    carries it 0.15 rad further open than it is now below 0.5 rad and 0.4 rad past it, read from MuJoCo's
+    own kinematics at that angle (an independent check of the right door's joint, axis, anchor and sign);
+    the release's is the grasp point itself, the retreat's 0.1 m out from the door's face. The hand starts
+    pitched up 0.5 rad about x and is level (the start orientation) from 1/0.7 rad on, never turned about z."""
+    from lerobot_normals.envs.franka_kitchen.expert import (
+        _HINGE_LEAD,
+        _HINGE_LEAD_EARLY,
+        JointVelocityIK,
+        _hinge_cabinet,
+        _rot,
+    )
+
+    e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
+    try:
+        e.reset(seed=0)
+        m, d = e.model, e.data
+        qadr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "right_hinge_cabinet")]
+        d.qpos[qadr] = 0.0  # closed (the reset's object noise leaves it ~1e-3 open)
+        mujoco.mj_forward(m, d)
+        ik = JointVelocityIK(m, d, 0.08)
+        phases = _hinge_cabinet(ik)
+        arc, release, retreat = phases[3], phases[4], phases[5]
+        assert arc.task == "hinge cabinet" and arc.gripper == -1.0 and release.gripper == 1.0
+        site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hinge_site2")
+        below = np.array([0.0, 0.0, 0.1])
+
+        def handle_at(angle: float) -> np.ndarray:
+            d.qpos[qadr] = angle
+            mujoco.mj_forward(m, d)
+            return d.site_xpos[site].copy()
+
+        for angle, lead in (
+            (0.0, _HINGE_LEAD_EARLY),
+            (0.3, _HINGE_LEAD_EARLY),
+            (0.6, _HINGE_LEAD),
+            (1.0, _HINGE_LEAD),
+        ):
+            ahead = handle_at(angle + lead) - below
+            here = handle_at(angle) - below
+            out = here + _rot((0, 0, 1), angle) @ np.array([0.0, -0.1, 0.0])  # the door's outward normal
+            np.testing.assert_allclose(arc.target()[0], ahead, atol=1e-9)
+            np.testing.assert_allclose(release.target()[0], here, atol=1e-9)
+            np.testing.assert_allclose(retreat.target()[0], out, atol=1e-9)
+        handle_at(0.0)
+        np.testing.assert_allclose(arc.target()[1], _rot((1, 0, 0), 0.5) @ ik.R0, atol=1e-12)
+        handle_at(1.5)
+        np.testing.assert_allclose(arc.target()[1], ik.R0, atol=1e-12)
+    finally:
+        e.close()
+
+
 def test_the_expert_names_the_tasks_it_lacks() -> None:
     from lerobot_normals.envs.franka_kitchen.expert import KitchenExpert
 
     e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
     try:
-        with pytest.raises(ValueError, match=r"tasks: no primitive for \['hinge cabinet'\]"):
-            KitchenExpert(e.model, e.data, 0.08, ["microwave", "hinge cabinet"])
+        with pytest.raises(ValueError, match=r"tasks: no primitive for \['dishwasher'\]; the expert has"):
+            KitchenExpert(e.model, e.data, 0.08, ["microwave", "dishwasher"])
     finally:
         e.close()

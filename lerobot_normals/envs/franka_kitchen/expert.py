@@ -440,7 +440,7 @@ class KitchenExpert:
     ) -> None:
         unknown = [t for t in tasks if t not in PRIMITIVES]
         if unknown:
-            raise ValueError(f"tasks: no primitive for {unknown}; the expert has {list(EXPERT_TASKS)}")
+            raise ValueError(f"tasks: no primitive for {unknown}; the expert has {list(PRIMITIVES)}")
         self.ik = JointVelocityIK(model, data, dt)
         self.home = self.ik.ee_position()
         self.tasks = list(tasks)
