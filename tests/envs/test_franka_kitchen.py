@@ -386,7 +386,8 @@ def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
     carries it 0.15 rad further open than it is now below 0.5 rad and 0.4 rad past it, read from MuJoCo's
     own kinematics at that angle (an independent check of the right door's joint, axis, anchor and sign);
     the release's is the grasp point itself, the retreat's 0.1 m out from the door's face. The hand starts
-    pitched up 0.5 rad about x and is level (the start orientation) from 1/0.7 rad on, never turned about z."""
+    pitched up 0.5 rad about x and is level (the start orientation) from 1/0.7 rad on, never turned
+    about z."""
     from lerobot_normals.envs.franka_kitchen.expert import (
         _HINGE_LEAD,
         _HINGE_LEAD_EARLY,

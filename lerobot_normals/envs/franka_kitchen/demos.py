@@ -4,9 +4,10 @@ original human demos), images afterwards. ``lerobot-normals generate --env=frank
 Contract:
 
 - **Phase 1, physics** (:func:`record_states`): each attempt draws a 4-task order, uniformly among the
-  ordered 4-subsets of the 6 tasks the scripted expert can do (:data:`EXPERT_TASKS`: every task but the
-  hinge cabinet, 360 orders) from its own seed, resets the kitchen (:func:`make_kitchen`, the physics
-  ``--env.type=franka_kitchen`` steps) with that seed, and runs :class:`KitchenExpert` on the order.
+  ordered 4-subsets of the 6 tasks the scripted expert chains (:data:`EXPERT_TASKS`: every task but the
+  hinge cabinet, whose primitive completes chains too rarely, expert.py; 360 orders) from its own seed,
+  resets the kitchen (:func:`make_kitchen`, the physics ``--env.type=franka_kitchen`` steps) with that
+  seed, and runs :class:`KitchenExpert` on the order.
   DART-style noise, as the xArm generator does: the *executed* action is the expert's plus Gaussian
   noise (``noise_std``, on the 7 arm joints only: a perturbed gripper command drops the handle), clipped
   to [-1, 1]; the *label* is the clean expert action. An attempt is kept only if it completes all 4

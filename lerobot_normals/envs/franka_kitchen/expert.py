@@ -9,7 +9,8 @@ pull (gain 0.2) toward the home posture, and adds the **gravity feed-forward** q
 position actuator holds q only where kp (target - q) = qfrc_bias, and without it the arm sags.
 
 Primitives (:data:`PRIMITIVES`), from the sites and joints of gymnasium-robotics' model, all with the
-gripper pointing +y as it starts (its fingers close vertically):
+gripper pointing +y as it starts (its fingers slide along world x: measured, the finger joints' axis is
+(0.997, -0.075, 0.032) at the start pose):
 
 - ``slide cabinet``: fingers closed, in front of the handle's -x side, push +x by 0.45 m;
 - ``light switch``: fingers closed, on the +x side of the switch, push -x by 0.15 m;
@@ -22,7 +23,11 @@ gripper pointing +y as it starts (its fingers close vertically):
 - ``kettle``: hand pitched down 0.7 rad, fingers closed, push it from the robot's side 0.47 m along +y
   onto the back burner. The score counts the kettle once its 7-d pose passes within 0.3 of the goal;
   where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
-  nearest the chosen one, in the sweep that chose it; it also yaws as it slides).
+  nearest the chosen one, in the sweep that chose it; it also yaws as it slides);
+- ``hinge cabinet`` (in :data:`PRIMITIVES`, not in :data:`EXPERT_TASKS`: chains with it fall short, below):
+  hand pitched up 0.5 rad, grasp the handle's bar 0.1 m below its centre, then track the right door as
+  the microwave's does (a lead of 0.15 rad until 0.5 rad open, 0.4 after), the hand levelling out as it
+  opens, release past ~1.2 rad.
 
 Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8, before
 the transit and approach tolerances changed below;
@@ -86,20 +91,56 @@ microwave, its transit capped 0.35 m short; so these seeds informed that change)
 fourth), 34 (no microwave: kettle -> slide cabinet -> bottom burner -> top burner, 2/4), 50 and 54
 (microwave last or third, 3/4).
 
-The hinge cabinet (not in :data:`EXPERT_TASKS`): the env counts it when qpos[20:22] (left, right door)
-is within 0.3 of (0, 1.45), i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at
-(-0.224, 0.71, 2.6)). Its handle (``hinge_site2``, (-0.526, 0.583, 2.6)) is a vertical bar (radius
-0.022, half-length 0.16) on two standoffs at z +-0.114, 0.06 m in front of the door's face (y 0.665).
-Tried, noise 0, seed 0, both leave the door at 0.00 rad:
-- a hook, fingers closed and pointing +y, slid in from +x between the bar and the door (ee site at y
-  0.63), then along the door's arc: the hand stopped at y 0.60, x -0.48 (the fingers reach ~6 cm past
-  the site and span the bar), the arc swept in front of the handle and pushed the slide cabinet open;
-- a grasp with the hand rolled 90 degrees about y (fingers closing horizontally around the bar), then
-  the arc: the site stopped 7 cm short of the bar (y 0.515 of 0.583), so the fingers closed on nothing.
-The research note's prototype (a grasp, fingers closing vertically) slipped at 0.64-0.83 rad. Left:
-measure the fingers' geometry against the bar (a hook needs the fingertips, not the site, in the
-6 cm gap), or open it part way by the grasp and push the door's inner face along the arc. Also not
-done: start states other than the env's one.
+The hinge cabinet. The env counts it when qpos[20:22] (left, right door) is within 0.3 of (0, 1.45),
+i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at (-0.224, 0.71, 2.6)). Its handle
+(``hinge_site2``, (-0.526, 0.583, 2.6)) is a vertical bar (radius 0.022, half-length 0.16) on two standoffs
+at z +-0.114; the door's face is at y 0.665, so the gap between bar and face is 6 cm. Before this, tried
+at noise 0, seed 0, and failed: a hook slid in from +x between bar and door, and a grasp with the hand
+rolled 90 degrees (the site stopped 7 cm short); the research note's prototype grasp slipped at 0.64-0.83.
+
+Measured geometry (collision geoms in the ``end_effector`` site's frame, 2026-12-18): the finger pads run
+from 0.06 behind the site to 0.05 past it, +-0.02 across; closed, the two fingers span +-0.033 along
+their sliding axis (open: +-0.073); the hand's body spans +-0.10 along it, +-0.044 across, and starts
+0.037 behind the site. By these numbers a hook in the 6 cm gap (closed fingers pointing along the door,
+from its hinge side) leaves the body, 8.8 cm thick, ~4 mm inside the door's face, and carried by the
+door it would point back at the robot past ~1 rad (not tried). Reach decides the rest: with the hand
+level the site stops ~3 cm short of the bar at 2.6 m (y 0.553 of 0.583); pitched up 0.5 rad, 0.1 m lower
+on the bar, it gets within ~1 cm. Tried on the way (the hinge alone, noise 0.1, seeds 0-19 unless said):
+pushing the bar's -x side with closed fingers (lever 0.127 m; friction on the finger holds the bar, which
+must slide along it): 0.00-0.10 rad in 60 steps at noise 0, seed 0. The grasp with the hand turning half
+the door's angle about z: lead 0.2 8/20, 0.15 15/20 (~125 steps), 0.1 0/20 (too slow for 60 steps), 0.3
+2/20; the bar slid out of the fingers' open end early in the arc (they close across the bar, and until
+~0.5 rad the pull runs along them, held by friction only). Not turning, lead 0.2: 19/20; yawing the hand
+0.3-0.5 rad toward +x, to put the pull across the fingers: 0-5/20 (the grasp missed); grasping 2 cm
+deeper: 13/40 (the door stopped at ~1 rad). Kept pitched up, the wrist (joint 6) reaches its limit
+(2.11) from ~0.9 rad and the door slows to ~0.012 rad a step; levelling out keeps it at ~1.9, though
+alone it changed nothing measurable (20/20 both, mean 110 steps). Then seeds 0-39: early lead 0.15 to
+0.5 rad and 0.3 after, 39/40; early lead 0.2: 34/40; the shorter approach (10 steps, 0.01) and late lead
+0.4: 39/40, mean 104 steps of the ones completed (seed 33 fails throughout: the grasp misses).
+
+Frozen (these constants), noise 0.1, ``bench_kitchen_expert.py``, 2-core VM beside a training cell:
+
+- alone (``--sampled 100 --tasks "hinge cabinet" --k 1``): seeds 0-99 (0-39 tuned on; 2026-12-18
+  06:57-07:05 UTC, load 2.0-3.6) **97/100 = 0.97 [0.92, 0.99]**, mean 104 steps (seeds 33, 46, 59
+  fail; 33 ends with the door shut, the others not looked at); held out, seeds 200-299 (07:05-07:12
+  UTC, load 3.5-3.6) **94/100 = 0.94 [0.88, 0.97]**, mean 105 steps;
+- noise 0: completes alone from the start state (tests/envs/test_franka_kitchen.py, seed 1);
+- sampled 4-task chains of all 7 tasks (``--sampled 100 --tasks all``, 840 orders): seeds 0-99 (the
+  tuning seeds; 06:33-06:35 UTC, load 2.0-2.3) **69/100 = 0.69 [0.59, 0.77]**; held out, seeds 200-299
+  (06:50-06:55 UTC, load 3.1-3.3) **61/100 = 0.61 [0.51, 0.70]**, mean 247 steps. Split by order: with
+  the hinge cabinet in it 24/54 and 12/48, without it 45/46 and 49/52; the hinge cabinet directly
+  before the slide cabinet failed all 15 (5 and 10), the slide cabinet's handle (x -0.108) being just
+  +x of the open door's blade (x -0.22 to -0.13 at 1.2-1.45 rad; not traced). Below the 0.9 the
+  generator needs, so the hinge stays out of :data:`EXPERT_TASKS` (its 6 tasks' 360 orders are what
+  ``generate`` samples). Most failures are the 280 steps running out (at 3/4 or 2/4): the hinge takes
+  ~100 steps (a ~45-step transit up to the bar, ~15 to approach and close, a ~40-step arc), the other
+  tasks ~55. A retreat down below the open door's bottom edge (2.4 m) before the next task: 31/40 on
+  seeds 0-39 against 30/40 without it (not kept).
+
+Left: the task after it (trace the slide cabinet's failures; untested ideas: a path round the open
+door, or stopping the door nearer 1.15 rad, its blade then further from the slide cabinet's handle);
+a faster arc (the door opens ~0.03 rad a step early, ~0.02 late; a larger early lead slips) or a
+shorter transit; a regrasp like the microwave's; and start states other than the env's one.
 """
 
 from __future__ import annotations
