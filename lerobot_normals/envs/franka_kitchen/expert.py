@@ -27,7 +27,9 @@ gripper pointing +y as it starts (its fingers slide along world x: measured, the
 - ``hinge cabinet`` (in :data:`PRIMITIVES`, not in :data:`EXPERT_TASKS`: chains with it fall short, below):
   hand pitched up 0.5 rad, grasp the handle's bar 0.1 m below its centre, then track the right door as
   the microwave's does (a lead of 0.15 rad until 0.5 rad open, 0.4 after), the hand levelling out as it
-  opens, release past ~1.2 rad.
+  opens; past ~1.2 rad hold the door where it is for 2 steps, release, and back off 0.1 m along -y, the
+  targets fixed at that angle (the door then stays at ~1.27 rad). With the door open (past 0.3 rad),
+  ``slide cabinet`` goes round its handle's bar: out to x -0.02, in to y 0.50, then across to the push.
 
 Measured (``benchmarks/bench_kitchen_expert.py --seeds 5``, 2026-12-17 12:50 UTC, load average 3.8, before
 the transit and approach tolerances changed below;
@@ -289,9 +291,34 @@ def _site(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> np.ndarray:
     return data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)].copy()
 
 
+#: the hinge cabinet's right door open past this (rad): its handle's bar then stands at the slide
+#: cabinet's pre-approach point, and :func:`_slide_cabinet` goes round it (traced: seed 0, hinge -> slide)
+_HINGE_OPEN = 0.3
+#: that way round: out to this x (m, world; the bar's +x end is at -0.11 with the door at 1.45 rad), in
+#: along +y to _SLIDE_ROUND_Y, then -x to the push point's x, fingers open until off the bar (the hand
+#: rolled 90 degrees about y, +-0.044 m wide along x instead of +-0.10: 0/10 of hinge -> slide cabinet
+#: pairs, the forearm hitting the door; rolled -90 degrees 7/10; not rolled 8/10 and then 20/20)
+_SLIDE_ROUND_X = -0.02
+_SLIDE_ROUND_Y = 0.50
+
+
 def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "slide_site") + np.array([-0.05, -0.05, 0.0])
     r = ik.R0
+    m, d = ik.model, ik.data
+    hinge = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _HINGE)]
+    if float(d.qpos[hinge]) > _HINGE_OPEN:
+        a = np.array([_SLIDE_ROUND_X, 0.33, h[2]])
+        b = np.array([_SLIDE_ROUND_X, _SLIDE_ROUND_Y, h[2]])
+        c = np.array([h[0], _SLIDE_ROUND_Y, h[2]])
+        return [
+            Phase(a, r, 1.0, _transit_steps(ik, a), _TRANSIT_TOL),  # open: off the door's bar
+            Phase(b, r, -1.0, 15, 0.03),
+            Phase(c, r, -1.0, 15, 0.02),
+            Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
+            Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
+            Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
+        ]
     return [
         Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
@@ -402,6 +429,13 @@ _HINGE_LEAD = 0.4
 #: it pulled the bar out of the fingers: 8 of 20 seeds alone, noise 0.1)
 _HINGE_UNPITCH = 0.7
 _HINGE_STEPS = 60
+#: after the arc the closed hand holds the door where it is for this many steps, then opens and backs off
+#: 0.1 m along world -y (the fingers slide off the bar's end) for at most _HINGE_RETREAT_STEPS, the target
+#: fixed at that angle: released at once and backed off along the door's normal following it, the door
+#: coasted and was dragged from ~1.3 to 1.45-1.57 rad, and the fingers, still round the bar, caught it
+#: again when the next task closed them (traced: seed 0, hinge -> slide cabinet); now it stays at ~1.27
+_HINGE_BRAKE_STEPS = 2
+_HINGE_RETREAT_STEPS = 6
 
 
 def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
@@ -425,14 +459,30 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
 
         return target
 
+    held: list[float] = []
+
+    def held_at(back: float = 0.0) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
+        """The grasp point (``back`` m nearer the robot, along world -y: the fingers slide off the bar's
+        end) at the door's angle as the brake began, fixed: the closed hand stops the door there, and the retreat does not follow it."""
+
+        def target() -> tuple[np.ndarray, np.ndarray]:
+            if not held:
+                held.append(float(d.qpos[qadr]) - start)
+            rz = _rot((0, 0, 1), held[0])
+            level = _rot((1, 0, 0), -_HINGE_PITCH * min(1.0, _HINGE_UNPITCH * max(held[0], 0.0)))
+            return anchor + rz @ (h - anchor) + [0.0, -back, 0.0], level @ pitched
+
+        return target
+
     pre = h + np.array([0.0, -0.12, 0.0])
     return [
         Phase(pre, pitched, 1.0, _transit_steps(ik, pre), 0.02),
         Phase(h, pitched, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h, pitched, -1.0, 4),
         Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=on_door(_HINGE_LEAD)),
-        Phase(h, pitched, 1.0, 3, follow=on_door(0.0)),
-        Phase(h, pitched, 1.0, 5, 0.02, follow=on_door(0.0, back=0.1)),
+        Phase(h, pitched, -1.0, _HINGE_BRAKE_STEPS, follow=held_at()),
+        Phase(h, pitched, 1.0, 3, follow=held_at()),
+        Phase(h, pitched, 1.0, _HINGE_RETREAT_STEPS, 0.02, follow=held_at(back=0.1)),
     ]
 
 
