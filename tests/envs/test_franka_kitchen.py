@@ -384,10 +384,11 @@ def test_the_microwave_arc_tracks_the_door_and_regrasps_a_slipped_handle() -> No
 def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
     """The hinge cabinet's arc targets the grasp point (0.1 m below the handle's site) where the door
     carries it 0.15 rad further open than it is now below 0.5 rad and 0.4 rad past it, read from MuJoCo's
-    own kinematics at that angle (an independent check of the right door's joint, axis, anchor and sign);
-    the release's is the grasp point itself, the retreat's 0.1 m out from the door's face. The hand starts
-    pitched up 0.5 rad about x and is level (the start orientation) from 1/0.7 rad on, never turned
-    about z."""
+    own kinematics at that angle (an independent check of the right door's joint, axis, anchor and sign).
+    The brake that follows (closed), the release (open) and the retreat hold the door's angle as the brake
+    began, however the door moves after: the grasp point there, the retreat 0.1 m along world -y from it.
+    The hand starts pitched up 0.5 rad about x and is level (the start orientation) from 1/0.7 rad on,
+    never turned about z."""
     from lerobot_normals.envs.franka_kitchen.expert import (
         _HINGE_LEAD,
         _HINGE_LEAD_EARLY,
@@ -405,8 +406,9 @@ def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
         mujoco.mj_forward(m, d)
         ik = JointVelocityIK(m, d, 0.08)
         phases = _hinge_cabinet(ik)
-        arc, release, retreat = phases[3], phases[4], phases[5]
-        assert arc.task == "hinge cabinet" and arc.gripper == -1.0 and release.gripper == 1.0
+        arc, brake, release, retreat = phases[3], phases[4], phases[5], phases[6]
+        assert arc.task == "hinge cabinet" and arc.gripper == -1.0 and brake.gripper == -1.0
+        assert release.gripper == 1.0 and retreat.gripper == 1.0 and brake.task is None
         site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hinge_site2")
         below = np.array([0.0, 0.0, 0.1])
 
@@ -422,15 +424,69 @@ def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
             (1.0, _HINGE_LEAD),
         ):
             ahead = handle_at(angle + lead) - below
-            here = handle_at(angle) - below
-            out = here + _rot((0, 0, 1), angle) @ np.array([0.0, -0.1, 0.0])  # the door's outward normal
+            handle_at(angle)
             np.testing.assert_allclose(arc.target()[0], ahead, atol=1e-9)
-            np.testing.assert_allclose(release.target()[0], here, atol=1e-9)
-            np.testing.assert_allclose(retreat.target()[0], out, atol=1e-9)
         handle_at(0.0)
         np.testing.assert_allclose(arc.target()[1], _rot((1, 0, 0), 0.5) @ ik.R0, atol=1e-12)
         handle_at(1.5)
         np.testing.assert_allclose(arc.target()[1], ik.R0, atol=1e-12)
+        here = handle_at(1.25) - below
+        np.testing.assert_allclose(brake.target()[0], here, atol=1e-9)  # the angle is taken here
+        handle_at(1.5)  # the door moves on: the targets stay
+        np.testing.assert_allclose(brake.target()[0], here, atol=1e-9)
+        np.testing.assert_allclose(release.target()[0], here, atol=1e-9)
+        np.testing.assert_allclose(retreat.target()[0], here + [0.0, -0.1, 0.0], atol=1e-9)
+        level_at = _rot((1, 0, 0), 0.5 * (1.0 - 0.7 * 1.25)) @ ik.R0  # still levelling out at 1.25 rad
+        np.testing.assert_allclose(retreat.target()[1], level_at, atol=1e-12)
+    finally:
+        e.close()
+
+
+def test_the_slide_cabinet_goes_round_an_open_hinge_door() -> None:
+    """With the hinge cabinet's right door shut, the slide cabinet's plan is the straight one (4 phases,
+    in from 0.15 m in front of the push point). With it open (1.2-1.57 rad), it leaves with the fingers
+    open, in the start orientation, and goes in on the +x side of the door's handle bar: the first two
+    waypoints lie +x of the bar's collision geom at every such angle (MuJoCo's own kinematics), the
+    third, at the push point's x, past the bar's far (+y) end, and the push is the straight plan's."""
+    from lerobot_normals.envs.franka_kitchen.expert import JointVelocityIK, _slide_cabinet
+
+    e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
+    try:
+        e.reset(seed=0)
+        m, d = e.model, e.data
+        qadr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "right_hinge_cabinet")]
+        ik = JointVelocityIK(m, d, 0.08)
+        d.qpos[qadr] = 0.0
+        mujoco.mj_forward(m, d)
+        push = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "slide_site")] + [-0.05, -0.05, 0]
+        straight = _slide_cabinet(ik)
+        assert len(straight) == 4 and all(np.allclose(p.rotation, ik.R0) for p in straight)
+        np.testing.assert_allclose(straight[0].position, push + [0, -0.15, 0], atol=1e-9)
+        door = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hingerightdoor")
+        bar = [
+            g
+            for g in range(m.ngeom)
+            if m.geom_bodyid[g] == door and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER
+        ]
+        assert bar
+        for angle in (1.2, 1.3, 1.45, 1.57):
+            d.qpos[qadr] = angle
+            mujoco.mj_forward(m, d)
+            phases = _slide_cabinet(ik)
+            assert len(phases) == 6 and phases[0].gripper == 1.0 and phases[4].task == "slide cabinet"
+            for p in phases:
+                np.testing.assert_allclose(p.rotation, ik.R0, atol=1e-12)
+            np.testing.assert_allclose(phases[3].position, push, atol=1e-9)
+            np.testing.assert_allclose(phases[4].position, straight[2].position, atol=1e-9)
+            assert phases[2].position[0] == pytest.approx(push[0])
+            for g in bar:
+                ends = d.geom_xpos[g] + np.outer(
+                    [-1, 1], d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 1]
+                )
+                assert (
+                    min(phases[0].position[0], phases[1].position[0]) > ends[:, 0].max() + m.geom_size[g, 0]
+                )
+                assert phases[2].position[1] > ends[:, 1].max() + m.geom_size[g, 0]
     finally:
         e.close()
 

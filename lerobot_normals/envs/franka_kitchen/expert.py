@@ -139,8 +139,20 @@ Frozen (these constants), noise 0.1, ``bench_kitchen_expert.py``, 2-core VM besi
   tasks ~55. A retreat down below the open door's bottom edge (2.4 m) before the next task: 31/40 on
   seeds 0-39 against 30/40 without it (not kept).
 
-Left: the task after it (trace the slide cabinet's failures; untested ideas: a path round the open
-door, or stopping the door nearer 1.15 rad, its blade then further from the slide cabinet's handle);
+Fifth pass (2026-12-18 07:28-08:10 UTC, same VM, load 2.0-3.8). Traced (seed 0, hinge -> slide cabinet):
+the 5-step retreat left the open fingers round the bar, the slide cabinet closed them on it again, and
+the door coasted on to 1.45-1.57 rad, its bar at the slide cabinet's pre-approach point. Now the hold,
+release and retreat along -y at a fixed angle (the door stays at ~1.27), and the slide cabinet's way
+round an open door (:data:`_SLIDE_ROUND_X`). Hinge -> slide cabinet pairs (seeds 0-9): the new release with the
+straight approach 0/10, the way round with the hand rolled 90 degrees about y 0/10 (the forearm shut the
+door), not rolled 8/10 and on seeds 10-29 20/20 (a 4-step hold and 10-step retreat). ``--sampled 100 --tasks all``: seeds 0-99 75/100
+(hold 4, retreat 10) and **76/100 = 0.76 [0.67, 0.83]** (hold 2, retreat 6, kept; 69/100 before);
+held out, seeds 300-399 (07:58-08:09 UTC, load 3.2-3.8), **68/100 = 0.68
+[0.58, 0.76]**, 31 of the 32 failures with the hinge, 29 of them out of the 280 steps. Still under 0.9, so the hinge stays out of :data:`EXPERT_TASKS`;
+most failures now are the 280 steps running out. The 6-task chains were not re-measured (their plans
+change only with the hinge door open past 0.3 rad).
+
+Left: the step budget (the hinge ~100 steps);
 a faster arc (the door opens ~0.03 rad a step early, ~0.02 late; a larger early lead slips) or a
 shorter transit; a regrasp like the microwave's; and start states other than the env's one.
 """
