@@ -147,10 +147,11 @@ round an open door (:data:`_SLIDE_ROUND_X`). Hinge -> slide cabinet pairs (seeds
 straight approach 0/10, the way round with the hand rolled 90 degrees about y 0/10 (the forearm shut the
 door), not rolled 8/10 and on seeds 10-29 20/20 (a 4-step hold and 10-step retreat). ``--sampled 100 --tasks all``: seeds 0-99 75/100
 (hold 4, retreat 10) and **76/100 = 0.76 [0.67, 0.83]** (hold 2, retreat 6, kept; 69/100 before);
-held out, seeds 300-399 (07:58-08:09 UTC, load 3.2-3.8), **68/100 = 0.68
-[0.58, 0.76]**, 31 of the 32 failures with the hinge, 29 of them out of the 280 steps. Still under 0.9, so the hinge stays out of :data:`EXPERT_TASKS`;
-most failures now are the 280 steps running out. The 6-task chains were not re-measured (their plans
-change only with the hinge door open past 0.3 rad).
+held out, seeds 300-399 (07:58-08:09 UTC, load 3.2-3.8), **68/100 = 0.68 [0.58, 0.76]**, 31 of the
+32 failures with the hinge, 29 of them out of the 280 steps. Still under 0.9, so the hinge stays out of
+:data:`EXPERT_TASKS`; most failures now are the 280 steps running out. The 6-task chains, re-measured
+after the change (``--sampled 100 --first_seed 100``, 08:10 UTC): 94/100 as before, failing the same
+six seeds (their plans change only with the hinge door open past 0.3 rad).
 
 Left: the step budget (the hinge ~100 steps);
 a faster arc (the door opens ~0.03 rad a step early, ~0.02 late; a larger early lead slips) or a
