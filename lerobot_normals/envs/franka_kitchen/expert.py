@@ -151,7 +151,8 @@ held out, seeds 300-399 (07:58-08:09 UTC, load 3.2-3.8), **68/100 = 0.68 [0.58, 
 32 failures with the hinge, 29 of them out of the 280 steps. Still under 0.9, so the hinge stays out of
 :data:`EXPERT_TASKS`; most failures now are the 280 steps running out. The 6-task chains, re-measured
 after the change (``--sampled 100 --first_seed 100``, 08:10 UTC): 94/100 as before, failing the same
-six seeds (their plans change only with the hinge door open past 0.3 rad).
+six seeds (their plans change only with the hinge door open past 0.3 rad). The hinge alone, after the
+hold and retreat: 96/100 on seeds 0-99, 92/100 held out on 200-299 (97 and 94 before).
 
 Left: the step budget (the hinge ~100 steps);
 a faster arc (the door opens ~0.03 rad a step early, ~0.02 late; a larger early lead slips) or a
