@@ -89,9 +89,9 @@ seeds were traced to tune it; 35/40 before), **seeds 40-99: 58/60 = 0.97 [0.89, 
 before the transit change, 51/60, six of whose nine failures were the slide cabinet after the
 microwave, its transit capped 0.35 m short; so these seeds informed that change), 96/100 over both
 [0.90, 0.98]; mean 220-224 steps. Held out, seeds 100-199 (never run before the expert was frozen):
-**94/100 = 0.94 [0.88, 0.97]**. Left failing among the first 100: seed 18 (microwave third, 280 steps run out on the
-fourth), 34 (no microwave: kettle -> slide cabinet -> bottom burner -> top burner, 2/4), 50 and 54
-(microwave last or third, 3/4).
+**94/100 = 0.94 [0.88, 0.97]**. Left failing among the first 100: seed 18 (microwave third, 280 steps
+run out on the fourth), 34 (no microwave: kettle -> slide cabinet -> bottom burner -> top burner, 2/4),
+50 and 54 (microwave last or third, 3/4).
 
 The hinge cabinet. The env counts it when qpos[20:22] (left, right door) is within 0.3 of (0, 1.45),
 i.e. the right door past ~1.15 rad (its range 0-1.57, hinge axis +z at (-0.224, 0.71, 2.6)). Its handle
@@ -143,16 +143,17 @@ Fifth pass (2026-12-18 07:28-08:10 UTC, same VM, load 2.0-3.8). Traced (seed 0, 
 the 5-step retreat left the open fingers round the bar, the slide cabinet closed them on it again, and
 the door coasted on to 1.45-1.57 rad, its bar at the slide cabinet's pre-approach point. Now the hold,
 release and retreat along -y at a fixed angle (the door stays at ~1.27), and the slide cabinet's way
-round an open door (:data:`_SLIDE_ROUND_X`). Hinge -> slide cabinet pairs (seeds 0-9): the new release with the
-straight approach 0/10, the way round with the hand rolled 90 degrees about y 0/10 (the forearm shut the
-door), not rolled 8/10 and on seeds 10-29 20/20 (a 4-step hold and 10-step retreat). ``--sampled 100 --tasks all``: seeds 0-99 75/100
-(hold 4, retreat 10) and **76/100 = 0.76 [0.67, 0.83]** (hold 2, retreat 6, kept; 69/100 before);
-held out, seeds 300-399 (07:58-08:09 UTC, load 3.2-3.8), **68/100 = 0.68 [0.58, 0.76]**, 31 of the
-32 failures with the hinge, 29 of them out of the 280 steps. Still under 0.9, so the hinge stays out of
-:data:`EXPERT_TASKS`; most failures now are the 280 steps running out. The 6-task chains, re-measured
-after the change (``--sampled 100 --first_seed 100``, 08:10 UTC): 94/100 as before, failing the same
-six seeds (their plans change only with the hinge door open past 0.3 rad). The hinge alone, after the
-hold and retreat: 96/100 on seeds 0-99, 92/100 held out on 200-299 (97 and 94 before).
+round an open door (:data:`_SLIDE_ROUND_X`). Hinge -> slide cabinet pairs (seeds 0-9): the new
+release with the straight approach 0/10, the way round with the hand rolled 90 degrees about y 0/10
+(the forearm shut the door), not rolled 8/10 and on seeds 10-29 20/20 (a 4-step hold and 10-step
+retreat). ``--sampled 100 --tasks all``: seeds 0-99 75/100 (hold 4, retreat 10) and **76/100 = 0.76
+[0.67, 0.83]** (hold 2, retreat 6, kept; 69/100 before); held out, seeds 300-399 (07:58-08:09 UTC, load
+3.2-3.8), **68/100 = 0.68 [0.58, 0.76]**, 31 of the 32 failures with the hinge, 29 of them out of the
+280 steps. Still under 0.9, so the hinge stays out of :data:`EXPERT_TASKS`; most failures now are the
+280 steps running out. The 6-task chains, re-measured after the change (``--sampled 100 --first_seed
+100``, 08:10 UTC): 94/100 as before, failing the same six seeds (their plans change only with the
+hinge door open past 0.3 rad). The hinge alone, after the hold and retreat: 96/100 on seeds 0-99,
+92/100 held out on 200-299 (97 and 94 before).
 
 Left: the step budget (the hinge ~100 steps);
 a faster arc (the door opens ~0.03 rad a step early, ~0.02 late; a larger early lead slips) or a
@@ -321,20 +322,19 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     r = ik.R0
     m, d = ik.model, ik.data
     hinge = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _HINGE)]
-    if float(d.qpos[hinge]) > _HINGE_OPEN:
+    if float(d.qpos[hinge]) > _HINGE_OPEN:  # round the open hinge door's bar
         a = np.array([_SLIDE_ROUND_X, 0.33, h[2]])
         b = np.array([_SLIDE_ROUND_X, _SLIDE_ROUND_Y, h[2]])
         c = np.array([h[0], _SLIDE_ROUND_Y, h[2]])
-        return [
+        way_in = [
             Phase(a, r, 1.0, _transit_steps(ik, a), _TRANSIT_TOL),  # open: off the door's bar
             Phase(b, r, -1.0, 15, 0.03),
             Phase(c, r, -1.0, 15, 0.02),
-            Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
-            Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
-            Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
         ]
+    else:
+        way_in = [Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL)]
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
+        *way_in,
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
@@ -460,31 +460,34 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
     h = _site(m, d, "hinge_site2") + np.array([0.0, 0.0, -_HINGE_DROP])
     pitched = _rot((1, 0, 0), _HINGE_PITCH) @ ik.R0
 
-    def on_door(lead: float, back: float = 0.0) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
-        """The grasp point (``back`` m nearer the robot) carried by the door ``lead`` rad further open than
-        it is now (the early lead while it is less than _HINGE_SWITCH open), the hand levelling out."""
+    def opened() -> float:
+        return float(d.qpos[qadr]) - start
 
-        def target() -> tuple[np.ndarray, np.ndarray]:
-            angle = float(d.qpos[qadr]) - start
-            ahead = _HINGE_LEAD_EARLY if lead > 0 and angle < _HINGE_SWITCH else lead
-            rz = _rot((0, 0, 1), angle + ahead)
-            level = _rot((1, 0, 0), -_HINGE_PITCH * min(1.0, _HINGE_UNPITCH * max(angle, 0.0)))
-            return anchor + rz @ (h + [0.0, -back, 0.0] - anchor), level @ pitched
+    def grasp(angle: float) -> np.ndarray:
+        """The grasp point carried by the door ``angle`` rad open."""
+        return anchor + _rot((0, 0, 1), angle) @ (h - anchor)
 
-        return target
+    def hand(angle: float) -> np.ndarray:
+        """The hand's rotation with the door ``angle`` rad open: pitched up, levelling out as it opens."""
+        return _rot((1, 0, 0), -_HINGE_PITCH * min(1.0, _HINGE_UNPITCH * max(angle, 0.0))) @ pitched
+
+    def arc() -> tuple[np.ndarray, np.ndarray]:
+        """The grasp point where the door carries it a lead further open than it is now
+        (_HINGE_LEAD_EARLY while less than _HINGE_SWITCH open, then _HINGE_LEAD)."""
+        angle = opened()
+        return grasp(angle + (_HINGE_LEAD_EARLY if angle < _HINGE_SWITCH else _HINGE_LEAD)), hand(angle)
 
     held: list[float] = []
 
     def held_at(back: float = 0.0) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
         """The grasp point (``back`` m nearer the robot, along world -y: the fingers slide off the bar's
-        end) at the door's angle as the brake began, fixed: the closed hand stops the door there, and the retreat does not follow it."""
+        end) at the door's angle as the brake began, fixed: the closed hand stops the door there, and the
+        retreat does not follow it."""
 
         def target() -> tuple[np.ndarray, np.ndarray]:
             if not held:
-                held.append(float(d.qpos[qadr]) - start)
-            rz = _rot((0, 0, 1), held[0])
-            level = _rot((1, 0, 0), -_HINGE_PITCH * min(1.0, _HINGE_UNPITCH * max(held[0], 0.0)))
-            return anchor + rz @ (h - anchor) + [0.0, -back, 0.0], level @ pitched
+                held.append(opened())
+            return grasp(held[0]) + [0.0, -back, 0.0], hand(held[0])
 
         return target
 
@@ -493,7 +496,7 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
         Phase(pre, pitched, 1.0, _transit_steps(ik, pre), 0.02),
         Phase(h, pitched, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h, pitched, -1.0, 4),
-        Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=on_door(_HINGE_LEAD)),
+        Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=arc),
         Phase(h, pitched, -1.0, _HINGE_BRAKE_STEPS, follow=held_at()),
         Phase(h, pitched, 1.0, 3, follow=held_at()),
         Phase(h, pitched, 1.0, _HINGE_RETREAT_STEPS, 0.02, follow=held_at(back=0.1)),
