@@ -3,5 +3,6 @@
 :mod:`~lerobot_normals.datasets.derived` is the machinery they share (resume after a kill, atomic
 writes, PNG feature cells, exact image statistics, camera lookup); :mod:`.annotate`,
 :mod:`.greenscreen` and :mod:`.downsample` are the jobs behind ``lerobot-normals annotate``,
-``augment`` and ``downsample``. Importing this package imports nothing heavy.
+``augment`` and ``downsample``; :mod:`.digest` is a content digest of any dataset (the frames decoded,
+so equal frames in unequal file bytes agree). Importing this package imports nothing heavy.
 """

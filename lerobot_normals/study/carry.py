@@ -19,6 +19,11 @@ Cost: each report lists its cost in blocks (``compute_blocks``): one per cell fo
 and evaluation, one per dataset for its generation, each naming the cells it served. A block is carried
 when every cell it names is carried (a dataset some of whose cells are in the work directory is counted
 there). A report written before the blocks has one block: its whole ``compute_s`` over its cells.
+
+Demos: each report lists the datasets its cells were trained on by content digest (``datasets``: name ->
+one entry per digest, with its cells). Carried cells keep their entries; when this machine's copy of
+the same dataset has another digest (the demos regenerated here differ from the ones the carried cells
+saw), both entries stay and :func:`merge_datasets` warns, naming the dataset and both digests.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from typing import Any
 from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.report import EvalRecord
 
-__all__ = ["RUN_KEYS", "Earlier", "load_earlier", "sum_blocks"]
+__all__ = ["RUN_KEYS", "Earlier", "load_earlier", "merge_datasets", "sum_blocks"]
 
 logger = logging.getLogger(__name__)
 
@@ -54,6 +59,7 @@ RUN_KEYS = frozenset(
         "compute_s",
         "compute_blocks",
         "train_commits",
+        "datasets",
         "machine",
         "git_commit",
         "estimator_note",  # the report's words on the estimator (a later commit may reword them)
@@ -75,6 +81,8 @@ class Earlier:
     commits: dict[str, str] = field(default_factory=dict)
     #: [{"cells": [ids], "seconds": {kind: s}}]
     blocks: list[dict[str, Any]] = field(default_factory=list)
+    #: dataset name -> [{"digest": sha256, "cells": [ids]}] (none in a report written before digests)
+    datasets: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     def cell(self, cell: Cell, conditions: list[str]) -> list[EvalRecord] | None:
         """``cell``'s records on ``conditions`` (in that order), or None if one of them is missing."""
@@ -86,6 +94,16 @@ class Earlier:
     def carried_blocks(self, carried: set[str]) -> list[dict[str, Any]]:
         """The blocks all of whose cells are carried."""
         return [b for b in self.blocks if b["cells"] and set(b["cells"]) <= carried]
+
+    def carried_datasets(self, carried: set[str]) -> dict[str, list[dict[str, Any]]]:
+        """The dataset entries of the carried cells (each entry keeps only its carried cells)."""
+        out: dict[str, list[dict[str, Any]]] = {}
+        for name, entries in self.datasets.items():
+            for entry in entries:
+                ids = [c for c in entry["cells"] if c in carried]
+                if ids:
+                    out.setdefault(name, []).append({"digest": entry["digest"], "cells": ids})
+        return out
 
 
 def _differences(earlier: dict[str, Any], now: dict[str, Any]) -> list[str]:
@@ -151,6 +169,38 @@ def load_earlier(path: str | Path, settings: dict[str, Any], *, warn: bool = Tru
                 "seconds": {k: float(old["compute_s"].get(k, 0.0)) for k in COST_KINDS},
             }
         ]
+    out.datasets = {
+        name: [{"digest": str(e["digest"]), "cells": list(e["cells"])} for e in entries]
+        for name, entries in (old.get("datasets") or {}).items()
+    }
+    return out
+
+
+def merge_datasets(
+    a: dict[str, list[dict[str, Any]]], b: dict[str, list[dict[str, Any]]]
+) -> dict[str, list[dict[str, Any]]]:
+    """``a`` and ``b``'s dataset entries together: cells of equal digests joined (in order, once each);
+    a dataset left with two digests is logged as a warning (module docstring)."""
+    out = {
+        name: [{"digest": e["digest"], "cells": list(e["cells"])} for e in entries]
+        for name, entries in a.items()
+    }
+    for name, entries in b.items():
+        mine = out.setdefault(name, [])
+        for entry in entries:
+            same = next((e for e in mine if e["digest"] == entry["digest"]), None)
+            if same is None:
+                mine.append({"digest": entry["digest"], "cells": list(entry["cells"])})
+            else:
+                same["cells"] += [c for c in entry["cells"] if c not in same["cells"]]
+        if len(mine) > 1:
+            logger.warning(
+                "dataset %s: its cells were trained on demos with %d different contents (digests %s); the "
+                "regenerated demos differ from the earlier ones, so those cells are not on the same data",
+                name,
+                len(mine),
+                ", ".join(f"{e['digest'][:12]} ({len(e['cells'])} cells)" for e in mine),
+            )
     return out
 
 

@@ -7,6 +7,11 @@ The kitchen generator runs physics first into ``<root>.states.npz`` and renders 
 kitchen data step resumes from the states file when it exists (``--kitchen.states_from``): only the
 rendering is redone.
 
+Each dataset's marker records its content digest (:func:`lerobot_normals.datasets.digest.dataset_digest`,
+over the decoded frames: two runs of the same ``generate`` write equal frames in unequal bytes), which
+the report lists per dataset with the cells trained on it, so demos regenerated elsewhere can be checked
+against the ones a carried cell saw. :func:`data_digest` adds it to a marker written before it existed.
+
 RGB is stored as PNG images rather than AV1 video (``--video=false``): lossless, so the policy trains
 on exactly the pixels the env renders at eval time, and much faster to read on CPU than seeking video.
 
@@ -26,13 +31,21 @@ import logging
 import shutil
 from pathlib import Path
 
+from lerobot_normals.datasets.digest import dataset_digest
 from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
+from lerobot_normals.fileio import atomic_write
 from lerobot_normals.geometry.pose import STATE_CONVENTION
 from lerobot_normals.study.grid import PLACEMENTS, dataset_dir, kitchen_dataset_dir, normal_images_dir
-from lerobot_normals.study.markers import is_done, read_marker, write_marker
+from lerobot_normals.study.markers import MARKER, is_done, read_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
-__all__ = ["ensure_dataset", "ensure_kitchen_dataset", "ensure_normal_images", "NORMAL_IMAGE_CAMERA"]
+__all__ = [
+    "ensure_dataset",
+    "ensure_kitchen_dataset",
+    "ensure_normal_images",
+    "data_digest",
+    "NORMAL_IMAGE_CAMERA",
+]
 
 #: the camera whose normals the act_normal rows see as an image (the sim's only one)
 NORMAL_IMAGE_CAMERA = "wrist"
@@ -116,6 +129,7 @@ def ensure_dataset(
             "wall_s": wall,
             "state_convention": STATE_CONVENTION,
             "depth_convention": DEPTH_CONVENTION,
+            "digest": dataset_digest(root),
         },
     )
     logger.info("data %s: generated in %.0f s", base.name, wall)
@@ -230,7 +244,32 @@ def ensure_kitchen_dataset(
     resumed = states.is_file()
     wall = run_logged(cmd, base / "generate.log", what="generate kitchen")
     write_marker(
-        base, {"root": str(root), **settings, "states": str(states), "resumed": resumed, "wall_s": wall}
+        base,
+        {
+            "root": str(root),
+            **settings,
+            "states": str(states),
+            "resumed": resumed,
+            "wall_s": wall,
+            "digest": dataset_digest(root),
+        },
     )
     logger.info("data %s: generated in %.0f s", base.name, wall)
     return root
+
+
+def data_digest(data_dir: str | Path) -> str | None:
+    """The content digest of the finished dataset of ``data_dir`` (None while it is not finished).
+
+    Read from its marker; a marker written before digests were recorded gets one, computed now and
+    added in place with everything else kept (``finished_at`` too, which :func:`ensure_normal_images`
+    compares to tell regenerated demos).
+    """
+    data_dir = Path(data_dir)
+    if not is_done(data_dir):
+        return None
+    marker = read_marker(data_dir)
+    if not marker.get("digest"):
+        marker["digest"] = dataset_digest(marker["root"])
+        atomic_write(data_dir / MARKER, json.dumps(marker, indent=2, sort_keys=True))
+    return str(marker["digest"])

@@ -489,7 +489,40 @@ def cost_lines(s: dict[str, Any]) -> list[str]:
             + f". Report written at `{s.get('git_commit')}`.",
             "",
         ]
+    out += dataset_lines(s)
     return out
+
+
+def dataset_lines(s: dict[str, Any]) -> list[str]:
+    """The demos the cells were trained on, by content digest (its first 12 hex digits); a dataset whose
+    cells saw two contents (demos regenerated elsewhere that differ) is flagged."""
+    datasets = s.get("datasets") or {}
+    if not datasets:
+        return []
+    listed = sum(len(e["cells"]) for entries in datasets.values() for e in entries)
+    n_cells = (s.get("n_cells") or 0) - len(s.get("not_run_cells") or ()) - len(s.get("failed_cells") or ())
+    parts = []
+    for name, entries in sorted(datasets.items()):
+        digests = ", ".join(
+            f"`{e['digest'][:12]}` ({len(e['cells'])} cell{'s' if len(e['cells']) != 1 else ''})"
+            for e in entries
+        )
+        flag = (
+            " **(two contents: these cells were not trained on the same demos)**" if len(entries) > 1 else ""
+        )
+        parts.append(f"`{name}` {digests}{flag}")
+    unlisted = n_cells - listed
+    tail = (
+        f" {unlisted} carried cell{'s' if unlisted != 1 else ''} came from a report written before digests "
+        "were recorded."
+        if unlisted > 0
+        else ""
+    )
+    return [
+        "Demos the cells were trained on, by content digest (the decoded frames; `datasets` in study.json "
+        "has the whole digests and the cells): " + "; ".join(parts) + "." + tail,
+        "",
+    ]
 
 
 def results_json(results: StudyResults) -> dict[str, Any]:

@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_normals.progress import describe_left, emit, format_duration, time_left
-from lerobot_normals.study.carry import Earlier, load_earlier, sum_blocks
+from lerobot_normals.study.carry import Earlier, load_earlier, merge_datasets, sum_blocks
 from lerobot_normals.study.config import StudyConfig
-from lerobot_normals.study.data import ensure_normal_images
+from lerobot_normals.study.data import data_digest, ensure_normal_images
 from lerobot_normals.study.envs import backend
 from lerobot_normals.study.evaluate import ensure_evaluated, load_eval
 from lerobot_normals.study.grid import (
@@ -176,6 +176,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     commits = _train_commits(work, finished)
     for cell_id in carried:
         commits.setdefault(earlier.commits.get(cell_id, "unknown"), []).append(cell_id)
+    datasets = merge_datasets(_datasets(cfg, work, finished), earlier.carried_datasets(set(carried)))
     info.update(
         {
             "failed_cells": failed,
@@ -186,6 +187,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             "compute_s": sum_blocks(blocks),
             "compute_blocks": blocks,
             "train_commits": commits,
+            "datasets": datasets,
             "machine": _machine(),
         }
     )
@@ -353,6 +355,18 @@ def _pretrain_dirs(cfg: StudyConfig, work: Path, cell: Cell) -> list[Path]:
         return []
     root = _data_dir(cfg, work, cell) / "dataset"
     return [directory for _, _, directory in cell_encoders(cell, work, root, _pretrain_settings(cfg))]
+
+
+def _datasets(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[str, list[dict[str, Any]]]:
+    """{dataset directory name: [{"digest", "cells"}]}: the demos each finished cell was trained on,
+    by content digest (:func:`lerobot_normals.study.data.data_digest`)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for cell in cells:
+        data_dir = _data_dir(cfg, work, cell)
+        digest = data_digest(data_dir)
+        if digest is not None:
+            out = merge_datasets(out, {data_dir.name: [{"digest": digest, "cells": [cell.id]}]})
+    return out
 
 
 def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:

@@ -11,8 +11,11 @@ import os
 import shutil
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
+from lerobot_normals.datasets.digest import dataset_digest
 from lerobot_normals.study import data, evaluate, runner, train
 from lerobot_normals.study import pretrain as study_pretrain
 from lerobot_normals.study.config import EvalOptions, GridOptions, StudyConfig, TrainOptions
@@ -26,12 +29,17 @@ class FakeSteps:
 
     def __init__(self) -> None:
         self.calls: list[str] = []
+        self.content = 0  # what the fake demos hold: a changed value is demos regenerated differently
 
     def __call__(self, cmd: list[str], log_path, *, what: str) -> float:
         self.calls.append(what)
         if "generate" in cmd:
             root = Path(next(a.split("=", 1)[1] for a in cmd if a.startswith("--root=")))
             (root / "meta").mkdir(parents=True)
+            (root / "meta" / "info.json").write_text(json.dumps({"fps": 6, "features": {}}))
+            (root / "data").mkdir()
+            frames = {"index": [0, 1], "action": [self.content, self.content + 1]}
+            pq.write_table(pa.table(frames), root / "data" / "file-000.parquet")
         elif "pretrain" in cmd:
             out = Path(next(a.split("=", 1)[1] for a in cmd if a.startswith("--output_dir=")))
             out.mkdir(parents=True, exist_ok=True)
@@ -725,3 +733,68 @@ def test_an_unreadable_earlier_report_is_not_carried(tmp_path, fake, caplog) -> 
         runner.run_study(cfg)
     assert f"earlier report {path} cannot be read" in caplog.text
     assert [w.split()[0] for w in fake.calls] == ["generate", "train", "eval"]
+
+
+def test_the_report_lists_each_dataset_by_content_digest_with_its_cells(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    out = runner.run_study(cfg)
+    datasets = _report(cfg)["settings"]["datasets"]
+    work = tmp_path / "work" / "data"
+    assert sorted(datasets) == sorted(p.name for p in work.iterdir())  # the train and greenscreen demos
+    for name, entries in datasets.items():
+        (entry,) = entries
+        assert entry["digest"] == dataset_digest(work / name / "dataset")
+        assert len(entry["cells"]) == 2 and all(
+            ("-aug/" in c) == ("greenscreen" in name) for c in entry["cells"]
+        )
+    assert len({e[0]["digest"] for e in datasets.values()}) == 1  # the fake demos hold equal frames
+    text = out["markdown"].read_text()
+    assert "Demos the cells were trained on, by content digest" in text and "two contents" not in text
+
+
+def test_a_marker_written_before_digests_gets_one_and_keeps_its_time(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    runner.run_study(cfg)
+    marker = next((tmp_path / "work" / "data").iterdir()) / MARKER
+    payload = json.loads(marker.read_text())
+    digest = payload.pop("digest")
+    marker.write_text(json.dumps(payload))
+    fake.calls.clear()
+    runner.run_study(cfg)
+    assert fake.calls == []  # nothing redone
+    again = json.loads(marker.read_text())
+    assert again == {**payload, "digest": digest}  # finished_at unchanged: normal images stay valid
+
+
+def test_carried_cells_on_demos_regenerated_differently_are_flagged(tmp_path, fake, caplog) -> None:
+    """The work directory lost; a new cell regenerates the same dataset: equal frames join the carried
+    cells' entry, different frames make a second entry, a warning and a flag in the report."""
+    cfg = _cfg(tmp_path)
+    cfg.reuse_report = True
+    cfg.grid.augs, cfg.grid.fusions = [False], ["rgb"]
+    runner.run_study(cfg)
+    (name,) = _report(cfg)["settings"]["datasets"]
+    first = _report(cfg)["settings"]["datasets"][name][0]["digest"]
+    shutil.rmtree(tmp_path / "work")
+    cfg.grid.fusions = ["rgb", "late"]
+    runner.run_study(cfg)  # regenerated with the same content
+    assert _report(cfg)["settings"]["datasets"] == {
+        name: [
+            {"digest": first, "cells": ["plug_in_socket/late-noaug/seed0", "plug_in_socket/rgb-noaug/seed0"]}
+        ]
+    }
+
+    shutil.rmtree(tmp_path / "work")
+    fake.content = 7  # the demos come out differently on this machine
+    cfg.grid.fusions = ["rgb", "late", "early"]
+    with caplog.at_level("WARNING", logger="lerobot_normals.study.carry"):
+        out = runner.run_study(cfg)
+    entries = _report(cfg)["settings"]["datasets"][name]
+    assert [e["cells"] for e in entries] == [
+        ["plug_in_socket/early-noaug/seed0"],
+        ["plug_in_socket/late-noaug/seed0", "plug_in_socket/rgb-noaug/seed0"],
+    ]
+    assert entries[0]["digest"] != first == entries[1]["digest"]
+    assert f"dataset {name}: its cells were trained on demos with 2 different contents" in caplog.text
+    assert "two contents: these cells were not trained on the same demos" in out["markdown"].read_text()
