@@ -197,6 +197,11 @@ def _transit_steps(ik: JointVelocityIK, target: np.ndarray) -> int:
     return max(_TRANSIT_STEPS, int(np.ceil(np.linalg.norm(target - ik.ee_position()) / _TRANSIT_PACE)) + 5)
 
 
+#: a joint within this (rad) of its range's end is at its limit: the IK takes it out of the step when the
+#: step would push it further (the start pose has joint 2 at -1.76 of -1.7628)
+_LIMIT_MARGIN = 0.02
+
+
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
     """Angle (rad) of the rotation between two rotation matrices."""
     return float(np.arccos(np.clip((np.trace(a @ b.T) - 1.0) / 2.0, -1.0, 1.0)))
@@ -228,6 +233,9 @@ class JointVelocityIK:
         if self.site < 0:
             raise ValueError(f"model has no {_EE_SITE!r} site; is it gymnasium-robotics' kitchen model?")
         self.kp = model.actuator_gainprm[:7, 0].copy()
+        #: a joint this close to its range's end (rad) is at it
+        self.lo = model.jnt_range[:7, 0] + _LIMIT_MARGIN
+        self.hi = model.jnt_range[:7, 1] - _LIMIT_MARGIN
         self.damping, self.max_speed, self.null_gain = damping, max_speed, null_gain
         self.set_home()
 
@@ -256,10 +264,20 @@ class JointVelocityIK:
         mujoco.mju_mat2Quat(quat, (rotation @ self.ee_rotation().T).reshape(-1))
         rot_err = np.zeros(3)
         mujoco.mju_quat2Vel(rot_err, quat, 1.0)
-        jjt = jac @ jac.T + self.damping**2 * np.eye(6)
-        dq = jac.T @ np.linalg.solve(jjt, np.concatenate([dp, 0.5 * rot_err]))
-        null = np.eye(7) - jac.T @ np.linalg.solve(jjt, jac)
-        dq += null @ (self.null_gain * (self.q_home - d.qpos[:7]))
+        err = np.concatenate([dp, 0.5 * rot_err])
+        q = d.qpos[:7]
+        free = np.ones(7, dtype=bool)
+        # a joint at its limit that the step would push further is taken out, and the step re-solved
+        for _ in range(2):
+            jf = jac * free
+            jjt = jf @ jf.T + self.damping**2 * np.eye(6)
+            dq = jf.T @ np.linalg.solve(jjt, err)
+            null = np.diag(free.astype(np.float64)) - jf.T @ np.linalg.solve(jjt, jf)
+            dq += null @ (self.null_gain * (self.q_home - q))
+            stuck = free & (((q <= self.lo) & (dq < 0)) | ((q >= self.hi) & (dq > 0)))
+            if not stuck.any():
+                break
+            free &= ~stuck
         velocity = dq / self.dt + d.qfrc_bias[:7] / self.kp / self.dt  # gravity feed-forward
         out = np.empty(9)
         out[:7] = velocity / 2.0
