@@ -202,6 +202,24 @@ def _transit_steps(ik: JointVelocityIK, target: np.ndarray) -> int:
 _LIMIT_MARGIN = 0.02
 
 
+#: the IK's step cap in a transit (m/s; 0.5 elsewhere): the servos (kp 870 against damping 100 on joints
+#: 1-4, a time constant of 0.11 s to the 0.08 s step) make about half the commanded step, so the hand
+#: moved ~1.7 cm a step at 0.5 (4 cm commanded)
+_TRANSIT_SPEED = 0.7
+
+
+def _transit(
+    ik: JointVelocityIK,
+    target: np.ndarray,
+    rotation: np.ndarray,
+    gripper: float,
+    tol: float = _TRANSIT_TOL,
+    speed: float = _TRANSIT_SPEED,
+) -> Phase:
+    """The move to a task's pre-approach point: at ``speed`` (m/s), until within ``tol``, capped by length."""
+    return Phase(target, rotation, gripper, _transit_steps(ik, target), tol, speed=speed)
+
+
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
     """Angle (rad) of the rotation between two rotation matrices."""
     return float(np.arccos(np.clip((np.trace(a @ b.T) - 1.0) / 2.0, -1.0, 1.0)))
@@ -250,14 +268,17 @@ class JointVelocityIK:
     def ee_rotation(self) -> np.ndarray:
         return self.data.site_xmat[self.site].reshape(3, 3).copy()
 
-    def action(self, position: np.ndarray, rotation: np.ndarray, gripper: float) -> np.ndarray:
-        """One step toward ``position`` (m, world) and ``rotation`` (3x3); ``gripper`` +1 opens, -1 closes."""
+    def action(
+        self, position: np.ndarray, rotation: np.ndarray, gripper: float, max_speed: float | None = None
+    ) -> np.ndarray:
+        """One step toward ``position`` (m, world) and ``rotation`` (3x3); ``gripper`` +1 opens, -1 closes;
+        ``max_speed`` (m/s) in place of the IK's own cap."""
         m, d = self.model, self.data
         jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mujoco.mj_jacSite(m, d, jacp, jacr, self.site)
         jac = np.vstack([jacp[:, :7], jacr[:, :7]])
         dp = np.asarray(position, dtype=np.float64) - d.site_xpos[self.site]
-        cap = self.max_speed * self.dt
+        cap = (self.max_speed if max_speed is None else max_speed) * self.dt
         if np.linalg.norm(dp) > cap:
             dp *= cap / np.linalg.norm(dp)
         quat = np.zeros(4)
@@ -303,6 +324,8 @@ class Phase:
     #: checked every step: phases to run first when the phase cannot go on (the door's handle slipped
     #: out of the fingers: open, approach it where it is now, close), after which this phase restarts
     retry: Callable[[], list[Phase] | None] | None = None
+    #: the IK's position step cap for this phase (m/s; None: the IK's ``max_speed``)
+    speed: float | None = None
 
     def target(self) -> tuple[np.ndarray, np.ndarray]:
         return self.follow() if self.follow is not None else (self.position, self.rotation)
@@ -345,12 +368,12 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
         b = np.array([_SLIDE_ROUND_X, _SLIDE_ROUND_Y, h[2]])
         c = np.array([h[0], _SLIDE_ROUND_Y, h[2]])
         way_in = [
-            Phase(a, r, 1.0, _transit_steps(ik, a), _TRANSIT_TOL),  # open: off the door's bar
+            _transit(ik, a, r, 1.0, _TRANSIT_TOL),  # open: off the door's bar
             Phase(b, r, -1.0, 15, 0.03),
             Phase(c, r, -1.0, 15, 0.02),
         ]
     else:
-        way_in = [Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL)]
+        way_in = [_transit(ik, h + [0, -0.15, 0], r, -1.0, _TRANSIT_TOL)]
     return [
         *way_in,
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
@@ -363,7 +386,7 @@ def _light_switch(ik: JointVelocityIK) -> list[Phase]:
     h = _site(ik.model, ik.data, "light_site") + np.array([0.05, -0.015, 0.0])
     r = ik.R0
     return [
-        Phase(h + [0, -0.15, 0], r, -1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
+        _transit(ik, h + [0, -0.15, 0], r, -1.0, _TRANSIT_TOL),
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h + [-0.15, 0, 0], r, -1.0, 25, 0.01, task="light switch"),
         Phase(h + [-0.15, -0.15, 0], r, -1.0, 5, 0.02),
@@ -375,7 +398,7 @@ def _knob(site: str, task: str) -> Callable[[JointVelocityIK], list[Phase]]:
         h = _site(ik.model, ik.data, site)
         r, turned = ik.R0, _rot((0, 1, 0), 0.85) @ ik.R0
         return [
-            Phase(h + [0, -0.15, 0], r, 1.0, _transit_steps(ik, h + [0, -0.15, 0]), _TRANSIT_TOL),
+            _transit(ik, h + [0, -0.15, 0], r, 1.0, _TRANSIT_TOL),
             Phase(h, r, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
             Phase(h, r, -1.0, 4),
             Phase(h, turned, -1.0, 12, task=task),
@@ -435,7 +458,7 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
 
     return [
         # the door's handle needs the tight transit and approach (with the others' 0.04 and 0.01, it missed)
-        Phase(h + _MICROWAVE_STANDOFF, pitched, 1.0, _transit_steps(ik, h + _MICROWAVE_STANDOFF), 0.02),
+        _transit(ik, h + _MICROWAVE_STANDOFF, pitched, 1.0, 0.02),
         Phase(h, pitched, 1.0, 15, 0.005),
         Phase(h, pitched, -1.0, 4),
         Phase(h, pitched, -1.0, _ARC_STEPS, task="microwave", follow=on_door(_ARC_LEAD), retry=regrasp),
@@ -461,6 +484,12 @@ _HINGE_LEAD = 0.4
 #: it pulled the bar out of the fingers: 8 of 20 seeds alone, noise 0.1)
 _HINGE_UNPITCH = 0.7
 _HINGE_STEPS = 60
+#: the IK's step cap (m/s) in the transit to the bar (at 0.7 the arc that followed stalled in 1 of 30
+#: seeds alone, from the start pose; 0.6 30/30, mean 81 steps against 86 at 0.5) and in the arc (the lead
+#: puts the target 5-13 cm ahead, so the cap binds: 0.8 30/30, mean 86 steps against 92 at 0.5; 1.0 30/30,
+#: 84; 1.2 27/30; 2.0 0/30)
+_HINGE_TRANSIT_SPEED = 0.6
+_HINGE_ARC_SPEED = 0.8
 #: after the arc the closed hand holds the door where it is for this many steps, then opens and backs off
 #: 0.1 m along world -y (the fingers slide off the bar's end) for at most _HINGE_RETREAT_STEPS, the target
 #: fixed at that angle: released at once and backed off along the door's normal following it, the door
@@ -511,10 +540,10 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
 
     pre = h + np.array([0.0, -0.12, 0.0])
     return [
-        Phase(pre, pitched, 1.0, _transit_steps(ik, pre), 0.02),
+        _transit(ik, pre, pitched, 1.0, 0.02, speed=_HINGE_TRANSIT_SPEED),
         Phase(h, pitched, 1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(h, pitched, -1.0, 4),
-        Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=arc),
+        Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=arc, speed=_HINGE_ARC_SPEED),
         Phase(h, pitched, -1.0, _HINGE_BRAKE_STEPS, follow=held_at()),
         Phase(h, pitched, 1.0, 3, follow=held_at()),
         Phase(h, pitched, 1.0, _HINGE_RETREAT_STEPS, 0.02, follow=held_at(back=0.1)),
@@ -526,7 +555,7 @@ def _kettle(ik: JointVelocityIK) -> list[Phase]:
     k = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "kettle")].copy() + np.array([-0.02, 0.0, 0.11])
     pitched = _rot((1, 0, 0), -0.7) @ ik.R0
     return [  # push it from behind (the robot's side) onto the back burner, fingers closed
-        Phase(k + [0, -0.25, 0.1], pitched, -1.0, _transit_steps(ik, k + [0, -0.25, 0.1]), _TRANSIT_TOL),
+        _transit(ik, k + [0, -0.25, 0.1], pitched, -1.0, _TRANSIT_TOL),
         Phase(k + [0, -0.17, 0], pitched, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
         Phase(k + [0.04, 0.30, 0], pitched, -1.0, 40, 0.01, task="kettle"),
         Phase(k + [0.04, 0.10, 0.1], pitched, -1.0, 8, 0.02),
@@ -598,7 +627,7 @@ class KitchenExpert:
             self._steps_in_phase = 0
             phase = first[0]
         position, rotation = phase.target()
-        out = self.ik.action(position, rotation, phase.gripper)
+        out = self.ik.action(position, rotation, phase.gripper, phase.speed)
         self._steps_in_phase += 1
         reached = (
             phase.tol > 0
