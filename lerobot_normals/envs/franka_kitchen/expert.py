@@ -355,6 +355,10 @@ _HINGE_OPEN = 0.3
 #: rolled 90 degrees about y, +-0.044 m wide along x instead of +-0.10: 0/10 of hinge -> slide cabinet
 #: pairs, the forearm hitting the door; rolled -90 degrees 7/10; not rolled 8/10 and then 20/20)
 _SLIDE_ROUND_X = -0.02
+#: the slide cabinet's push aims this far (m) past the handle's face along +y, so the fingers press on it:
+#: aimed level with it, the hand fell back ~3 cm along -y as it pushed and slid past the handle (traced:
+#: seed 151 of the 6-task chains, the door moved 0.07 m)
+_SLIDE_PRESS = 0.02
 _SLIDE_ROUND_Y = 0.50
 
 
@@ -377,7 +381,7 @@ def _slide_cabinet(ik: JointVelocityIK) -> list[Phase]:
     return [
         *way_in,
         Phase(h, r, -1.0, _APPROACH_STEPS, _APPROACH_TOL),
-        Phase(h + [0.45, 0, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
+        Phase(h + [0.45, _SLIDE_PRESS, 0], r, -1.0, 25, 0.01, task="slide cabinet"),
         Phase(h + [0.45, -0.15, 0], r, -1.0, 5, 0.02),
     ]
 
