@@ -27,7 +27,7 @@ gripper pointing +y as it starts (its fingers slide along world x: measured, the
 - ``hinge cabinet`` (in :data:`PRIMITIVES`, not in :data:`EXPERT_TASKS`: chains with it fall short, below):
   hand pitched up 0.5 rad, grasp the handle's bar 0.1 m below its centre, then track the right door as
   the microwave's does (a lead of 0.15 rad until 0.5 rad open, 0.4 after), the hand levelling out as it
-  opens; past ~1.2 rad hold the door where it is for 2 steps, release, and back off 0.1 m along -y, the
+  opens; past ~1.2 rad hold the door where it is for 2 steps, release, and back off 0.15 m along -y, the
   targets fixed at that angle (the door then stays at ~1.27 rad). With the door open (past 0.3 rad),
   ``slide cabinet`` goes round its handle's bar: out to x -0.02, in to y 0.50, then across to the push.
 
@@ -494,13 +494,17 @@ _HINGE_STEPS = 60
 #: 84; 1.2 27/30; 2.0 0/30)
 _HINGE_TRANSIT_SPEED = 0.6
 _HINGE_ARC_SPEED = 0.8
-#: after the arc the closed hand holds the door where it is for this many steps, then opens and backs off
-#: 0.1 m along world -y (the fingers slide off the bar's end) for at most _HINGE_RETREAT_STEPS, the target
-#: fixed at that angle: released at once and backed off along the door's normal following it, the door
+#: after the arc the closed hand holds the door where it is for this many steps, then opens and backs
+#: off _HINGE_BACK along world -y (the fingers slide off the bar's end) for at most _HINGE_RETREAT_STEPS,
+#: the target fixed at that angle: released at once and backed off along the door's normal following it, the door
 #: coasted and was dragged from ~1.3 to 1.45-1.57 rad, and the fingers, still round the bar, caught it
 #: again when the next task closed them (traced: seed 0, hinge -> slide cabinet); now it stays at ~1.27
 _HINGE_BRAKE_STEPS = 2
-_HINGE_RETREAT_STEPS = 6
+_HINGE_RETREAT_STEPS = 8
+#: how far the retreat backs off (m): from 0.1 the open fingertips were ~1-3 cm from the bar, caught it as
+#: the slide cabinet's way round moved across, and dragged the door to ~1.57 rad, its bar then in that way's
+#: path (traced: seeds 70 and 91, hinge -> slide cabinet; with 6 steps and 0.1 m, 92/100 against 94/100)
+_HINGE_BACK = 0.15
 
 
 def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
@@ -550,7 +554,7 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
         Phase(h, pitched, -1.0, _HINGE_STEPS, task="hinge cabinet", follow=arc, speed=_HINGE_ARC_SPEED),
         Phase(h, pitched, -1.0, _HINGE_BRAKE_STEPS, follow=held_at()),
         Phase(h, pitched, 1.0, 3, follow=held_at()),
-        Phase(h, pitched, 1.0, _HINGE_RETREAT_STEPS, 0.02, follow=held_at(back=0.1)),
+        Phase(h, pitched, 1.0, _HINGE_RETREAT_STEPS, 0.02, follow=held_at(back=_HINGE_BACK)),
     ]
 
 
