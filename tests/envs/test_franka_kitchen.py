@@ -386,7 +386,8 @@ def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
     carries it 0.15 rad further open than it is now below 0.5 rad and 0.4 rad past it, read from MuJoCo's
     own kinematics at that angle (an independent check of the right door's joint, axis, anchor and sign).
     The brake that follows (closed), the release (open) and the retreat hold the door's angle as the brake
-    began, however the door moves after: the grasp point there, the retreat 0.1 m along world -y from it.
+    began, however the door moves after: the grasp point there, the retreat 0.15 m along world -y from it.
+    The transit to the bar has the IK's step capped at 0.6 m/s, the arc at 0.8.
     The hand starts pitched up 0.5 rad about x and is level (the start orientation) from 1/0.7 rad on,
     never turned about z."""
     from lerobot_normals.envs.franka_kitchen.expert import (
@@ -409,6 +410,7 @@ def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
         arc, brake, release, retreat = phases[3], phases[4], phases[5], phases[6]
         assert arc.task == "hinge cabinet" and arc.gripper == -1.0 and brake.gripper == -1.0
         assert release.gripper == 1.0 and retreat.gripper == 1.0 and brake.task is None
+        assert phases[0].speed == 0.6 and arc.speed == 0.8 and brake.speed is None
         site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hinge_site2")
         below = np.array([0.0, 0.0, 0.1])
 
@@ -435,7 +437,7 @@ def test_the_hinge_arc_tracks_the_door_and_levels_the_hand() -> None:
         handle_at(1.5)  # the door moves on: the targets stay
         np.testing.assert_allclose(brake.target()[0], here, atol=1e-9)
         np.testing.assert_allclose(release.target()[0], here, atol=1e-9)
-        np.testing.assert_allclose(retreat.target()[0], here + [0.0, -0.1, 0.0], atol=1e-9)
+        np.testing.assert_allclose(retreat.target()[0], here + [0.0, -0.15, 0.0], atol=1e-9)
         level_at = _rot((1, 0, 0), 0.5 * (1.0 - 0.7 * 1.25)) @ ik.R0  # still levelling out at 1.25 rad
         np.testing.assert_allclose(retreat.target()[1], level_at, atol=1e-12)
     finally:
@@ -447,7 +449,9 @@ def test_the_slide_cabinet_goes_round_an_open_hinge_door() -> None:
     in from 0.15 m in front of the push point). With it open (1.2-1.57 rad), it leaves with the fingers
     open, in the start orientation, and goes in on the +x side of the door's handle bar: the first two
     waypoints lie +x of the bar's collision geom at every such angle (MuJoCo's own kinematics), the
-    third, at the push point's x, past the bar's far (+y) end, and the push is the straight plan's."""
+    third, at the push point's x, past the bar's far (+y) end, and the push is the straight plan's: 0.45 m
+    along +x, aimed 0.02 m past the push point along +y (pressing on the handle). Transits have the IK's
+    step capped at 0.7 m/s, the other phases the IK's own 0.5."""
     from lerobot_normals.envs.franka_kitchen.expert import JointVelocityIK, _slide_cabinet
 
     e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
@@ -462,6 +466,8 @@ def test_the_slide_cabinet_goes_round_an_open_hinge_door() -> None:
         straight = _slide_cabinet(ik)
         assert len(straight) == 4 and all(np.allclose(p.rotation, ik.R0) for p in straight)
         np.testing.assert_allclose(straight[0].position, push + [0, -0.15, 0], atol=1e-9)
+        np.testing.assert_allclose(straight[2].position, push + [0.45, 0.02, 0], atol=1e-9)
+        assert straight[0].speed == 0.7 and all(p.speed is None for p in straight[1:])
         door = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hingerightdoor")
         bar = [
             g
@@ -487,6 +493,46 @@ def test_the_slide_cabinet_goes_round_an_open_hinge_door() -> None:
                     min(phases[0].position[0], phases[1].position[0]) > ends[:, 0].max() + m.geom_size[g, 0]
                 )
                 assert phases[2].position[1] > ends[:, 1].max() + m.geom_size[g, 0]
+    finally:
+        e.close()
+
+
+def test_the_ik_takes_a_joint_at_its_limit_out_of_the_step() -> None:
+    """At the start pose joint 2 sits at its lower limit (-1.76 of -1.7628), and the step toward the hinge
+    cabinet's pre-approach pose would push it further (checked: the 7-joint solve's joint-2 step is
+    negative). The action then moves joint 2 by nothing (its action is the gravity feed-forward alone) and
+    the other six by the damped least-squares step of their own 6-column Jacobian (the home posture is
+    the current one, so the null-space pull is zero). The action is float32: 1e-6 covers its rounding."""
+    from lerobot_normals.envs.franka_kitchen.expert import JointVelocityIK, _rot
+
+    e = FrankaKitchenEnv(image_size=16, depth=False, normals=False)
+    try:
+        e.reset(seed=0)
+        m, d = e.model, e.data
+        ik = JointVelocityIK(m, d, 0.08)
+        assert d.qpos[1] <= m.jnt_range[1, 0] + 0.02
+        site = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hinge_site2")]
+        target, rotation = site + [0.0, -0.12, -0.1], _rot((1, 0, 0), 0.5) @ ik.R0
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jacp, jacr, ik.site)
+        jac = np.vstack([jacp[:, :7], jacr[:, :7]])
+        dp = target - d.site_xpos[ik.site]
+        dp *= 0.5 * 0.08 / np.linalg.norm(dp)  # far: capped at 0.5 m/s
+        quat, rot_err = np.zeros(4), np.zeros(3)
+        mujoco.mju_mat2Quat(quat, (rotation @ ik.ee_rotation().T).reshape(-1))
+        mujoco.mju_quat2Vel(rot_err, quat, 1.0)
+        err = np.concatenate([dp, 0.5 * rot_err])
+
+        def dls(j: np.ndarray) -> np.ndarray:
+            return j.T @ np.linalg.solve(j @ j.T + 0.05**2 * np.eye(6), err)
+
+        assert dls(jac)[1] < 0.0  # the free solve pushes joint 2 into its limit
+        keep = [0, 2, 3, 4, 5, 6]
+        dq = np.zeros(7)
+        dq[keep] = dls(jac[:, keep])
+        kp = m.actuator_gainprm[:7, 0]
+        expected = np.clip((dq / 0.08 + d.qfrc_bias[:7] / kp / 0.08) / 2.0, -1.0, 1.0)
+        np.testing.assert_allclose(ik.action(target, rotation, 1.0)[:7], expected, atol=1e-6)
     finally:
         e.close()
 
