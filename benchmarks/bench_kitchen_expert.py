@@ -7,16 +7,20 @@ position targets (the start state is fixed), so seeds test robustness to that no
     .venv/bin/python benchmarks/bench_kitchen_expert.py --seeds 5
 
 ``--sampled N`` measures instead what ``generate --env=franka_kitchen`` depends on: the fraction of N
-sampled 4-task orders (``demos.sample_order``, seeds 0..N-1, uniform over the 360 orders of the
-expert's 6 tasks, :data:`EXPERT_TASKS`) that the expert completes within 280 steps, with the generator's
-DART noise on the executed action (``--noise_std``, the generator's default 0.1; 0 for the clean expert),
-per order and per task position where the chains that failed stopped. ``--tasks`` samples from other
-primitives instead (``all``: the 7 of :data:`PRIMITIVES`, hinge cabinet included, 840 orders) and
-``--k`` sets the order's length (1: each attempt one task, alone).
+sampled 4-task orders (``demos.sample_order``, seeds 0..N-1, uniform over the 840 orders of the
+expert's 7 tasks, :data:`EXPERT_TASKS`; 6 tasks and 360 orders before the hinge cabinet joined them)
+that the expert completes within 280 steps, with the generator's DART noise on the executed action
+(``--noise_std``, the generator's default 0.1; 0 for the clean expert), per order and per task position
+where the chains that failed stopped. ``--tasks`` samples from other primitives instead (``all``: the 7
+of :data:`PRIMITIVES`, the same orders as the default now; a comma-separated list, e.g. the 6 without
+the hinge cabinet for the orders the generator sampled before) and ``--k`` sets the order's length (1:
+each attempt one task, alone).
 
     .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 40 --noise_std 0.1
     .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 60 --first_seed 40   # seeds 40-99
-    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 100 --tasks all      # with the hinge
+    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 100 --tasks all      # = the default
+    .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 100 --first_seed 100 \
+        --tasks "kettle,slide cabinet,light switch,bottom burner,top burner,microwave"  # the 6 of before
     .venv/bin/python benchmarks/bench_kitchen_expert.py --sampled 100 --tasks "hinge cabinet" --k 1
 """
 

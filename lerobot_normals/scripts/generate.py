@@ -73,7 +73,7 @@ class KitchenOptions:
     noise_std: float = 0.1
     # an attempt that has not completed its 4 tasks after this many steps is discarded (DynaMo's 280)
     max_steps: int = 280
-    # the tasks the 4-task orders are drawn from (the scripted expert's 6; it cannot do the hinge cabinet)
+    # the tasks the 4-task orders are drawn from (the scripted expert's 7, the hinge cabinet included)
     tasks: list[str] = field(default_factory=_expert_tasks)
     # render from this states file (the <root>.states.npz of an earlier run) instead of running physics
     states_from: str | None = None

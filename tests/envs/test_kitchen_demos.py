@@ -32,7 +32,8 @@ def test_orders_are_seeded_4_task_orders_of_the_expert_tasks() -> None:
     orders = [tuple(demos.sample_order(s)) for s in range(40)]
     assert orders[3] == tuple(demos.sample_order(3))
     assert all(len(set(o)) == 4 and set(o) <= set(EXPERT_TASKS) for o in orders)
-    assert "hinge cabinet" not in EXPERT_TASKS and len(set(orders)) > 30  # varied, not one chain
+    assert len(EXPERT_TASKS) == 7 and "hinge cabinet" in EXPERT_TASKS  # all 7 since the expert's sixth pass
+    assert len(set(orders)) > 30  # varied, not one chain
 
 
 def test_labels_are_the_clean_actions_and_the_sim_ran_the_noisy_ones(kitchen) -> None:
@@ -287,8 +288,8 @@ def test_a_source_missing_a_file_names_it(tmp_path, capsys, kitchen) -> None:
         (["--env=franka_kitchen", "--kitchen.noise_std=2"], "--kitchen.noise_std must be in [0, 1]"),
         (["--env=franka_kitchen", "--kitchen.max_steps=0"], "--kitchen.max_steps must be in"),
         (
-            ["--env=franka_kitchen", "--kitchen.tasks=[kettle,microwave,light switch,hinge cabinet]"],
-            "(unknown: ['hinge cabinet'])",
+            ["--env=franka_kitchen", "--kitchen.tasks=[kettle,microwave,light switch,dishwasher]"],
+            "(unknown: ['dishwasher'])",
         ),
         (["--env=franka_kitchen", "--kitchen.robot_mesh_cell_mm=0"], "--kitchen.robot_mesh_cell_mm must be"),
         (["--env=franka_kitchen", "--image_size=8"], "--image_size: image_size must be in [16, 1024]"),

@@ -4,8 +4,8 @@ original human demos), images afterwards. ``lerobot-normals generate --env=frank
 Contract:
 
 - **Phase 1, physics** (:func:`record_states`): each attempt draws a 4-task order, uniformly among the
-  ordered 4-subsets of the 6 tasks the scripted expert chains (:data:`EXPERT_TASKS`: every task but the
-  hinge cabinet, whose primitive completes chains too rarely, expert.py; 360 orders) from its own seed,
+  ordered 4-subsets of the 7 tasks the scripted expert chains (:data:`EXPERT_TASKS`: all 7, the hinge
+  cabinet since the expert's sixth pass, expert.py; 840 orders) from its own seed,
   resets the kitchen (:func:`make_kitchen`, the physics ``--env.type=franka_kitchen`` steps) with that
   seed, and runs :class:`KitchenExpert` on the order.
   DART-style noise, as the xArm generator does: the *executed* action is the expert's plus Gaussian

@@ -4,9 +4,11 @@ grasp-or-push primitive per task, for generating demonstrations where the human 
 Controller (:class:`JointVelocityIK`), as the research note's feasibility study found necessary: the
 env's action a sets the position target qpos + 2 a dt (dt = 0.08 s), so a joint velocity v is a = v / 2.
 Each step solves damped least squares (lambda 0.05) on the ``end_effector`` site's 6-d Jacobian over the
-7 arm joints for a position step capped at 0.5 m/s and half the orientation error, adds a null-space
-pull (gain 0.2) toward the home posture, and adds the **gravity feed-forward** qfrc_bias / kp / dt: a
-position actuator holds q only where kp (target - q) = qfrc_bias, and without it the arm sags.
+7 arm joints for a position step capped at 0.5 m/s (a phase may set its own cap: transits 0.7, sixth
+pass below) and half the orientation error, adds a null-space pull (gain 0.2) toward the home posture,
+and adds the **gravity feed-forward** qfrc_bias / kp / dt: a position actuator holds q only where
+kp (target - q) = qfrc_bias, and without it the arm sags. A joint at its limit that the step would push
+further is taken out of the step, which is solved again over the others.
 
 Primitives (:data:`PRIMITIVES`), from the sites and joints of gymnasium-robotics' model, all with the
 gripper pointing +y as it starts (its fingers slide along world x: measured, the finger joints' axis is
@@ -24,7 +26,7 @@ gripper pointing +y as it starts (its fingers slide along world x: measured, the
   onto the back burner. The score counts the kettle once its 7-d pose passes within 0.3 of the goal;
   where it comes to rest was not measured over seeds (0.08-0.25 from the goal for the settings
   nearest the chosen one, in the sweep that chose it; it also yaws as it slides);
-- ``hinge cabinet`` (in :data:`PRIMITIVES`, not in :data:`EXPERT_TASKS`: chains with it fall short, below):
+- ``hinge cabinet`` (in :data:`EXPERT_TASKS` since the sixth pass, below; before, chains with it fell short):
   hand pitched up 0.5 rad, grasp the handle's bar 0.1 m below its centre, then track the right door as
   the microwave's does (a lead of 0.15 rad until 0.5 rad open, 0.4 after), the hand levelling out as it
   opens; past ~1.2 rad hold the door where it is for 2 steps, release, and back off 0.15 m along -y, the
@@ -155,9 +157,67 @@ retreat). ``--sampled 100 --tasks all``: seeds 0-99 75/100 (hold 4, retreat 10) 
 hinge door open past 0.3 rad). The hinge alone, after the hold and retreat: 96/100 on seeds 0-99,
 92/100 held out on 200-299 (97 and 94 before).
 
-Left: the step budget (the hinge ~100 steps);
-a faster arc (the door opens ~0.03 rad a step early, ~0.02 late; a larger early lead slips) or a
-shorter transit; a regrasp like the microwave's; and start states other than the env's one.
+Left then: the step budget (the hinge ~100 steps); a faster arc (the door opens ~0.03 rad a step early,
+~0.02 late; a larger early lead slips) or a shorter transit; a regrasp like the microwave's; and start
+states other than the env's one.
+
+Sixth pass: the step budget (2026-12-18 08:34-09:30 UTC, 2-core VM beside a training cell, load 2.4-3.9
+by ``uptime``, one ``nice -n 5`` process, noise 0.1). Traced per phase (``--tasks all`` orders, seeds 0-29:
+21/30), the hinge took 107 steps on average; from the start pose its transit ran its full 45 steps with
+joint 2 pinned at its lower limit (-1.76 of -1.7628) while the IK went on asking it to go further (its
+action at -1 for ~38 steps, the hand ~5 mm a step for the first 20). Kept, in order:
+
+1. the IK takes a joint at its limit (within 0.02 rad, ``_LIMIT_MARGIN``) that the step would push
+   further out of the step and solves again over the others: seeds 0-29 26/30, the hinge 95 steps;
+   ``--sampled 100 --tasks all`` (seeds 0-99, 08:38-08:42 UTC, load 3.9) **87/100 = 0.87 [0.79, 0.92]**
+   (76 before), mean 240 steps; the 6-task chains (``--sampled 100 --first_seed 100``) 97/100 (94);
+2. per-phase IK speed caps (:class:`Phase` ``speed``): the servos (kp 870 against damping 100 on joints
+   1-4, a 0.11 s time constant to the 0.08 s step) make about half the commanded step, so the 0.5 m/s
+   cap bound the transits (~1.7 cm a step of 4 commanded; not the force limit, as the first pass
+   thought) and the hinge's arc (its lead puts the target 5-13 cm ahead; the hand made ~1 cm a step).
+   Transits now 0.7 m/s, the hinge's transit to the bar 0.6 and its arc 0.8. The hinge alone (seeds
+   0-29, ``--k 1``): the arc at 0.5, 0.8, 1.0, 1.2, 2.0 m/s 30/30 (mean 92 steps), 30/30 (86), 30/30
+   (84), 27/30, 0/30; the late lead 0.6 instead of 0.4 changed nothing (the cap binds); its transit at
+   0.6 30/30 (81), at 0.7 29/30. Chains, seeds 0-29: transits 0.5, 0.7, 0.9: 26/30, 27/30, 27/30; seeds
+   0-99: every transit 0.7 with the arc at 0.5 88/100 (7 of the 12 failures the hinge's arc stalling
+   after the faster transit: the grasp slips), the hinge's transit 0.5 and arc 0.8 91/100, 0.6 and 0.8
+   (kept) **91/100**, mean 222 steps. The 6-task chains then 96/100, mean 202 steps (223): none out of
+   steps, 3 of the 4 failures the slide cabinet's push sliding past its handle;
+3. the slide cabinet's push aims 0.02 m past the handle's face along +y (``_SLIDE_PRESS``; traced, seed
+   151 of the 6-task chains: aimed level, the hand fell back ~3 cm as it pushed and the door moved
+   0.07 m): 6-task chains 99/100, all 7 92/100;
+4. the hinge's retreat backs off 0.15 m in at most 8 steps (0.1 in 6): traced (seeds 70 and 91, hinge
+   -> slide cabinet), the open fingertips, 1-3 cm from the bar, caught it as the slide cabinet's way
+   round moved across and dragged the door to ~1.57 rad, its bar then in that way's path: all 7
+   **94/100 = 0.94 [0.88, 0.97]** (09:14-09:18 UTC, load 3.2-3.6), mean 221 steps.
+
+Frozen (these constants), ``bench_kitchen_expert.py``, noise 0.1:
+
+- 4-task orders of all 7 (``--sampled 100 --tasks all``): tuning seeds 0-99 **94/100 = 0.94 [0.88,
+  0.97]**; held out, seeds 300-399 (the fifth pass's held-out seeds, run once on these constants;
+  09:18-09:22 UTC, load 3.1-3.3) **93/100 = 0.93 [0.86, 0.97]** (68/100 before), mean 226 steps; traced
+  after, the seven failures: the hinge's arc out of its 60 steps with the door short (326, 347, 360),
+  the 280 steps out on the fourth task after the hinge and another far one (332, 340, 348: the slide
+  cabinet or the microwave last), and a light switch push that missed (383, no hinge in the order);
+- the hinge alone (``--sampled 100 --tasks "hinge cabinet" --k 1``): seeds 0-99 (09:22-09:24 UTC, load
+  3.2) **99/100 = 0.99 [0.95, 1.00]**, mean 82 steps (96/100, 105 before; seed 59 fails); seeds 200-299
+  (09:24-09:26 UTC, load 3.2-3.3) **91/100 = 0.91 [0.84, 0.95]**, mean 85 steps (92/100, 105 before;
+  223, 228, 230, 233, 235, 244, 273, 276, 299 fail, each with the arc out of its 60 steps: the door
+  not open enough, not traced further);
+- the 6 tasks without the hinge (``--sampled 100 --first_seed 100 --tasks`` the six, the orders the
+  generator sampled before; 09:26-09:29 UTC, load 3.3): **99/100 = 0.99 [0.95, 1.00]**, mean 201
+  steps (94/100, 223 before; seed 116 fails, its light switch), so no regression.
+
+The held-out 0.93 is past the generator's 0.9 (its interval's lower end, 0.86, is not), so the hinge
+cabinet is now in :data:`EXPERT_TASKS`: ``generate`` and the bench's default sample the 840 4-task
+orders of all 7. Tried and not kept: every transit at 0.7 including the hinge's (its arc stalled after
+it), the hinge's transit at 0.7 and arc at 1.2 or more (alone, above), a late lead of 0.6.
+
+Left: the hinge's grasp, the largest single loss (9 of 100 held-out seeds alone and 3 of the 7 chain
+failures, the arc stalling: a regrasp like the microwave's, not tried); chains with the hinge and
+another far task (the microwave, the slide cabinet) still run out of the 280 steps (the slide
+cabinet's way round after the microwave took ~50 steps to its first point, seed 63); and start states
+other than the env's one.
 """
 
 from __future__ import annotations
@@ -496,9 +556,10 @@ _HINGE_TRANSIT_SPEED = 0.6
 _HINGE_ARC_SPEED = 0.8
 #: after the arc the closed hand holds the door where it is for this many steps, then opens and backs
 #: off _HINGE_BACK along world -y (the fingers slide off the bar's end) for at most _HINGE_RETREAT_STEPS,
-#: the target fixed at that angle: released at once and backed off along the door's normal following it, the door
-#: coasted and was dragged from ~1.3 to 1.45-1.57 rad, and the fingers, still round the bar, caught it
-#: again when the next task closed them (traced: seed 0, hinge -> slide cabinet); now it stays at ~1.27
+#: the target fixed at that angle: released at once and backed off along the door's normal following
+#: it, the door coasted and was dragged from ~1.3 to 1.45-1.57 rad, and the fingers, still round the bar,
+#: caught it again when the next task closed them (traced: seed 0, hinge -> slide cabinet); now it stays
+#: at ~1.27
 _HINGE_BRAKE_STEPS = 2
 _HINGE_RETREAT_STEPS = 8
 #: how far the retreat backs off (m): from 0.1 the open fingertips were ~1-3 cm from the bar, caught it as
@@ -579,7 +640,9 @@ PRIMITIVES: dict[str, Callable[[JointVelocityIK], list[Phase]]] = {
     "microwave": _microwave,
     "hinge cabinet": _hinge_cabinet,
 }
-EXPERT_TASKS: tuple[str, ...] = tuple(t for t in PRIMITIVES if t != "hinge cabinet")
+#: the tasks ``generate`` samples 4-task orders from: all 7 (840 orders) since the sixth pass (module
+#: docstring), the hinge cabinet's held-out chains past the 0.9 it needs
+EXPERT_TASKS: tuple[str, ...] = tuple(PRIMITIVES)
 
 
 class KitchenExpert:
