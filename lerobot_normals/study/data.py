@@ -44,6 +44,7 @@ __all__ = [
     "ensure_kitchen_dataset",
     "ensure_normal_images",
     "data_digest",
+    "kitchen_demo_tasks",
     "NORMAL_IMAGE_CAMERA",
 ]
 
@@ -210,6 +211,9 @@ def ensure_kitchen_dataset(
         "image_size": int(image_size),
         "seed": int(seed),
         "robot_mesh_cell_mm": robot_mesh_cell_mm,
+        # the tasks the 4-task orders are drawn from: demos made before the hinge cabinet joined them
+        # (6 tasks) are other data, and are refused below
+        "tasks": kitchen_demo_tasks(),
     }
     if is_done(base):
         recorded = read_marker(base)
@@ -234,6 +238,7 @@ def ensure_kitchen_dataset(
         f"--image_size={image_size}",
         f"--seed={seed}",
         "--video=false",
+        f"--kitchen.tasks=[{','.join(settings['tasks'])}]",
         *(
             []
             if robot_mesh_cell_mm is None
@@ -256,6 +261,14 @@ def ensure_kitchen_dataset(
     )
     logger.info("data %s: generated in %.0f s", base.name, wall)
     return root
+
+
+def kitchen_demo_tasks() -> list[str]:
+    """The tasks the kitchen study's demos draw their 4-task orders from: the scripted expert's
+    (:data:`lerobot_normals.envs.franka_kitchen.expert.EXPERT_TASKS`, declared there once)."""
+    from lerobot_normals.envs.franka_kitchen.expert import EXPERT_TASKS
+
+    return list(EXPERT_TASKS)
 
 
 def data_digest(data_dir: str | Path) -> str | None:

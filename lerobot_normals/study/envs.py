@@ -22,7 +22,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from lerobot_normals.study.data import ensure_dataset, ensure_kitchen_dataset
+from lerobot_normals.study.data import ensure_dataset, ensure_kitchen_dataset, kitchen_demo_tasks
 from lerobot_normals.study.grid import (
     Cell,
     dataset_dir,
@@ -66,6 +66,10 @@ class StudyEnvBackend:
 
     def write_report(self, results: StudyResults, out_dir: Path) -> dict[str, Path]:
         raise NotImplementedError
+
+    def data_settings(self, cfg: StudyConfig) -> dict[str, Any]:
+        """Settings of this sim's demos that the report records besides the study's own (none here)."""
+        return {}
 
     def estimator_note(self, estimator: str) -> str:
         return self.estimator_notes.get(estimator, self.learned_note.format(estimator))
@@ -137,6 +141,9 @@ class FrankaKitchenStudy(StudyEnvBackend):
 
     def ensure_data(self, cfg: StudyConfig, work: Path, cell: Cell) -> Path:
         return ensure_kitchen_dataset(work, **self.data_key(cfg, cell))
+
+    def data_settings(self, cfg: StudyConfig) -> dict[str, Any]:
+        return {"demo_tasks": kitchen_demo_tasks()}  # 6 before the expert's sixth pass, now 7
 
     def write_report(self, results: StudyResults, out_dir: Path) -> dict[str, Path]:
         from lerobot_normals.study.kitchen_report import write_kitchen_report

@@ -11,7 +11,8 @@ of another are paired, and the mean of their differences gets its own bootstrap 
 
 Why the report says the demos differ: the paper trained on 566 human VR demos (Relay Policy Learning),
 varied and imperfect; the study's are the scripted expert's, one primitive per task, the clean expert
-action as the label, 6 of the 7 tasks (no hinge cabinet). Cleaner demos make behaviour cloning easier,
+action as the label, 4-task orders drawn from the expert's tasks (``demo_tasks`` in the settings: all 7
+since the expert's sixth pass, 6 without the hinge cabinet before). Cleaner demos make behaviour cloning easier,
 so the paper's numbers are beside ours for orientation, not as a reproduction; the comparison between
 rows, on the same demos and initial states, is what the table measures.
 """
@@ -22,6 +23,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from lerobot_normals.envs.franka_kitchen import TASK_NAMES
 from lerobot_normals.study.grid import KITCHEN_ROWS
 from lerobot_normals.study.report import (
     EvalRecord,
@@ -129,6 +131,16 @@ def _comparison_table(by_row: dict) -> list[str]:
     return lines if len(lines) > 2 else []
 
 
+def _demo_tasks_phrase(tasks: list[str] | None) -> str:
+    """Which tasks the demos' orders were drawn from, as the report says it."""
+    if not tasks:
+        return "the scripted expert's tasks (not recorded)"
+    missing = [t for t in TASK_NAMES if t not in tasks]
+    if not missing:
+        return f"all {len(tasks)} tasks"
+    return f"the {len(tasks)} the expert does (not the {', '.join(missing)})"
+
+
 def _setting_lines(s: dict[str, Any]) -> list[str]:
     p = s.get("pretrain") or {}
     opts = s.get("policy_options") or {}
@@ -142,8 +154,9 @@ def _setting_lines(s: dict[str, Any]) -> list[str]:
         + (f", the robot drawn from meshes clustered at {mesh:g} mm" if mesh else "")
         + ", 12 Hz; the score of a rollout is the tasks it completed (the env's return).",
         f"- Demos: {s.get('episodes')} from the scripted kitchen expert (`lerobot-normals generate "
-        "--env=franka_kitchen`), each doing 4 tasks drawn from the 6 it can do (not the hinge cabinet), "
-        "with noise on the executed arm actions and the clean expert action as the label. **Scripted demos "
+        "--env=franka_kitchen`), each doing 4 tasks drawn from "
+        + _demo_tasks_phrase(s.get("demo_tasks"))
+        + ", with noise on the executed arm actions and the clean expert action as the label. **Scripted demos "
         "are cleaner than the paper's 566 human VR demos** (Relay Policy Learning): the same motion for a "
         "task every time, no hesitation or mistakes, so cloning them is easier and our scores are not a "
         "reproduction of the paper's; compare the rows with each other.",

@@ -91,6 +91,7 @@ def _settings(cfg: StudyConfig) -> dict[str, Any]:
         "estimator_options": dict(cfg.estimator_options),
         "estimator_note": backend(cfg.env).estimator_note(cfg.estimator),
         "git_commit": source_commit(),
+        **backend(cfg.env).data_settings(cfg),
     }
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_normals.envs.franka_kitchen import TASK_NAMES
 from lerobot_normals.study.config import StudyConfig
 from lerobot_normals.study.evaluate import kitchen_env_kwargs
 from lerobot_normals.study.grid import KITCHEN_ROWS, expand_kitchen_grid
@@ -122,6 +123,15 @@ def test_kitchen_report_has_the_paper_column_and_paired_comparisons(tmp_path: Pa
     assert "| `late_dynamo_byol` − `rgb_dynamo` | do BYOL normals added to DynaMo RGB help? | +0.38 [" in md
     assert "| +0.11 |" in md
     assert "## Per training seed" in md
+    assert "each doing 4 tasks drawn from the scripted expert's tasks (not recorded)" in md
+    six = [t for t in TASK_NAMES if t != "hinge cabinet"]
+    for tasks, phrase in (
+        (six, "from the 6 the expert does (not the hinge cabinet)"),
+        (TASK_NAMES, "from all 7 tasks"),
+    ):
+        assert phrase in render_kitchen_markdown(
+            StudyResults("k", _records(), {**settings, "demo_tasks": list(tasks)})
+        )
     js = kitchen_json(results)
     rows = {r["row"]: r for r in js["rows"]}
     assert rows["rgb_dynamo"]["mean"] == pytest.approx(3.125) and rows["rgb_dynamo"]["paper"] == 3.28

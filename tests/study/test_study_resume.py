@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from lerobot_normals.datasets.digest import dataset_digest
+from lerobot_normals.envs.franka_kitchen.expert import EXPERT_TASKS
 from lerobot_normals.study import data, evaluate, runner, train
 from lerobot_normals.study import pretrain as study_pretrain
 from lerobot_normals.study.config import EvalOptions, GridOptions, StudyConfig, TrainOptions
@@ -29,10 +30,12 @@ class FakeSteps:
 
     def __init__(self) -> None:
         self.calls: list[str] = []
+        self.commands: list[list[str]] = []
         self.content = 0  # what the fake demos hold: a changed value is demos regenerated differently
 
     def __call__(self, cmd: list[str], log_path, *, what: str) -> float:
         self.calls.append(what)
+        self.commands.append(list(cmd))
         if "generate" in cmd:
             root = Path(next(a.split("=", 1)[1] for a in cmd if a.startswith("--root=")))
             (root / "meta").mkdir(parents=True)
@@ -612,11 +615,21 @@ def test_the_kitchen_study_runs_through_the_same_steps_and_resumes(tmp_path, fak
     assert kinds.count("generate") == 1 and kinds.count("train") == kinds.count("eval") == n_cells
     report = json.loads(out["json"].read_text())
     assert report["settings"]["env"] == "franka_kitchen"
+    # the demos' task set is recorded and passed to generate explicitly (the expert's, declared once)
+    assert report["settings"]["demo_tasks"] == list(EXPERT_TASKS) and len(EXPERT_TASKS) == 7
+    assert f"--kitchen.tasks=[{','.join(EXPERT_TASKS)}]" in fake.commands[0]
     assert "fixed camera" in report["settings"]["estimator_note"]
     assert "4.00" in out["markdown"].read_text()  # every fake rollout completed 4 tasks
     fake.calls.clear()
     runner.run_study(cfg)
     assert fake.calls == []
+    # demos drawn from other tasks (a marker from before the hinge cabinet joined: no "tasks") are refused
+    marker = next((tmp_path / "work" / "data").iterdir()) / MARKER
+    payload = json.loads(marker.read_text())
+    payload.pop("tasks")
+    marker.write_text(json.dumps(payload))
+    with pytest.raises(ValueError, match="'tasks': None"):
+        runner.run_study(cfg)
 
 
 def _report(cfg: StudyConfig) -> dict:
