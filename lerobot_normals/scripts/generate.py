@@ -121,14 +121,22 @@ class GenerateConfig(SceneOptions):
     max_frames: int = 60
     # frames recorded after success (the expert holds the seated pose)
     hold_frames: int = 6
-    # episodes whose expert run fails are discarded; stop after this many failures
-    max_failures: int = 20
+    # episodes whose expert run fails are discarded; stop after this many failures (default: 20, or a
+    # fifth of the episodes when that is more: the kitchen expert fails ~7% of its sampled 4-task chains,
+    # so the study's 566 demos expect ~40 failures, past a fixed 20)
+    max_failures: int | None = None
     overwrite_partial: bool = False
     # franka_kitchen only: convert the original demos from this local DynaMo sim_kitchen directory
     source: str | None = None
     kitchen: KitchenOptions = field(default_factory=KitchenOptions)
 
+    def failures_allowed(self, episodes: int) -> int:
+        """``--max_failures``, or its default for ``episodes`` episodes (see the field)."""
+        return int(self.max_failures) if self.max_failures is not None else max(20, int(episodes) // 5)
+
     def __post_init__(self) -> None:
+        if self.max_failures is not None and self.max_failures < 0:
+            raise ValueError(f"--max_failures must be >= 0, got {self.max_failures}")
         if self.env not in ENVS:
             raise ValueError(f"--env={self.env}: unknown env; valid envs are {list(ENVS)}")
         if self.episodes is not None and self.episodes < 1:
@@ -271,7 +279,7 @@ def generate(cfg: GenerateConfig) -> Path:
             if frames is None:
                 failures += 1
                 logging.warning("expert failed on seed %d (%d failures so far)", seed - 1, failures)
-                if failures > cfg.max_failures:
+                if failures > cfg.failures_allowed(episodes):
                     raise RuntimeError(
                         f"the expert failed {failures} times; aborting (dataset left at {partial})"
                     )
@@ -320,12 +328,13 @@ def generate_kitchen(cfg: GenerateConfig) -> Path:
         states = demos.load_dynamo_source(cfg.source)
         made = f"converted from {cfg.source}"
     else:
+        episodes = DEFAULT_EPISODES if cfg.episodes is None else cfg.episodes
         states = demos.record_states(
-            DEFAULT_EPISODES if cfg.episodes is None else cfg.episodes,
+            episodes,
             seed=cfg.seed,
             noise_std=k.noise_std,
             max_steps=k.max_steps,
-            max_failures=cfg.max_failures,
+            max_failures=cfg.failures_allowed(episodes),
             tasks=k.tasks,
             progress=emit,
         )

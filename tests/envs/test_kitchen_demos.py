@@ -269,6 +269,15 @@ def test_source_converts_dynamo_demos_through_the_same_renderer(tmp_path, kitche
     assert _load(tmp_path / "one").num_episodes == 1
 
 
+def test_the_failure_budget_grows_with_the_episodes_unless_given() -> None:
+    """At the held-out 93/100 the study's 566 demos expect ~40 failed attempts: a fixed 20 would stop it."""
+    from lerobot_normals.scripts.generate import GenerateConfig
+
+    cfg = GenerateConfig(env="franka_kitchen")
+    assert [cfg.failures_allowed(n) for n in (1, 50, 100, 101, 566)] == [20, 20, 20, 20, 113]
+    assert GenerateConfig(env="franka_kitchen", max_failures=3).failures_allowed(566) == 3
+
+
 def test_a_source_missing_a_file_names_it(tmp_path, capsys, kitchen) -> None:
     src = tmp_path / "sim_kitchen"
     _dynamo_dir(src, kitchen)
@@ -297,6 +306,7 @@ def test_a_source_missing_a_file_names_it(tmp_path, capsys, kitchen) -> None:
         (["--env=franka_kitchen", "--kitchen.states_from=MISSING"], "no such file"),
         (["--source=MISSING"], "--source applies to --env=franka_kitchen only"),
         (["--kitchen.noise_std=0.2"], "--kitchen.* options apply to --env=franka_kitchen only"),
+        (["--env=franka_kitchen", "--max_failures=-1"], "--max_failures must be >= 0, got -1"),
     ],
 )
 def test_bad_input_exits_2_naming_the_flag(flags, message, tmp_path, capsys) -> None:
