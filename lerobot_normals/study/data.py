@@ -33,10 +33,9 @@ from pathlib import Path
 
 from lerobot_normals.datasets.digest import dataset_digest
 from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
-from lerobot_normals.fileio import atomic_write
 from lerobot_normals.geometry.pose import STATE_CONVENTION
 from lerobot_normals.study.grid import PLACEMENTS, dataset_dir, kitchen_dataset_dir, normal_images_dir
-from lerobot_normals.study.markers import MARKER, is_done, read_marker, write_marker
+from lerobot_normals.study.markers import is_done, read_marker, update_marker, write_marker
 from lerobot_normals.study.subproc import python_module_cmd, run_logged
 
 __all__ = [
@@ -283,6 +282,5 @@ def data_digest(data_dir: str | Path) -> str | None:
         return None
     marker = read_marker(data_dir)
     if not marker.get("digest"):
-        marker["digest"] = dataset_digest(marker["root"])
-        atomic_write(data_dir / MARKER, json.dumps(marker, indent=2, sort_keys=True))
+        marker = update_marker(data_dir, {"digest": dataset_digest(marker["root"])})
     return str(marker["digest"])

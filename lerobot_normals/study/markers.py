@@ -13,7 +13,7 @@ from typing import Any
 
 from lerobot_normals.fileio import atomic_write
 
-__all__ = ["MARKER", "is_done", "read_marker", "write_marker"]
+__all__ = ["MARKER", "is_done", "read_marker", "update_marker", "write_marker"]
 
 MARKER = "DONE.json"
 
@@ -29,4 +29,16 @@ def read_marker(directory: str | Path) -> dict[str, Any]:
 def write_marker(directory: str | Path, payload: dict[str, Any]) -> Path:
     """Write the marker atomically and durably (:func:`lerobot_normals.fileio.atomic_write`), with a timestamp."""
     payload = {**payload, "finished_at": time.time()}
+    return _write(directory, payload)
+
+
+def update_marker(directory: str | Path, fields: dict[str, Any]) -> dict[str, Any]:
+    """Add ``fields`` to an existing marker, keeping everything else, its ``finished_at`` too (the step is
+    not redone: a later step that compares that time, e.g. the normal images', stays valid)."""
+    payload = {**read_marker(directory), **fields}
+    _write(directory, payload)
+    return payload
+
+
+def _write(directory: str | Path, payload: dict[str, Any]) -> Path:
     return atomic_write(Path(directory) / MARKER, json.dumps(payload, indent=2, sort_keys=True))
