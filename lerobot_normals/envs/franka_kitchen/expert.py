@@ -485,11 +485,28 @@ _REGRASPS = 2
 _MICROWAVE_STANDOFF = np.array([0.0, -0.15, 0.05])
 
 
+class _Door:
+    """A door hinged about +z through its joint's anchor (the microwave's, the hinge cabinet's): how far
+    it has turned since the plan was made, and where it carries a point at a given angle."""
+
+    def __init__(self, ik: JointVelocityIK, joint_name: str) -> None:
+        m, d = ik.model, ik.data
+        joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
+        self.data, self.qadr = d, m.jnt_qposadr[joint]
+        self.anchor, self.start = d.xanchor[joint].copy(), float(d.qpos[self.qadr])
+
+    def opened(self) -> float:
+        """The door's angle now, less its angle when the plan was made (rad)."""
+        return float(self.data.qpos[self.qadr]) - self.start
+
+    def carry(self, point: np.ndarray, angle: float) -> np.ndarray:
+        """``point`` (given at the plan's angle) where the door carries it ``angle`` rad further on."""
+        return self.anchor + _rot((0, 0, 1), angle) @ (point - self.anchor)
+
+
 def _microwave(ik: JointVelocityIK) -> list[Phase]:
     m, d = ik.model, ik.data
-    joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _MICROWAVE_HINGE)
-    qadr = m.jnt_qposadr[joint]
-    anchor, start = d.xanchor[joint].copy(), float(d.qpos[qadr])
+    door = _Door(ik, _MICROWAVE_HINGE)
     h = _site(m, d, "microhandle_site")
     pitched = _rot((1, 0, 0), -0.6) @ ik.R0
 
@@ -498,15 +515,15 @@ def _microwave(ik: JointVelocityIK) -> list[Phase]:
         toward negative angles, about +z through its hinge's anchor)."""
 
         def target() -> tuple[np.ndarray, np.ndarray]:
-            rz = _rot((0, 0, 1), float(d.qpos[qadr]) - start - lead)
-            return anchor + rz @ (h - anchor), rz @ pitched
+            angle = door.opened() - lead
+            return door.carry(h, angle), _rot((0, 0, 1), angle) @ pitched
 
         return target
 
     def standoff() -> tuple[np.ndarray, np.ndarray]:
         """The pre-approach pose, carried by the door as it is now."""
-        rz = _rot((0, 0, 1), float(d.qpos[qadr]) - start)
-        return anchor + rz @ (h + _MICROWAVE_STANDOFF - anchor), rz @ pitched
+        angle = door.opened()
+        return door.carry(h + _MICROWAVE_STANDOFF, angle), _rot((0, 0, 1), angle) @ pitched
 
     retries = [_REGRASPS]
 
@@ -570,18 +587,13 @@ _HINGE_BACK = 0.15
 
 def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
     m, d = ik.model, ik.data
-    joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, _HINGE)
-    qadr = m.jnt_qposadr[joint]
-    anchor, start = d.xanchor[joint].copy(), float(d.qpos[qadr])
+    door = _Door(ik, _HINGE)
     h = _site(m, d, "hinge_site2") + np.array([0.0, 0.0, -_HINGE_DROP])
     pitched = _rot((1, 0, 0), _HINGE_PITCH) @ ik.R0
 
-    def opened() -> float:
-        return float(d.qpos[qadr]) - start
-
     def grasp(angle: float) -> np.ndarray:
         """The grasp point carried by the door ``angle`` rad open."""
-        return anchor + _rot((0, 0, 1), angle) @ (h - anchor)
+        return door.carry(h, angle)
 
     def hand(angle: float) -> np.ndarray:
         """The hand's rotation with the door ``angle`` rad open: pitched up, levelling out as it opens."""
@@ -590,7 +602,7 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
     def arc() -> tuple[np.ndarray, np.ndarray]:
         """The grasp point where the door carries it a lead further open than it is now
         (_HINGE_LEAD_EARLY while less than _HINGE_SWITCH open, then _HINGE_LEAD)."""
-        angle = opened()
+        angle = door.opened()
         return grasp(angle + (_HINGE_LEAD_EARLY if angle < _HINGE_SWITCH else _HINGE_LEAD)), hand(angle)
 
     held: list[float] = []
@@ -602,7 +614,7 @@ def _hinge_cabinet(ik: JointVelocityIK) -> list[Phase]:
 
         def target() -> tuple[np.ndarray, np.ndarray]:
             if not held:
-                held.append(opened())
+                held.append(door.opened())
             return grasp(held[0]) + [0.0, -back, 0.0], hand(held[0])
 
         return target
