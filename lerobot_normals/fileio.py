@@ -27,7 +27,15 @@ import secrets
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["TEMP_TAG", "atomic_write", "fsync_dir", "remove_temp_files", "replace_dir", "temp_path"]
+__all__ = [
+    "TEMP_TAG",
+    "atomic_write",
+    "fsync_dir",
+    "fsync_tree",
+    "remove_temp_files",
+    "replace_dir",
+    "temp_path",
+]
 
 TEMP_TAG = ".atomic-tmp"
 
@@ -55,6 +63,17 @@ def _fsync_file(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def fsync_tree(root: str | Path) -> None:
+    """Make every file under ``root`` and every directory entry there durable: for a directory written
+    by a library that does not sync (LeRobot's dataset writer), before it is renamed into place."""
+    root = Path(root)
+    for path in sorted(root.rglob("*")):
+        if path.is_file() and not path.is_symlink():
+            _fsync_file(path)
+    for directory in sorted({root, *(p for p in root.rglob("*") if p.is_dir())}, reverse=True):
+        fsync_dir(directory)
 
 
 def atomic_write(path: str | Path, data: bytes | str | Callable[[Path], object]) -> Path:

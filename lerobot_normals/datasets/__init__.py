@@ -4,5 +4,7 @@
 writes, PNG feature cells, exact image statistics, camera lookup); :mod:`.annotate`,
 :mod:`.greenscreen` and :mod:`.downsample` are the jobs behind ``lerobot-normals annotate``,
 ``augment`` and ``downsample``; :mod:`.digest` is a content digest of any dataset (the frames decoded,
-so equal frames in unequal file bytes agree). Importing this package imports nothing heavy.
+so equal frames in unequal file bytes agree); :mod:`.parts` writes a new dataset in parts that a kill
+does not lose, joined by LeRobot's ``aggregate_datasets`` (the kitchen render, hours long). Importing
+this package imports nothing heavy.
 """

@@ -20,8 +20,10 @@ Why it looks like this:
 - Progress: one line per saved episode on stdout (``episode i/N``, elapsed, time left from the mean
   episode time so far; :func:`lerobot_normals.progress.loop_line`), as recording takes minutes.
 - Crash safety: the dataset is written to ``<root>.partial`` and renamed to ``root`` only after
-  ``finalize()``; an existing ``root`` is never touched, and a leftover ``.partial`` (a killed run) is an
-  error unless ``--overwrite_partial=true``.
+  ``finalize()``; an existing ``root`` is never touched. A leftover ``.partial`` (a killed run) is an
+  error unless ``--overwrite_partial=true``, except the kitchen's: its render (hours at the study's
+  size) goes in parts of 20 episodes, so the same command with ``--kitchen.states_from=<root>.states.npz``
+  takes up a killed render where it stopped (:mod:`lerobot_normals.datasets.parts`).
 """
 
 from __future__ import annotations
@@ -125,6 +127,8 @@ class GenerateConfig(SceneOptions):
     # fifth of the episodes when that is more: the kitchen expert fails ~7% of its sampled 4-task chains,
     # so the study's 566 demos expect ~40 failures, past a fixed 20)
     max_failures: int | None = None
+    # delete a leftover <root>.partial (a killed run) and start over; without it a leftover is refused,
+    # except a kitchen render's of the same states and settings, which is taken up where it stopped
     overwrite_partial: bool = False
     # franka_kitchen only: convert the original demos from this local DynaMo sim_kitchen directory
     source: str | None = None
@@ -229,8 +233,11 @@ def _run_episode(sim, cfg: GenerateConfig, seed: int) -> list[dict] | None:
     return None
 
 
-def _output_dirs(cfg: GenerateConfig) -> tuple[Path, Path]:
-    """(root, partial), after refusing an existing root and clearing a leftover partial if asked."""
+def _output_dirs(cfg: GenerateConfig, *, resumable: bool = False) -> tuple[Path, Path]:
+    """(root, partial), after refusing an existing root and clearing a leftover partial if asked.
+
+    ``resumable``: a leftover partial is left for the writer to take up (the kitchen render in parts,
+    which checks that it is its own and of the same settings) instead of being refused."""
     if cfg.root is None:
         raise ValueError("--root is required (the new dataset's directory; it must not exist)")
     root = Path(cfg.root).expanduser().resolve()
@@ -238,6 +245,8 @@ def _output_dirs(cfg: GenerateConfig) -> tuple[Path, Path]:
     if root.exists():
         raise FileExistsError(f"{root} already exists; refusing to overwrite it (pick a new --root)")
     if partial.exists():
+        if resumable and not cfg.overwrite_partial:
+            return root, partial
         if not cfg.overwrite_partial:
             raise FileExistsError(
                 f"{partial} is left over from an interrupted run (its dataset is incomplete); "
@@ -309,11 +318,10 @@ def states_path(root: Path) -> Path:
 def generate_kitchen(cfg: GenerateConfig) -> Path:
     """``--env=franka_kitchen``: states (phase 1, ``--source`` or ``--kitchen.states_from``), then images."""
     from lerobot_normals.envs.franka_kitchen import demos
-    from lerobot_normals.fileio import replace_dir
     from lerobot_normals.progress import emit
 
     k = cfg.kitchen
-    root, partial = _output_dirs(cfg)
+    root, _ = _output_dirs(cfg, resumable=True)
     keep = states_path(root)
     t0 = time.time()
     if k.states_from is None and keep.exists():
@@ -348,9 +356,9 @@ def generate_kitchen(cfg: GenerateConfig) -> Path:
             raise ValueError("--record_executed_action: these states hold no executed actions")
         for e in states.episodes:
             e.action = e.executed
-    demos.write_dataset(
+    demos.write_dataset(  # in parts into <root>.partial: a killed render resumes (datasets/parts.py)
         states,
-        partial,
+        root,
         repo_id=cfg.repo_id
         or ("local/franka_kitchen_relay" if cfg.source else "local/franka_kitchen_expert"),
         image_size=cfg.image_size,
@@ -359,7 +367,6 @@ def generate_kitchen(cfg: GenerateConfig) -> Path:
         robot_mesh_cell_mm=k.robot_mesh_cell_mm,
         progress=emit,
     )
-    replace_dir(partial, root)
     frames = sum(len(e) for e in states.episodes)
     print(
         f"wrote {len(states.episodes)} kitchen episodes ({frames} frames, {made}) to {root} in "

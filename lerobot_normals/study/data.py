@@ -4,8 +4,10 @@ for the kitchen study, the scripted kitchen demos (:func:`ensure_kitchen_dataset
 --env=franka_kitchen``), one dataset every kitchen cell shares.
 
 The kitchen generator runs physics first into ``<root>.states.npz`` and renders afterwards, so a killed
-kitchen data step resumes from the states file when it exists (``--kitchen.states_from``): only the
-rendering is redone.
+kitchen data step resumes from the states file when it exists (``--kitchen.states_from``), and the
+render itself goes in parts of 20 episodes (:mod:`lerobot_normals.datasets.parts`): a killed run keeps
+its physics and its finished parts, and redoes one part at most. The study's render (566 demos, ~4 h
+at 128 px on the 2-core VM) thus goes on across sessions shorter than it.
 
 Each dataset's marker records its content digest (:func:`lerobot_normals.datasets.digest.dataset_digest`,
 over the decoded frames: two runs of the same ``generate`` write equal frames in unequal bytes), which
@@ -223,10 +225,13 @@ def ensure_kitchen_dataset(
             )
         logger.info("data %s: done, reused", base.name)
         return Path(recorded["root"])
-    for leftover in (root, root.with_name(root.name + ".partial")):
+    states = root.with_name(root.name + ".states.npz")  # generate's states_path(root)
+    # a killed render's <root>.partial is taken up by generate (its finished parts kept) when the states
+    # it rendered from are still there; without them it is of other states and starts over
+    partial = root.with_name(root.name + ".partial")
+    for leftover in (root, *(() if states.is_file() else (partial,))):
         if leftover.exists():
             shutil.rmtree(leftover)
-    states = root.with_name(root.name + ".states.npz")  # generate's states_path(root)
     cmd = python_module_cmd(
         "lerobot_normals.scripts.cli",
         "generate",

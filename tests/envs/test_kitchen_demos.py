@@ -4,7 +4,8 @@ Contract checked: phase 1 keeps only episodes that complete their 4 tasks and la
 clean expert action (the executed one is what the sim ran); a recorded state re-renders the live env's
 frame bit-identically; the dataset's keys, shapes, state and camera are the env's; re-rendering at
 another size runs no physics; ``.partial`` and the states file make a crash recoverable; bad input
-exits 2 with one message; ``--source`` converts DynaMo's layout. Episodes are cut short (a few steps)
+exits 2 with one message; ``--source`` converts DynaMo's layout; a killed render resumes from its
+finished parts and ends with the dataset an uninterrupted render writes. Episodes are cut short (a few steps)
 where the test is about the plumbing, and images are 32-64 px, to keep the module fast; one real
 4-task episode (physics only) runs in full.
 """
@@ -190,34 +191,76 @@ def test_generate_writes_the_env_features_and_rerenders_from_states(
     assert not (tmp_path / "kit32.states.npz").exists()  # it rendered from the given file
 
 
-def test_a_crash_while_rendering_leaves_the_partial_and_keeps_the_states(tmp_path, monkeypatch) -> None:
+def test_a_killed_render_keeps_its_parts_and_the_same_command_finishes_it(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    from lerobot_normals.datasets.digest import dataset_digest
+
     _short_episodes(monkeypatch, steps=2)
-    real_write = demos.write_dataset
+    monkeypatch.setattr(demos, "PART_EPISODES", 1)  # one part per episode: 3 parts
+    real_observation = KitchenCamera.observation
+    rendered = []
 
-    def crash(states, root, **kw):
-        (root / "junk").mkdir(parents=True)
-        raise OSError("disk on fire")
+    def observation(self, qpos):
+        rendered.append(1)
+        if crash_at is not None and len(rendered) == crash_at:
+            raise OSError("disk on fire")
+        return real_observation(self, qpos)
 
-    monkeypatch.setattr(demos, "write_dataset", crash)
+    monkeypatch.setattr(KitchenCamera, "observation", observation)
     root = tmp_path / "kit"
-    argv = ["generate", "--env=franka_kitchen", "--episodes=1", "--video=false", "--image_size=32"]
+    argv = ["generate", "--env=franka_kitchen", "--episodes=3", "--video=false", "--image_size=32"]
+    crash_at = 5  # the first frame of the third episode: parts 0 and 1 are finished
     with pytest.raises(OSError, match="disk on fire"):
         cli.main([*argv, f"--root={root}"])
-    assert not root.exists() and (tmp_path / "kit.partial").is_dir()
-    states_file = tmp_path / "kit.states.npz"
-    assert states_file.is_file()
-    monkeypatch.setattr(demos, "write_dataset", real_write)
-    # the same command refuses (the states would be lost); resuming from them, with overwrite, works
+    partial, states_file = tmp_path / "kit.partial", tmp_path / "kit.states.npz"
+    assert not root.exists() and states_file.is_file()
+    assert sorted(p.name for p in (partial / "parts").iterdir()) == [
+        ".part_0002.tmp",
+        "part_0000",
+        "part_0001",
+    ]
+    # the same command would rerun the physics over the states: refused; rendering from them resumes
     assert cli.main([*argv, f"--root={root}"]) == 2
-    assert cli.main([*argv, f"--root={root}", f"--kitchen.states_from={states_file}"]) == 2  # partial left
-    assert (
-        cli.main(
-            [*argv, f"--root={root}", f"--kitchen.states_from={states_file}", "--overwrite_partial=true"]
-        )
-        == 0
-    )
-    assert root.is_dir() and not (tmp_path / "kit.partial").exists()
+    assert "--kitchen.states_from" in capsys.readouterr().err
+    crash_at, rendered[:] = None, []
+    assert cli.main([*argv, f"--root={root}", f"--kitchen.states_from={states_file}"]) == 0
+    assert len(rendered) == 2  # only the third episode's 2 frames were rendered again
+    assert "resuming" in capsys.readouterr().out and root.is_dir() and not partial.exists()
+    # the resumed dataset is the one an uninterrupted render of the same states writes
+    monkeypatch.setattr(demos, "PART_EPISODES", 20)  # one part, renamed as it is: no join
+    whole = tmp_path / "whole"
+    assert cli.main([*argv, f"--root={whole}", f"--kitchen.states_from={states_file}"]) == 0
+    assert dataset_digest(root) == dataset_digest(whole) and _load(root).num_episodes == 3
     assert cli.main([*argv, f"--root={root}", f"--kitchen.states_from={states_file}"]) == 2  # root exists
+
+
+def test_a_leftover_render_of_other_settings_is_refused_unless_overwritten(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    _short_episodes(monkeypatch, steps=2)
+    monkeypatch.setattr(demos, "PART_EPISODES", 1)
+    real_observation = KitchenCamera.observation
+    calls = []
+
+    def observation(self, qpos):
+        calls.append(1)
+        if len(calls) == 3:
+            raise OSError("killed")
+        return real_observation(self, qpos)
+
+    monkeypatch.setattr(KitchenCamera, "observation", observation)
+    root = tmp_path / "kit"
+    argv = ["generate", "--env=franka_kitchen", "--episodes=2", "--video=false", f"--root={root}"]
+    with pytest.raises(OSError, match="killed"):
+        cli.main([*argv, "--image_size=32"])
+    monkeypatch.setattr(KitchenCamera, "observation", real_observation)
+    states = f"--kitchen.states_from={tmp_path / 'kit.states.npz'}"
+    assert cli.main([*argv, "--image_size=48", states]) == 2  # another size: not that run's parts
+    err = capsys.readouterr().err
+    assert "image_size" in err and "--overwrite_partial=true" in err and "Traceback" not in err
+    assert cli.main([*argv, "--image_size=48", states, "--overwrite_partial=true"]) == 0
+    assert tuple(_load(root)[0]["observation.images.front"].shape) == (3, 48, 48)
 
 
 def _dynamo_dir(path, kitchen, lengths=(3, 5), horizon=6):

@@ -162,3 +162,34 @@ def test_every_study_env_has_one_backend_and_the_runner_asks_it() -> None:
     from lerobot_normals.study import runner
 
     assert "franka_kitchen" not in inspect.getsource(runner).split('"""', 2)[2]
+
+
+@pytest.mark.parametrize("states_kept", [True, False])
+def test_the_kitchen_data_step_hands_a_killed_render_back_to_generate(
+    tmp_path: Path, monkeypatch, states_kept: bool
+) -> None:
+    """A killed render's parts survive the rerun (generate takes them up) while its states file is there;
+    without it the leftover is of other states and is removed. The generate subprocess is faked here;
+    tests/envs/test_kitchen_demos.py runs the real resume."""
+    from lerobot_normals.study import data
+    from lerobot_normals.study.grid import kitchen_dataset_dir
+
+    base = kitchen_dataset_dir(tmp_path, 3, 32, None)
+    root = base / "dataset"
+    partial, states = root.with_name("dataset.partial"), root.with_name("dataset.states.npz")
+    (partial / "parts" / "part_0000").mkdir(parents=True)
+    if states_kept:
+        states.write_bytes(b"states")
+    seen = {}
+
+    def fake_generate(cmd, log, *, what):
+        seen["cmd"], seen["partial_there"] = list(cmd), partial.exists()
+        root.mkdir(parents=True)
+        return 1.0
+
+    monkeypatch.setattr(data, "run_logged", fake_generate)
+    monkeypatch.setattr(data, "dataset_digest", lambda r: "digest")
+    assert data.ensure_kitchen_dataset(tmp_path, 3, 32) == root
+    assert seen["partial_there"] is states_kept
+    assert (f"--kitchen.states_from={states}" in seen["cmd"]) is states_kept
+    assert data.read_marker(base)["resumed"] is states_kept

@@ -400,6 +400,25 @@ def dataset_features(image_size: int, video: bool, camera=None) -> dict:
     return sim_dataset_features(CAMERA_NAME, image_size, video, camera, STATE_NAMES, ACTION_NAMES)
 
 
+#: episodes per part of the render (:mod:`lerobot_normals.datasets.parts`): a kill loses one part's
+#: rendering at most, ~20 episodes x ~220 frames at ~9 frames/s (128 px, 2-core VM) = ~8 min
+PART_EPISODES = 20
+
+
+def states_digest(states: KitchenStates) -> str:
+    """SHA-256 of what the render reads from ``states`` (per episode: qpos, state, action, in order):
+    the fingerprint of a render in parts, so a resumed render is one of the same frames."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for e in states.episodes:
+        for a in (e.qpos, e.state, e.action):
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def write_dataset(
     states: KitchenStates,
     root: str | Path,
@@ -410,50 +429,91 @@ def write_dataset(
     render_profile: str = "fast",
     robot_mesh_cell_mm: float | None = None,
     progress: Callable[[str], None] | None = None,
+    part_episodes: int | None = None,
 ) -> Path:
-    """Phase 2: render every frame of ``states`` and write the LeRobotDataset at ``root`` (a fresh
-    directory the caller made safe: the generator passes ``<root>.partial``). ``robot_mesh_cell_mm``:
+    """Phase 2: render every frame of ``states`` and write the LeRobotDataset at ``root`` (absent).
+
+    The render goes in parts of ``part_episodes`` (default :data:`PART_EPISODES`) into ``<root>.partial``
+    (:class:`lerobot_normals.datasets.parts.DatasetInParts`), joined into ``root`` at the end: a killed
+    render run again with the same states and settings keeps its finished parts, and one with other
+    settings is refused (the caller removes the work folder to start over). ``robot_mesh_cell_mm``:
     draw the robot from coarser meshes, as ``--env.robot_mesh_cell_mm`` does at eval (None: full)."""
     from lerobot.datasets import LeRobotDataset
 
+    from lerobot_normals.datasets.parts import DatasetInParts
     from lerobot_normals.envs.franka_kitchen.gym_env import KitchenCamera, make_kitchen
+    from lerobot_normals.envs.franka_kitchen.meshes import coarsen_robot
     from lerobot_normals.progress import loop_line
 
+    n_eps = len(states.episodes)
+    fingerprint = {
+        "job": "kitchen_render",
+        "states_sha256": states_digest(states),
+        "episodes": n_eps,
+        "repo_id": repo_id,
+        "image_size": int(image_size),
+        "video": bool(video),
+        "render_profile": render_profile,
+        "robot_mesh_cell_mm": robot_mesh_cell_mm,
+    }
+    job = DatasetInParts(root, fingerprint, part_episodes=part_episodes or PART_EPISODES).open()
+    n_parts = job.n_parts(n_eps)
+    todo = [k for k in range(n_parts) if not job.done(k)]
+    earlier = n_eps - sum(len(job.episodes(k, n_eps)) for k in todo)  # episodes of finished parts
+    if progress and earlier:
+        progress(
+            f"generate: resuming {job.work}: {n_parts - len(todo)} of {n_parts} parts "
+            f"({earlier} episodes) rendered by an earlier run"
+        )
     kitchen = make_kitchen()
-    from lerobot_normals.envs.franka_kitchen.meshes import coarsen_robot
-
     coarsen_robot(kitchen.model, robot_mesh_cell_mm)  # before the renderer
     view = KitchenCamera(kitchen.model, image_size, depth=True, normals=True, render_profile=render_profile)
-    ds = LeRobotDataset.create(
-        repo_id=repo_id,
-        fps=FPS,
-        features=dataset_features(view.image_size, video, view.camera_info()),
-        root=Path(root),
-        robot_type="franka_panda_kitchen_sim",
-        use_videos=video,
-    )
-    t0, n_eps = time.time(), len(states.episodes)
+    features = dataset_features(view.image_size, video, view.camera_info())
+    t0, rendered = time.time(), 0
     try:
-        for i, ep in enumerate(states.episodes):
-            for t in range(len(ep)):
-                images = view.observation(ep.qpos[t])
-                ds.add_frame(
-                    {
-                        f"observation.images.{CAMERA_NAME}": images[CAMERA_NAME],
-                        f"observation.images.{CAMERA_NAME}_depth": images[f"{CAMERA_NAME}_depth"],
-                        "observation.normal": images["normal"],
-                        "observation.state": np.asarray(ep.state[t], dtype=np.float32),
-                        "action": np.asarray(ep.action[t], dtype=np.float32),
-                        "task": TASK_DESCRIPTION,
-                    }
-                )
-            ds.save_episode()
-            if progress:
-                progress(
-                    loop_line("generate: render episode", i + 1, n_eps, time.time() - t0, f"{len(ep)} frames")
-                )
+        for k in todo:
+            ds = LeRobotDataset.create(
+                repo_id=repo_id,
+                fps=FPS,
+                features=features,
+                root=job.begin(k),
+                robot_type="franka_panda_kitchen_sim",
+                use_videos=video,
+            )
+            try:
+                for i in job.episodes(k, n_eps):
+                    ep = states.episodes[i]
+                    for t in range(len(ep)):
+                        images = view.observation(ep.qpos[t])
+                        ds.add_frame(
+                            {
+                                f"observation.images.{CAMERA_NAME}": images[CAMERA_NAME],
+                                f"observation.images.{CAMERA_NAME}_depth": images[f"{CAMERA_NAME}_depth"],
+                                "observation.normal": images["normal"],
+                                "observation.state": np.asarray(ep.state[t], dtype=np.float32),
+                                "action": np.asarray(ep.action[t], dtype=np.float32),
+                                "task": TASK_DESCRIPTION,
+                            }
+                        )
+                    ds.save_episode()
+                    rendered += 1
+                    if progress:
+                        progress(
+                            loop_line(
+                                "generate: render episode",
+                                earlier + rendered,
+                                n_eps,
+                                time.time() - t0,
+                                f"{len(ep)} frames",
+                                started_at=earlier,
+                            )
+                        )
+            finally:
+                ds.finalize()
+            job.commit(k)
     finally:
-        ds.finalize()
         view.close()
         kitchen.close()
-    return Path(root)
+    if progress and n_parts > 1:
+        progress(f"generate: joining {n_parts} parts of {job.work} (LeRobot's aggregate_datasets)")
+    return job.publish(n_parts, repo_id)
