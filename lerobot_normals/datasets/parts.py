@@ -29,16 +29,21 @@ Why not reopen one dataset and append (as ``lerobot-record --resume`` does): LeR
 file's episodes to an open parquet writer whose footer is written at ``finalize()``, so a kill leaves a
 data file that does not read, holding every episode since the file was opened.
 
-The join copies the data once (a few minutes for the kitchen study's ~6 GB; the disk needs room for
-the parts and the merged copy together until the parts are removed). Frames are copied, not re-encoded:
+The join copies the data once, and the disk needs room for the parts and the joined copy together
+until the parts are removed. Measured on the 2-core VM (2026-12-18, at nice 10 beside a training
+cell): three copies of a 200-episode 64 px study dataset (6189 frames of RGB, depth and normals,
+137 MB each) joined in 188 s, ~100 frames/s; at that rate the kitchen study's 124.7k frames take
+~20 min, a tenth of their render. Frames are copied, not re-encoded:
 the joined dataset's decoded frames equal the parts' (tests/datasets/test_parts.py checks it with
 :func:`lerobot_normals.datasets.digest.dataset_digest` against a dataset written in one go).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +55,23 @@ PARTIAL_SUFFIX = ".partial"
 #: the job file in the work folder, relative to it
 JOB_FILE = Path(".lerobot_normals") / "parts.json"
 _JOB = "dataset_in_parts"
+
+
+@contextlib.contextmanager
+def _datasets_cache(directory: Path) -> Iterator[None]:
+    """Point Hugging Face ``datasets``' cache at ``directory`` for the join: ``aggregate_datasets`` reads
+    each part with ``datasets.Dataset.from_parquet``, which leaves an Arrow copy of it in
+    ``~/.cache/huggingface/datasets`` for good (gigabytes at the kitchen study's size); in the work
+    folder it goes with the work folder. ``datasets`` reads ``config.HF_DATASETS_CACHE`` when a reader is
+    built, so setting it there (and putting it back) is enough."""
+    from datasets import config
+
+    before = config.HF_DATASETS_CACHE
+    config.HF_DATASETS_CACHE = directory
+    try:
+        yield
+    finally:
+        config.HF_DATASETS_CACHE = before
 
 
 class DatasetInParts:
@@ -135,7 +157,8 @@ class DatasetInParts:
             if merged.exists():
                 shutil.rmtree(merged)
             parts = [self.part_dir(k) for k in range(n_parts)]
-            aggregate_datasets([repo_id] * n_parts, repo_id, roots=parts, aggr_root=merged)
+            with _datasets_cache(self.work / "hf_datasets_cache"):
+                aggregate_datasets([repo_id] * n_parts, repo_id, roots=parts, aggr_root=merged)
             fsync_tree(merged)
             replace_dir(merged, self.root)
         shutil.rmtree(self.work)

@@ -72,11 +72,17 @@ def _load(root):
     return LeRobotDataset(REPO, root=root)
 
 
-def test_joined_parts_hold_the_frames_of_one_dataset_written_in_one_go(tmp_path) -> None:
+def test_joined_parts_hold_the_frames_of_one_dataset_written_in_one_go(tmp_path, monkeypatch) -> None:
+    from datasets import config
+
     whole, joined = tmp_path / "whole", tmp_path / "joined"
     _write(whole, range(len(LENGTHS)))
+    user_cache = tmp_path / "user_cache"
+    monkeypatch.setattr(config, "HF_DATASETS_CACHE", user_cache)
     _in_parts(joined)
     assert joined.is_dir() and not (tmp_path / "joined.partial").exists()
+    # the join's Arrow copies went to the work folder and away with it, not to the user's cache
+    assert not user_cache.exists() and user_cache == config.HF_DATASETS_CACHE
     assert dataset_digest(joined) == dataset_digest(whole)
     a, b = _load(whole), _load(joined)
     assert b.num_episodes == len(LENGTHS) and b.meta.total_frames == sum(LENGTHS)
