@@ -47,11 +47,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from lerobot_normals.datasets.derived import PARTIAL_SUFFIX
 from lerobot_normals.fileio import atomic_write, fsync_dir, fsync_tree, replace_dir
 
-__all__ = ["DatasetInParts", "JOB_FILE", "PARTIAL_SUFFIX"]
+__all__ = ["DatasetInParts", "JOB_FILE"]
 
-PARTIAL_SUFFIX = ".partial"
 #: the job file in the work folder, relative to it
 JOB_FILE = Path(".lerobot_normals") / "parts.json"
 _JOB = "dataset_in_parts"
