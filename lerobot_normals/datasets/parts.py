@@ -18,7 +18,9 @@ Contract (:class:`DatasetInParts`):
   kill left (a temporary part, the merge's folder) is removed before it is rebuilt.
 - **Resume.** The same fingerprint keeps the finished parts (:meth:`~DatasetInParts.done`); a different
   one is refused (``ValueError`` naming the work folder, the fields that differ, and what to do), as is
-  a work folder without this job file (``FileExistsError``: not ours, never deleted).
+  a work folder without this job file (``FileExistsError``: not ours, never deleted). The writer's code
+  is not in the fingerprint: after changing what it writes (the renderer), start over
+  (``generate --overwrite_partial=true``), or the parts would mix the two versions' frames.
 - **Publishing** (:meth:`~DatasetInParts.publish`): one part is renamed to ``root`` as it is; several are
   joined by ``lerobot.datasets.aggregate.aggregate_datasets`` (LeRobot's ``lerobot-edit-dataset
   merge``: episode, frame and task indices renumbered, per-episode statistics kept, global statistics
