@@ -69,10 +69,11 @@ def fsync_tree(root: str | Path) -> None:
     """Make every file under ``root`` and every directory entry there durable: for a directory written
     by a library that does not sync (LeRobot's dataset writer), before it is renamed into place."""
     root = Path(root)
-    for path in sorted(root.rglob("*")):
+    entries = sorted(root.rglob("*"))
+    for path in entries:
         if path.is_file() and not path.is_symlink():
             _fsync_file(path)
-    for directory in sorted({root, *(p for p in root.rglob("*") if p.is_dir())}, reverse=True):
+    for directory in sorted({root, *(p for p in entries if p.is_dir())}, reverse=True):
         fsync_dir(directory)
 
 

@@ -132,18 +132,20 @@ class DatasetInParts:
     def done(self, k: int) -> bool:
         return self.part_dir(k).is_dir()
 
+    def _tmp_dir(self, k: int) -> Path:
+        return self.part_dir(k).with_name(f".part_{k:04d}.tmp")
+
     def begin(self, k: int) -> Path:
         """A fresh, absent directory for part ``k`` (LeRobot's ``create`` makes it)."""
-        tmp = self.part_dir(k).with_name(f".part_{k:04d}.tmp")
+        tmp = self._tmp_dir(k)
         if tmp.exists():
             shutil.rmtree(tmp)
         return tmp
 
     def commit(self, k: int) -> Path:
         """Make part ``k`` (written into :meth:`begin`'s directory and finalized) durable and complete."""
-        tmp = self.part_dir(k).with_name(f".part_{k:04d}.tmp")
-        fsync_tree(tmp)
-        return replace_dir(tmp, self.part_dir(k))
+        fsync_tree(self._tmp_dir(k))
+        return replace_dir(self._tmp_dir(k), self.part_dir(k))
 
     def publish(self, n_parts: int, repo_id: str) -> Path:
         """Join parts ``0 .. n_parts - 1`` (all done) into ``root``; remove the work folder; returns root."""

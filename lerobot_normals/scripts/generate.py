@@ -38,6 +38,7 @@ from pathlib import Path
 import draccus
 import numpy as np
 
+from lerobot_normals.datasets.derived import PARTIAL_SUFFIX
 from lerobot_normals.envs.xarm_insertion.options import SceneOptions
 
 __all__ = ["GenerateConfig", "KitchenOptions", "ENVS", "generate", "main", "dataset_features"]
@@ -241,7 +242,7 @@ def _output_dirs(cfg: GenerateConfig, *, resumable: bool = False) -> tuple[Path,
     if cfg.root is None:
         raise ValueError("--root is required (the new dataset's directory; it must not exist)")
     root = Path(cfg.root).expanduser().resolve()
-    partial = root.with_name(root.name + ".partial")
+    partial = root.with_name(root.name + PARTIAL_SUFFIX)
     if root.exists():
         raise FileExistsError(f"{root} already exists; refusing to overwrite it (pick a new --root)")
     if partial.exists():
@@ -310,11 +311,6 @@ def generate(cfg: GenerateConfig) -> Path:
     return root
 
 
-def states_path(root: Path) -> Path:
-    """Where a kitchen run keeps its phase-1 states: ``<root>.states.npz``, beside the dataset."""
-    return root.with_name(root.name + ".states.npz")
-
-
 def generate_kitchen(cfg: GenerateConfig) -> Path:
     """``--env=franka_kitchen``: states (phase 1, ``--source`` or ``--kitchen.states_from``), then images."""
     from lerobot_normals.envs.franka_kitchen import demos
@@ -322,7 +318,7 @@ def generate_kitchen(cfg: GenerateConfig) -> Path:
 
     k = cfg.kitchen
     root, _ = _output_dirs(cfg, resumable=True)
-    keep = states_path(root)
+    keep = demos.states_path(root)
     t0 = time.time()
     if k.states_from is None and keep.exists():
         raise FileExistsError(

@@ -78,6 +78,7 @@ __all__ = [
     "sample_order",
     "rollout",
     "record_states",
+    "states_path",
     "save_states",
     "load_states",
     "load_dynamo_source",
@@ -266,6 +267,12 @@ def check_tasks(tasks: Sequence[str]) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------- states file
+
+
+def states_path(root: str | Path) -> Path:
+    """Where a kitchen run keeps its phase-1 states: ``<root>.states.npz``, beside the dataset."""
+    root = Path(root)
+    return root.with_name(root.name + ".states.npz")
 
 
 def save_states(path: str | Path, states: KitchenStates) -> Path:
