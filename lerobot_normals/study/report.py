@@ -129,7 +129,15 @@ def _tasks(records: list[EvalRecord]) -> list[str]:
 
 
 def _paper_table(table: str, pooled: dict, tasks: list[str]) -> list[str]:
+    """The paper's table beside ours, or one line naming the rows it needs when none of them ran.
+
+    A grid of other rows only (ACT, late fusion, normal-only, blind) would otherwise print a table of
+    nothing but "not run".
+    """
     cond = TABLE_CONDITION[table]
+    if not any((t, *row, cond) in pooled for row in PAPER[table] for t in tasks):
+        needs = ", ".join(f"`{f}`{' + aug' if a else ''}" for f, a in PAPER[table])
+        return [f"Not in this grid: the paper's rows are {needs} (the `rgb` and `early` fusions)."]
     head = "| Method | " + " | ".join(f"{TASK_TITLES[t]}: ours | paper" for t in tasks) + " |"
     sep = "|---|" + "---|---|" * len(tasks)
     lines = [head, sep]
@@ -141,6 +149,16 @@ def _paper_table(table: str, pooled: dict, tasks: list[str]) -> list[str]:
             cells.append(f"{paper_row[t]}/{PAPER_TRIALS}")
         lines.append(f"| {ROW_TITLES[row]} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _augmentation_lines(records: list[EvalRecord], greenscreen_p) -> list[str]:
+    """How the augmented rows trained, when the report has any."""
+    if not any(r.aug for r in records):
+        return []
+    return [
+        "- Augmented rows train on demos rendered with a green screen, whose background is keyed out and "
+        f"replaced by procedural textures with probability {greenscreen_p} per frame."
+    ]
 
 
 def _rows(keys) -> list[tuple[str, str, bool]]:
@@ -364,8 +382,7 @@ def render_markdown(results: StudyResults) -> str:
         *_policy_lines(fusions, s),
         *_act_lines(fusions, s),
         f"- Normals: estimator `{s.get('estimator')}` — {s.get('estimator_note', '').rstrip('.')}.",
-        f"- Augmented rows train on demos rendered with a green screen, whose background is keyed out and "
-        f"replaced by procedural textures with probability {s.get('greenscreen_p')} per frame.",
+        *_augmentation_lines(results.records, s.get("greenscreen_p")),
         f"- Evaluation: LeRobot's eval loop, {s.get('n_episodes')} episodes per condition and seed, seeds "
         f"{s.get('seeds')}; rates pool the seeds; brackets are 95% Wilson intervals; (k/n) are raw counts.",
         "- Paper: real robot, 10 trials per cell.",

@@ -53,6 +53,31 @@ def test_markdown_has_paper_tables_with_ours_beside(tmp_path) -> None:
     assert "Card swiping | late | yes" in md
 
 
+def test_paper_tables_without_their_rows_say_so_instead_of_a_table_of_not_run(tmp_path) -> None:
+    # an ACT-only grid (issue 18's peers) measures none of the paper's rows (rgb and early, +- aug)
+    act = [
+        EvalRecord("plug_in_socket", f, False, 0, c, (True, False))
+        for f in ("act", "act_normal")
+        for c in ("train", "heldout")
+    ]
+    md = write_report(StudyResults("fake", act, {"preset": "paper", "greenscreen_p": 0.5}), tmp_path)
+    md = md["markdown"].read_text()
+    table1 = md.split("## Table 1")[1].split("## Table 2")[0]
+    assert "not run" not in table1 and "| Method |" not in table1
+    assert "Not in this grid: the paper's rows are `rgb`, `early`, `rgb` + aug, `early` + aug" in table1
+    table2 = md.split("## Table 2")[1].split("## Every cell")[0]
+    assert "| Method |" not in table2 and "`rgb`, `early` (the" in table2
+    assert "Augmented rows train" not in md  # no augmented cell in the grid
+    # one measured paper row brings the table back, its other rows "not run"; an augmented cell, the line
+    with_rgb = [*act, EvalRecord("plug_in_socket", "rgb", True, 0, "heldout", (True, True))]
+    md = write_report(StudyResults("fake", with_rgb, {"preset": "paper", "greenscreen_p": 0.5}), tmp_path)
+    md = md["markdown"].read_text()
+    table1 = md.split("## Table 1")[1].split("## Table 2")[0]
+    assert "| Visual BC + Aug | 100%" in table1 and "| Visual BC | not run |" in table1
+    assert "Not in this grid" in md.split("## Table 2")[1].split("## Every cell")[0]  # no train-scene cell
+    assert "Augmented rows train on demos rendered with a green screen" in md and "probability 0.5" in md
+
+
 def test_json_holds_every_number(tmp_path) -> None:
     out = write_report(StudyResults("fake", _records(), {"preset": "full"}), tmp_path)
     data = json.loads(out["json"].read_text())
