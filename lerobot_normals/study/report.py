@@ -151,7 +151,7 @@ def _paper_table(table: str, pooled: dict, tasks: list[str]) -> list[str]:
     return lines
 
 
-def _augmentation_lines(records: list[EvalRecord], greenscreen_p) -> list[str]:
+def _augmentation_lines(records: list[EvalRecord], greenscreen_p: float | None) -> list[str]:
     """How the augmented rows trained, when the report has any."""
     if not any(r.aug for r in records):
         return []
