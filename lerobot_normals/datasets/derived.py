@@ -75,6 +75,7 @@ __all__ = [
     "DerivedDataset",
     "FORMAT_VERSION",
     "PARTIAL_SUFFIX",
+    "partial_dir",
     "PROGRESS_DIR",
     "UNIT_DELAY_ENV",
     "check_output_root",
@@ -112,6 +113,12 @@ UNIT_DELAY_ENV = "LEROBOT_NORMALS_UNIT_DELAY_S"
 # ---------------------------------------------------------------------------------------------
 
 
+def partial_dir(root: str | Path) -> Path:
+    """The work folder a tool writes ``root`` in before it is renamed into place: ``<root>.partial``."""
+    root = Path(root)
+    return root.with_name(root.name + PARTIAL_SUFFIX)
+
+
 def check_source_root(root: str | Path | None, flag: str = "--root") -> Path:
     """The resolved folder of a local LeRobot dataset; ``FileNotFoundError`` naming ``flag`` otherwise."""
     if root is None or str(root) == "":
@@ -130,7 +137,7 @@ def check_output_root(source: Path, output_root: str | Path | None, flag: str = 
     if output_root is None or str(output_root) == "":
         raise ValueError(f"{flag} is required: the derived dataset is written to a new directory")
     out = Path(output_root).expanduser().resolve()
-    work = out.with_name(out.name + PARTIAL_SUFFIX)
+    work = partial_dir(out)
     for path in (out, work):
         if path == source or source in path.parents or path in source.parents:
             raise ValueError(
@@ -249,7 +256,7 @@ class DerivedDataset:
         legacy: Sequence[Path] = (),
     ) -> None:
         self.source, self.output, self.job = Path(source), Path(output), job
-        self.work = self.output.with_name(self.output.name + PARTIAL_SUFFIX)
+        self.work = partial_dir(self.output)
         self.manifest = manifest
         self.legacy = [Path(p) for p in legacy]
         self.settings = json.loads(json.dumps(settings))  # JSON-ready, detached from the caller

@@ -36,11 +36,11 @@ import numpy as np
 
 from lerobot_normals.datasets.derived import (
     JOB_FILE,
-    PARTIAL_SUFFIX,
     PROGRESS_DIR,
     check_output_root,
     check_source_files,
     check_source_root,
+    partial_dir,
     source_metadata,
 )
 from lerobot_normals.fileio import atomic_write, replace_dir
@@ -67,7 +67,7 @@ ACTION_MODES = ("composed", "states")
 
 def _start_work(out_root: Path) -> Path:
     """The empty work folder ``<output_root>.partial`` (LeRobot creates it); a killed downsample's is removed."""
-    work = out_root.with_name(out_root.name + PARTIAL_SUFFIX)
+    work = partial_dir(out_root)
     if work.exists():
         marker = work / PROGRESS_DIR / JOB_FILE
         if not marker.is_file() or json.loads(marker.read_text()).get("job") != "downsample":

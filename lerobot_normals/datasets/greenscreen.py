@@ -37,6 +37,7 @@ from lerobot_normals.datasets.derived import (
     decode_png_cells,
     encode_png,
     merge_episode_records,
+    partial_dir,
     select_cameras,
     source_metadata,
     stats_by_episode,
@@ -270,7 +271,7 @@ def augment_dataset(opts: AugmentOptions) -> Path:
         job="augment",
         settings=opts.output_settings(),
         manifest=MANIFEST,
-        legacy=[out.with_name(out.name + ".partial") / ".lerobot_normals_augment.json"],
+        legacy=[partial_dir(out) / ".lerobot_normals_augment.json"],
     )
     if not ds.open():
         return out

@@ -49,7 +49,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from lerobot_normals.datasets.derived import PARTIAL_SUFFIX
+from lerobot_normals.datasets.derived import partial_dir
 from lerobot_normals.fileio import atomic_write, fsync_dir, fsync_tree, replace_dir
 
 __all__ = ["DatasetInParts", "JOB_FILE"]
@@ -83,7 +83,7 @@ class DatasetInParts:
         if int(part_episodes) < 1:
             raise ValueError(f"part_episodes must be >= 1, got {part_episodes}")
         self.root = Path(root)
-        self.work = self.root.with_name(self.root.name + PARTIAL_SUFFIX)
+        self.work = partial_dir(self.root)
         self.part_episodes = int(part_episodes)
         self.fingerprint = json.loads(json.dumps({**fingerprint, "part_episodes": self.part_episodes}))
 

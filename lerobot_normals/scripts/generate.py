@@ -38,7 +38,7 @@ from pathlib import Path
 import draccus
 import numpy as np
 
-from lerobot_normals.datasets.derived import PARTIAL_SUFFIX
+from lerobot_normals.datasets.derived import partial_dir
 from lerobot_normals.envs.xarm_insertion.options import SceneOptions
 
 __all__ = ["GenerateConfig", "KitchenOptions", "ENVS", "generate", "main", "dataset_features"]
@@ -242,7 +242,7 @@ def _output_dirs(cfg: GenerateConfig, *, resumable: bool = False) -> tuple[Path,
     if cfg.root is None:
         raise ValueError("--root is required (the new dataset's directory; it must not exist)")
     root = Path(cfg.root).expanduser().resolve()
-    partial = root.with_name(root.name + PARTIAL_SUFFIX)
+    partial = partial_dir(root)
     if root.exists():
         raise FileExistsError(f"{root} already exists; refusing to overwrite it (pick a new --root)")
     if partial.exists():

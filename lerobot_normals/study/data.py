@@ -33,7 +33,7 @@ import logging
 import shutil
 from pathlib import Path
 
-from lerobot_normals.datasets.derived import PARTIAL_SUFFIX
+from lerobot_normals.datasets.derived import partial_dir
 from lerobot_normals.datasets.digest import dataset_digest
 from lerobot_normals.envs.xarm_insertion.fisheye import DEPTH_CONVENTION, LEGACY_DEPTH_CONVENTION
 from lerobot_normals.geometry.pose import STATE_CONVENTION
@@ -100,7 +100,7 @@ def ensure_dataset(
         logger.info("data %s: done, reused", base.name)
         return Path(read_marker(base)["root"])
     # Unfinished: remove whatever a killed run left (generate refuses an existing root).
-    for leftover in (root, root.with_name(root.name + PARTIAL_SUFFIX)):
+    for leftover in (root, partial_dir(root)):
         if leftover.exists():
             shutil.rmtree(leftover)
     cmd = python_module_cmd(
@@ -231,7 +231,7 @@ def ensure_kitchen_dataset(
     states = states_path(root)
     # a killed render's <root>.partial is taken up by generate (its finished parts kept) when the states
     # it rendered from are still there; without them it is of other states and starts over
-    partial = root.with_name(root.name + PARTIAL_SUFFIX)
+    partial = partial_dir(root)
     for leftover in (root, *(() if states.is_file() else (partial,))):
         if leftover.exists():
             shutil.rmtree(leftover)

@@ -137,7 +137,8 @@ def _paper_table(table: str, pooled: dict, tasks: list[str]) -> list[str]:
     cond = TABLE_CONDITION[table]
     if not any((t, *row, cond) in pooled for row in PAPER[table] for t in tasks):
         needs = ", ".join(f"`{f}`{' + aug' if a else ''}" for f, a in PAPER[table])
-        return [f"Not in this grid: the paper's rows are {needs} (the `rgb` and `early` fusions)."]
+        fusions = " and ".join(f"`{f}`" for f in dict.fromkeys(f for f, _ in PAPER[table]))
+        return [f"Not in this grid: the paper's rows are {needs} (the {fusions} fusions)."]
     head = "| Method | " + " | ".join(f"{TASK_TITLES[t]}: ours | paper" for t in tasks) + " |"
     sep = "|---|" + "---|---|" * len(tasks)
     lines = [head, sep]
