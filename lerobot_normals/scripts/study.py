@@ -10,6 +10,7 @@ Examples::
         --grid.seeds='[0]' --name=plug_rgb_early
     lerobot-normals study --preset=kitchen --max_hours=2     # Franka Kitchen, the paper's Table 3 (issue 19)
     lerobot-normals study --preset=kitchen_quick             # its CI smoke test
+    lerobot-normals study --preset=vision --device=cuda      # any preset on a GPU (default: --device=cpu)
 
 The report goes to ``results/<name>/`` (study.md, study.json, study.png); datasets, checkpoints and
 logs to ``outputs/study/<name>/``. Rerunning a command redoes only what did not finish.

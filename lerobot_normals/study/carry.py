@@ -59,6 +59,7 @@ RUN_KEYS = frozenset(
         "compute_s",
         "compute_blocks",
         "train_commits",
+        "train_devices",
         "datasets",
         "machine",
         "git_commit",
@@ -79,6 +80,8 @@ class Earlier:
     records: dict[str, list[EvalRecord]] = field(default_factory=dict)
     #: cell id -> the commit it was trained with ("unknown" when not recorded)
     commits: dict[str, str] = field(default_factory=dict)
+    #: cell id -> the torch device it was trained on (reports written before devices were: the CPU)
+    devices: dict[str, str] = field(default_factory=dict)
     #: [{"cells": [ids], "seconds": {kind: s}}]
     blocks: list[dict[str, Any]] = field(default_factory=list)
     #: dataset name -> [{"digest": sha256, "cells": [ids]}] (none in a report written before digests)
@@ -157,6 +160,8 @@ def load_earlier(path: str | Path, settings: dict[str, Any], *, warn: bool = Tru
         out.records.setdefault(cell_id, []).append(r)
     for commit, ids in (old.get("train_commits") or {}).items():
         out.commits.update(dict.fromkeys(ids, commit))
+    for device, ids in (old.get("train_devices") or {}).items():
+        out.devices.update(dict.fromkeys(ids, device))
     if "compute_blocks" in old:
         out.blocks = [
             {"cells": list(b["cells"]), "seconds": {k: float(b["seconds"].get(k, 0.0)) for k in COST_KINDS}}

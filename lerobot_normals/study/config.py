@@ -25,7 +25,15 @@ from lerobot_normals.study.grid import (
     TASKS,
 )
 
-__all__ = ["PRESETS", "StudyConfig", "coerce_policy_options", "DataOptions", "TrainOptions", "EvalOptions"]
+__all__ = [
+    "PRESETS",
+    "StudyConfig",
+    "coerce_policy_options",
+    "resolve_device",
+    "DataOptions",
+    "TrainOptions",
+    "EvalOptions",
+]
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The full study: the paper's grid and more (late and normal-only fusion, every condition, 3 seeds).
@@ -73,7 +81,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # keypoints, 4 px random shift, encoder lr 1e-4) rgb 72% and normal-only 70% against the blind 6%. So the encoders train here, unlike the
     # paper's frozen ones, and the feature cache does not apply: 22-60 min of training per image cell on
     # the 2-core CPU (with its load), so the grid is tens of hours there (README "Results"); run it in pieces with
-    # --max_hours, or on a GPU.
+    # --max_hours, or on a GPU (--device=cuda).
     "vision": {
         "study": {"scene": "fixed", "placement": "wide", "clearance_mm": 3.0},
         "grid": {
@@ -103,10 +111,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # the scripted expert's, ~240 frames each), >= 50 rollouts of 280 steps per row and seed, 3 seeds.
     # 128 px, not the paper's 224: on a CPU the render (15 vs 17 frames/s) costs about the same, but every
     # ResNet-18 pass in pretraining, feature caching and rollouts costs ~3x at 224 (224^2/128^2); pass
-    # --data.image_size=224 on a GPU. Not run yet. From the research note's rates on the 2-core VM (128 px,
+    # --data.image_size=224 on a GPU (--device=cuda). Not run yet. From the research note's rates on the 2-core VM (128 px,
     # under load): rendering ~136k demo frames ~4 h, and the 18 cells' 900 rollouts of up to 280 steps at
     # most 9.2 env steps/s (step + RGB + depth, before any policy) >= 7.6 h, besides 12 encoders' pretraining
-    # and 18 trainings: days on that CPU. Run it in pieces with --max_hours, or on a GPU.
+    # and 18 trainings: days on that CPU. Run it in pieces with --max_hours, or on a GPU (--device=cuda).
     "kitchen": {
         "study": {"env": "franka_kitchen"},
         "grid": {"rows": list(KITCHEN_ROWS), "seeds": [0, 1, 2]},
@@ -207,6 +215,33 @@ def coerce_policy_options(options: dict[str, Any] | None) -> dict[str, Any]:
                 f"{'an int' if kind is int else 'a float'} (e.g. {key}: {kind(1)})"
             ) from None
     return out
+
+
+def resolve_device(name: str) -> str:
+    """The torch device ``--device=name`` means on this machine, as a string (``"auto"``: LeRobot's
+    ``auto_select_torch_device``); a ValueError naming the flag when it is not a device or not here
+    (LeRobot's ``get_safe_torch_device`` checks the family, this the CUDA index too)."""
+    name = str(name).strip()
+    if name == "cpu":  # without importing torch: every CPU study, and the tests, start here
+        return name
+    import torch
+    from lerobot.utils.device_utils import auto_select_torch_device, get_safe_torch_device
+
+    if name == "auto":
+        return str(auto_select_torch_device())
+    try:
+        device = get_safe_torch_device(name)
+    except (ValueError, RuntimeError) as err:
+        raise ValueError(
+            f"--device={name!r}: {str(err).rstrip('.')}. Use --device=cpu, or --device=auto to take a GPU only "
+            "where torch sees one"
+        ) from None
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ValueError(
+            f"--device={name!r}: torch sees {torch.cuda.device_count()} CUDA device(s) (indices from 0); "
+            "pick one of them, or --device=cuda for the current one"
+        )
+    return name
 
 
 @dataclass
@@ -320,6 +355,13 @@ class StudyConfig:
     # what it reports (as `make demo` must) rather than copying the committed numbers; a --max_hours run
     # without it warns when the report holds cells it would redo (its report replaces that one)
     reuse_report: bool = False
+    # torch device of every cell's pretraining, training and evaluation rollouts: "cpu" (the default: the
+    # committed results and `make demo` are CPU numbers), "cuda", "cuda:N", "mps", or "auto" (LeRobot's
+    # pick: a GPU when torch sees one, else the CPU), resolved here to the device used and refused when
+    # it is not there. Not a result setting, like num_workers: it changes speed and the last bits of the
+    # floating-point sums, not the samples or their order, so a finished cell is reused whatever device
+    # made it. Each cell's training marker records its device and the report lists any that is not cpu.
+    device: str = "cpu"
 
     def _check_pretrain_methods(self) -> None:
         """Every per-modality method is registered, and every method the grid runs takes its options."""
@@ -414,6 +456,7 @@ class StudyConfig:
         )
 
     def __post_init__(self) -> None:
+        self.device = resolve_device(self.device)
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; valid presets are {list(PRESETS)}")
         for section, values in PRESETS[self.preset].items():

@@ -95,9 +95,11 @@ def ensure_evaluated(
     clearance_mm: float | None = None,
     env_type: str = "xarm_insertion",
     robot_mesh_cell_mm: float | None = None,
+    device: str = "cpu",
 ) -> dict[str, dict]:
     """Return {condition: result}, evaluating the conditions whose marker is missing (``env_type``: the
-    study's sim; ``robot_mesh_cell_mm`` is the kitchen's)."""
+    study's sim; ``robot_mesh_cell_mm`` is the kitchen's) with the policy on ``device``. The device is
+    not in the marker: it changes speed, not the episodes' seeds."""
     todo = [c for c in conditions if not is_done(cell.eval_dir(work_dir, c))]
     for c in set(conditions) - set(todo):
         done_n = read_marker(cell.eval_dir(work_dir, c)).get("n_episodes")
@@ -129,7 +131,9 @@ def ensure_evaluated(
         spec_dir = cell.eval_dir(work_dir, "_spec")
         spec_dir.mkdir(parents=True, exist_ok=True)
         spec_path = spec_dir / "eval_spec.json"
-        spec_path.write_text(json.dumps({"policy_dir": str(policy_dir), "jobs": jobs}, indent=2))
+        spec_path.write_text(
+            json.dumps({"policy_dir": str(policy_dir), "device": device, "jobs": jobs}, indent=2)
+        )
         wall = run_logged(
             python_module_cmd("lerobot_normals.study.worker", "eval", str(spec_path)),
             spec_dir / "eval.log",

@@ -174,9 +174,11 @@ def pretrain_argv(
 
 
 def ensure_pretrained(
-    cell: Cell, work_dir: str | Path, dataset_root: str | Path, settings: Any
+    cell: Cell, work_dir: str | Path, dataset_root: str | Path, settings: Any, device: str = "cpu"
 ) -> dict[str, Path]:
-    """{policy path field: encoder file} for ``cell``, pretraining each encoder unless it is done."""
+    """{policy path field: encoder file} for ``cell``, pretraining each encoder on ``device`` unless it is
+    done. The device goes to ``pretrain`` beside the recorded flags, not among them: an encoder made on
+    one device is reused on another (the study's ``--device``)."""
     from lerobot_normals.ssl.pretrain import ENCODER_FILE
 
     out: dict[str, Path] = {}
@@ -207,6 +209,7 @@ def ensure_pretrained(
                     "pretrain",
                     *argv,
                     f"--resume={'true' if resume else 'false'}",
+                    f"--device={device}",
                 ),
                 directory / "pretrain.log",
                 what=f"pretrain {cell.id} {modality}",

@@ -507,6 +507,16 @@ def cost_lines(s: dict[str, Any]) -> list[str]:
             + f". Report written at `{s.get('git_commit')}`.",
             "",
         ]
+    devices = s.get("train_devices") or {}
+    if set(devices) - {"cpu"}:  # a CPU-only report (every one so far) says it in its machine line
+        out += [
+            "Devices the cells were trained on: "
+            + "; ".join(
+                f"`{d}` ({len(ids)} cell{'s' if len(ids) != 1 else ''})" for d, ids in sorted(devices.items())
+            )
+            + ".",
+            "",
+        ]
     out += dataset_lines(s)
     return out
 

@@ -50,12 +50,18 @@ __all__ = ["run_study", "run_demo_study"]
 logger = logging.getLogger(__name__)
 
 
-def _machine() -> str:
+def _machine(device: str = "cpu") -> str:
+    """The machine line of the report: CPU, cores, load and, when the run's ``device`` is a GPU, its name."""
     try:
         load = "load average " + "/".join(f"{v:.1f}" for v in os.getloadavg())
     except OSError:
         load = "load unknown"
-    return f"{platform.machine()}, {os.cpu_count()} CPU cores, {load} at the end"
+    gpu = ""
+    if device.startswith("cuda"):
+        import torch
+
+        gpu = f", GPU {torch.cuda.get_device_name(device)} (`--device={device}`)"
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores{gpu}, {load} at the end"
 
 
 def _settings(cfg: StudyConfig) -> dict[str, Any]:
@@ -177,6 +183,9 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
     commits = _train_commits(work, finished)
     for cell_id in carried:
         commits.setdefault(earlier.commits.get(cell_id, "unknown"), []).append(cell_id)
+    devices = _train_devices(work, finished)
+    for cell_id in carried:
+        devices.setdefault(earlier.devices.get(cell_id, "cpu"), []).append(cell_id)
     datasets = merge_datasets(_datasets(cfg, work, finished), earlier.carried_datasets(set(carried)))
     info.update(
         {
@@ -188,8 +197,9 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             "compute_s": sum_blocks(blocks),
             "compute_blocks": blocks,
             "train_commits": commits,
+            "train_devices": devices,
             "datasets": datasets,
-            "machine": _machine(),
+            "machine": _machine(cfg.device),
         }
     )
     if not_run:
@@ -379,6 +389,15 @@ def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
     return out
 
 
+def _train_devices(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
+    """{torch device: cells trained on it}; cells trained before devices were recorded count as "cpu"
+    (the study's training was fixed to the CPU until its ``--device``)."""
+    out: dict[str, list[str]] = {}
+    for cell in cells:
+        out.setdefault(read_marker(cell.train_dir(work)).get("device") or "cpu", []).append(cell.id)
+    return out
+
+
 @contextmanager
 def _stage(progress: _CellProgress, stage: str, done: bool) -> Iterator[None]:
     """Run a stage's body under ``progress``: timed when it runs, one ``reused`` line when ``done``."""
@@ -407,9 +426,9 @@ def _run_cell(
         done = not needed or all(is_done(d) for d in _pretrain_dirs(cfg, work, cell))
         with _stage(progress, "pretrain", done):
             if needed:
-                ensure_pretrained(cell, work, root, settings)
+                ensure_pretrained(cell, work, root, settings, cfg.device)
     with _stage(progress, "train", is_done(cell.train_dir(work))):
-        policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers)
+        policy_dir = ensure_trained(cell, work, root, settings, cfg.train.num_workers, cfg.device)
     conditions = list(cfg.eval.conditions)
     with _stage(progress, "eval", all(is_done(cell.eval_dir(work, c)) for c in conditions)):
         results = ensure_evaluated(
@@ -424,6 +443,7 @@ def _run_cell(
             clearance_mm=cfg.clearance_mm,
             env_type=cfg.env,
             robot_mesh_cell_mm=cfg.data.robot_mesh_cell_mm,
+            device=cfg.device,
         )
     return [
         EvalRecord(

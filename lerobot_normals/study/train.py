@@ -197,12 +197,14 @@ def train_argv(
     s: TrainSettings,
     num_workers: int = 0,
     encoder_paths: dict[str, Path] | None = None,
+    device: str = "cpu",
 ) -> list[str]:
-    """The ``lerobot-train`` flags of one cell (CPU, offline, no Hub push).
+    """The ``lerobot-train`` flags of one cell (on ``device``, offline, no Hub push).
 
-    ``num_workers`` (DataLoader processes) changes speed only, not the samples or their order, so it is
-    not one of the settings a finished cell is checked against. ``encoder_paths`` ({policy path field:
-    file}) loads pretrained encoders; without it they are randomly initialised.
+    ``num_workers`` (DataLoader processes) and ``device`` (the study's ``--device``) change speed only,
+    not the samples or their order, so they are not among the settings a finished cell is checked
+    against. ``encoder_paths`` ({policy path field: file}) loads pretrained encoders; without it they are
+    randomly initialised.
     """
     if cell.fusion in ACT_FUSIONS:
         raise ValueError(f"train_argv: {cell.id} is an ACT row; its flags are act_train_argv's")
@@ -210,7 +212,7 @@ def train_argv(
     argv = [
         "--policy.type=visuo_normal",
         f"--policy.fusion={cell.fusion}",
-        "--policy.device=cpu",
+        f"--policy.device={device}",
         "--policy.push_to_hub=false",
         *(encoder_flags(encoder_paths) if encoder_paths else ["--policy.encoder_init=random"]),
         f"--policy.freeze_encoder={_flag_value(s.freeze_encoder)}",
@@ -269,7 +271,12 @@ def act_input_features(cell: Cell, dataset_root: str | Path) -> dict[str, dict]:
 
 
 def act_train_argv(
-    cell: Cell, dataset_root: str | Path, out_dir: str | Path, s: TrainSettings, num_workers: int = 0
+    cell: Cell,
+    dataset_root: str | Path,
+    out_dir: str | Path,
+    s: TrainSettings,
+    num_workers: int = 0,
+    device: str = "cpu",
 ) -> list[str]:
     """The ``lerobot-train --policy.type=act`` flags of an ACT row (module docstring)."""
     if cell.fusion not in ACT_FUSIONS:
@@ -278,7 +285,7 @@ def act_train_argv(
         raise ValueError(f"act_train_argv: {cell.id}: ACT rows have no augmented cell (see grid)")
     return [
         "--policy.type=act",
-        "--policy.device=cpu",
+        f"--policy.device={device}",
         "--policy.push_to_hub=false",
         "--policy.pretrained_backbone_weights=null",
         f"--policy.input_features={json.dumps(act_input_features(cell, dataset_root))}",
@@ -360,9 +367,15 @@ def will_pretrain(cell: Cell, work_dir: str | Path, s: TrainSettings) -> bool:
 
 
 def ensure_trained(
-    cell: Cell, work_dir: str | Path, dataset_root: str | Path, s: TrainSettings, num_workers: int = 0
+    cell: Cell,
+    work_dir: str | Path,
+    dataset_root: str | Path,
+    s: TrainSettings,
+    num_workers: int = 0,
+    device: str = "cpu",
 ) -> Path:
-    """Return the cell's final ``pretrained_model`` directory, training it unless its marker exists."""
+    """Return the cell's final ``pretrained_model`` directory, training it on ``device`` unless its
+    marker exists. A killed training resumes on ``device`` too, whichever device it started on."""
     cell_dir = cell.train_dir(work_dir)
     if is_done(cell_dir):
         marker = read_marker(cell_dir)
@@ -377,16 +390,21 @@ def ensure_trained(
     run_dir = cell_dir / "run"
     last_cfg = _resume_config(cell, work_dir)
     if last_cfg.is_file():
-        argv = [f"--config_path={last_cfg}", "--resume=true", f"--steps={s.steps}"]
+        argv = [
+            f"--config_path={last_cfg}",
+            "--resume=true",
+            f"--steps={s.steps}",
+            f"--policy.device={device}",
+        ]
         logger.info("train %s: resuming from %s", cell.id, last_cfg.parent)
     else:
         if run_dir.exists():
             shutil.rmtree(run_dir)
         if cell.fusion in ACT_FUSIONS:
-            argv = act_train_argv(cell, dataset_root, run_dir, s, num_workers)
+            argv = act_train_argv(cell, dataset_root, run_dir, s, num_workers, device)
         else:
-            encoders = ensure_pretrained(cell, work_dir, dataset_root, s) if s.pretrain else None
-            argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders)
+            encoders = ensure_pretrained(cell, work_dir, dataset_root, s, device) if s.pretrain else None
+            argv = train_argv(cell, dataset_root, run_dir, s, num_workers, encoders, device)
     # visuo_normal estimates its normals live in training; ACT reads the annotated image
     recompute = cell.fusion in NORMAL_FUSIONS and cell.fusion not in ACT_FUSIONS
     spec = {"argv": argv, "recompute_normals": recompute}
@@ -413,6 +431,7 @@ def ensure_trained(
             "cell": cell.id,
             "settings": asdict(s),
             "git_commit": commit,
+            "device": device,
         },
     )
     logger.info("train %s: %d steps in %.0f s", cell.id, s.steps, wall)

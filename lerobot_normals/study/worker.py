@@ -89,11 +89,13 @@ def run_eval(spec: dict[str, Any]) -> list[dict[str, Any]]:
     import lerobot_normals
 
     lerobot_normals.register_all()
-    return [_eval_one(str(spec["policy_dir"]), job) for job in spec["jobs"]]
+    device = str(spec.get("device", "cpu"))  # specs written before the study's --device: the CPU
+    return [_eval_one(str(spec["policy_dir"]), job, device) for job in spec["jobs"]]
 
 
-def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
-    """Evaluate ``policy_dir`` on ``spec["env"]``; write ``spec["output"]`` and return per-episode successes."""
+def _eval_one(policy_dir: str, spec: dict[str, Any], device: str = "cpu") -> dict[str, Any]:
+    """Evaluate ``policy_dir`` on ``spec["env"]`` with the policy on ``device``; write ``spec["output"]``
+    and return per-episode successes."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
@@ -107,7 +109,7 @@ def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
     env_cfg = env_class[spec.get("env_type", "xarm_insertion")](**spec["env"])
     policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
     policy_cfg.pretrained_path = policy_dir
-    policy_cfg.device = "cpu"
+    policy_cfg.device = device
     set_seed(int(spec["seed"]))
     envs = make_env(env_cfg, n_envs=int(spec.get("batch_size", 1)), use_async_envs=False)
     policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
@@ -116,7 +118,7 @@ def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
         policy_cfg=policy_cfg,
         pretrained_path=policy_dir,
         preprocessor_overrides={
-            "device_processor": {"device": "cpu"},
+            "device_processor": {"device": device},
             "rename_observations_processor": {"rename_map": {}},
         },
     )
@@ -146,6 +148,7 @@ def _eval_one(policy_dir: str, spec: dict[str, Any]) -> dict[str, Any]:
         "eval_s": float(info["overall"].get("eval_s", float("nan"))),
         "env": spec["env"],
         "policy_dir": policy_dir,
+        "device": device,
     }
     if spec.get("env_type") == "franka_kitchen":
         # the env's reward counts the tasks completed that step (envs/franka_kitchen/gym_env.py), so the return

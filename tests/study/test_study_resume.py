@@ -312,7 +312,7 @@ def test_an_interrupted_pretraining_resumes(tmp_path, fake, monkeypatch) -> None
 
     monkeypatch.setattr(study_pretrain, "run_logged", record)
     runner.run_study(cfg)
-    assert [c[-1] for c in seen] == ["--resume=true"]
+    assert [("--resume=true" in c, "--resume=false" in c) for c in seen] == [(True, False)]
     assert json.loads((encoder_dir / MARKER).read_text())["resumed"] is True
 
 
@@ -811,3 +811,64 @@ def test_carried_cells_on_demos_regenerated_differently_are_flagged(tmp_path, fa
     assert entries[0]["digest"] != first == entries[1]["digest"]
     assert f"dataset {name}: its cells were trained on demos with 2 different contents" in caplog.text
     assert "two contents: these cells were not trained on the same demos" in out["markdown"].read_text()
+
+
+def test_the_device_reaches_every_step_and_cells_are_reused_on_another_device(
+    tmp_path, fake, monkeypatch
+) -> None:
+    """--device goes to pretraining, training (a resumed one too) and the eval rollouts; each training
+    marker records it and the report lists it, but it is not a setting: a cell finished on a GPU is
+    reused by a CPU run, which adds its own cells beside it."""
+    cfg = _cfg(tmp_path)
+    cfg.grid.fusions, cfg.grid.augs = ["rgb"], [False]
+    cfg.train.pretrain = "byol"
+    cfg.device = "cuda:1"  # resolve_device ran in __post_init__ (on "cpu"); this machine has no GPU
+    monkeypatch.setattr(runner, "_machine", lambda device="cpu": f"test machine on {device}")
+    out = runner.run_study(cfg)
+    work = Path(cfg.work_dir)
+    cell = "plug_in_socket/rgb-noaug/seed0"
+    assert "--policy.device=cuda:1" in _train_argv(work, cell)
+    pretrain_cmd = next(c for c in fake.commands if "pretrain" in c)
+    assert pretrain_cmd[-1] == "--device=cuda:1"
+    pretrain_marker = json.loads(next((work / "pretrain").rglob(MARKER)).read_text())
+    assert not any(a.startswith("--device") for a in pretrain_marker["argv"])  # not a recorded flag
+    eval_spec = json.loads(next(work.rglob("eval_spec.json")).read_text())
+    assert eval_spec["device"] == "cuda:1"
+    assert json.loads((work / "train" / cell / MARKER).read_text())["device"] == "cuda:1"
+    settings = json.loads(out["json"].read_text())["settings"]
+    assert settings["train_devices"] == {"cuda:1": [cell]}
+    assert settings["machine"] == "test machine on cuda:1"
+    assert "Devices the cells were trained on: `cuda:1` (1 cell)." in out["markdown"].read_text()
+
+    fake.calls.clear()
+    cfg.device = "cpu"
+    cfg.grid.fusions = ["rgb", "normal"]
+    out = runner.run_study(cfg)
+    assert not any(c.endswith(cell) or c.startswith(f"eval {cell}") for c in fake.calls)  # reused
+    assert "train plug_in_socket/normal-noaug/seed0" in fake.calls
+    assert "--policy.device=cpu" in _train_argv(work, "plug_in_socket/normal-noaug/seed0")
+    devices = json.loads(out["json"].read_text())["settings"]["train_devices"]
+    assert devices == {"cpu": ["plug_in_socket/normal-noaug/seed0"], "cuda:1": [cell]}
+    assert "`cpu` (1 cell); `cuda:1` (1 cell)" in out["markdown"].read_text()
+
+    # a training killed after its last checkpoint resumes on the device of the run that takes it up
+    os.remove(work / "train" / cell / MARKER)
+    cfg.device = "cuda"
+    runner.run_study(cfg)
+    resumed = _train_argv(work, cell)
+    assert "--resume=true" in resumed and resumed[-1] == "--policy.device=cuda"
+
+
+def test_a_cpu_only_report_has_no_device_line_and_old_cells_count_as_cpu(tmp_path, fake) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.grid.fusions, cfg.grid.augs = ["rgb"], [False]
+    runner.run_study(cfg)
+    marker = Path(cfg.work_dir) / "train" / "plug_in_socket" / "rgb-noaug" / "seed0" / MARKER
+    recorded = json.loads(marker.read_text())
+    del recorded["device"]  # as written before the study's --device
+    marker.write_text(json.dumps(recorded))
+    out = runner.run_study(cfg)
+    assert json.loads(out["json"].read_text())["settings"]["train_devices"] == {
+        "cpu": ["plug_in_socket/rgb-noaug/seed0"]
+    }
+    assert "Devices the cells were trained on" not in out["markdown"].read_text()
