@@ -12,6 +12,7 @@ Franka Kitchen (``kitchen``, ``kitchen_quick``: the paper's Table 3, issue 19), 
 from __future__ import annotations
 
 import copy
+import math
 import typing
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -455,6 +456,57 @@ class StudyConfig:
             [False],
         )
 
+    def _check_numbers(self) -> None:
+        """Counts, sizes, rates and seeds are in range before anything runs: a study given
+        ``--eval.n_episodes=0`` or ``--train.lr=-1`` would otherwise start, and fail (or report 0/0) hours
+        later in a step's log. Each error names the flag, the value and what it takes."""
+        counts = {  # flag: (value, least value, what it counts)
+            "data.episodes": (self.data.episodes, 1, "demos per dataset"),
+            "train.steps": (self.train.steps, 1, "lerobot-train steps per cell"),
+            "train.batch_size": (self.train.batch_size, 1, "frames per training batch"),
+            "train.log_freq": (self.train.log_freq, 1, "steps between training log lines"),
+            "train.chunk_size": (self.train.chunk_size, 1, "actions per predicted chunk"),
+            "train.num_workers": (self.train.num_workers, 0, "DataLoader processes"),
+            "eval.n_episodes": (self.eval.n_episodes, 1, "episodes per condition and seed"),
+            "eval.batch_size": (self.eval.batch_size, 1, "environments stepped together"),
+            "eval.episode_length": (self.eval.episode_length, 1, "env steps per episode; unset: the env's"),
+        }
+        counts.update(
+            {f"grid.seeds[{i}]": (s, 0, "a training seed") for i, s in enumerate(self.grid.seeds or ())}
+        )
+        for flag, (value, least, what) in counts.items():
+            if value is None and flag == "eval.episode_length":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"--{flag}={value!r}: must be an integer >= {least} ({what})")
+        rates = {"train.lr": self.train.lr}
+        if self.train.pretrain != "none":
+            rates["train.pretrain_lr"] = self.train.pretrain_lr
+        for flag, value in rates.items():
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"--{flag}={value!r}: must be a finite learning rate > 0")
+        p = self.train.greenscreen_p
+        if not (isinstance(p, int | float) and 0.0 <= p <= 1.0):
+            raise ValueError(f"--train.greenscreen_p={p!r}: must be a probability in [0, 1]")
+        h = self.max_hours
+        if h is not None and not (math.isfinite(h) and h >= 0):
+            raise ValueError(
+                f"--max_hours={h!r}: must be >= 0 hours (0 only writes the report of the finished cells)"
+            )
+        if self.env != "franka_kitchen":  # the kitchen's image size is checked with its other settings
+            from lerobot_normals.envs.xarm_insertion.fisheye import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
+
+            size = self.data.image_size
+            if (
+                isinstance(size, bool)
+                or not isinstance(size, int)
+                or not MIN_IMAGE_SIZE <= size <= MAX_IMAGE_SIZE
+            ):
+                raise ValueError(
+                    f"--data.image_size={size!r}: the xArm sim's wrist fisheye takes {MIN_IMAGE_SIZE} to "
+                    f"{MAX_IMAGE_SIZE} pixels"
+                )
+
     def __post_init__(self) -> None:
         self.device = resolve_device(self.device)
         if self.preset not in PRESETS:
@@ -501,6 +553,7 @@ class StudyConfig:
             self.name = self.preset
         if self.work_dir is None:
             self.work_dir = f"outputs/study/{self.name}"
+        self._check_numbers()
         from lerobot_normals.normals.estimators import ESTIMATOR_REGISTRY
         from lerobot_normals.study.grid import check_placement, check_scene
 

@@ -8,7 +8,9 @@ from draccus.utils import ParsingError
 
 from lerobot_normals.study.config import (
     PRESETS,
+    DataOptions,
     EvalOptions,
+    GridOptions,
     StudyConfig,
     TrainOptions,
     coerce_policy_options,
@@ -261,3 +263,49 @@ def test_the_vision_preset_sets_its_placement_and_opening_and_flags_still_win() 
     # a preset's values are copied, never shared: editing one config leaves the preset alone
     cfg.grid.fusions.append("x")
     assert "x" not in PRESETS["vision"]["grid"]["fusions"]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"data": DataOptions(episodes=0)}, r"--data\.episodes=0: must be an integer >= 1"),
+        (
+            {"data": DataOptions(image_size=16)},
+            r"--data\.image_size=16: the xArm sim's wrist fisheye takes 32 to 512",
+        ),
+        ({"train": TrainOptions(steps=0)}, r"--train\.steps=0: must be an integer >= 1"),
+        ({"train": TrainOptions(batch_size=0)}, r"--train\.batch_size=0: must be an integer >= 1"),
+        ({"train": TrainOptions(chunk_size=0)}, r"--train\.chunk_size=0: must be an integer >= 1"),
+        ({"train": TrainOptions(num_workers=-1)}, r"--train\.num_workers=-1: must be an integer >= 0"),
+        ({"train": TrainOptions(lr=-1e-4)}, r"--train\.lr=-0\.0001: must be a finite learning rate > 0"),
+        ({"train": TrainOptions(lr=float("inf"))}, r"--train\.lr=inf: must be a finite"),
+        (
+            {"train": TrainOptions(pretrain="byol", pretrain_lr=0.0)},
+            r"--train\.pretrain_lr=0\.0: must be a finite learning rate > 0",
+        ),
+        ({"train": TrainOptions(greenscreen_p=1.5)}, r"--train\.greenscreen_p=1\.5: must be a probability"),
+        ({"eval": EvalOptions(n_episodes=0)}, r"--eval\.n_episodes=0: must be an integer >= 1"),
+        ({"eval": EvalOptions(batch_size=0)}, r"--eval\.batch_size=0: must be an integer >= 1"),
+        ({"eval": EvalOptions(episode_length=0)}, r"--eval\.episode_length=0: must be an integer >= 1"),
+        ({"grid": GridOptions(seeds=[0, -2])}, r"--grid\.seeds\[1\]=-2: must be an integer >= 0"),
+        ({"max_hours": -0.5}, r"--max_hours=-0\.5: must be >= 0 hours"),
+        ({"max_hours": float("nan")}, r"--max_hours=nan: must be >= 0 hours"),
+    ],
+)
+def test_counts_sizes_rates_and_seeds_out_of_range_are_refused_by_flag(overrides, message) -> None:
+    """Before anything runs, not hours later in a step's log (or as a 0/0 success rate)."""
+    with pytest.raises(ValueError, match=message):
+        StudyConfig(preset="quick", **overrides)
+
+
+def test_the_edges_of_each_range_are_taken() -> None:
+    cfg = StudyConfig(
+        preset="quick",
+        data=DataOptions(episodes=1, image_size=32),
+        train=TrainOptions(steps=1, batch_size=1, chunk_size=1, num_workers=0, greenscreen_p=1.0),
+        eval=EvalOptions(n_episodes=1, batch_size=1, episode_length=1),
+        grid=GridOptions(seeds=[0]),
+        max_hours=0.0,
+    )
+    assert cfg.data.image_size == 32 and cfg.train.greenscreen_p == 1.0 and cfg.max_hours == 0.0
+    assert StudyConfig(preset="quick", data=DataOptions(image_size=512)).data.image_size == 512
