@@ -146,6 +146,10 @@ class GenerateConfig(SceneOptions):
             raise ValueError(f"--env={self.env}: unknown env; valid envs are {list(ENVS)}")
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.seed < 0:  # numpy's generators take no negative seed: refused here, not at the first episode
+            raise ValueError(
+                f"--seed must be >= 0 (the first episode's seed; later ones count up), got {self.seed}"
+            )
         if self.env == "franka_kitchen":
             self._check_kitchen()
         else:
@@ -180,6 +184,13 @@ class GenerateConfig(SceneOptions):
         self.check(self.task)
         if not 1 <= self.min_frames <= self.max_frames:
             raise ValueError(f"need 1 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
+        if self.hold_frames < 0:
+            raise ValueError(
+                f"--hold_frames must be >= 0 (frames kept after success), got {self.hold_frames}"
+            )
+        if not (np.isfinite(self.noise_scale) and self.noise_scale >= 0.0):
+            # a negative scale fell through every `scale > 0` test: a clean expert under a noisy-looking flag
+            raise ValueError(f"--noise_scale must be >= 0 (0: the clean expert), got {self.noise_scale!r}")
 
 
 def dataset_features(image_size: int, video: bool, camera=None) -> dict:

@@ -21,7 +21,15 @@ from lerobot_normals.scripts import cli
         # the scene's checks are the env config's own (SceneOptions), so generate refuses these up front too
         (["generate", "--image_size=8", "--root=OUT"], "image_size must be in [32, 512], got 8"),
         (["generate", "--render_profile=ultra", "--root=OUT"], "unknown render_profile 'ultra'"),
+        (
+            ["generate", "--noise_scale=-1", "--root=OUT"],
+            "--noise_scale must be >= 0 (0: the clean expert), got -1.0",
+        ),
+        (["generate", "--seed=-1", "--root=OUT"], "--seed must be >= 0"),
+        (["generate", "--hold_frames=-1", "--root=OUT"], "--hold_frames must be >= 0"),
         (["study", "--preset=huge"], "unknown preset 'huge'; valid presets are"),
+        (["study", "--preset=quick", "--eval.n_episodes=0"], "--eval.n_episodes=0: must be an integer >= 1"),
+        (["study", "--preset=quick", "--device=tpu9"], "--device='tpu9'"),
         (["augment", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
         (["downsample", "--root=MISSING", "--output_root=OUT"], "is not a LeRobotDataset folder"),
         (["downsample", "--root", "MISSING", "--out-root", "OUT"], "--out-root is now --output_root"),
