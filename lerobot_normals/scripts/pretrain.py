@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import draccus
-import torch
 
+from lerobot_normals.devices import resolve_device
 from lerobot_normals.normals.estimators import NormalEstimationSettings
 from lerobot_normals.ssl.methods import SSL_METHODS, check_method_options
 from lerobot_normals.ssl.pretrain import PretrainSettings
@@ -80,7 +80,7 @@ class PretrainConfig:
     max_frames: int | None = 50_000
     num_workers: int = 0
     seed: int = PretrainSettings.seed
-    # torch device; default: cuda when available, else cpu
+    # torch device: cpu, cuda, cuda:N, mps; default (or auto): LeRobot's pick, a GPU where torch sees one
     device: str | None = None
     log_freq: int = 50
     save_freq: int = 500
@@ -181,6 +181,7 @@ def run(cfg: PretrainConfig) -> Path:
     # build the method once first: its options are checked before the frames are read, and its window
     # (consecutive frames per sample) decides which frames to keep
     window = check_method_options(cfg.method, cfg.modality, dict(cfg.method_options)).window
+    device = resolve_device(cfg.device or "auto")  # checked before the frames are read, as the rest
     estimation = cfg.normal_estimation()  # checked before the dataset is read
     dataset = _load_dataset(cfg.dataset)
     frames = load_frames(
@@ -193,7 +194,6 @@ def run(cfg: PretrainConfig) -> Path:
         window=window,
         num_workers=cfg.num_workers,
     )
-    device = cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")
     return pretrain(
         frames,
         settings,

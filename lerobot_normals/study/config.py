@@ -17,6 +17,7 @@ import typing
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from lerobot_normals.devices import resolve_device
 from lerobot_normals.study.grid import (
     CONDITIONS,
     IMAGE_FUSIONS,
@@ -30,7 +31,6 @@ __all__ = [
     "PRESETS",
     "StudyConfig",
     "coerce_policy_options",
-    "resolve_device",
     "DataOptions",
     "TrainOptions",
     "EvalOptions",
@@ -216,33 +216,6 @@ def coerce_policy_options(options: dict[str, Any] | None) -> dict[str, Any]:
                 f"{'an int' if kind is int else 'a float'} (e.g. {key}: {kind(1)})"
             ) from None
     return out
-
-
-def resolve_device(name: str) -> str:
-    """The torch device ``--device=name`` means on this machine, as a string (``"auto"``: LeRobot's
-    ``auto_select_torch_device``); a ValueError naming the flag when it is not a device or not here
-    (LeRobot's ``get_safe_torch_device`` checks the family, this the CUDA index too)."""
-    name = str(name).strip()
-    if name == "cpu":  # without importing torch: every CPU study, and the tests, start here
-        return name
-    import torch
-    from lerobot.utils.device_utils import auto_select_torch_device, get_safe_torch_device
-
-    if name == "auto":
-        return str(auto_select_torch_device())
-    try:
-        device = get_safe_torch_device(name)
-    except (ValueError, RuntimeError) as err:
-        raise ValueError(
-            f"--device={name!r}: {str(err).rstrip('.')}. Use --device=cpu, or --device=auto to take a GPU only "
-            "where torch sees one"
-        ) from None
-    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
-        raise ValueError(
-            f"--device={name!r}: torch sees {torch.cuda.device_count()} CUDA device(s) (indices from 0); "
-            "pick one of them, or --device=cuda for the current one"
-        )
-    return name
 
 
 @dataclass

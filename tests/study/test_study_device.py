@@ -9,9 +9,10 @@ from __future__ import annotations
 import pytest
 import torch
 
+from lerobot_normals.devices import resolve_device
 from lerobot_normals.scripts import cli
 from lerobot_normals.study import worker
-from lerobot_normals.study.config import StudyConfig, resolve_device
+from lerobot_normals.study.config import StudyConfig
 
 
 def _no_accelerator(monkeypatch) -> None:
@@ -68,3 +69,29 @@ def test_the_eval_worker_puts_the_policy_on_the_spec_s_device(monkeypatch) -> No
     worker.run_eval({"policy_dir": "p", "device": "cuda:1", "jobs": [{}, {}]})
     worker.run_eval({"policy_dir": "p", "jobs": [{}]})  # a spec written before --device: the CPU
     assert seen == ["cuda:1", "cuda:1", "cpu"]
+
+
+def test_the_learned_estimators_and_pretrain_resolve_devices_the_same_way(
+    monkeypatch, tmp_path, capsys
+) -> None:
+    from lerobot_normals.normals.estimators.base import resolve_device as estimator_device
+
+    _no_accelerator(monkeypatch)
+    assert estimator_device(None) == torch.device("cpu") and estimator_device("auto") == torch.device("cpu")
+    assert estimator_device(torch.device("cpu")) == torch.device("cpu")
+    with pytest.raises(ValueError, match=r"^device='cuda': .*CUDA is not available\. Use device=cpu"):
+        estimator_device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert estimator_device(None) == torch.device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    # pretrain checks its --device before it reads a frame: no dataset is needed to be refused
+    argv = [
+        "pretrain",
+        f"--dataset.root={tmp_path / 'missing'}",
+        f"--output_dir={tmp_path / 'o'}",
+        "--device=cuda",
+    ]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "lerobot-normals pretrain: error: --device='cuda'" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()

@@ -191,11 +191,13 @@ def chunks(batch: int, size: int) -> list[slice]:
     return [slice(i, min(i + size, batch)) for i in range(0, batch, size)]
 
 
-def resolve_device(device: str | None) -> torch.device:
-    """``None``/"auto" -> CUDA when available, else CPU."""
-    if device in (None, "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``None``/"auto" -> LeRobot's pick (a GPU where torch sees one, else the CPU); any other name is
+    checked to be a device that is here (:func:`lerobot_normals.devices.resolve_device`), so a
+    ``device: cuda`` on a machine without one is refused when the estimator is built, naming the option."""
+    from lerobot_normals.devices import resolve_device as resolve_name
+
+    return torch.device(resolve_name("auto" if device is None else str(device), flag="device"))
 
 
 def finalize_output(
