@@ -27,14 +27,7 @@ from lerobot_normals.study.grid import (
     TASKS,
 )
 
-__all__ = [
-    "PRESETS",
-    "StudyConfig",
-    "coerce_policy_options",
-    "DataOptions",
-    "TrainOptions",
-    "EvalOptions",
-]
+__all__ = ["PRESETS", "StudyConfig", "coerce_policy_options", "DataOptions", "TrainOptions", "EvalOptions"]
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The full study: the paper's grid and more (late and normal-only fusion, every condition, 3 seeds).
