@@ -37,7 +37,7 @@ from typing import Any
 from lerobot_normals.study.grid import Cell
 from lerobot_normals.study.report import EvalRecord
 
-__all__ = ["RUN_KEYS", "Earlier", "load_earlier", "merge_datasets", "sum_blocks"]
+__all__ = ["RUN_KEYS", "TRAIN_GROUPS", "Earlier", "load_earlier", "merge_datasets", "sum_blocks"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +67,14 @@ RUN_KEYS = frozenset(
     }
 )
 
+#: study.json's groupings of the cells by a field of their training marker: {key: (marker field, the
+#: value of a cell that did not record it)}. Cells trained before commits were recorded are "unknown";
+#: before devices were, "cpu" (the study's training was fixed to the CPU until its --device).
+TRAIN_GROUPS: dict[str, tuple[str, str]] = {
+    "train_commits": ("git_commit", "unknown"),
+    "train_devices": ("device", "cpu"),
+}
+
 #: the seconds a block may hold (StudyConfig's cost categories)
 COST_KINDS = ("data", "pretrain", "train", "eval")
 
@@ -78,10 +86,9 @@ class Earlier:
     path: Path | None = None
     #: cell id -> its records (every condition the report evaluated)
     records: dict[str, list[EvalRecord]] = field(default_factory=dict)
-    #: cell id -> the commit it was trained with ("unknown" when not recorded)
-    commits: dict[str, str] = field(default_factory=dict)
-    #: cell id -> the torch device it was trained on (reports written before devices were: the CPU)
-    devices: dict[str, str] = field(default_factory=dict)
+    #: study.json key of TRAIN_GROUPS -> {cell id: its value} (a cell the report does not list: the
+    #: group's value when unrecorded)
+    train_groups: dict[str, dict[str, str]] = field(default_factory=lambda: {k: {} for k in TRAIN_GROUPS})
     #: [{"cells": [ids], "seconds": {kind: s}}]
     blocks: list[dict[str, Any]] = field(default_factory=list)
     #: dataset name -> [{"digest": sha256, "cells": [ids]}] (none in a report written before digests)
@@ -158,10 +165,9 @@ def load_earlier(path: str | Path, settings: dict[str, Any], *, warn: bool = Tru
     for r in records:
         cell_id = Cell(r.task, r.fusion, r.aug, r.seed, row=r.row).id
         out.records.setdefault(cell_id, []).append(r)
-    for commit, ids in (old.get("train_commits") or {}).items():
-        out.commits.update(dict.fromkeys(ids, commit))
-    for device, ids in (old.get("train_devices") or {}).items():
-        out.devices.update(dict.fromkeys(ids, device))
+    for key, groups in out.train_groups.items():
+        for value, ids in (old.get(key) or {}).items():
+            groups.update(dict.fromkeys(ids, value))
     if "compute_blocks" in old:
         out.blocks = [
             {"cells": list(b["cells"]), "seconds": {k: float(b["seconds"].get(k, 0.0)) for k in COST_KINDS}}

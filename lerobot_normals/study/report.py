@@ -499,9 +499,9 @@ def cost_lines(s: dict[str, Any]) -> list[str]:
         out += [
             "Code the cells were trained with: "
             + "; ".join(
-                f"`{c}` ({len(ids)} cell{'s' if len(ids) != 1 else ''})"
+                f"`{c}` ({_count(len(ids), 'cell')})"
                 if c != "unknown"
-                else f"not recorded ({len(ids)} cell{'s' if len(ids) != 1 else ''}, trained before commits were recorded)"
+                else f"not recorded ({_count(len(ids), 'cell')}, trained before commits were recorded)"
                 for c, ids in commits.items()
             )
             + f". Report written at `{s.get('git_commit')}`.",
@@ -511,14 +511,17 @@ def cost_lines(s: dict[str, Any]) -> list[str]:
     if set(devices) - {"cpu"}:  # a CPU-only report (every one so far) says it in its machine line
         out += [
             "Devices the cells were trained on: "
-            + "; ".join(
-                f"`{d}` ({len(ids)} cell{'s' if len(ids) != 1 else ''})" for d, ids in sorted(devices.items())
-            )
+            + "; ".join(f"`{d}` ({_count(len(ids), 'cell')})" for d, ids in sorted(devices.items()))
             + ".",
             "",
         ]
     out += dataset_lines(s)
     return out
+
+
+def _count(n: int, noun: str) -> str:
+    """``"1 cell"``, ``"3 cells"``: ``n`` and ``noun``, plural unless ``n`` is 1."""
+    return f"{n} {noun}{'s' if n != 1 else ''}"
 
 
 def dataset_lines(s: dict[str, Any]) -> list[str]:
@@ -531,18 +534,14 @@ def dataset_lines(s: dict[str, Any]) -> list[str]:
     n_cells = (s.get("n_cells") or 0) - len(s.get("not_run_cells") or ()) - len(s.get("failed_cells") or ())
     parts = []
     for name, entries in sorted(datasets.items()):
-        digests = ", ".join(
-            f"`{e['digest'][:12]}` ({len(e['cells'])} cell{'s' if len(e['cells']) != 1 else ''})"
-            for e in entries
-        )
+        digests = ", ".join(f"`{e['digest'][:12]}` ({_count(len(e['cells']), 'cell')})" for e in entries)
         flag = (
             " **(two contents: these cells were not trained on the same demos)**" if len(entries) > 1 else ""
         )
         parts.append(f"`{name}` {digests}{flag}")
     unlisted = n_cells - listed
     tail = (
-        f" {unlisted} carried cell{'s' if unlisted != 1 else ''} came from a report written before digests "
-        "were recorded."
+        f" {_count(unlisted, 'carried cell')} came from a report written before digests were recorded."
         if unlisted > 0
         else ""
     )

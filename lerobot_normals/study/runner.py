@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_normals.progress import describe_left, emit, format_duration, time_left
-from lerobot_normals.study.carry import Earlier, load_earlier, merge_datasets, sum_blocks
+from lerobot_normals.study.carry import TRAIN_GROUPS, Earlier, load_earlier, merge_datasets, sum_blocks
 from lerobot_normals.study.config import StudyConfig
 from lerobot_normals.study.data import data_digest, ensure_normal_images
 from lerobot_normals.study.envs import backend
@@ -180,12 +180,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             failed.append(cell.id)
     info = _settings(cfg)
     blocks = _compute_blocks(cfg, work, finished) + earlier.carried_blocks(set(carried))
-    commits = _train_commits(work, finished)
-    for cell_id in carried:
-        commits.setdefault(earlier.commits.get(cell_id, "unknown"), []).append(cell_id)
-    devices = _train_devices(work, finished)
-    for cell_id in carried:
-        devices.setdefault(earlier.devices.get(cell_id, "cpu"), []).append(cell_id)
+    train_groups = _train_groups(work, finished, carried, earlier)
     datasets = merge_datasets(_datasets(cfg, work, finished), earlier.carried_datasets(set(carried)))
     info.update(
         {
@@ -196,8 +191,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Path]:
             "wall_s": time.time() - t0,
             "compute_s": sum_blocks(blocks),
             "compute_blocks": blocks,
-            "train_commits": commits,
-            "train_devices": devices,
+            **train_groups,
             "datasets": datasets,
             "machine": _machine(cfg.device),
         }
@@ -380,21 +374,20 @@ def _datasets(cfg: StudyConfig, work: Path, cells: list[Cell]) -> dict[str, list
     return out
 
 
-def _train_commits(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
-    """{commit: cells trained with it}; cells trained before commits were recorded are under "unknown"."""
-    out: dict[str, list[str]] = {}
-    for cell in cells:
-        commit = read_marker(cell.train_dir(work)).get("git_commit") or "unknown"
-        out.setdefault(commit, []).append(cell.id)
-    return out
-
-
-def _train_devices(work: Path, cells: list[Cell]) -> dict[str, list[str]]:
-    """{torch device: cells trained on it}; cells trained before devices were recorded count as "cpu"
-    (the study's training was fixed to the CPU until its ``--device``)."""
-    out: dict[str, list[str]] = {}
-    for cell in cells:
-        out.setdefault(read_marker(cell.train_dir(work)).get("device") or "cpu", []).append(cell.id)
+def _train_groups(
+    work: Path, finished: list[Cell], carried: list[str], earlier: Earlier
+) -> dict[str, dict[str, list[str]]]:
+    """{study.json key: {value: cells}} for each of :data:`TRAIN_GROUPS` (the commit and the device each
+    cell trained with): each finished cell's training marker read once, then the carried cells as the
+    earlier report recorded them."""
+    out: dict[str, dict[str, list[str]]] = {key: {} for key in TRAIN_GROUPS}
+    for cell in finished:
+        marker = read_marker(cell.train_dir(work))
+        for key, (marker_field, unrecorded) in TRAIN_GROUPS.items():
+            out[key].setdefault(marker.get(marker_field) or unrecorded, []).append(cell.id)
+    for cell_id in carried:
+        for key, (_, unrecorded) in TRAIN_GROUPS.items():
+            out[key].setdefault(earlier.train_groups[key].get(cell_id, unrecorded), []).append(cell_id)
     return out
 
 
